@@ -1,0 +1,1 @@
+//! swarm-sim (being written)
