@@ -1,1 +1,26 @@
-//! placeholder
+//! The boresight estimation engine: pure, synchronous, allocation-light.
+//!
+//! From a vehicle's attitude, gimbal angles, tracked pixel and GNSS, and a cooperative
+//! target's GNSS, it builds pairs of unit vectors (line of sight in the pod frame and in
+//! the body frame, MODEL.md steps 1–5) and estimates the pod installation error
+//! `R_pod_body` in closed form (weighted Wahba/Kabsch), with its covariance and an
+//! observability verdict. No async runtime, no middleware: the offline CLI, the
+//! calibrator daemon, the simulator and the benchmarks all call this same code.
+//!
+//! * [`rotation`], [`geodesy`], [`camera`]: conventions and models.
+//! * [`align`]: streams at their own rates → inputs at a frame's exposure time.
+//! * [`observation`]: inputs → one weighted pair of unit vectors.
+//! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE.
+//! * [`calibrate`]: the offline pipeline; [`compensate`]: using a calibration.
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
+pub mod align;
+pub mod calibrate;
+pub mod camera;
+pub mod compensate;
+pub mod geodesy;
+pub mod observation;
+pub mod residual;
+pub mod rotation;
+pub mod statistical;
+pub mod wahba;

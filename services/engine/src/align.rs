@@ -1,0 +1,431 @@
+//! Stream alignment: every stream interpolated to a camera frame's exposure time.
+//!
+//! Streams arrive at their own rates and in any order. Attitude is slerped, gimbal angles
+//! are interpolated after unwrapping, positions linearly; a moving target may be
+//! extrapolated with its velocity up to a limit; a static target (one fix, re-announced)
+//! holds. A frame that its streams do not bracket, or bracket with too long a gap, is
+//! rejected with a [`RejectReason`] so the caller can count it.
+
+use std::collections::BTreeMap;
+
+use boresight_schemas::{Geo, Message, Track, VehicleId};
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::camera::CameraModel;
+use crate::geodesy::Geodetic;
+use crate::observation::{FrameInputs, ObservationError};
+use crate::rotation::{from_euler_321, wrap_pi};
+
+/// Limits of the alignment, with documented defaults.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SyncConfig {
+    /// Longest accepted gap between the attitude samples around a frame, s (default 0.1;
+    /// attitude typically comes at 50 Hz).
+    pub max_attitude_gap_s: f64,
+    /// Longest accepted gap between gimbal samples, s (default 0.1; typically 100 Hz).
+    pub max_gimbal_gap_s: f64,
+    /// Longest accepted gap between the vehicle's own fixes, s (default 0.5; GNSS at 5 Hz).
+    pub max_own_geo_gap_s: f64,
+    /// Longest accepted gap between a moving target's fixes, s (default 2.5; 1–10 Hz).
+    pub max_target_geo_gap_s: f64,
+    /// How far past its last fix a moving target with a velocity may be extrapolated, s
+    /// (default 0.5).
+    pub max_target_extrapolation_s: f64,
+    /// Per-axis 1σ position error assumed for a fix without `h_acc_m`/`v_acc_m`, metres
+    /// (default 1.0).
+    pub default_position_sigma_m: f64,
+}
+
+impl Default for SyncConfig {
+    fn default() -> Self {
+        Self {
+            max_attitude_gap_s: 0.1,
+            max_gimbal_gap_s: 0.1,
+            max_own_geo_gap_s: 0.5,
+            max_target_geo_gap_s: 2.5,
+            max_target_extrapolation_s: 0.5,
+            default_position_sigma_m: 1.0,
+        }
+    }
+}
+
+/// A stream a frame depends on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Stream {
+    /// Camera intrinsics.
+    Camera,
+    /// Vehicle attitude.
+    Attitude,
+    /// Gimbal encoders.
+    Gimbal,
+    /// The vehicle's own GNSS.
+    OwnGeo,
+    /// The target's GNSS.
+    TargetGeo,
+}
+
+impl Stream {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Camera => "camera",
+            Self::Attitude => "attitude",
+            Self::Gimbal => "gimbal",
+            Self::OwnGeo => "own_geo",
+            Self::TargetGeo => "target_geo",
+        }
+    }
+}
+
+/// Why a frame gave no observation.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum RejectReason {
+    /// The stream has no sample on one side of the frame.
+    #[error("{} does not bracket the frame", .0.name())]
+    NotBracketed(Stream),
+    /// The samples around the frame are further apart than the limit.
+    #[error("{} gap around the frame exceeds the limit", .0.name())]
+    GapTooLong(Stream),
+    /// No `geo` message names the tracked target.
+    #[error("the tracked target has never sent a fix")]
+    UnknownTarget,
+    /// The aligned frame does not make an observation.
+    #[error(transparent)]
+    Observation(#[from] ObservationError),
+    /// The residual is too large for the rest of the data (a wrong-object lock).
+    #[error("residual too large for the rest of the data (outlier)")]
+    Outlier,
+}
+
+impl RejectReason {
+    /// A stable snake_case key for counting, e.g. `"gimbal_gap"`.
+    pub fn key(&self) -> String {
+        match self {
+            Self::NotBracketed(s) => format!("{}_not_bracketed", s.name()),
+            Self::GapTooLong(s) => format!("{}_gap", s.name()),
+            Self::UnknownTarget => "unknown_target".into(),
+            Self::Observation(ObservationError::PixelOutsideImage(_)) => {
+                "pixel_outside_image".into()
+            }
+            Self::Observation(ObservationError::TooClose(_)) => "too_close".into(),
+            Self::Outlier => "outlier".into(),
+        }
+    }
+}
+
+/// Samples of one stream, kept sorted by stamp (sorted lazily: logs may be in any order).
+#[derive(Clone, Debug)]
+struct TimeSeries<T> {
+    samples: Vec<(u64, T)>,
+    sorted: bool,
+}
+
+impl<T> Default for TimeSeries<T> {
+    fn default() -> Self {
+        Self { samples: Vec::new(), sorted: true }
+    }
+}
+
+impl<T> TimeSeries<T> {
+    fn push(&mut self, stamp_ns: u64, value: T) {
+        if self.samples.last().is_some_and(|(t, _)| *t > stamp_ns) {
+            self.sorted = false;
+        }
+        self.samples.push((stamp_ns, value));
+    }
+
+    fn sort(&mut self) {
+        if !self.sorted {
+            self.samples.sort_by_key(|(t, _)| *t);
+            self.sorted = true;
+        }
+    }
+
+    /// The last sample at or before `t` and the first at or after it.
+    fn around(&self, t: u64) -> (Option<&(u64, T)>, Option<&(u64, T)>) {
+        let after = self.samples.partition_point(|(s, _)| *s < t);
+        let before = self.samples.partition_point(|(s, _)| *s <= t);
+        (before.checked_sub(1).and_then(|i| self.samples.get(i)), self.samples.get(after))
+    }
+
+    /// The last sample at or before `t`.
+    fn latest_at(&self, t: u64) -> Option<&(u64, T)> {
+        self.around(t).0
+    }
+
+    /// Bracketing pair and interpolation fraction, within `max_gap_ns`.
+    fn bracket(
+        &self,
+        t: u64,
+        max_gap_ns: u64,
+        stream: Stream,
+    ) -> Result<(&T, &T, f64), RejectReason> {
+        match self.around(t) {
+            (Some((t0, a)), Some((t1, b))) => {
+                let gap = t1 - t0;
+                if gap > max_gap_ns {
+                    return Err(RejectReason::GapTooLong(stream));
+                }
+                let alpha = if gap == 0 { 0.0 } else { (t - t0) as f64 / gap as f64 };
+                Ok((a, b, alpha))
+            }
+            _ => Err(RejectReason::NotBracketed(stream)),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Drops samples older than `t`, keeping the last one before it (it still brackets).
+    fn prune_before(&mut self, t: u64) {
+        self.sort();
+        let keep_from = self.samples.partition_point(|(s, _)| *s < t).saturating_sub(1);
+        self.samples.drain(..keep_from);
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct GeoSample {
+    position: Geodetic,
+    vel_ned_mps: Option<Vector3<f64>>,
+    sigma_m: Option<f64>,
+}
+
+impl GeoSample {
+    fn from_message(g: &Geo) -> Self {
+        let sigma_m = match (g.h_acc_m, g.v_acc_m) {
+            (Some(h), Some(v)) => Some(((h * h + v * v) / 2.0).sqrt()),
+            (Some(a), None) | (None, Some(a)) => Some(a),
+            (None, None) => None,
+        };
+        Self {
+            position: Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m),
+            vel_ned_mps: g.vel_ned_mps.map(Vector3::from),
+            sigma_m,
+        }
+    }
+}
+
+/// The geo stream of one vehicle or target.
+#[derive(Clone, Debug, Default)]
+struct GeoStream {
+    series: TimeSeries<GeoSample>,
+    /// Still true while every fix is the same point: a surveyed, re-announced position.
+    is_static: bool,
+}
+
+impl GeoStream {
+    fn push(&mut self, stamp_ns: u64, sample: GeoSample) {
+        self.is_static = match self.series.samples.first() {
+            None => true,
+            Some((_, first)) => self.is_static && same_point(&first.position, &sample.position),
+        };
+        self.series.push(stamp_ns, sample);
+    }
+}
+
+fn same_point(a: &Geodetic, b: &Geodetic) -> bool {
+    // 1e-10 rad is 0.6 mm on the ground.
+    (a.lat_rad - b.lat_rad).abs() < 1e-10
+        && wrap_pi(a.lon_rad - b.lon_rad).abs() < 1e-10
+        && (a.alt_m - b.alt_m).abs() < 1e-3
+}
+
+fn lerp_geodetic(a: &Geodetic, b: &Geodetic, alpha: f64) -> Geodetic {
+    Geodetic {
+        lat_rad: a.lat_rad + alpha * (b.lat_rad - a.lat_rad),
+        lon_rad: wrap_pi(a.lon_rad + alpha * wrap_pi(b.lon_rad - a.lon_rad)),
+        alt_m: a.alt_m + alpha * (b.alt_m - a.alt_m),
+    }
+}
+
+fn seconds_to_ns(s: f64) -> u64 {
+    // Saturating float-to-int cast: negative or NaN limits become 0 (reject everything).
+    (s * 1e9) as u64
+}
+
+/// The streams one vehicle's calibration needs: its own attitude, gimbal, camera, mount
+/// and geo, and the geo of every vehicle it might track.
+#[derive(Clone, Debug)]
+pub struct Aligner {
+    vehicle: VehicleId,
+    config: SyncConfig,
+    camera: TimeSeries<CameraModel>,
+    mount: TimeSeries<Vector3<f64>>,
+    attitude: TimeSeries<UnitQuaternion<f64>>,
+    gimbal: TimeSeries<[f64; 3]>,
+    geo: BTreeMap<VehicleId, GeoStream>,
+}
+
+impl Aligner {
+    /// An empty aligner for `vehicle`.
+    pub fn new(vehicle: VehicleId, config: SyncConfig) -> Self {
+        Self {
+            vehicle,
+            config,
+            camera: TimeSeries::default(),
+            mount: TimeSeries::default(),
+            attitude: TimeSeries::default(),
+            gimbal: TimeSeries::default(),
+            geo: BTreeMap::new(),
+        }
+    }
+
+    /// The vehicle being calibrated.
+    pub fn vehicle(&self) -> &VehicleId {
+        &self.vehicle
+    }
+
+    /// Takes in one message. Tracks are not stored (align them with [`Aligner::align`]);
+    /// other vehicles' messages other than `geo` are ignored. Returns whether it was kept.
+    pub fn push(&mut self, message: &Message) -> bool {
+        if let Message::Geo(g) = message {
+            self.geo
+                .entry(g.vehicle.clone())
+                .or_default()
+                .push(g.stamp_ns, GeoSample::from_message(g));
+            return true;
+        }
+        if message.vehicle() != &self.vehicle {
+            return false;
+        }
+        match message {
+            Message::Camera(c) => self.camera.push(c.stamp_ns, CameraModel::from(c)),
+            Message::Mount(m) => self.mount.push(m.stamp_ns, Vector3::from(m.lever_arm_m)),
+            Message::Attitude(a) => self.attitude.push(
+                a.stamp_ns,
+                UnitQuaternion::from_rotation_matrix(&from_euler_321(
+                    a.yaw_rad,
+                    a.pitch_rad,
+                    a.roll_rad,
+                )),
+            ),
+            Message::Gimbal(g) => self.gimbal.push(g.stamp_ns, [g.yaw_rad, g.pitch_rad, g.roll_rad]),
+            Message::Geo(_) | Message::Track(_) => return false,
+        }
+        true
+    }
+
+    fn sort(&mut self) {
+        self.camera.sort();
+        self.mount.sort();
+        self.attitude.sort();
+        self.gimbal.sort();
+        for stream in self.geo.values_mut() {
+            stream.series.sort();
+        }
+    }
+
+    /// Number of samples held (all streams), for memory accounting.
+    pub fn len(&self) -> usize {
+        self.camera.len()
+            + self.mount.len()
+            + self.attitude.len()
+            + self.gimbal.len()
+            + self.geo.values().map(|g| g.series.len()).sum::<usize>()
+    }
+
+    /// Whether nothing is held.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Interpolates every stream to the track's exposure time.
+    pub fn align(&mut self, track: &Track) -> Result<FrameInputs, RejectReason> {
+        self.sort();
+        let t = track.stamp_ns;
+        let cfg = &self.config;
+        let camera = self
+            .camera
+            .latest_at(t)
+            .map(|(_, c)| *c)
+            .ok_or(RejectReason::NotBracketed(Stream::Camera))?;
+        let lever_arm_body_m = self.mount.latest_at(t).map(|(_, m)| *m).unwrap_or_default();
+
+        let (q0, q1, a) =
+            self.attitude.bracket(t, seconds_to_ns(cfg.max_attitude_gap_s), Stream::Attitude)?;
+        let body_from_ned = q0.slerp(q1, a);
+
+        let (g0, g1, a) =
+            self.gimbal.bracket(t, seconds_to_ns(cfg.max_gimbal_gap_s), Stream::Gimbal)?;
+        let angle = |i: usize| g0[i] + a * wrap_pi(g1[i] - g0[i]);
+        let cam_from_pod = from_euler_321(angle(0), angle(1), angle(2));
+
+        let own_stream = self
+            .geo
+            .get(&self.vehicle)
+            .ok_or(RejectReason::NotBracketed(Stream::OwnGeo))?;
+        let (w0, w1, a) = own_stream.series.bracket(
+            t,
+            seconds_to_ns(cfg.max_own_geo_gap_s),
+            Stream::OwnGeo,
+        )?;
+        let own = lerp_geodetic(&w0.position, &w1.position, a);
+        let own_sigma = w0.sigma_m.unwrap_or(cfg.default_position_sigma_m);
+
+        let target_stream = self.geo.get(&track.target).ok_or(RejectReason::UnknownTarget)?;
+        let (target, target_sigma) = target_at(target_stream, t, cfg)?;
+
+        Ok(FrameInputs {
+            stamp_ns: t,
+            body_from_ned,
+            cam_from_pod,
+            own,
+            target,
+            pixel: track.pixel,
+            camera,
+            lever_arm_body_m,
+            own_position_sigma_m: own_sigma,
+            target_position_sigma_m: target_sigma.unwrap_or(cfg.default_position_sigma_m),
+        })
+    }
+
+    /// Forgets samples older than `t` (online use), keeping one before it in each stream
+    /// so that frames at or after `t` still have a bracket, and the latest camera/mount.
+    pub fn prune_before(&mut self, t: u64) {
+        self.camera.prune_before(t);
+        self.mount.prune_before(t);
+        self.attitude.prune_before(t);
+        self.gimbal.prune_before(t);
+        for stream in self.geo.values_mut() {
+            if !stream.is_static {
+                stream.series.prune_before(t);
+            }
+        }
+    }
+}
+
+fn target_at(
+    stream: &GeoStream,
+    t: u64,
+    cfg: &SyncConfig,
+) -> Result<(Geodetic, Option<f64>), RejectReason> {
+    if stream.is_static {
+        if let Some((_, s)) = stream.series.samples.first() {
+            return Ok((s.position, s.sigma_m));
+        }
+    }
+    let interpolated = stream.series.bracket(
+        t,
+        seconds_to_ns(cfg.max_target_geo_gap_s),
+        Stream::TargetGeo,
+    );
+    match interpolated {
+        Ok((q0, q1, a)) => Ok((lerp_geodetic(&q0.position, &q1.position, a), q0.sigma_m)),
+        Err(reason) => {
+            // A fix with a velocity may be carried forward a little.
+            let Some((t0, last)) = stream.series.latest_at(t) else {
+                return Err(reason);
+            };
+            let dt_ns = t - t0;
+            match last.vel_ned_mps {
+                Some(v) if dt_ns <= seconds_to_ns(cfg.max_target_extrapolation_s) => {
+                    let dt_s = dt_ns as f64 * 1e-9;
+                    Ok((last.position.offset_ned(&(v * dt_s)), last.sigma_m))
+                }
+                _ => Err(reason),
+            }
+        }
+    }
+}

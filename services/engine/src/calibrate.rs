@@ -1,0 +1,229 @@
+//! Offline calibration of one vehicle from a set of messages: align, build, gate
+//! outliers, solve. The online calibrator runs the same pieces incrementally.
+
+use std::collections::BTreeMap;
+
+use boresight_schemas::{Message, Track, VehicleId};
+
+use crate::align::{Aligner, RejectReason, SyncConfig};
+use crate::geodesy::GeodesyModel;
+use crate::observation::{Observation, WeightConfig, build_observation};
+use crate::residual::{ResidualMae, residual_angle_rad, residual_mae};
+use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
+use crate::wahba::{Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
+
+/// Every setting of a calibration, with documented defaults (see `docs/CONFIG.md`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Stream alignment limits.
+    pub sync: SyncConfig,
+    /// Observation weighting.
+    pub weights: WeightConfig,
+    /// Solver and observability.
+    pub solve: SolveConfig,
+    /// Line-of-sight geodesy (default exact WGS84).
+    pub geodesy: GeodesyModel,
+    /// Fewest usable observations for a calibration (default 20).
+    pub min_observations: usize,
+    /// Outlier gate, in robust standard deviations of the normalised residual (default 5).
+    pub outlier_gate_sigma: f64,
+    /// Residuals below this angle are never outliers, radians (default 0.01°): keeps
+    /// near-noise-free data from gating itself on rounding.
+    pub outlier_floor_rad: f64,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self {
+            sync: SyncConfig::default(),
+            weights: WeightConfig::default(),
+            solve: SolveConfig::default(),
+            geodesy: GeodesyModel::Wgs84,
+            min_observations: 20,
+            outlier_gate_sigma: 5.0,
+            outlier_floor_rad: 0.01f64.to_radians(),
+        }
+    }
+}
+
+/// The result of an offline calibration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationReport {
+    /// The calibrated vehicle.
+    pub vehicle: VehicleId,
+    /// The optimal (Wahba) solution.
+    pub optimal: Solution,
+    /// The paper's statistical yaw/pitch.
+    pub statistical: StatisticalSolution,
+    /// The paper's accuracy figure for the optimal solution.
+    pub residual_mae: ResidualMae,
+    /// Frames rejected, by reason key.
+    pub rejected: BTreeMap<String, usize>,
+    /// Observations used, per target.
+    pub targets: BTreeMap<VehicleId, usize>,
+    /// The observations used.
+    pub observations: Vec<Observation>,
+}
+
+impl CalibrationReport {
+    /// Number of observations used.
+    pub fn used(&self) -> usize {
+        self.observations.len()
+    }
+
+    /// Number of frames rejected.
+    pub fn rejected_total(&self) -> usize {
+        self.rejected.values().sum()
+    }
+}
+
+/// Why a calibration could not be made.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CalibrateError {
+    /// The vehicle has no track in the data.
+    #[error("no track messages for vehicle {0}")]
+    NoTracks(VehicleId),
+    /// Too few frames survived alignment and gating.
+    #[error("only {used} usable observations (need {needed}); rejected frames: {}", summarise(.rejected))]
+    TooFewObservations {
+        /// Usable observations.
+        used: usize,
+        /// The configured minimum.
+        needed: usize,
+        /// Rejections by reason.
+        rejected: BTreeMap<String, usize>,
+    },
+    /// The solver failed.
+    #[error(transparent)]
+    Solve(#[from] SolveError),
+}
+
+fn summarise(rejected: &BTreeMap<String, usize>) -> String {
+    if rejected.is_empty() {
+        return "none".into();
+    }
+    rejected.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(", ")
+}
+
+/// Calibrates `vehicle` from `messages` (any order).
+pub fn calibrate_messages<'a>(
+    messages: impl IntoIterator<Item = &'a Message>,
+    vehicle: &VehicleId,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> Result<CalibrationReport, CalibrateError> {
+    let mut aligner = Aligner::new(vehicle.clone(), config.sync);
+    let mut tracks: Vec<&Track> = Vec::new();
+    for message in messages {
+        match message {
+            Message::Track(t) if &t.vehicle == vehicle => tracks.push(t),
+            other => {
+                aligner.push(other);
+            }
+        }
+    }
+    if tracks.is_empty() {
+        return Err(CalibrateError::NoTracks(vehicle.clone()));
+    }
+    tracks.sort_by_key(|t| t.stamp_ns);
+
+    let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+    let mut candidates: Vec<(Observation, &VehicleId)> = Vec::with_capacity(tracks.len());
+    for track in tracks {
+        let built = aligner
+            .align(track)
+            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?));
+        match built {
+            Ok(obs) => candidates.push((obs, &track.target)),
+            Err(reason) => *rejected.entry(reason.key()).or_default() += 1,
+        }
+    }
+
+    let too_few = |used: usize, rejected: &BTreeMap<String, usize>| {
+        CalibrateError::TooFewObservations {
+            used,
+            needed: config.min_observations,
+            rejected: rejected.clone(),
+        }
+    };
+    if candidates.len() < config.min_observations.max(2) {
+        return Err(too_few(candidates.len(), &rejected));
+    }
+
+    let (solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
+    if kept.len() < config.min_observations.max(2) {
+        return Err(too_few(kept.len(), &rejected));
+    }
+
+    let mut statistical = StatisticalAccumulator::default();
+    let mut targets: BTreeMap<VehicleId, usize> = BTreeMap::new();
+    for (obs, target) in &kept {
+        statistical.add(obs);
+        *targets.entry((*target).clone()).or_default() += 1;
+    }
+    let observations: Vec<Observation> = kept.into_iter().map(|(o, _)| o).collect();
+    let residual = residual_mae(&observations, &solution.pod_from_body.to_rotation_matrix());
+    Ok(CalibrationReport {
+        vehicle: vehicle.clone(),
+        optimal: solution,
+        statistical: statistical.solve().unwrap_or(StatisticalSolution {
+            yaw_rad: f64::NAN,
+            pitch_rad: f64::NAN,
+            count: 0,
+        }),
+        residual_mae: residual,
+        rejected,
+        targets,
+        observations,
+    })
+}
+
+/// Solves, rejects residuals beyond the robust gate, and solves again until stable.
+fn solve_with_gating<'t>(
+    mut kept: Vec<(Observation, &'t VehicleId)>,
+    config: &CalibrationConfig,
+    prior: &Prior,
+    rejected: &mut BTreeMap<String, usize>,
+) -> Result<(Solution, Vec<(Observation, &'t VehicleId)>), CalibrateError> {
+    // Median of a 2-D Gaussian residual's magnitude is σ·√(2 ln 2).
+    const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_6;
+    const MAX_ROUNDS: usize = 5;
+    let accumulate = |obs: &[(Observation, &VehicleId)]| {
+        let mut acc = WahbaAccumulator::default();
+        for (o, _) in obs {
+            acc.add(o);
+        }
+        acc
+    };
+    let mut solution = accumulate(&kept).solve(&config.solve, prior)?;
+    for _ in 0..MAX_ROUNDS {
+        let rotation = solution.pod_from_body.to_rotation_matrix();
+        let normalised: Vec<f64> = kept
+            .iter()
+            .map(|(o, _)| residual_angle_rad(o, &rotation) * o.weight.sqrt())
+            .collect();
+        let mut sorted = normalised.clone();
+        sorted.sort_by(f64::total_cmp);
+        let robust_sigma = sorted[sorted.len() / 2] / RAYLEIGH_MEDIAN;
+        let gate = config.outlier_gate_sigma * robust_sigma;
+        let before = kept.len();
+        let mut index = 0;
+        kept.retain(|(o, _)| {
+            let z = normalised[index];
+            index += 1;
+            let angle = z / o.weight.sqrt();
+            !(z > gate && angle > config.outlier_floor_rad)
+        });
+        let dropped = before - kept.len();
+        if dropped == 0 {
+            break;
+        }
+        *rejected.entry(RejectReason::Outlier.key()).or_default() += dropped;
+        if kept.len() < 2 {
+            break;
+        }
+        solution = accumulate(&kept).solve(&config.solve, prior)?;
+    }
+    Ok((solution, kept))
+}

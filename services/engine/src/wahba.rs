@@ -1,0 +1,294 @@
+//! The optimal estimator: weighted Wahba/Kabsch with the determinant correction, as a
+//! constant-size accumulator, with its covariance and observability verdict.
+
+use nalgebra::{Matrix3, Rotation3, SymmetricEigen, UnitQuaternion, Vector3};
+
+use crate::observation::Observation;
+use crate::rotation::{Euler321, to_euler_321};
+
+/// Sufficient statistics of a set of observations: everything the solution, its
+/// residual and its covariance need, in 19 numbers.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WahbaAccumulator {
+    /// `B = Σ w·p_pod·l_bodyᵀ`.
+    b: Matrix3<f64>,
+    /// `S = Σ w·l_body·l_bodyᵀ`; the Fisher information is `W·I − S`.
+    s: Matrix3<f64>,
+    /// `Σ w·l_body`, to orient a held axis deterministically.
+    sum_wl: Vector3<f64>,
+    /// `W = Σ w`.
+    sum_w: f64,
+    /// Effective number of observations (decays with forgetting).
+    n_eff: f64,
+}
+
+impl Default for WahbaAccumulator {
+    fn default() -> Self {
+        Self {
+            b: Matrix3::zeros(),
+            s: Matrix3::zeros(),
+            sum_wl: Vector3::zeros(),
+            sum_w: 0.0,
+            n_eff: 0.0,
+        }
+    }
+}
+
+/// A prior on the rotation, used to hold an axis the data do not determine.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Prior {
+    /// The prior `R_pod_body` (the previous calibration, or identity).
+    pub pod_from_body: UnitQuaternion<f64>,
+    /// Its 1σ uncertainty about any axis, radians: what a held axis reports as σ.
+    pub sigma_rad: f64,
+}
+
+impl Default for Prior {
+    fn default() -> Self {
+        Self { pod_from_body: UnitQuaternion::identity(), sigma_rad: 5f64.to_radians() }
+    }
+}
+
+/// Solver settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolveConfig {
+    /// Below this spread of the lines of sight about their least-constrained axis the
+    /// rotation about that axis is declared unobservable and held at the prior, radians
+    /// (default 2°). The threshold is about systematic errors, not noise: a spread of s
+    /// amplifies any unmodelled bias about that axis by roughly 1/s.
+    pub min_los_spread_rad: f64,
+}
+
+impl Default for SolveConfig {
+    fn default() -> Self {
+        Self { min_los_spread_rad: 2f64.to_radians() }
+    }
+}
+
+/// The optimal estimate and what is known about it.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Solution {
+    /// The estimated installation error `R_pod_body`.
+    pub pod_from_body: UnitQuaternion<f64>,
+    /// Its 3-2-1 angles (e_yaw, e_pitch, e_roll).
+    pub euler: Euler321,
+    /// 1σ of yaw, pitch, roll, radians.
+    pub sigma_rad: [f64; 3],
+    /// Covariance of a small rotation `R = R̂·exp([δ]×)`, body frame, rad².
+    pub covariance_body_rad2: Matrix3<f64>,
+    /// Square root of the unit-weight variance estimated from the residuals: the factor
+    /// by which the predicted per-observation σ must be scaled to match the data (about 1
+    /// when the weights are right).
+    pub unit_weight_sigma: f64,
+    /// RMS angular residual per axis, radians (weighted).
+    pub rms_residual_rad: f64,
+    /// Whether all three axes are determined by the data.
+    pub observable: bool,
+    /// The axis held at the prior when not observable, body frame (unit).
+    pub held_axis_body: Option<Vector3<f64>>,
+    /// Spread of the lines of sight about their least-constrained axis, radians.
+    pub los_spread_rad: f64,
+    /// Effective number of observations.
+    pub n_eff: f64,
+}
+
+/// Why there is no solution.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    /// Fewer than two observations carry weight.
+    #[error("only {0:.0} observations; at least 2 are needed")]
+    TooFewObservations(f64),
+    /// The accumulated sums are not finite (never happens with validated input).
+    #[error("accumulated sums are not finite")]
+    NonFinite,
+}
+
+impl WahbaAccumulator {
+    /// Adds one observation: O(1).
+    #[inline]
+    pub fn add(&mut self, obs: &Observation) {
+        self.add_pair(&obs.p_pod, &obs.l_body, obs.weight);
+    }
+
+    /// Adds a pair of unit vectors with weight `w`.
+    #[inline]
+    pub fn add_pair(&mut self, p_pod: &Vector3<f64>, l_body: &Vector3<f64>, w: f64) {
+        let wl = l_body * w;
+        self.b += p_pod * wl.transpose();
+        self.s += l_body * wl.transpose();
+        self.sum_wl += wl;
+        self.sum_w += w;
+        self.n_eff += 1.0;
+    }
+
+    /// Adds everything another accumulator holds.
+    pub fn merge(&mut self, other: &WahbaAccumulator) {
+        self.b += other.b;
+        self.s += other.s;
+        self.sum_wl += other.sum_wl;
+        self.sum_w += other.sum_w;
+        self.n_eff += other.n_eff;
+    }
+
+    /// Multiplies the past by `factor` in (0, 1]: exponential forgetting.
+    pub fn scale(&mut self, factor: f64) {
+        self.b *= factor;
+        self.s *= factor;
+        self.sum_wl *= factor;
+        self.sum_w *= factor;
+        self.n_eff *= factor;
+    }
+
+    /// Effective number of observations.
+    pub fn n_eff(&self) -> f64 {
+        self.n_eff
+    }
+
+    /// Sum of weights.
+    pub fn sum_w(&self) -> f64 {
+        self.sum_w
+    }
+
+    /// The Fisher information of a small body-frame rotation per unit-weight variance:
+    /// `Σ w (I − l lᵀ)`.
+    pub fn information(&self) -> Matrix3<f64> {
+        Matrix3::identity() * self.sum_w - self.s
+    }
+
+    /// Weighted residual sum of squares `Σ w |p − R l|²` of a rotation, from B alone.
+    pub fn weighted_rss(&self, pod_from_body: &Rotation3<f64>) -> f64 {
+        let trace = (pod_from_body.matrix().transpose() * self.b).trace();
+        (2.0 * (self.sum_w - trace)).max(0.0)
+    }
+
+    /// Solves for `R_pod_body`, its covariance and observability.
+    pub fn solve(&self, config: &SolveConfig, prior: &Prior) -> Result<Solution, SolveError> {
+        if self.n_eff < 2.0 || self.sum_w <= 0.0 {
+            return Err(SolveError::TooFewObservations(self.n_eff));
+        }
+        if !self.b.iter().chain(self.s.iter()).all(|v| v.is_finite()) {
+            return Err(SolveError::NonFinite);
+        }
+        let unconstrained = kabsch(&self.b);
+
+        let info = self.information();
+        let eigen = SymmetricEigen::new(info);
+        let (i_min, lambda_min) = eigen
+            .eigenvalues
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((0, f64::INFINITY), |acc, (i, v)| if v < acc.1 { (i, v) } else { acc });
+        let los_spread_rad = (lambda_min.max(0.0) / self.sum_w).sqrt();
+        let observable = los_spread_rad >= config.min_los_spread_rad;
+
+        let mut weak_axis: Vector3<f64> = eigen.eigenvectors.column(i_min).into_owned();
+        if weak_axis.dot(&self.sum_wl) < 0.0 {
+            weak_axis = -weak_axis;
+        }
+
+        let rotation = if observable {
+            unconstrained
+        } else {
+            hold_axis_at_prior(&unconstrained, &weak_axis, prior.pod_from_body.to_rotation_matrix())
+        };
+
+        // Unit-weight variance from the residuals: 2 residual axes per observation, 3
+        // parameters (or 2 when one axis is held).
+        let params = if observable { 3.0 } else { 2.0 };
+        let dof = (2.0 * self.n_eff - params).max(1.0);
+        let rss = self.weighted_rss(&rotation);
+        let unit_var = rss / dof;
+
+        let mut covariance = Matrix3::zeros();
+        for i in 0..3 {
+            let v: Vector3<f64> = eigen.eigenvectors.column(i).into_owned();
+            let variance = if !observable && i == i_min {
+                prior.sigma_rad * prior.sigma_rad
+            } else if eigen.eigenvalues[i] > 0.0 {
+                unit_var / eigen.eigenvalues[i]
+            } else {
+                f64::INFINITY
+            };
+            covariance += v * v.transpose() * variance;
+        }
+        let euler = to_euler_321(&rotation);
+        let jacobian = euler_jacobian(&rotation);
+        let euler_cov = jacobian * covariance * jacobian.transpose();
+        let sigma_rad = [euler_cov[(0, 0)].sqrt(), euler_cov[(1, 1)].sqrt(), euler_cov[(2, 2)].sqrt()];
+
+        Ok(Solution {
+            pod_from_body: UnitQuaternion::from_rotation_matrix(&rotation),
+            euler,
+            sigma_rad,
+            covariance_body_rad2: covariance,
+            unit_weight_sigma: unit_var.sqrt(),
+            rms_residual_rad: (rss / (2.0 * self.sum_w)).sqrt(),
+            observable,
+            held_axis_body: (!observable).then_some(weak_axis),
+            los_spread_rad,
+            n_eff: self.n_eff,
+        })
+    }
+}
+
+/// `argmax tr(Rᵀ B)` over proper rotations: `U·diag(1, 1, det(U)·det(V))·Vᵀ`, the sign
+/// on the smallest singular value.
+pub fn kabsch(b: &Matrix3<f64>) -> Rotation3<f64> {
+    let svd = b.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        // nalgebra always returns U and Vᵀ when asked; identity keeps this total.
+        return Rotation3::identity();
+    };
+    let d = (u.determinant() * v_t.determinant()).signum();
+    let mut i_min = 0;
+    for i in 1..3 {
+        if svd.singular_values[i] < svd.singular_values[i_min] {
+            i_min = i;
+        }
+    }
+    let mut diag = Vector3::new(1.0, 1.0, 1.0);
+    diag[i_min] = if d == 0.0 { 1.0 } else { d };
+    Rotation3::from_matrix_unchecked(u * Matrix3::from_diagonal(&diag) * v_t)
+}
+
+/// Replaces the rotation about `axis_body` (body frame, right perturbation) by the one
+/// closest to the prior. All rotations `R̂·exp(s·[a]×)` fit lines of sight parallel to
+/// `a` equally well; among them pick the one maximising `tr(R₀ᵀ·R̂·exp(s·[a]×))`, which
+/// has the closed form `s = atan2(tr(M·K), −tr(M·K²))`, `M = R₀ᵀR̂`, `K = [a]×`.
+pub fn hold_axis_at_prior(
+    estimate: &Rotation3<f64>,
+    axis_body: &Vector3<f64>,
+    prior: Rotation3<f64>,
+) -> Rotation3<f64> {
+    let m = prior.matrix().transpose() * estimate.matrix();
+    let k = axis_body.cross_matrix();
+    let alpha = (m * k).trace();
+    let beta = (m * k * k).trace();
+    let s = alpha.atan2(-beta);
+    let axis = nalgebra::Unit::new_normalize(*axis_body);
+    estimate * Rotation3::from_axis_angle(&axis, s)
+}
+
+/// ∂(yaw, pitch, roll)/∂δ for `R·exp([δ]×)`, by central differences (the angles are
+/// smooth away from ±90° pitch, which no mounting error approaches).
+fn euler_jacobian(rotation: &Rotation3<f64>) -> Matrix3<f64> {
+    const H: f64 = 1e-6;
+    let mut j = Matrix3::zeros();
+    for axis in 0..3 {
+        let mut d = Vector3::zeros();
+        d[axis] = H;
+        let plus = to_euler_321(&(rotation * Rotation3::new(d)));
+        let minus = to_euler_321(&(rotation * Rotation3::new(-d)));
+        let diff = [
+            crate::rotation::wrap_pi(plus.yaw_rad - minus.yaw_rad),
+            plus.pitch_rad - minus.pitch_rad,
+            crate::rotation::wrap_pi(plus.roll_rad - minus.roll_rad),
+        ];
+        for row in 0..3 {
+            j[(row, axis)] = diff[row] / (2.0 * H);
+        }
+    }
+    j
+}
