@@ -1,0 +1,1 @@
+//! Experiments: the paper's Section 5 and the emergency calibration protocols.

@@ -1,0 +1,184 @@
+//! True vehicle state at an instant: exact WGS84 position, NED velocity and attitude.
+//!
+//! Velocity and acceleration come from central differences of the ECEF position, rotated
+//! into the NED frame at the vehicle, so attitude is referred to the vehicle's own local
+//! level (not the origin's), as MODEL.md requires.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::geodesy::{Geodetic, LocalFrame, ned_from_ecef};
+use crate::rotation::from_euler_321;
+use crate::scenario::VehicleKind;
+use crate::trajectory::Trajectory;
+
+/// Standard gravity, m/s².
+pub const GRAVITY_MPS2: f64 = 9.806_65;
+
+/// Step of the central differences, s. Small enough to resolve a roll-in within a
+/// tenth of a second, large enough that ECEF rounding (~1e-9 m) stays far below 1e-4 m/s².
+const DIFF_STEP_S: f64 = 0.02;
+
+/// Horizontal air speed below which the heading is taken from the trajectory.
+const MIN_AIRSPEED_MPS: f64 = 1.0;
+
+/// The truth about one vehicle at one instant.
+#[derive(Clone, Copy, Debug)]
+pub struct VehicleState {
+    /// Position of the GNSS antenna.
+    pub geodetic: Geodetic,
+    /// The same, ECEF, m.
+    pub ecef_m: Vector3<f64>,
+    /// Ground velocity, NED at the vehicle, m/s.
+    pub vel_ned_mps: Vector3<f64>,
+    /// `R_body_ned` at the vehicle.
+    pub body_from_ned: Matrix3<f64>,
+}
+
+/// Everything needed to evaluate one vehicle's truth.
+#[derive(Clone, Debug)]
+pub struct VehicleModel {
+    /// Kind (decides the attitude law).
+    pub kind: VehicleKind,
+    /// Its trajectory.
+    pub trajectory: Trajectory,
+    /// Fixed-wing angle of attack, rad.
+    pub angle_of_attack_rad: f64,
+    /// The scenario frame.
+    pub frame: LocalFrame,
+    /// Steady wind, NED, m/s.
+    pub wind_ned_mps: Vector3<f64>,
+}
+
+impl VehicleModel {
+    /// The vehicle's geodetic position at `t_s` (no derivatives: cheap).
+    pub fn geodetic(&self, t_s: f64) -> Geodetic {
+        self.frame.to_geodetic(&self.trajectory.position_m(t_s))
+    }
+
+    /// Full state at `t_s`.
+    pub fn state(&self, t_s: f64) -> VehicleState {
+        let geodetic = self.geodetic(t_s);
+        let ecef_m = geodetic.to_ecef();
+        let before = self.geodetic(t_s - DIFF_STEP_S).to_ecef() - ecef_m;
+        let after = self.geodetic(t_s + DIFF_STEP_S).to_ecef() - ecef_m;
+        let ned_from_ecef_here = ned_from_ecef(geodetic.lat_rad, geodetic.lon_rad);
+        let vel_ned_mps = ned_from_ecef_here * (after - before) / (2.0 * DIFF_STEP_S);
+        let acc_ned_mps2 = ned_from_ecef_here * (after + before) / (DIFF_STEP_S * DIFF_STEP_S);
+        let body_from_ned = self.attitude(t_s, &vel_ned_mps, &acc_ned_mps2);
+        VehicleState {
+            geodetic,
+            ecef_m,
+            vel_ned_mps,
+            body_from_ned,
+        }
+    }
+
+    fn attitude(&self, t_s: f64, vel: &Vector3<f64>, acc: &Vector3<f64>) -> Matrix3<f64> {
+        let hint = self.trajectory.heading_hint_rad(t_s);
+        // Direction of apparent gravity ("down" felt on board): −(a − g)/|a − g|.
+        let specific = acc - Vector3::new(0.0, 0.0, GRAVITY_MPS2);
+        let felt_down = -specific / specific.norm().max(1e-9);
+        match self.kind {
+            VehicleKind::Marker => Matrix3::identity(),
+            VehicleKind::Ground => {
+                let yaw = if vel.xy().norm() > MIN_AIRSPEED_MPS {
+                    vel.y.atan2(vel.x)
+                } else {
+                    hint
+                };
+                from_euler_321(yaw, 0.0, 0.0)
+            }
+            VehicleKind::Rotary => {
+                let yaw = if self.trajectory.commanded_yaw() || vel.xy().norm() < MIN_AIRSPEED_MPS {
+                    hint
+                } else {
+                    vel.y.atan2(vel.x)
+                };
+                // Tilt the body down axis onto the felt-down direction (thrust makes the
+                // acceleration): in the heading frame z_b = (cφ·sθ, −sφ, cφ·cθ).
+                let u = from_euler_321(yaw, 0.0, 0.0) * felt_down;
+                let roll = (-u.y).clamp(-1.0, 1.0).asin();
+                let pitch = u.x.atan2(u.z);
+                from_euler_321(yaw, pitch, roll)
+            }
+            VehicleKind::FixedWing => {
+                if self.trajectory.on_ground(t_s) {
+                    return from_euler_321(hint, 0.0, 0.0);
+                }
+                // Nose along the air velocity (no sideslip), pitch = flight path + α, and
+                // the bank that puts the felt gravity in the body x–z plane (coordinated).
+                let air = vel - self.wind_ned_mps;
+                let yaw = if air.xy().norm() > MIN_AIRSPEED_MPS {
+                    air.y.atan2(air.x)
+                } else {
+                    hint
+                };
+                let gamma = (-air.z).atan2(air.xy().norm());
+                let pitch = gamma + self.angle_of_attack_rad;
+                let u = from_euler_321(yaw, pitch, 0.0) * felt_down;
+                let roll = (-u.y).atan2(u.z);
+                from_euler_321(yaw, pitch, roll)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotation::to_euler_321;
+    use crate::scenario::{TrajectorySpec, TurnDirection};
+
+    fn frame() -> LocalFrame {
+        LocalFrame {
+            origin: Geodetic {
+                lat_rad: 31.46f64.to_radians(),
+                lon_rad: 104.68f64.to_radians(),
+                height_m: 500.0,
+            },
+        }
+    }
+
+    #[test]
+    fn coordinated_orbit_has_the_right_bank() {
+        let spec = TrajectorySpec::Orbit {
+            centre_m: [0.0, 0.0, 200.0],
+            radius_m: 400.0,
+            speed_mps: 25.0,
+            direction: TurnDirection::Cw,
+            start_bearing_deg: 0.0,
+        };
+        let model = VehicleModel {
+            kind: VehicleKind::FixedWing,
+            trajectory: Trajectory::new(&spec, None),
+            angle_of_attack_rad: 0.0,
+            frame: frame(),
+            wind_ned_mps: Vector3::zeros(),
+        };
+        let s = model.state(10.0);
+        let [_, pitch, roll] = to_euler_321(&s.body_from_ned);
+        let expected = (25.0f64 * 25.0 / (400.0 * GRAVITY_MPS2)).atan();
+        assert!((roll - expected).abs() < 1e-4, "roll {roll} vs {expected}");
+        assert!(pitch.abs() < 1e-4);
+        assert!((s.vel_ned_mps.norm() - 25.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn crosswind_crabs_the_nose_into_the_wind() {
+        let spec = TrajectorySpec::LevelPass {
+            start_m: [0.0, 0.0, 200.0],
+            course_deg: 0.0,
+            speed_mps: 25.0,
+        };
+        let model = VehicleModel {
+            kind: VehicleKind::FixedWing,
+            trajectory: Trajectory::new(&spec, None),
+            angle_of_attack_rad: 0.0,
+            frame: frame(),
+            wind_ned_mps: Vector3::new(0.0, 5.0, 0.0),
+        };
+        let [yaw, _, roll] = to_euler_321(&model.state(5.0).body_from_ned);
+        assert!((yaw - (-5.0f64 / 25.0).atan()).abs() < 1e-3, "{yaw}");
+        assert!(roll.abs() < 1e-4);
+    }
+}

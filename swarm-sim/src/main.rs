@@ -1,0 +1,70 @@
+//! `swarm-sim`: run a scenario to a log, or run the paper's experiments.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "swarm-sim",
+    version,
+    about = "Deterministic UAV / pod / tracker simulator writing boresight log format v1"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate a scenario: writes OUT/log.jsonl and OUT/truth.json.
+    Run {
+        /// Scenario file (TOML, see docs/SIMULATOR.md).
+        scenario: PathBuf,
+        /// Random seed; the same scenario and seed give byte-identical files.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory (created).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run {
+            scenario,
+            seed,
+            out,
+        } => {
+            let text = std::fs::read_to_string(&scenario)
+                .with_context(|| format!("cannot read {}", scenario.display()))?;
+            let parsed = swarm_sim::Scenario::from_toml(&text)
+                .with_context(|| format!("in {}", scenario.display()))?;
+            let output = swarm_sim::simulate(&parsed, seed)?;
+            swarm_sim::output::write_run(&output, &out)?;
+            for (vehicle, s) in &output.stats {
+                tracing::info!(
+                    vehicle = %vehicle,
+                    frames = s.frames,
+                    tracked = s.tracked,
+                    dropped = s.dropped,
+                    out_of_view = s.out_of_view,
+                    wrong_lock = s.wrong_lock,
+                    "tracker"
+                );
+            }
+            tracing::info!(messages = output.messages.len(), out = %out.display(), "wrote log.jsonl and truth.json");
+        }
+    }
+    Ok(())
+}
