@@ -51,3 +51,5 @@ pub fn angle_between(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
     nalgebra::UnitQuaternion::from_rotation_matrix(a)
         .angle_to(&nalgebra::UnitQuaternion::from_rotation_matrix(b))
 }
+
+pub mod flight;

@@ -1,0 +1,105 @@
+//! The reported uncertainty against the Monte Carlo spread and the Cramér–Rao bound.
+//!
+//! Geometry is fixed; each trial draws fresh white angular noise. With 2000 trials the
+//! sample standard deviation of each Euler angle is known to ±1.6 % (1σ), so a 25 %
+//! band around the reported σ and a 1.1× ceiling over the bound are many standard errors
+//! wide: a failure means the estimator or its σ is wrong, not bad luck.
+
+mod common;
+
+use boresight_engine::observation::Observation;
+use boresight_engine::rotation::{from_euler_321, to_euler_321, wrap_pi};
+use boresight_engine::wahba::{Prior, SolveConfig, WahbaAccumulator};
+use common::{perturb, pod_like_los};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const TRIALS: usize = 2000;
+const N_OBS: usize = 150;
+
+struct Spread {
+    empirical_sigma_rad: [f64; 3],
+    mean_reported_sigma_rad: [f64; 3],
+    crb_sigma_rad: [f64; 3],
+}
+
+/// Runs the trials for lines of sight `los` with per-observation noise `sigma_rad`.
+fn run(los: &[Vector3<f64>], sigma_rad: &[f64], truth: &Rotation3<f64>, seed: u64) -> Spread {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let true_euler = to_euler_321(truth);
+    let mut sum_sq = [0.0; 3];
+    let mut sum_reported = [0.0; 3];
+    for _ in 0..TRIALS {
+        let mut acc = WahbaAccumulator::default();
+        for (l, s) in los.iter().zip(sigma_rad) {
+            let p = perturb(&mut rng, &(truth * l), *s);
+            acc.add(&Observation { stamp_ns: 0, p_pod: p, l_body: *l, range_m: 1.0, weight: 1.0 / (s * s) });
+        }
+        let sol = acc.solve(&SolveConfig::default(), &Prior::default()).expect("solvable");
+        let err = [
+            wrap_pi(sol.euler.yaw_rad - true_euler.yaw_rad),
+            sol.euler.pitch_rad - true_euler.pitch_rad,
+            wrap_pi(sol.euler.roll_rad - true_euler.roll_rad),
+        ];
+        for k in 0..3 {
+            sum_sq[k] += err[k] * err[k];
+            sum_reported[k] += sol.sigma_rad[k];
+        }
+    }
+    // The bound: F = Σ (1/σ²)(I − l lᵀ) in the body frame (MODEL.md), mapped to Euler
+    // angles through the Jacobian of R·exp([δ]×), computed here by its own differences.
+    let mut fisher = Matrix3::zeros();
+    for (l, s) in los.iter().zip(sigma_rad) {
+        fisher += (Matrix3::identity() - l * l.transpose()) / (s * s);
+    }
+    let cov = fisher.try_inverse().expect("observable geometry");
+    let mut jac = Matrix3::zeros();
+    let h = 1e-7;
+    for axis in 0..3 {
+        let mut d = Vector3::zeros();
+        d[axis] = h;
+        let plus = to_euler_321(&(truth * Rotation3::new(d)));
+        let minus = to_euler_321(&(truth * Rotation3::new(-d)));
+        jac[(0, axis)] = (plus.yaw_rad - minus.yaw_rad) / (2.0 * h);
+        jac[(1, axis)] = (plus.pitch_rad - minus.pitch_rad) / (2.0 * h);
+        jac[(2, axis)] = (plus.roll_rad - minus.roll_rad) / (2.0 * h);
+    }
+    let euler_cov = jac * cov * jac.transpose();
+    let n = TRIALS as f64;
+    Spread {
+        empirical_sigma_rad: sum_sq.map(|v| (v / n).sqrt()),
+        mean_reported_sigma_rad: sum_reported.map(|v| v / n),
+        crb_sigma_rad: [0, 1, 2].map(|k| euler_cov[(k, k)].sqrt()),
+    }
+}
+
+fn check(spread: &Spread, label: &str) {
+    for (k, axis) in ["yaw", "pitch", "roll"].iter().enumerate() {
+        let emp = spread.empirical_sigma_rad[k];
+        let rep = spread.mean_reported_sigma_rad[k];
+        let crb = spread.crb_sigma_rad[k];
+        eprintln!("{label} {axis}: empirical {emp:.3e}  reported {rep:.3e}  CRB {crb:.3e}");
+        assert!((rep / emp - 1.0).abs() < 0.25, "{label} {axis}: reported σ {rep:e} vs spread {emp:e}");
+        assert!(emp <= 1.1 * crb, "{label} {axis}: spread {emp:e} above 1.1 × CRB {crb:e}");
+    }
+}
+
+#[test]
+fn reported_sigma_matches_spread_and_bound_with_equal_noise() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let los: Vec<_> = (0..N_OBS).map(|_| pod_like_los(&mut rng, 45.0, (-70.0, -10.0))).collect();
+    let sigma = vec![5e-4; N_OBS];
+    let truth = from_euler_321(4f64.to_radians(), -8f64.to_radians(), 2f64.to_radians());
+    check(&run(&los, &sigma, &truth, 2), "equal");
+}
+
+#[test]
+fn reported_sigma_matches_spread_and_bound_with_unequal_noise() {
+    // Near and far targets: GNSS error makes near observations noisier; the weights carry it.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let los: Vec<_> = (0..N_OBS).map(|_| pod_like_los(&mut rng, 60.0, (-50.0, -5.0))).collect();
+    let sigma: Vec<f64> = (0..N_OBS).map(|_| rng.random_range(2e-4..3e-3)).collect();
+    let truth = from_euler_321(-20f64.to_radians(), 10f64.to_radians(), -5f64.to_radians());
+    check(&run(&los, &sigma, &truth, 4), "weighted");
+}
