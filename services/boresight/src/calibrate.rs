@@ -1,0 +1,222 @@
+//! `boresight calibrate LOG --vehicle ID [--json]`.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use boresight_engine::calibrate::{CalibrationReport, calibrate_messages};
+use boresight_engine::rotation::from_euler_321;
+use boresight_engine::wahba::Prior;
+use boresight_schemas::VehicleId;
+use boresight_schemas::jsonl::read_log;
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+
+/// Arguments of the subcommand.
+pub struct Args {
+    pub log: PathBuf,
+    pub vehicle: String,
+    pub json: bool,
+    pub config: Option<PathBuf>,
+    pub prior: Option<PathBuf>,
+}
+
+/// The `--json` output (and the `--prior` input). Degrees: this is an edge.
+#[derive(Serialize, Deserialize)]
+pub struct Output {
+    pub vehicle: String,
+    pub observations: Counts,
+    pub optimal: Optimal,
+    pub statistical: Statistical,
+    pub residual_mae_deg: Mae,
+    /// Observations used per target vehicle.
+    pub targets: BTreeMap<String, usize>,
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct Counts {
+    pub used: usize,
+    /// Bad lines plus rejected frames.
+    pub rejected: usize,
+    /// Lines that did not parse or validate.
+    pub bad_lines: usize,
+    /// Rejected frames by reason.
+    pub rejected_frames: BTreeMap<String, usize>,
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct Optimal {
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    /// 1σ of yaw, pitch, roll.
+    pub sigma_deg: [f64; 3],
+    pub observable: bool,
+    /// Body-frame axis held at the prior when not observable.
+    pub held_axis_body: Option<[f64; 3]>,
+    /// Spread of the lines of sight about their least-constrained axis.
+    pub los_spread_deg: f64,
+    /// `R_pod_body` as a unit quaternion, scalar first.
+    pub quaternion_wxyz: [f64; 4],
+    /// Residual-scale factor on the predicted noise (≈1 when the noise model fits).
+    pub unit_weight_sigma: f64,
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct Statistical {
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+}
+
+#[derive(Serialize, Deserialize)]
+pub struct Mae {
+    pub azimuth: f64,
+    pub elevation: f64,
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let vehicle = VehicleId::new(args.vehicle.clone()).context("--vehicle")?;
+    let config = match &args.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default(),
+    };
+    let prior = match &args.prior {
+        Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
+        None => Prior {
+            pod_from_body: nalgebra::UnitQuaternion::from_rotation_matrix(&from_euler_321(
+                config.prior.mount_deg[0].to_radians(),
+                config.prior.mount_deg[1].to_radians(),
+                config.prior.mount_deg[2].to_radians(),
+            )),
+            sigma_rad: config.prior.sigma_deg.to_radians(),
+        },
+    };
+
+    let file = File::open(&args.log).with_context(|| format!("cannot open {}", args.log.display()))?;
+    let log = read_log(BufReader::new(file));
+    for rejected in &log.rejected {
+        eprintln!("{}:{rejected}", args.log.display());
+    }
+    let messages = log.messages.iter().map(|(_, m)| m);
+    let report = match calibrate_messages(messages, &vehicle, &config.calibration, &prior) {
+        Ok(report) => report,
+        Err(e) => bail!(
+            "cannot calibrate {vehicle} from {}: {e}{}",
+            args.log.display(),
+            if log.rejected.is_empty() {
+                String::new()
+            } else {
+                format!(" ({} bad lines skipped)", log.rejected.len())
+            }
+        ),
+    };
+    let output = to_output(&report, log.rejected.len());
+    if args.json {
+        println!("{}", serde_json::to_string(&output)?);
+    } else {
+        print_table(&output);
+    }
+    Ok(())
+}
+
+fn prior_from_output(path: &PathBuf, sigma_deg: f64) -> anyhow::Result<Prior> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read prior {}", path.display()))?;
+    let previous: Output = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a `calibrate --json` output", path.display()))?;
+    let o = &previous.optimal;
+    Ok(Prior {
+        pod_from_body: nalgebra::UnitQuaternion::from_rotation_matrix(&from_euler_321(
+            o.yaw_deg.to_radians(),
+            o.pitch_deg.to_radians(),
+            o.roll_deg.to_radians(),
+        )),
+        // The previous calibration's own σ, or the configured prior σ if it held an axis.
+        sigma_rad: o.sigma_deg.iter().copied().fold(0.0f64, f64::max).max(1e-6).min(sigma_deg).to_radians(),
+    })
+}
+
+fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
+    let s = &report.optimal;
+    let deg = |r: f64| r.to_degrees();
+    Output {
+        vehicle: report.vehicle.to_string(),
+        observations: Counts {
+            used: report.used(),
+            rejected: bad_lines + report.rejected_total(),
+            bad_lines,
+            rejected_frames: report.rejected.clone(),
+        },
+        optimal: Optimal {
+            yaw_deg: deg(s.euler.yaw_rad),
+            pitch_deg: deg(s.euler.pitch_rad),
+            roll_deg: deg(s.euler.roll_rad),
+            sigma_deg: s.sigma_rad.map(deg),
+            observable: s.observable,
+            held_axis_body: s.held_axis_body.map(|a| [a.x, a.y, a.z]),
+            los_spread_deg: deg(s.los_spread_rad),
+            quaternion_wxyz: [s.pod_from_body.w, s.pod_from_body.i, s.pod_from_body.j, s.pod_from_body.k],
+            unit_weight_sigma: s.unit_weight_sigma,
+        },
+        statistical: Statistical {
+            yaw_deg: deg(report.statistical.yaw_rad),
+            pitch_deg: deg(report.statistical.pitch_rad),
+        },
+        residual_mae_deg: Mae {
+            azimuth: deg(report.residual_mae.azimuth_rad),
+            elevation: deg(report.residual_mae.elevation_rad),
+        },
+        targets: report.targets.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+    }
+}
+
+fn print_table(o: &Output) {
+    let opt = &o.optimal;
+    println!("pod installation error of {}", o.vehicle);
+    println!(
+        "  observations: {} used, {} rejected ({} bad lines{})",
+        o.observations.used,
+        o.observations.rejected,
+        o.observations.bad_lines,
+        o.observations
+            .rejected_frames
+            .iter()
+            .map(|(k, v)| format!(", {v} {k}"))
+            .collect::<String>()
+    );
+    let targets: Vec<String> = o.targets.iter().map(|(k, v)| format!("{k} ({v})")).collect();
+    println!("  targets: {}", targets.join(", "));
+    println!();
+    println!("  {:<12} {:>10} {:>10} {:>10}", "method", "yaw °", "pitch °", "roll °");
+    println!(
+        "  {:<12} {:>10.4} {:>10.4} {:>10.4}",
+        "optimal", opt.yaw_deg, opt.pitch_deg, opt.roll_deg
+    );
+    println!(
+        "  {:<12} {:>10.4} {:>10.4} {:>10.4}",
+        "  1σ", opt.sigma_deg[0], opt.sigma_deg[1], opt.sigma_deg[2]
+    );
+    println!(
+        "  {:<12} {:>10.4} {:>10.4} {:>10}",
+        "statistical", o.statistical.yaw_deg, o.statistical.pitch_deg, "-"
+    );
+    println!();
+    println!(
+        "  residual MAE: azimuth {:.4}°, elevation {:.4}°",
+        o.residual_mae_deg.azimuth, o.residual_mae_deg.elevation
+    );
+    if opt.observable {
+        println!("  observable: yes (line-of-sight spread {:.1}°)", opt.los_spread_deg);
+    } else {
+        let a = opt.held_axis_body.unwrap_or([0.0; 3]);
+        println!(
+            "  observable: NO — the lines of sight spread only {:.2}°; rotation about body axis \
+             [{:.3}, {:.3}, {:.3}] is held at the prior. Fly a varied path (turns, a pass) to \
+             determine it.",
+            opt.los_spread_deg, a[0], a[1], a[2]
+        );
+    }
+}
