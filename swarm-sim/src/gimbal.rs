@@ -59,8 +59,14 @@ impl Gimbal {
 
     fn clamp(&self, a: [f64; 2]) -> [f64; 2] {
         let p = &self.params;
+        // Limits spanning the full circle mean a continuous (slip-ring) pan axis.
+        let continuous = p.yaw_limits_rad[1] - p.yaw_limits_rad[0] >= std::f64::consts::TAU - 1e-9;
         [
-            a[0].clamp(p.yaw_limits_rad[0], p.yaw_limits_rad[1]),
+            if continuous {
+                wrap_pi(a[0])
+            } else {
+                a[0].clamp(p.yaw_limits_rad[0], p.yaw_limits_rad[1])
+            },
             a[1].clamp(p.pitch_limits_rad[0], p.pitch_limits_rad[1]),
         ]
     }
@@ -109,7 +115,7 @@ impl Gimbal {
         }
         let clamped = self.clamp(self.angle_rad);
         for (axis, c) in clamped.iter().enumerate() {
-            if *c != self.angle_rad[axis] {
+            if wrap_pi(*c - self.angle_rad[axis]).abs() > 1e-12 {
                 self.rate_rad_s[axis] = 0.0;
             }
         }

@@ -18,6 +18,13 @@ pub const GRAVITY_MPS2: f64 = 9.806_65;
 /// tenth of a second, large enough that ECEF rounding (~1e-9 m) stays far below 1e-4 m/s².
 const DIFF_STEP_S: f64 = 0.02;
 
+/// Half-width of the window over which attitude is derived, s. Trajectories are built
+/// from straight lines and arcs, so their acceleration steps at every junction; deriving
+/// attitude from a second difference over ±0.75 s ramps a roll-in (or a take-off
+/// rotation) over 1.5 s, as a real airframe's finite roll rate would, while changing a
+/// steady turn's bank by less than 0.1 % (sin(ωH)/ωH).
+const ATTITUDE_HALF_WINDOW_S: f64 = 0.75;
+
 /// Horizontal air speed below which the heading is taken from the trajectory.
 const MIN_AIRSPEED_MPS: f64 = 1.0;
 
@@ -63,8 +70,12 @@ impl VehicleModel {
         let after = self.geodetic(t_s + DIFF_STEP_S).to_ecef() - ecef_m;
         let ned_from_ecef_here = ned_from_ecef(geodetic.lat_rad, geodetic.lon_rad);
         let vel_ned_mps = ned_from_ecef_here * (after - before) / (2.0 * DIFF_STEP_S);
-        let acc_ned_mps2 = ned_from_ecef_here * (after + before) / (DIFF_STEP_S * DIFF_STEP_S);
-        let body_from_ned = self.attitude(t_s, &vel_ned_mps, &acc_ned_mps2);
+        let h = ATTITUDE_HALF_WINDOW_S;
+        let before = self.geodetic(t_s - h).to_ecef() - ecef_m;
+        let after = self.geodetic(t_s + h).to_ecef() - ecef_m;
+        let smooth_vel = ned_from_ecef_here * (after - before) / (2.0 * h);
+        let smooth_acc = ned_from_ecef_here * (after + before) / (h * h);
+        let body_from_ned = self.attitude(t_s, &smooth_vel, &smooth_acc);
         VehicleState {
             geodetic,
             ecef_m,
@@ -102,9 +113,12 @@ impl VehicleModel {
                 from_euler_321(yaw, pitch, roll)
             }
             VehicleKind::FixedWing => {
-                if self.trajectory.on_ground(t_s) {
+                let Some(airborne_s) = self.trajectory.airborne_for_s(t_s) else {
                     return from_euler_321(hint, 0.0, 0.0);
-                }
+                };
+                // The nose comes up to the angle of attack over the rotation, not at once.
+                let alpha = self.angle_of_attack_rad
+                    * (airborne_s / (2.0 * ATTITUDE_HALF_WINDOW_S)).min(1.0);
                 // Nose along the air velocity (no sideslip), pitch = flight path + α, and
                 // the bank that puts the felt gravity in the body x–z plane (coordinated).
                 let air = vel - self.wind_ned_mps;
@@ -114,7 +128,7 @@ impl VehicleModel {
                     hint
                 };
                 let gamma = (-air.z).atan2(air.xy().norm());
-                let pitch = gamma + self.angle_of_attack_rad;
+                let pitch = gamma + alpha;
                 let u = from_euler_321(yaw, pitch, 0.0) * felt_down;
                 let roll = (-u.y).atan2(u.z);
                 from_euler_321(yaw, pitch, roll)

@@ -354,7 +354,7 @@ pub struct GimbalSpec {
     /// Encoder white noise, 1σ, degrees.
     #[serde(default)]
     pub noise_deg: f64,
-    /// Yaw (pan) limits, degrees.
+    /// Yaw (pan) limits, degrees; `[-180, 180]` is a continuous pan axis.
     #[serde(default = "default_yaw_limits")]
     pub yaw_limits_deg: [f64; 2],
     /// Pitch (tilt) limits, degrees.

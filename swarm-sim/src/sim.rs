@@ -478,6 +478,9 @@ impl PodRun<'_> {
         // refreshed at this interval.
         let handover_every = ((0.01 / tick).round() as usize).max(1);
         let mut was_tracking = false;
+        // With no tracker output for this long, the pod re-acquires by geocoordinates.
+        const REACQUIRE_S: f64 = 1.0;
+        let mut last_command_s = 0.0;
 
         for k in 1..=n_ticks {
             let t = k as f64 * tick;
@@ -486,10 +489,13 @@ impl PodRun<'_> {
                     break;
                 }
                 gimbal.measure(exposure, dir);
+                last_command_s = t;
                 pending.pop_front();
             }
             let tracking = self.in_window(t);
-            if !tracking && (k % handover_every == 0 || was_tracking) {
+            let lost = tracking && t - last_command_s > REACQUIRE_S;
+            if (!tracking && (k % handover_every == 0 || was_tracking)) || lost {
+                last_command_s = t;
                 let (d0, _) = self.true_direction(t, &pod_from_body, &lever);
                 let (d1, _) = self.true_direction(t + 0.05, &pod_from_body, &lever);
                 let (a0, e0) = azimuth_elevation(&d0);

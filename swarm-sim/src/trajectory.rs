@@ -434,11 +434,15 @@ impl Trajectory {
         }
     }
 
-    /// Whether the vehicle is on its wheels (a take-off roll before rotation).
-    pub fn on_ground(&self, t_s: f64) -> bool {
+    /// Seconds since lift-off, or `None` while on the wheels (a take-off roll before
+    /// rotation). Vehicles that never touch the ground have been airborne forever.
+    pub fn airborne_for_s(&self, t_s: f64) -> Option<f64> {
         match &self.kind {
-            Kind::Takeoff { accel, v_rot, .. } => t_s <= v_rot / accel,
-            _ => false,
+            Kind::Takeoff { accel, v_rot, .. } => {
+                let since = t_s - v_rot / accel;
+                (since > 0.0).then_some(since)
+            }
+            _ => Some(f64::INFINITY),
         }
     }
 
