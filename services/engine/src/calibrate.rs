@@ -10,7 +10,7 @@ use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
 use crate::residual::{ResidualMae, residual_angle_rad, residual_mae};
 use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
-use crate::wahba::{Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
+use crate::wahba::{BiasSensitivity, Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
 
 /// Every setting of a calibration, with documented defaults (see `docs/CONFIG.md`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -31,6 +31,12 @@ pub struct CalibrationConfig {
     /// Residuals below this angle are never outliers, radians (default 0.01°): keeps
     /// near-noise-free data from gating itself on rounding.
     pub outlier_floor_rad: f64,
+    /// Contiguous time blocks of the delete-a-block jackknife that checks σ against
+    /// time-correlated errors (default 10; 0 trusts the white-noise σ).
+    pub jackknife_blocks: usize,
+    /// Add the covariance of a GNSS bias that stays constant over the data, from each
+    /// fix's reported accuracy (default true). See [`BiasSensitivity`].
+    pub consider_gnss_bias: bool,
 }
 
 impl Default for CalibrationConfig {
@@ -43,6 +49,8 @@ impl Default for CalibrationConfig {
             min_observations: 20,
             outlier_gate_sigma: 5.0,
             outlier_floor_rad: 0.01f64.to_radians(),
+            jackknife_blocks: 10,
+            consider_gnss_bias: true,
         }
     }
 }
@@ -151,9 +159,23 @@ pub fn calibrate_messages<'a>(
         return Err(too_few(candidates.len(), &rejected));
     }
 
-    let (solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
+    let (mut solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
     if kept.len() < config.min_observations.max(2) {
         return Err(too_few(kept.len(), &rejected));
+    }
+
+    let kappa = jackknife_inflation(&kept, &solution, config, prior);
+    solution.inflate(kappa, prior);
+    if config.consider_gnss_bias {
+        let mut information = WahbaAccumulator::default();
+        let mut sensitivity = BiasSensitivity::default();
+        for (obs, _) in &kept {
+            information.add(obs);
+            sensitivity.add(obs);
+        }
+        let consider = sensitivity
+            .covariance(&information.information(), solution.held_axis_body.as_ref());
+        solution.add_covariance(&consider);
     }
 
     let mut statistical = StatisticalAccumulator::default();
@@ -226,4 +248,63 @@ fn solve_with_gating<'t>(
         solution = accumulate(&kept).solve(&config.solve, prior)?;
     }
     Ok((solution, kept))
+}
+
+/// How much the delete-a-block jackknife says σ must grow.
+///
+/// The white-noise covariance assumes independent frames; GNSS error is correlated over
+/// tens of seconds and attitude biases over a whole regime, so frames are not
+/// independent. Leaving out one contiguous block at a time and re-solving (cheap: the
+/// accumulators are constant-size) measures the estimate's real variability, geometry
+/// included. The ratio over each well-determined direction, largest first, is the
+/// inflation factor (never below 1). Errors correlated over longer than a block still
+/// escape it: the factor is a floor on honesty, not a proof of it.
+fn jackknife_inflation(
+    kept: &[(Observation, &VehicleId)],
+    solution: &Solution,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> f64 {
+    let k = config.jackknife_blocks;
+    if k < 2 || kept.len() < 10 * k {
+        return 1.0;
+    }
+    let mut blocks = vec![WahbaAccumulator::default(); k];
+    for (i, (obs, _)) in kept.iter().enumerate() {
+        blocks[i * k / kept.len()].add(obs);
+    }
+    let full = solution.pod_from_body;
+    let mut deltas = Vec::with_capacity(k);
+    for leave in 0..k {
+        let mut acc = WahbaAccumulator::default();
+        for (j, b) in blocks.iter().enumerate() {
+            if j != leave {
+                acc.merge(b);
+            }
+        }
+        let Ok(partial) = acc.solve(&config.solve, prior) else {
+            return 1.0;
+        };
+        deltas.push((full.inverse() * partial.pod_from_body).scaled_axis());
+    }
+    let mean = deltas.iter().sum::<nalgebra::Vector3<f64>>() / k as f64;
+    let mut jack = nalgebra::Matrix3::zeros();
+    for d in &deltas {
+        jack += (d - mean) * (d - mean).transpose();
+    }
+    jack *= (k as f64 - 1.0) / k as f64;
+    let white = solution.covariance_body_rad2;
+    let eigen = nalgebra::SymmetricEigen::new(white);
+    let mut ratio: f64 = 1.0;
+    for i in 0..3 {
+        let v = eigen.eigenvectors.column(i).into_owned();
+        if solution.held_axis_body.is_some_and(|a| a.dot(&v).abs() > 0.9) {
+            continue;
+        }
+        let w = eigen.eigenvalues[i];
+        if w > 0.0 {
+            ratio = ratio.max((v.transpose() * jack * v)[(0, 0)] / w);
+        }
+    }
+    ratio.sqrt()
 }

@@ -43,6 +43,25 @@ pub struct Observation {
     pub range_m: f64,
     /// Weight: the inverse of the predicted angular variance per axis, rad⁻².
     pub weight: f64,
+    /// Vehicle attitude `R_body_ned` at the frame (for the GNSS-bias consider analysis).
+    pub body_from_ned: UnitQuaternion<f64>,
+    /// Per-axis 1σ of the target-minus-vehicle GNSS position error, metres.
+    pub relative_position_sigma_m: f64,
+}
+
+impl Observation {
+    /// A bare pair of unit vectors with a weight (analytic tests, benchmarks).
+    pub fn pair(p_pod: Vector3<f64>, l_body: Vector3<f64>, weight: f64) -> Self {
+        Self {
+            stamp_ns: 0,
+            p_pod,
+            l_body,
+            range_m: f64::INFINITY,
+            weight,
+            body_from_ned: UnitQuaternion::identity(),
+            relative_position_sigma_m: 0.0,
+        }
+    }
 }
 
 /// Why a frame does not give an observation.
@@ -101,5 +120,7 @@ pub fn build_observation(
         l_body: l_body_m / range_m,
         range_m,
         weight: 1.0 / variance.max(1e-18),
+        body_from_ned: inputs.body_from_ned,
+        relative_position_sigma_m: position_var_m2.sqrt(),
     })
 }

@@ -91,6 +91,83 @@ pub struct Solution {
     pub los_spread_rad: f64,
     /// Effective number of observations.
     pub n_eff: f64,
+    /// Factor by which σ was inflated because the residuals are correlated in time
+    /// (1 for white noise; see [`Solution::inflate`]).
+    pub correlation_inflation: f64,
+}
+
+impl Solution {
+    /// Scales the data part of the covariance by `kappa²` (≥ 1), leaving a held axis at
+    /// its prior σ, and recomputes the Euler σ. Used when time-correlated errors (GNSS
+    /// drift, attitude bias) make the white-noise covariance too optimistic.
+    pub fn inflate(&mut self, kappa: f64, prior: &Prior) {
+        let kappa = kappa.max(1.0);
+        let held = self.held_axis_body.map(|a| a * a.transpose() * prior.sigma_rad.powi(2));
+        let data = self.covariance_body_rad2 - held.unwrap_or_else(Matrix3::zeros);
+        self.covariance_body_rad2 = data * (kappa * kappa) + held.unwrap_or_else(Matrix3::zeros);
+        self.sigma_rad = euler_sigma(&self.pod_from_body.to_rotation_matrix(), &self.covariance_body_rad2);
+        self.correlation_inflation *= kappa;
+    }
+
+    /// Adds a body-frame covariance (e.g. the GNSS-bias consider term) and recomputes σ.
+    pub fn add_covariance(&mut self, extra_body_rad2: &Matrix3<f64>) {
+        self.covariance_body_rad2 += extra_body_rad2;
+        self.sigma_rad = euler_sigma(&self.pod_from_body.to_rotation_matrix(), &self.covariance_body_rad2);
+    }
+}
+
+/// Sensitivity of the estimate to a GNSS position bias that is constant over the data.
+///
+/// A bias Δb (NED, metres) of the target relative to the vehicle tilts every reference
+/// line of sight by `(I − l lᵀ)·R_body_ned·Δb/ρ`. Through the normal equations the
+/// estimate moves by `δ = F⁻¹·G·Δb` with `G = Σ w/ρ·[l]×ᵀ·R_body_ned`. Noise averages
+/// down with more frames; this does not, which is why the white-noise σ alone is
+/// dishonest for a short flight near a target. Schmidt's "consider" covariance
+/// `F⁻¹·G·Σ_b·Gᵀ·F⁻¹` adds it back. Constant size, like the estimator.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BiasSensitivity {
+    g: Matrix3<f64>,
+}
+
+impl Default for BiasSensitivity {
+    fn default() -> Self {
+        Self { g: Matrix3::zeros() }
+    }
+}
+
+impl BiasSensitivity {
+    /// Adds one observation, its bias scaled by its own relative-position σ.
+    pub fn add(&mut self, obs: &Observation) {
+        if !(obs.range_m.is_finite() && obs.range_m > 0.0) {
+            return;
+        }
+        let scale = obs.weight * obs.relative_position_sigma_m / obs.range_m;
+        self.g += obs.l_body.cross_matrix().transpose()
+            * obs.body_from_ned.to_rotation_matrix().matrix()
+            * scale;
+    }
+
+    /// The consider covariance for `information` (the accumulator's `Σ w (I − l lᵀ)`),
+    /// restricted to the axes the data determine (a held axis keeps its prior).
+    pub fn covariance(&self, information: &Matrix3<f64>, held_axis: Option<&Vector3<f64>>) -> Matrix3<f64> {
+        let eigen = SymmetricEigen::new(*information);
+        let mut inverse = Matrix3::zeros();
+        for i in 0..3 {
+            let v: Vector3<f64> = eigen.eigenvectors.column(i).into_owned();
+            if held_axis.is_some_and(|a| a.dot(&v).abs() > 0.9) || eigen.eigenvalues[i] <= 0.0 {
+                continue;
+            }
+            inverse += v * v.transpose() / eigen.eigenvalues[i];
+        }
+        let m = inverse * self.g;
+        m * m.transpose()
+    }
+}
+
+fn euler_sigma(rotation: &Rotation3<f64>, covariance: &Matrix3<f64>) -> [f64; 3] {
+    let jacobian = euler_jacobian(rotation);
+    let euler_cov = jacobian * covariance * jacobian.transpose();
+    [euler_cov[(0, 0)].sqrt(), euler_cov[(1, 1)].sqrt(), euler_cov[(2, 2)].sqrt()]
 }
 
 /// Why there is no solution.
@@ -214,9 +291,7 @@ impl WahbaAccumulator {
             covariance += v * v.transpose() * variance;
         }
         let euler = to_euler_321(&rotation);
-        let jacobian = euler_jacobian(&rotation);
-        let euler_cov = jacobian * covariance * jacobian.transpose();
-        let sigma_rad = [euler_cov[(0, 0)].sqrt(), euler_cov[(1, 1)].sqrt(), euler_cov[(2, 2)].sqrt()];
+        let sigma_rad = euler_sigma(&rotation, &covariance);
 
         Ok(Solution {
             pod_from_body: UnitQuaternion::from_rotation_matrix(&rotation),
@@ -229,6 +304,7 @@ impl WahbaAccumulator {
             held_axis_body: (!observable).then_some(weak_axis),
             los_spread_rad,
             n_eff: self.n_eff,
+            correlation_inflation: 1.0,
         })
     }
 }

@@ -34,7 +34,7 @@ fn run(los: &[Vector3<f64>], sigma_rad: &[f64], truth: &Rotation3<f64>, seed: u6
         let mut acc = WahbaAccumulator::default();
         for (l, s) in los.iter().zip(sigma_rad) {
             let p = perturb(&mut rng, &(truth * l), *s);
-            acc.add(&Observation { stamp_ns: 0, p_pod: p, l_body: *l, range_m: 1.0, weight: 1.0 / (s * s) });
+            acc.add(&Observation::pair(p, *l, 1.0 / (s * s)));
         }
         let sol = acc.solve(&SolveConfig::default(), &Prior::default()).expect("solvable");
         let err = [
@@ -102,4 +102,58 @@ fn reported_sigma_matches_spread_and_bound_with_unequal_noise() {
     let sigma: Vec<f64> = (0..N_OBS).map(|_| rng.random_range(2e-4..3e-3)).collect();
     let truth = from_euler_321(-20f64.to_radians(), 10f64.to_radians(), -5f64.to_radians());
     check(&run(&los, &sigma, &truth, 4), "weighted");
+}
+
+#[test]
+fn consider_covariance_matches_the_spread_of_a_constant_gnss_bias() {
+    use boresight_engine::wahba::BiasSensitivity;
+    use nalgebra::UnitQuaternion;
+    use rand_distr::{Distribution, StandardNormal};
+    // A pass at 300–1200 m with the attitude turning, and a GNSS bias of σ = 1.5 m per
+    // axis that is the same for every frame of a trial (drawn afresh per trial).
+    let sigma_b = 1.5;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let frames: Vec<(Vector3<f64>, f64, UnitQuaternion<f64>)> = (0..200)
+        .map(|_| {
+            let l = pod_like_los(&mut rng, 50.0, (-60.0, -10.0));
+            let q = UnitQuaternion::from_euler_angles(rng.random_range(-0.3..0.3), rng.random_range(-0.1..0.1), rng.random_range(-3.0..3.0));
+            (l, rng.random_range(300.0..1200.0), q)
+        })
+        .collect();
+    let truth = from_euler_321(0.05, -0.1, 0.02);
+    let weight = 1.0 / (1e-4f64 * 1e-4);
+    let make = |l: &Vector3<f64>, range: f64, q: &UnitQuaternion<f64>, bias: &Vector3<f64>| {
+        let reference = (l * range + q * bias).normalize();
+        let mut o = Observation::pair(truth * l, reference, weight);
+        o.range_m = range;
+        o.body_from_ned = *q;
+        o.relative_position_sigma_m = sigma_b;
+        o
+    };
+    let mut sum_sq = Vector3::zeros();
+    let trials = 2000;
+    for _ in 0..trials {
+        let bias = Vector3::new(StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)) * sigma_b;
+        let mut acc = WahbaAccumulator::default();
+        for (l, r, q) in &frames {
+            acc.add(&make(l, *r, q, &bias));
+        }
+        let est = acc.solve(&SolveConfig::default(), &Prior::default()).unwrap();
+        let d = (truth.inverse() * est.pod_from_body.to_rotation_matrix()).scaled_axis();
+        sum_sq += d.component_mul(&d);
+    }
+    let mut acc = WahbaAccumulator::default();
+    let mut sens = BiasSensitivity::default();
+    for (l, r, q) in &frames {
+        let o = make(l, *r, q, &Vector3::zeros());
+        acc.add(&o);
+        sens.add(&o);
+    }
+    let predicted = sens.covariance(&acc.information(), None);
+    for k in 0..3 {
+        let emp = (sum_sq[k] / trials as f64).sqrt();
+        let pred = predicted[(k, k)].sqrt();
+        eprintln!("bias axis {k}: empirical {emp:.3e} predicted {pred:.3e}");
+        assert!((pred / emp - 1.0).abs() < 0.25, "axis {k}: predicted {pred:e} vs {emp:e}");
+    }
 }

@@ -16,7 +16,7 @@ fn estimate(yaw_deg: f64, pitch_deg: f64, roll_deg: f64, az_deg: f64, el: (f64, 
     let mut acc = StatisticalAccumulator::default();
     for _ in 0..500 {
         let l = pod_like_los(&mut rng, az_deg, el);
-        acc.add(&Observation { stamp_ns: 0, p_pod: truth * l, l_body: l, range_m: 1.0, weight: 1.0 });
+        acc.add(&Observation::pair(truth * l, l, 1.0));
     }
     let s = acc.solve().unwrap();
     (s.yaw_rad.to_degrees(), s.pitch_rad.to_degrees())

@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 fn obs(p_pod: Vector3<f64>, l_body: Vector3<f64>, weight: f64) -> Observation {
-    Observation { stamp_ns: 0, p_pod, l_body, range_m: 1000.0, weight }
+    Observation::pair(p_pod, l_body, weight)
 }
 
 proptest! {
