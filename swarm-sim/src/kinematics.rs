@@ -50,6 +50,11 @@ pub struct VehicleModel {
     pub trajectory: Trajectory,
     /// Fixed-wing angle of attack, rad.
     pub angle_of_attack_rad: f64,
+    /// Fixed-wing sideslip in turns: the nose is yawed into the turn by this times the
+    /// bank angle (0 = perfectly coordinated). A steady turn then has a constant
+    /// heading-minus-course offset, which is what biases a course-reporting autopilot in
+    /// circling flight but not in level flight (the paper's explanation of Table 2).
+    pub sideslip_per_bank: f64,
     /// The scenario frame.
     pub frame: LocalFrame,
     /// Steady wind, NED, m/s.
@@ -131,7 +136,12 @@ impl VehicleModel {
                 let pitch = gamma + alpha;
                 let u = from_euler_321(yaw, pitch, 0.0) * felt_down;
                 let roll = (-u.y).atan2(u.z);
-                from_euler_321(yaw, pitch, roll)
+                if self.sideslip_per_bank == 0.0 {
+                    return from_euler_321(yaw, pitch, roll);
+                }
+                let yaw = yaw + self.sideslip_per_bank * roll;
+                let u = from_euler_321(yaw, pitch, 0.0) * felt_down;
+                from_euler_321(yaw, pitch, (-u.y).atan2(u.z))
             }
         }
     }
@@ -166,6 +176,7 @@ mod tests {
             kind: VehicleKind::FixedWing,
             trajectory: Trajectory::new(&spec, None),
             angle_of_attack_rad: 0.0,
+            sideslip_per_bank: 0.0,
             frame: frame(),
             wind_ned_mps: Vector3::zeros(),
         };
@@ -188,6 +199,7 @@ mod tests {
             kind: VehicleKind::FixedWing,
             trajectory: Trajectory::new(&spec, None),
             angle_of_attack_rad: 0.0,
+            sideslip_per_bank: 0.0,
             frame: frame(),
             wind_ned_mps: Vector3::new(0.0, 5.0, 0.0),
         };

@@ -29,6 +29,30 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Reproduce the paper's experiments or run the emergency protocols.
+    Experiment {
+        #[command(subcommand)]
+        which: Experiment,
+    },
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// The paper's Section 5: Tables 1-3, Fig 9, Figs 10-13 (tables on stdout, SVGs in OUT).
+    Paper {
+        /// Directory for paper.md and the SVG plots.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Monte Carlo runs per experiment (CI uses the default; 20+ for stable numbers).
+        #[arg(long, default_value_t = 3)]
+        runs: u64,
+    },
+    /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°.
+    Protocols {
+        /// Runs per protocol.
+        #[arg(long, default_value_t = 1)]
+        runs: u64,
+    },
 }
 
 fn main() -> anyhow::Result<()> {
@@ -64,6 +88,21 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             tracing::info!(messages = output.messages.len(), out = %out.display(), "wrote log.jsonl and truth.json");
+        }
+        Command::Experiment {
+            which: Experiment::Paper { out, runs },
+        } => {
+            let (_, report) = swarm_sim::experiments::paper::run(runs.max(1), out.as_deref())?;
+            println!("{report}");
+            if let Some(dir) = out {
+                tracing::info!(out = %dir.display(), "wrote paper.md and SVG plots");
+            }
+        }
+        Command::Experiment {
+            which: Experiment::Protocols { runs },
+        } => {
+            let (_, report) = swarm_sim::experiments::protocols::run(runs.max(1))?;
+            println!("{report}");
         }
     }
     Ok(())

@@ -80,6 +80,10 @@ pub struct VehicleSpec {
     /// Angle of attack of a fixed-wing, degrees (pitch above the flight path).
     #[serde(default)]
     pub angle_of_attack_deg: f64,
+    /// Fixed-wing sideslip in turns: nose yawed into the turn by this times the bank
+    /// (dimensionless; 0 = coordinated).
+    #[serde(default)]
+    pub sideslip_per_bank: f64,
     /// Where it goes.
     pub trajectory: TrajectorySpec,
     /// Its own GNSS / geocoordinate broadcast; absent = it publishes no `geo`.
@@ -486,6 +490,13 @@ impl Scenario {
                 ));
             }
             finite(&format!("{p}.angle_of_attack_deg"), v.angle_of_attack_deg)?;
+            finite(&format!("{p}.sideslip_per_bank"), v.sideslip_per_bank)?;
+            if v.sideslip_per_bank.abs() > 0.5 {
+                return Err(bad(
+                    &format!("{p}.sideslip_per_bank"),
+                    "must be within [-0.5, 0.5]",
+                ));
+            }
             validate_trajectory(&format!("{p}.trajectory"), &v.trajectory, self, &v.id)?;
             if let Some(g) = &v.gnss {
                 let q = format!("{p}.gnss");

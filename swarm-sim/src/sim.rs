@@ -165,6 +165,7 @@ pub fn build_models(scenario: &Scenario) -> BTreeMap<String, VehicleModel> {
                         kind: v.kind,
                         trajectory: t.clone(),
                         angle_of_attack_rad: v.angle_of_attack_deg.to_radians(),
+                        sideslip_per_bank: v.sideslip_per_bank,
                         frame,
                         wind_ned_mps: wind,
                     },
