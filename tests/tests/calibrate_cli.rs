@@ -1,0 +1,148 @@
+//! `boresight calibrate` end to end: swarm-sim writes real logs, boresight runs as a real
+//! process, results are judged against the simulator's truth.
+
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+
+use boresight_e2e::{boresight, simulate, workspace};
+use serde_json::Value;
+
+fn scenario(rel: &str) -> PathBuf {
+    workspace().join(rel)
+}
+
+fn calibrate_json(log: &Path) -> (Value, String) {
+    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1"), OsStr::new("--json")]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "calibrate failed: {stderr}");
+    let json: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {}", String::from_utf8_lossy(&out.stdout)));
+    (json, stderr)
+}
+
+fn truth_deg(dir: &Path) -> [f64; 3] {
+    let truth: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let m = &truth["vehicles"]["uav-1"]["mount_deg"];
+    [0, 1, 2].map(|i| m[i].as_f64().unwrap())
+}
+
+#[test]
+fn level_pass_calibrates_within_its_reported_sigma() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
+    let (json, _) = calibrate_json(&log);
+    let truth = truth_deg(dir.path());
+    let opt = &json["optimal"];
+    assert_eq!(opt["observable"], Value::Bool(true), "{json}");
+    assert!(json["observations"]["used"].as_u64().unwrap() > 1000, "{json}");
+    for (k, key) in ["yaw_deg", "pitch_deg", "roll_deg"].iter().enumerate() {
+        let est = opt[key].as_f64().unwrap();
+        let sigma = opt["sigma_deg"][k].as_f64().unwrap();
+        // 4σ: the σ is meant to be honest (jackknife + GNSS-bias consider), not padded.
+        assert!((est - truth[k]).abs() < 4.0 * sigma, "{key}: {est} vs truth {} (σ {sigma})", truth[k]);
+        assert!(sigma < 0.5, "{key}: σ {sigma}° is useless");
+    }
+    for key in ["azimuth", "elevation"] {
+        assert!(json["residual_mae_deg"][key].as_f64().unwrap() < 0.2, "{json}");
+    }
+    assert!(json["statistical"]["yaw_deg"].is_f64() && json["statistical"]["pitch_deg"].is_f64());
+}
+
+#[test]
+fn steady_orbit_is_reported_unobservable() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(&scenario("tests/scenarios/steady-orbit.toml"), 3, dir.path());
+    let (json, _) = calibrate_json(&log);
+    let opt = &json["optimal"];
+    assert_eq!(opt["observable"], Value::Bool(false), "{json}");
+    let axis: Vec<f64> = opt["held_axis_body"].as_array().expect("held axis reported").iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!((axis.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
+    // The target orbits on the right: the held axis (the line of sight) points right.
+    assert!(axis[1] > 0.5, "{axis:?}");
+    // At least one axis reports a large σ rather than a precise-looking number.
+    let worst = (0..3).map(|k| opt["sigma_deg"][k].as_f64().unwrap()).fold(0.0, f64::max);
+    assert!(worst > 1.0, "{json}");
+}
+
+#[test]
+fn garbage_lines_are_reported_counted_and_do_not_change_the_estimate() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 11, dir.path());
+    let (clean, _) = calibrate_json(&log);
+
+    let text = std::fs::read_to_string(&log).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    let garbage = [
+        (10, "{not json".to_string()),
+        (20, r#"{"type":"geo","vehicle":"uav-1","stamp_ns":5,"lat_deg":95.0,"lon_deg":0.0,"alt_m":0.0}"#.to_string()),
+        (30, r#"{"type":"teleport","vehicle":"uav-1","stamp_ns":5}"#.to_string()),
+        (40, r#"{"type":"track","vehicle":"UAV 1","stamp_ns":5,"target":"car-1","pixel":[1,2]}"#.to_string()),
+        (50, r#"{"type":"camera","vehicle":"uav-1","stamp_ns":0,"focal_length_m":-1,"pixel_pitch_m":[1e-6,1e-6],"resolution_px":[10,10],"principal_point_px":[5,5]}"#.to_string()),
+    ];
+    // In increasing order, each insertion lands on its final line number.
+    for (at, line) in garbage.iter() {
+        lines.insert(at - 1, line.clone());
+    }
+    let dirty = dir.path().join("dirty.jsonl");
+    std::fs::write(&dirty, lines.join("\n") + "\n").unwrap();
+    let (json, stderr) = calibrate_json(&dirty);
+
+    for (at, _) in &garbage {
+        assert!(stderr.contains(&format!("dirty.jsonl:line {at}:")), "line {at} not reported:\n{stderr}");
+    }
+    assert!(stderr.contains("lat_deg 95"), "{stderr}");
+    assert!(stderr.contains("teleport"), "{stderr}");
+    assert!(stderr.contains("focal_length_m"), "{stderr}");
+    assert_eq!(json["observations"]["bad_lines"], 5);
+    assert_eq!(
+        json["observations"]["rejected"].as_u64().unwrap(),
+        clean["observations"]["rejected"].as_u64().unwrap() + 5
+    );
+    // Skipped lines never reach the estimate: it is bit-for-bit the clean one.
+    assert_eq!(json["optimal"], clean["optimal"]);
+}
+
+#[test]
+fn too_few_observations_exits_non_zero_and_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 5, dir.path());
+    let text = std::fs::read_to_string(&log).unwrap();
+    let mut tracks = 0;
+    let short: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            if l.contains(r#""type":"track""#) {
+                tracks += 1;
+                tracks <= 10
+            } else {
+                true
+            }
+        })
+        .collect();
+    let path = dir.path().join("short.jsonl");
+    std::fs::write(&path, short.join("\n")).unwrap();
+    let out = boresight(&[OsStr::new("calibrate"), path.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("usable observations") && stderr.contains("need 20"), "{stderr}");
+
+    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-7")]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no track messages for vehicle uav-7"));
+
+    let out = boresight(&[OsStr::new("calibrate"), OsStr::new("/nonexistent/log.jsonl"), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open /nonexistent/log.jsonl"));
+}
+
+#[test]
+fn table_output_shows_the_estimate_and_the_verdict() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
+    let (json, _) = calibrate_json(&log);
+    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    assert!(out.status.success());
+    let table = String::from_utf8_lossy(&out.stdout);
+    let yaw = format!("{:.4}", json["optimal"]["yaw_deg"].as_f64().unwrap());
+    assert!(table.contains("optimal") && table.contains(&yaw), "{table}");
+    assert!(table.contains("observable: yes"), "{table}");
+}
