@@ -54,14 +54,20 @@ pub struct Accuracy {
     pub observations: f64,
 }
 
-fn accuracy(runs: &[(CalibrationReport, Rotation3<f64>)]) -> Accuracy {
+/// One Monte Carlo run: the calibration and the true mount.
+type Run = (CalibrationReport, Rotation3<f64>);
+/// Fig 9: MAE (az, el) of uncalibrated / statistical / optimal, true errors (stat, opt),
+/// and the seed-1 report for plotting.
+pub type Fig9 = ([(f64, f64); 3], (f64, f64), CalibrationReport);
+/// Per frame, per correction: (north error, east error, horizontal distance), m.
+pub type LocalizationRow = [(f64, f64, f64); 3];
+
+fn accuracy(runs: &[Run]) -> Accuracy {
     let mut a = Accuracy {
         observable: true,
         ..Accuracy::default()
     };
-    let m = |f: &dyn Fn(&(CalibrationReport, Rotation3<f64>)) -> f64| {
-        mean(&runs.iter().map(f).collect::<Vec<_>>())
-    };
+    let m = |f: &dyn Fn(&Run) -> f64| mean(&runs.iter().map(f).collect::<Vec<_>>());
     a.statistical_mae_deg = (
         m(&|(r, _)| corrections(r).1.mae_deg(&r.observations).0),
         m(&|(r, _)| corrections(r).1.mae_deg(&r.observations).1),
@@ -380,9 +386,7 @@ pub struct CrossRun2 {
 }
 
 /// Fig 9: large installation error, level flight.
-pub fn fig9(
-    runs: u64,
-) -> Result<([(f64, f64); 3], (f64, f64), CalibrationReport), ExperimentError> {
+pub fn fig9(runs: u64) -> Result<Fig9, ExperimentError> {
     let mut maes = [[vec![], vec![]], [vec![], vec![]], [vec![], vec![]]];
     let (mut t_stat, mut t_opt) = (vec![], vec![]);
     let mut first = None;
@@ -431,7 +435,7 @@ pub fn localize(
     out: &SimOutput,
     window_s: (f64, f64),
     rotations: &[Rotation3<f64>; 3],
-) -> Result<Vec<[(f64, f64, f64); 3]>, ExperimentError> {
+) -> Result<Vec<LocalizationRow>, ExperimentError> {
     let id = VehicleId::new("uav-1").map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let mut aligner = Aligner::new(id.clone(), SyncConfig::default());
     let mut tracks = Vec::new();
@@ -563,7 +567,7 @@ fn plots(
     band_outputs: &[SimOutput],
     cross: &CrossRun2,
     fig9_report: &CalibrationReport,
-    rows: &[[(f64, f64, f64); 3]],
+    rows: &[LocalizationRow],
 ) -> Result<(), ExperimentError> {
     let _ = band_outputs;
     // Fig 5: deviations vs time, short band analogue: the level calibration of the cross flight.

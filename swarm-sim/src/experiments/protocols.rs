@@ -17,6 +17,8 @@ use crate::simulate;
 
 /// σ threshold on yaw and pitch, degrees.
 pub const SIGMA_THRESHOLD_DEG: f64 = 0.05;
+/// Resolution of the time-to-threshold search, s (each step is a full offline calibration).
+const STEP_S: f64 = 2.0;
 
 /// The shipped protocol scenarios, built into the binary.
 pub const PROTOCOLS: [(&str, &str, &str); 4] = [
@@ -100,7 +102,7 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
                         break;
                     }
                 }
-                t += 1.0;
+                t += STEP_S;
             }
             match found {
                 Some((t, report)) => {
@@ -115,7 +117,27 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
                     ]);
                     r.observable.push(report.optimal.observable);
                 }
-                None => r.seconds_to_threshold.push(None),
+                None => {
+                    r.seconds_to_threshold.push(None);
+                    // Say how far it got: the whole flight's calibration.
+                    if let Ok(report) = calibrate_window(
+                        &out,
+                        scenario.start_unix_ns,
+                        vehicle,
+                        (first, scenario.duration_s),
+                        &CalibrationConfig::default(),
+                    ) {
+                        r.true_error_deg.push(angle_between_deg(
+                            &report.optimal.pod_from_body.to_rotation_matrix(),
+                            &truth,
+                        ));
+                        r.sigma_deg.push([
+                            report.optimal.sigma_rad[0].to_degrees(),
+                            report.optimal.sigma_rad[1].to_degrees(),
+                        ]);
+                        r.observable.push(report.optimal.observable);
+                    }
+                }
             }
         }
         results.push(r);
