@@ -103,14 +103,20 @@ mod tests {
     #[test]
     fn accepts_the_documented_alphabet() {
         for ok in ["uav-1", "ugv_2", "a", "0", &"x".repeat(32)] {
-            assert_eq!(VehicleId::new(ok).map(|v| v.to_string()), Ok(ok.to_string()));
+            assert_eq!(
+                VehicleId::new(ok).map(|v| v.to_string()),
+                Ok(ok.to_string())
+            );
         }
     }
 
     #[test]
     fn rejects_each_failure_with_its_own_variant() {
         assert_eq!(VehicleId::new(""), Err(VehicleIdError::Empty));
-        assert!(matches!(VehicleId::new("x".repeat(33)), Err(VehicleIdError::TooLong(_))));
+        assert!(matches!(
+            VehicleId::new("x".repeat(33)),
+            Err(VehicleIdError::TooLong(_))
+        ));
         assert!(matches!(
             VehicleId::new("UAV-1"),
             Err(VehicleIdError::BadCharacter { bad: 'U', .. })

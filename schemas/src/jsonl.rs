@@ -110,7 +110,10 @@ pub fn read_log(mut reader: impl BufRead) -> ReadLog {
             Ok(0) => break,
             Ok(_) => {}
             Err(e) => {
-                out.rejected.push(RejectedLine { line: number, error: e.into() });
+                out.rejected.push(RejectedLine {
+                    line: number,
+                    error: e.into(),
+                });
                 break;
             }
         }
@@ -126,7 +129,10 @@ pub fn read_log(mut reader: impl BufRead) -> ReadLog {
         match result {
             Ok(Some(message)) => out.messages.push((number, message)),
             Ok(None) => {}
-            Err(error) => out.rejected.push(RejectedLine { line: number, error }),
+            Err(error) => out.rejected.push(RejectedLine {
+                line: number,
+                error,
+            }),
         }
     }
     out

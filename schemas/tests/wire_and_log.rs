@@ -20,7 +20,11 @@ fn samples() -> Vec<Message> {
             resolution_px: [1920, 1080],
             principal_point_px: [959.5, 539.5],
         }),
-        Message::Mount(Mount { vehicle: id("uav-1"), stamp_ns: 0, lever_arm_m: [0.8, 0.0, 0.2] }),
+        Message::Mount(Mount {
+            vehicle: id("uav-1"),
+            stamp_ns: 0,
+            lever_arm_m: [0.8, 0.0, 0.2],
+        }),
         Message::Attitude(Attitude {
             vehicle: id("uav-1"),
             stamp_ns: 1_780_000_000_010_000_000,
@@ -130,17 +134,32 @@ fn golden_bytes_pin_the_wire_format() {
 #[test]
 fn wire_rejections_each_have_their_variant() {
     let good = encode(&samples()[2]).unwrap();
-    assert!(matches!(decode::<Message>(&[]), Err(DecodeError::MissingVersion)));
+    assert!(matches!(
+        decode::<Message>(&[]),
+        Err(DecodeError::MissingVersion)
+    ));
     let mut v2 = good.clone();
     v2[0] = 2;
-    assert!(matches!(decode::<Message>(&v2), Err(DecodeError::UnsupportedVersion { found: 2 })));
+    assert!(matches!(
+        decode::<Message>(&v2),
+        Err(DecodeError::UnsupportedVersion { found: 2 })
+    ));
     let mut trailing = good.clone();
     trailing.push(0);
-    assert!(matches!(decode::<Message>(&trailing), Err(DecodeError::TrailingBytes(1))));
-    assert!(matches!(decode::<Message>(&good[..good.len() - 3]), Err(DecodeError::Malformed(_))));
+    assert!(matches!(
+        decode::<Message>(&trailing),
+        Err(DecodeError::TrailingBytes(1))
+    ));
+    assert!(matches!(
+        decode::<Message>(&good[..good.len() - 3]),
+        Err(DecodeError::Malformed(_))
+    ));
     let mut bad_variant = good.clone();
     bad_variant[1] = 99;
-    assert!(matches!(decode::<Message>(&bad_variant), Err(DecodeError::Malformed(_))));
+    assert!(matches!(
+        decode::<Message>(&bad_variant),
+        Err(DecodeError::Malformed(_))
+    ));
     let nan = Message::Attitude(Attitude {
         vehicle: id("uav-1"),
         stamp_ns: 1,
@@ -150,12 +169,17 @@ fn wire_rejections_each_have_their_variant() {
     });
     assert!(matches!(
         decode_message(&encode(&nan).unwrap()),
-        Err(DecodeError::Invalid(ValidationError::NonFinite { field: "yaw_rad" }))
+        Err(DecodeError::Invalid(ValidationError::NonFinite {
+            field: "yaw_rad"
+        }))
     ));
     // A vehicle id that breaks the alphabet does not decode.
     let mut bad_id = good.clone();
     bad_id[3] = b'U';
-    assert!(matches!(decode::<Message>(&bad_id), Err(DecodeError::Malformed(_))));
+    assert!(matches!(
+        decode::<Message>(&bad_id),
+        Err(DecodeError::Malformed(_))
+    ));
 }
 
 fn invalid(line: &str) -> ValidationError {
@@ -169,40 +193,128 @@ fn invalid(line: &str) -> ValidationError {
 fn every_validation_error_path() {
     use ValidationError as V;
     let geo = |lat: &str, lon: &str, alt: &str, extra: &str| {
-        format!(r#"{{"type":"geo","vehicle":"a","stamp_ns":1,"lat_deg":{lat},"lon_deg":{lon},"alt_m":{alt}{extra}}}"#)
+        format!(
+            r#"{{"type":"geo","vehicle":"a","stamp_ns":1,"lat_deg":{lat},"lon_deg":{lon},"alt_m":{alt}{extra}}}"#
+        )
     };
-    assert_eq!(invalid(&geo("90.5", "0", "0", "")), V::LatitudeOutOfRange(90.5));
-    assert_eq!(invalid(&geo("0", "-180.1", "0", "")), V::LongitudeOutOfRange(-180.1));
-    assert_eq!(invalid(&geo("0", "0", "200000", "")), V::AltitudeOutOfRange(200000.0));
-    assert!(matches!(invalid(&geo("0", "0", "0", r#","h_acc_m":-1"#)), V::NegativeAccuracy { field: "h_acc_m", .. }));
-    assert!(matches!(invalid(&geo("0", "0", "0", r#","v_acc_m":-0.5"#)), V::NegativeAccuracy { field: "v_acc_m", .. }));
+    assert_eq!(
+        invalid(&geo("90.5", "0", "0", "")),
+        V::LatitudeOutOfRange(90.5)
+    );
+    assert_eq!(
+        invalid(&geo("0", "-180.1", "0", "")),
+        V::LongitudeOutOfRange(-180.1)
+    );
+    assert_eq!(
+        invalid(&geo("0", "0", "200000", "")),
+        V::AltitudeOutOfRange(200000.0)
+    );
+    assert!(matches!(
+        invalid(&geo("0", "0", "0", r#","h_acc_m":-1"#)),
+        V::NegativeAccuracy {
+            field: "h_acc_m",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&geo("0", "0", "0", r#","v_acc_m":-0.5"#)),
+        V::NegativeAccuracy {
+            field: "v_acc_m",
+            ..
+        }
+    ));
     let cam = |f: &str, pitch: &str, res: &str, pp: &str| {
-        format!(r#"{{"type":"camera","vehicle":"a","stamp_ns":0,"focal_length_m":{f},"pixel_pitch_m":{pitch},"resolution_px":{res},"principal_point_px":{pp}}}"#)
+        format!(
+            r#"{{"type":"camera","vehicle":"a","stamp_ns":0,"focal_length_m":{f},"pixel_pitch_m":{pitch},"resolution_px":{res},"principal_point_px":{pp}}}"#
+        )
     };
-    assert_eq!(invalid(&cam("0", "[1e-6,1e-6]", "[10,10]", "[5,5]")), V::NonPositiveFocalLength(0.0));
-    assert!(matches!(invalid(&cam("0.01", "[1e-6,-1e-6]", "[10,10]", "[5,5]")), V::NonPositivePixelPitch(_)));
-    assert!(matches!(invalid(&cam("0.01", "[1e-6,1e-6]", "[0,10]", "[5,5]")), V::ZeroResolution(_)));
-    assert!(matches!(invalid(&cam("0.01", "[1e-6,1e-6]", "[10,10]", "[50,5]")), V::PrincipalPointOutsideImage { .. }));
+    assert_eq!(
+        invalid(&cam("0", "[1e-6,1e-6]", "[10,10]", "[5,5]")),
+        V::NonPositiveFocalLength(0.0)
+    );
+    assert!(matches!(
+        invalid(&cam("0.01", "[1e-6,-1e-6]", "[10,10]", "[5,5]")),
+        V::NonPositivePixelPitch(_)
+    ));
+    assert!(matches!(
+        invalid(&cam("0.01", "[1e-6,1e-6]", "[0,10]", "[5,5]")),
+        V::ZeroResolution(_)
+    ));
+    assert!(matches!(
+        invalid(&cam("0.01", "[1e-6,1e-6]", "[10,10]", "[50,5]")),
+        V::PrincipalPointOutsideImage { .. }
+    ));
     let att = |y: &str, p: &str, r: &str| {
-        format!(r#"{{"type":"attitude","vehicle":"a","stamp_ns":1,"yaw_rad":{y},"pitch_rad":{p},"roll_rad":{r}}}"#)
+        format!(
+            r#"{{"type":"attitude","vehicle":"a","stamp_ns":1,"yaw_rad":{y},"pitch_rad":{p},"roll_rad":{r}}}"#
+        )
     };
-    assert!(matches!(invalid(&att("0", "1.6", "0")), V::AngleOutOfRange { field: "pitch_rad", .. }));
-    assert!(matches!(invalid(&att("7", "0", "0")), V::AngleOutOfRange { field: "yaw_rad", .. }));
-    assert!(matches!(invalid(&att("0", "0", "-7")), V::AngleOutOfRange { field: "roll_rad", .. }));
-    let gim = r#"{"type":"gimbal","vehicle":"a","stamp_ns":1,"yaw_rad":0,"pitch_rad":-2,"roll_rad":0}"#;
-    assert!(matches!(invalid(gim), V::AngleOutOfRange { field: "pitch_rad", .. }));
+    assert!(matches!(
+        invalid(&att("0", "1.6", "0")),
+        V::AngleOutOfRange {
+            field: "pitch_rad",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&att("7", "0", "0")),
+        V::AngleOutOfRange {
+            field: "yaw_rad",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&att("0", "0", "-7")),
+        V::AngleOutOfRange {
+            field: "roll_rad",
+            ..
+        }
+    ));
+    let gim =
+        r#"{"type":"gimbal","vehicle":"a","stamp_ns":1,"yaw_rad":0,"pitch_rad":-2,"roll_rad":0}"#;
+    assert!(matches!(
+        invalid(gim),
+        V::AngleOutOfRange {
+            field: "pitch_rad",
+            ..
+        }
+    ));
     let mount = r#"{"type":"mount","vehicle":"a","stamp_ns":0,"lever_arm_m":[200,0,0]}"#;
     assert!(matches!(invalid(mount), V::LeverArmTooLong(_)));
     let track = r#"{"type":"track","vehicle":"a","stamp_ns":0,"target":"a","pixel":[1,1]}"#;
     assert_eq!(invalid(track), V::SelfTarget("a".into()));
     // JSON has no NaN literal, but a Message built in code does: validation catches it.
-    let nan_track = Message::Track(Track { vehicle: id("a"), stamp_ns: 0, target: id("b"), pixel: [f64::NAN, 0.0] });
+    let nan_track = Message::Track(Track {
+        vehicle: id("a"),
+        stamp_ns: 0,
+        target: id("b"),
+        pixel: [f64::NAN, 0.0],
+    });
     assert_eq!(nan_track.validate(), Err(V::NonFinite { field: "pixel" }));
-    let inf_cam = Message::Camera(Camera { vehicle: id("a"), stamp_ns: 0, focal_length_m: f64::INFINITY, pixel_pitch_m: [1.0, 1.0], resolution_px: [1, 1], principal_point_px: [0.0, 0.0] });
-    assert_eq!(inf_cam.validate(), Err(V::NonFinite { field: "focal_length_m" }));
+    let inf_cam = Message::Camera(Camera {
+        vehicle: id("a"),
+        stamp_ns: 0,
+        focal_length_m: f64::INFINITY,
+        pixel_pitch_m: [1.0, 1.0],
+        resolution_px: [1, 1],
+        principal_point_px: [0.0, 0.0],
+    });
+    assert_eq!(
+        inf_cam.validate(),
+        Err(V::NonFinite {
+            field: "focal_length_m"
+        })
+    );
     // A missing lever arm is zero.
     let m = parse_line(r#"{"type":"mount","vehicle":"a","stamp_ns":0}"#).unwrap();
-    assert_eq!(m, Message::Mount(Mount { vehicle: id("a"), stamp_ns: 0, lever_arm_m: [0.0; 3] }));
+    assert_eq!(
+        m,
+        Message::Mount(Mount {
+            vehicle: id("a"),
+            stamp_ns: 0,
+            lever_arm_m: [0.0; 3]
+        })
+    );
 }
 
 #[test]
@@ -215,7 +327,10 @@ fn read_log_keeps_good_lines_and_numbers_bad_ones() {
     bytes.extend(b"\xff\xfe\n");
     bytes.extend(good.as_bytes());
     let log = read_log(bytes.as_slice());
-    assert_eq!(log.messages.iter().map(|(n, _)| *n).collect::<Vec<_>>(), vec![1, 5, 9]);
+    assert_eq!(
+        log.messages.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
+        vec![1, 5, 9]
+    );
     let bad: Vec<usize> = log.rejected.iter().map(|r| r.line).collect();
     assert_eq!(bad, vec![2, 4, 6, 7, 8]);
     let text: Vec<String> = log.rejected.iter().map(|r| r.to_string()).collect();

@@ -17,7 +17,15 @@ pub fn bin(name: &str) -> PathBuf {
     static BUILT: OnceLock<()> = OnceLock::new();
     BUILT.get_or_init(|| {
         let status = Command::new(env!("CARGO"))
-            .args(["build", "--quiet", "--bins", "-p", "boresight", "-p", "swarm-sim"])
+            .args([
+                "build",
+                "--quiet",
+                "--bins",
+                "-p",
+                "boresight",
+                "-p",
+                "swarm-sim",
+            ])
             .current_dir(workspace())
             .status()
             .expect("cargo runs");
@@ -57,9 +65,17 @@ pub fn run(mut command: Command, timeout: Duration) -> Output {
 /// Runs `swarm-sim run SCENARIO --seed SEED --out DIR` and returns DIR's log path.
 pub fn simulate(scenario: &Path, seed: u64, out: &Path) -> PathBuf {
     let mut c = Command::new(bin("swarm-sim"));
-    c.arg("run").arg(scenario).args(["--seed", &seed.to_string()]).arg("--out").arg(out);
+    c.arg("run")
+        .arg(scenario)
+        .args(["--seed", &seed.to_string()])
+        .arg("--out")
+        .arg(out);
     let o = run(c, Duration::from_secs(120));
-    assert!(o.status.success(), "swarm-sim failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "swarm-sim failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     out.join("log.jsonl")
 }
 

@@ -12,15 +12,27 @@ fn scenario(rel: &str) -> PathBuf {
 }
 
 fn calibrate_json(log: &Path) -> (Value, String) {
-    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1"), OsStr::new("--json")]);
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+        OsStr::new("--json"),
+    ]);
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "calibrate failed: {stderr}");
-    let json: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {}", String::from_utf8_lossy(&out.stdout)));
+    let json: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "stdout is not one JSON object ({e}): {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    });
     (json, stderr)
 }
 
 fn truth_deg(dir: &Path) -> [f64; 3] {
-    let truth: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
     let m = &truth["vehicles"]["uav-1"]["mount_deg"];
     [0, 1, 2].map(|i| m[i].as_f64().unwrap())
 }
@@ -28,21 +40,35 @@ fn truth_deg(dir: &Path) -> [f64; 3] {
 #[test]
 fn level_pass_calibrates_within_its_reported_sigma() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        7,
+        dir.path(),
+    );
     let (json, _) = calibrate_json(&log);
     let truth = truth_deg(dir.path());
     let opt = &json["optimal"];
     assert_eq!(opt["observable"], Value::Bool(true), "{json}");
-    assert!(json["observations"]["used"].as_u64().unwrap() > 1000, "{json}");
+    assert!(
+        json["observations"]["used"].as_u64().unwrap() > 1000,
+        "{json}"
+    );
     for (k, key) in ["yaw_deg", "pitch_deg", "roll_deg"].iter().enumerate() {
         let est = opt[key].as_f64().unwrap();
         let sigma = opt["sigma_deg"][k].as_f64().unwrap();
         // 4σ: the σ is meant to be honest (jackknife + GNSS-bias consider), not padded.
-        assert!((est - truth[k]).abs() < 4.0 * sigma, "{key}: {est} vs truth {} (σ {sigma})", truth[k]);
+        assert!(
+            (est - truth[k]).abs() < 4.0 * sigma,
+            "{key}: {est} vs truth {} (σ {sigma})",
+            truth[k]
+        );
         assert!(sigma < 0.5, "{key}: σ {sigma}° is useless");
     }
     for key in ["azimuth", "elevation"] {
-        assert!(json["residual_mae_deg"][key].as_f64().unwrap() < 0.2, "{json}");
+        assert!(
+            json["residual_mae_deg"][key].as_f64().unwrap() < 0.2,
+            "{json}"
+        );
     }
     assert!(json["statistical"]["yaw_deg"].is_f64() && json["statistical"]["pitch_deg"].is_f64());
 }
@@ -50,23 +76,38 @@ fn level_pass_calibrates_within_its_reported_sigma() {
 #[test]
 fn steady_orbit_is_reported_unobservable() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("tests/scenarios/steady-orbit.toml"), 3, dir.path());
+    let log = simulate(
+        &scenario("tests/scenarios/steady-orbit.toml"),
+        3,
+        dir.path(),
+    );
     let (json, _) = calibrate_json(&log);
     let opt = &json["optimal"];
     assert_eq!(opt["observable"], Value::Bool(false), "{json}");
-    let axis: Vec<f64> = opt["held_axis_body"].as_array().expect("held axis reported").iter().map(|v| v.as_f64().unwrap()).collect();
+    let axis: Vec<f64> = opt["held_axis_body"]
+        .as_array()
+        .expect("held axis reported")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     assert!((axis.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
     // The target orbits on the right: the held axis (the line of sight) points right.
     assert!(axis[1] > 0.5, "{axis:?}");
     // At least one axis reports a large σ rather than a precise-looking number.
-    let worst = (0..3).map(|k| opt["sigma_deg"][k].as_f64().unwrap()).fold(0.0, f64::max);
+    let worst = (0..3)
+        .map(|k| opt["sigma_deg"][k].as_f64().unwrap())
+        .fold(0.0, f64::max);
     assert!(worst > 1.0, "{json}");
 }
 
 #[test]
 fn garbage_lines_are_reported_counted_and_do_not_change_the_estimate() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 11, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        11,
+        dir.path(),
+    );
     let (clean, _) = calibrate_json(&log);
 
     let text = std::fs::read_to_string(&log).unwrap();
@@ -87,7 +128,10 @@ fn garbage_lines_are_reported_counted_and_do_not_change_the_estimate() {
     let (json, stderr) = calibrate_json(&dirty);
 
     for (at, _) in &garbage {
-        assert!(stderr.contains(&format!("dirty.jsonl:line {at}:")), "line {at} not reported:\n{stderr}");
+        assert!(
+            stderr.contains(&format!("dirty.jsonl:line {at}:")),
+            "line {at} not reported:\n{stderr}"
+        );
     }
     assert!(stderr.contains("lat_deg 95"), "{stderr}");
     assert!(stderr.contains("teleport"), "{stderr}");
@@ -104,7 +148,11 @@ fn garbage_lines_are_reported_counted_and_do_not_change_the_estimate() {
 #[test]
 fn too_few_observations_exits_non_zero_and_says_why() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 5, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        5,
+        dir.path(),
+    );
     let text = std::fs::read_to_string(&log).unwrap();
     let mut tracks = 0;
     let short: Vec<&str> = text
@@ -120,16 +168,34 @@ fn too_few_observations_exits_non_zero_and_says_why() {
         .collect();
     let path = dir.path().join("short.jsonl");
     std::fs::write(&path, short.join("\n")).unwrap();
-    let out = boresight(&[OsStr::new("calibrate"), path.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        path.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("usable observations") && stderr.contains("need 20"), "{stderr}");
+    assert!(
+        stderr.contains("usable observations") && stderr.contains("need 20"),
+        "{stderr}"
+    );
 
-    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-7")]);
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-7"),
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no track messages for vehicle uav-7"));
 
-    let out = boresight(&[OsStr::new("calibrate"), OsStr::new("/nonexistent/log.jsonl"), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        OsStr::new("/nonexistent/log.jsonl"),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open /nonexistent/log.jsonl"));
 }
@@ -137,9 +203,18 @@ fn too_few_observations_exits_non_zero_and_says_why() {
 #[test]
 fn table_output_shows_the_estimate_and_the_verdict() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        7,
+        dir.path(),
+    );
     let (json, _) = calibrate_json(&log);
-    let out = boresight(&[OsStr::new("calibrate"), log.as_os_str(), OsStr::new("--vehicle"), OsStr::new("uav-1")]);
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
     assert!(out.status.success());
     let table = String::from_utf8_lossy(&out.stdout);
     let yaw = format!("{:.4}", json["optimal"]["yaw_deg"].as_f64().unwrap());

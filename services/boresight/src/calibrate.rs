@@ -95,7 +95,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         },
     };
 
-    let file = File::open(&args.log).with_context(|| format!("cannot open {}", args.log.display()))?;
+    let file =
+        File::open(&args.log).with_context(|| format!("cannot open {}", args.log.display()))?;
     let log = read_log(BufReader::new(file));
     for rejected in &log.rejected {
         eprintln!("{}:{rejected}", args.log.display());
@@ -135,7 +136,14 @@ fn prior_from_output(path: &PathBuf, sigma_deg: f64) -> anyhow::Result<Prior> {
             o.roll_deg.to_radians(),
         )),
         // The previous calibration's own σ, or the configured prior σ if it held an axis.
-        sigma_rad: o.sigma_deg.iter().copied().fold(0.0f64, f64::max).max(1e-6).min(sigma_deg).to_radians(),
+        sigma_rad: o
+            .sigma_deg
+            .iter()
+            .copied()
+            .fold(0.0f64, f64::max)
+            .max(1e-6)
+            .min(sigma_deg)
+            .to_radians(),
     })
 }
 
@@ -158,7 +166,12 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
             observable: s.observable,
             held_axis_body: s.held_axis_body.map(|a| [a.x, a.y, a.z]),
             los_spread_deg: deg(s.los_spread_rad),
-            quaternion_wxyz: [s.pod_from_body.w, s.pod_from_body.i, s.pod_from_body.j, s.pod_from_body.k],
+            quaternion_wxyz: [
+                s.pod_from_body.w,
+                s.pod_from_body.i,
+                s.pod_from_body.j,
+                s.pod_from_body.k,
+            ],
             unit_weight_sigma: s.unit_weight_sigma,
         },
         statistical: Statistical {
@@ -169,7 +182,11 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
             azimuth: deg(report.residual_mae.azimuth_rad),
             elevation: deg(report.residual_mae.elevation_rad),
         },
-        targets: report.targets.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        targets: report
+            .targets
+            .iter()
+            .map(|(k, v)| (k.to_string(), *v))
+            .collect(),
     }
 }
 
@@ -187,10 +204,17 @@ fn print_table(o: &Output) {
             .map(|(k, v)| format!(", {v} {k}"))
             .collect::<String>()
     );
-    let targets: Vec<String> = o.targets.iter().map(|(k, v)| format!("{k} ({v})")).collect();
+    let targets: Vec<String> = o
+        .targets
+        .iter()
+        .map(|(k, v)| format!("{k} ({v})"))
+        .collect();
     println!("  targets: {}", targets.join(", "));
     println!();
-    println!("  {:<12} {:>10} {:>10} {:>10}", "method", "yaw °", "pitch °", "roll °");
+    println!(
+        "  {:<12} {:>10} {:>10} {:>10}",
+        "method", "yaw °", "pitch °", "roll °"
+    );
     println!(
         "  {:<12} {:>10.4} {:>10.4} {:>10.4}",
         "optimal", opt.yaw_deg, opt.pitch_deg, opt.roll_deg
@@ -209,7 +233,10 @@ fn print_table(o: &Output) {
         o.residual_mae_deg.azimuth, o.residual_mae_deg.elevation
     );
     if opt.observable {
-        println!("  observable: yes (line-of-sight spread {:.1}°)", opt.los_spread_deg);
+        println!(
+            "  observable: yes (line-of-sight spread {:.1}°)",
+            opt.los_spread_deg
+        );
     } else {
         let a = opt.held_axis_body.unwrap_or([0.0; 3]);
         println!(

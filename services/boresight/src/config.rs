@@ -29,7 +29,10 @@ pub struct PriorConfig {
 
 impl Default for PriorConfig {
     fn default() -> Self {
-        Self { mount_deg: [0.0; 3], sigma_deg: 5.0 }
+        Self {
+            mount_deg: [0.0; 3],
+            sigma_deg: 5.0,
+        }
     }
 }
 

@@ -41,9 +41,19 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Calibrate { log, vehicle, json, config, prior } => {
-            calibrate::run(&calibrate::Args { log, vehicle, json, config, prior })
-        }
+        Command::Calibrate {
+            log,
+            vehicle,
+            json,
+            config,
+            prior,
+        } => calibrate::run(&calibrate::Args {
+            log,
+            vehicle,
+            json,
+            config,
+            prior,
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -113,6 +113,9 @@ impl RejectReason {
     }
 }
 
+/// A sample and its stamp.
+type Sample<'a, T> = Option<&'a (u64, T)>;
+
 /// Samples of one stream, kept sorted by stamp (sorted lazily: logs may be in any order).
 #[derive(Clone, Debug)]
 struct TimeSeries<T> {
@@ -122,7 +125,10 @@ struct TimeSeries<T> {
 
 impl<T> Default for TimeSeries<T> {
     fn default() -> Self {
-        Self { samples: Vec::new(), sorted: true }
+        Self {
+            samples: Vec::new(),
+            sorted: true,
+        }
     }
 }
 
@@ -142,10 +148,13 @@ impl<T> TimeSeries<T> {
     }
 
     /// The last sample at or before `t` and the first at or after it.
-    fn around(&self, t: u64) -> (Option<&(u64, T)>, Option<&(u64, T)>) {
+    fn around(&self, t: u64) -> (Sample<'_, T>, Sample<'_, T>) {
         let after = self.samples.partition_point(|(s, _)| *s < t);
         let before = self.samples.partition_point(|(s, _)| *s <= t);
-        (before.checked_sub(1).and_then(|i| self.samples.get(i)), self.samples.get(after))
+        (
+            before.checked_sub(1).and_then(|i| self.samples.get(i)),
+            self.samples.get(after),
+        )
     }
 
     /// The last sample at or before `t`.
@@ -166,7 +175,11 @@ impl<T> TimeSeries<T> {
                 if gap > max_gap_ns {
                     return Err(RejectReason::GapTooLong(stream));
                 }
-                let alpha = if gap == 0 { 0.0 } else { (t - t0) as f64 / gap as f64 };
+                let alpha = if gap == 0 {
+                    0.0
+                } else {
+                    (t - t0) as f64 / gap as f64
+                };
                 Ok((a, b, alpha))
             }
             _ => Err(RejectReason::NotBracketed(stream)),
@@ -180,7 +193,10 @@ impl<T> TimeSeries<T> {
     /// Drops samples older than `t`, keeping the last one before it (it still brackets).
     fn prune_before(&mut self, t: u64) {
         self.sort();
-        let keep_from = self.samples.partition_point(|(s, _)| *s < t).saturating_sub(1);
+        let keep_from = self
+            .samples
+            .partition_point(|(s, _)| *s < t)
+            .saturating_sub(1);
         self.samples.drain(..keep_from);
     }
 }
@@ -301,7 +317,9 @@ impl Aligner {
                     a.roll_rad,
                 )),
             ),
-            Message::Gimbal(g) => self.gimbal.push(g.stamp_ns, [g.yaw_rad, g.pitch_rad, g.roll_rad]),
+            Message::Gimbal(g) => self
+                .gimbal
+                .push(g.stamp_ns, [g.yaw_rad, g.pitch_rad, g.roll_rad]),
             Message::Geo(_) | Message::Track(_) => return false,
         }
         true
@@ -344,11 +362,13 @@ impl Aligner {
         let lever_arm_body_m = self.mount.latest_at(t).map(|(_, m)| *m).unwrap_or_default();
 
         let (q0, q1, a) =
-            self.attitude.bracket(t, seconds_to_ns(cfg.max_attitude_gap_s), Stream::Attitude)?;
+            self.attitude
+                .bracket(t, seconds_to_ns(cfg.max_attitude_gap_s), Stream::Attitude)?;
         let body_from_ned = q0.slerp(q1, a);
 
         let (g0, g1, a) =
-            self.gimbal.bracket(t, seconds_to_ns(cfg.max_gimbal_gap_s), Stream::Gimbal)?;
+            self.gimbal
+                .bracket(t, seconds_to_ns(cfg.max_gimbal_gap_s), Stream::Gimbal)?;
         let angle = |i: usize| g0[i] + a * wrap_pi(g1[i] - g0[i]);
         let cam_from_pod = from_euler_321(angle(0), angle(1), angle(2));
 
@@ -356,15 +376,17 @@ impl Aligner {
             .geo
             .get(&self.vehicle)
             .ok_or(RejectReason::NotBracketed(Stream::OwnGeo))?;
-        let (w0, w1, a) = own_stream.series.bracket(
-            t,
-            seconds_to_ns(cfg.max_own_geo_gap_s),
-            Stream::OwnGeo,
-        )?;
+        let (w0, w1, a) =
+            own_stream
+                .series
+                .bracket(t, seconds_to_ns(cfg.max_own_geo_gap_s), Stream::OwnGeo)?;
         let own = lerp_geodetic(&w0.position, &w1.position, a);
         let own_sigma = w0.sigma_m.unwrap_or(cfg.default_position_sigma_m);
 
-        let target_stream = self.geo.get(&track.target).ok_or(RejectReason::UnknownTarget)?;
+        let target_stream = self
+            .geo
+            .get(&track.target)
+            .ok_or(RejectReason::UnknownTarget)?;
         let (target, target_sigma) = target_at(target_stream, t, cfg)?;
 
         Ok(FrameInputs {
@@ -401,10 +423,8 @@ fn target_at(
     t: u64,
     cfg: &SyncConfig,
 ) -> Result<(Geodetic, Option<f64>), RejectReason> {
-    if stream.is_static {
-        if let Some((_, s)) = stream.series.samples.first() {
-            return Ok((s.position, s.sigma_m));
-        }
+    if let (true, Some((_, s))) = (stream.is_static, stream.series.samples.first()) {
+        return Ok((s.position, s.sigma_m));
     }
     let interpolated = stream.series.bracket(
         t,

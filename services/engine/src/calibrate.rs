@@ -111,7 +111,11 @@ fn summarise(rejected: &BTreeMap<String, usize>) -> String {
     if rejected.is_empty() {
         return "none".into();
     }
-    rejected.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(", ")
+    rejected
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Calibrates `vehicle` from `messages` (any order).
@@ -148,13 +152,12 @@ pub fn calibrate_messages<'a>(
         }
     }
 
-    let too_few = |used: usize, rejected: &BTreeMap<String, usize>| {
-        CalibrateError::TooFewObservations {
+    let too_few =
+        |used: usize, rejected: &BTreeMap<String, usize>| CalibrateError::TooFewObservations {
             used,
             needed: config.min_observations,
             rejected: rejected.clone(),
-        }
-    };
+        };
     if candidates.len() < config.min_observations.max(2) {
         return Err(too_few(candidates.len(), &rejected));
     }
@@ -173,8 +176,8 @@ pub fn calibrate_messages<'a>(
             information.add(obs);
             sensitivity.add(obs);
         }
-        let consider = sensitivity
-            .covariance(&information.information(), solution.held_axis_body.as_ref());
+        let consider =
+            sensitivity.covariance(&information.information(), solution.held_axis_body.as_ref());
         solution.add_covariance(&consider);
     }
 
@@ -201,13 +204,16 @@ pub fn calibrate_messages<'a>(
     })
 }
 
+/// Observations with the target each came from.
+type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
+
 /// Solves, rejects residuals beyond the robust gate, and solves again until stable.
 fn solve_with_gating<'t>(
-    mut kept: Vec<(Observation, &'t VehicleId)>,
+    mut kept: Tagged<'t>,
     config: &CalibrationConfig,
     prior: &Prior,
     rejected: &mut BTreeMap<String, usize>,
-) -> Result<(Solution, Vec<(Observation, &'t VehicleId)>), CalibrateError> {
+) -> Result<(Solution, Tagged<'t>), CalibrateError> {
     // Median of a 2-D Gaussian residual's magnitude is σ·√(2 ln 2).
     const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_6;
     const MAX_ROUNDS: usize = 5;
@@ -298,7 +304,10 @@ fn jackknife_inflation(
     let mut ratio: f64 = 1.0;
     for i in 0..3 {
         let v = eigen.eigenvectors.column(i).into_owned();
-        if solution.held_axis_body.is_some_and(|a| a.dot(&v).abs() > 0.9) {
+        if solution
+            .held_axis_body
+            .is_some_and(|a| a.dot(&v).abs() > 0.9)
+        {
             continue;
         }
         let w = eigen.eigenvalues[i];

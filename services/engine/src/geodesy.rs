@@ -35,12 +35,17 @@ pub enum GeodesyModel {
 impl Geodetic {
     /// Builds from degrees (the log's unit).
     pub fn from_degrees(lat_deg: f64, lon_deg: f64, alt_m: f64) -> Self {
-        Self { lat_rad: lat_deg.to_radians(), lon_rad: lon_deg.to_radians(), alt_m }
+        Self {
+            lat_rad: lat_deg.to_radians(),
+            lon_rad: lon_deg.to_radians(),
+            alt_m,
+        }
     }
 
     /// Earth-centred, Earth-fixed coordinates, metres.
     pub fn to_ecef(&self) -> Vector3<f64> {
-        let (x, y, z) = map_3d::geodetic2ecef(self.lat_rad, self.lon_rad, self.alt_m, Ellipsoid::WGS84);
+        let (x, y, z) =
+            map_3d::geodetic2ecef(self.lat_rad, self.lon_rad, self.alt_m, Ellipsoid::WGS84);
         Vector3::new(x, y, z)
     }
 
@@ -48,7 +53,11 @@ impl Geodetic {
     pub fn from_ecef(ecef_m: &Vector3<f64>) -> Self {
         let (lat_rad, lon_rad, alt_m) =
             map_3d::ecef2geodetic(ecef_m.x, ecef_m.y, ecef_m.z, Ellipsoid::WGS84);
-        Self { lat_rad, lon_rad, alt_m }
+        Self {
+            lat_rad,
+            lon_rad,
+            alt_m,
+        }
     }
 
     /// `R_ned_ecef` at this point: rows are the North, East and Down unit vectors in ECEF.
@@ -56,9 +65,15 @@ impl Geodetic {
         let (sl, cl) = self.lat_rad.sin_cos();
         let (so, co) = self.lon_rad.sin_cos();
         Rotation3::from_matrix_unchecked(Matrix3::new(
-            -sl * co, -sl * so, cl, //
-            -so, co, 0.0, //
-            -cl * co, -cl * so, -sl,
+            -sl * co,
+            -sl * so,
+            cl, //
+            -so,
+            co,
+            0.0, //
+            -cl * co,
+            -cl * so,
+            -sl,
         ))
     }
 
@@ -96,7 +111,12 @@ mod tests {
         let target = Geodetic::from_degrees(31.47, 104.70, 100.0);
         let ecef = target.to_ecef();
         let (n, e, d) = map_3d::ecef2ned(
-            ecef.x, ecef.y, ecef.z, origin.lat_rad, origin.lon_rad, origin.alt_m,
+            ecef.x,
+            ecef.y,
+            ecef.z,
+            origin.lat_rad,
+            origin.lon_rad,
+            origin.alt_m,
             Ellipsoid::WGS84,
         );
         let ours = origin.ned_to(&target, GeodesyModel::Wgs84);

@@ -88,7 +88,10 @@ pub struct WeightConfig {
 
 impl Default for WeightConfig {
     fn default() -> Self {
-        Self { tracker_sigma_px: 1.0, min_range_m: 5.0 }
+        Self {
+            tracker_sigma_px: 1.0,
+            min_range_m: 5.0,
+        }
     }
 }
 
@@ -106,7 +109,7 @@ pub fn build_observation(
     let l_ned = inputs.own.ned_to(&inputs.target, geodesy);
     let l_body_m = inputs.body_from_ned * l_ned - inputs.lever_arm_body_m;
     let range_m = l_body_m.norm();
-    if !(range_m >= weights.min_range_m) {
+    if range_m.is_nan() || range_m < weights.min_range_m {
         return Err(ObservationError::TooClose(range_m));
     }
     // Tracker error is an angle; GNSS error is a distance seen from the range.

@@ -27,11 +27,17 @@ pub fn residual_mae(observations: &[Observation], pod_from_body: &Rotation3<f64>
         el += (el_pred - el_meas).abs();
     }
     let n = observations.len() as f64;
-    ResidualMae { azimuth_rad: az / n, elevation_rad: el / n }
+    ResidualMae {
+        azimuth_rad: az / n,
+        elevation_rad: el / n,
+    }
 }
 
 /// Angle between the measured and the predicted line of sight, radians.
 pub fn residual_angle_rad(obs: &Observation, pod_from_body: &Rotation3<f64>) -> f64 {
     let predicted = pod_from_body * obs.l_body;
-    predicted.cross(&obs.p_pod).norm().atan2(predicted.dot(&obs.p_pod))
+    predicted
+        .cross(&obs.p_pod)
+        .norm()
+        .atan2(predicted.dot(&obs.p_pod))
 }

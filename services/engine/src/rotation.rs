@@ -17,17 +17,29 @@ pub struct Euler321 {
 impl Euler321 {
     /// Builds from radians.
     pub fn new(yaw_rad: f64, pitch_rad: f64, roll_rad: f64) -> Self {
-        Self { yaw_rad, pitch_rad, roll_rad }
+        Self {
+            yaw_rad,
+            pitch_rad,
+            roll_rad,
+        }
     }
 
     /// Builds from degrees (for the edges: CLI, reports, scenario files).
     pub fn from_degrees(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Self {
-        Self::new(yaw_deg.to_radians(), pitch_deg.to_radians(), roll_deg.to_radians())
+        Self::new(
+            yaw_deg.to_radians(),
+            pitch_deg.to_radians(),
+            roll_deg.to_radians(),
+        )
     }
 
     /// `[yaw, pitch, roll]` in degrees.
     pub fn to_degrees(self) -> [f64; 3] {
-        [self.yaw_rad.to_degrees(), self.pitch_rad.to_degrees(), self.roll_rad.to_degrees()]
+        [
+            self.yaw_rad.to_degrees(),
+            self.pitch_rad.to_degrees(),
+            self.roll_rad.to_degrees(),
+        ]
     }
 
     /// The rotation `R_child_parent`.
@@ -66,9 +78,13 @@ pub fn azimuth_elevation(v: &Vector3<f64>) -> (f64, f64) {
 
 /// Wraps an angle difference to (−π, π].
 pub fn wrap_pi(angle_rad: f64) -> f64 {
-    let wrapped = (angle_rad + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-        - std::f64::consts::PI;
-    if wrapped <= -std::f64::consts::PI { wrapped + std::f64::consts::TAU } else { wrapped }
+    let wrapped =
+        (angle_rad + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if wrapped <= -std::f64::consts::PI {
+        wrapped + std::f64::consts::TAU
+    } else {
+        wrapped
+    }
 }
 
 #[cfg(test)]

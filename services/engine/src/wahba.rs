@@ -12,8 +12,9 @@ use crate::rotation::{Euler321, to_euler_321};
 pub struct WahbaAccumulator {
     /// `B = Σ w·p_pod·l_bodyᵀ`.
     b: Matrix3<f64>,
-    /// `S = Σ w·l_body·l_bodyᵀ`; the Fisher information is `W·I − S`.
-    s: Matrix3<f64>,
+    /// Upper triangle of the symmetric `S = Σ w·l_body·l_bodyᵀ` (xx, xy, xz, yy, yz,
+    /// zz); the Fisher information is `W·I − S`.
+    s: [f64; 6],
     /// `Σ w·l_body`, to orient a held axis deterministically.
     sum_wl: Vector3<f64>,
     /// `W = Σ w`.
@@ -26,7 +27,7 @@ impl Default for WahbaAccumulator {
     fn default() -> Self {
         Self {
             b: Matrix3::zeros(),
-            s: Matrix3::zeros(),
+            s: [0.0; 6],
             sum_wl: Vector3::zeros(),
             sum_w: 0.0,
             n_eff: 0.0,
@@ -45,7 +46,10 @@ pub struct Prior {
 
 impl Default for Prior {
     fn default() -> Self {
-        Self { pod_from_body: UnitQuaternion::identity(), sigma_rad: 5f64.to_radians() }
+        Self {
+            pod_from_body: UnitQuaternion::identity(),
+            sigma_rad: 5f64.to_radians(),
+        }
     }
 }
 
@@ -62,7 +66,9 @@ pub struct SolveConfig {
 
 impl Default for SolveConfig {
     fn default() -> Self {
-        Self { min_los_spread_rad: 2f64.to_radians() }
+        Self {
+            min_los_spread_rad: 2f64.to_radians(),
+        }
     }
 }
 
@@ -102,17 +108,25 @@ impl Solution {
     /// drift, attitude bias) make the white-noise covariance too optimistic.
     pub fn inflate(&mut self, kappa: f64, prior: &Prior) {
         let kappa = kappa.max(1.0);
-        let held = self.held_axis_body.map(|a| a * a.transpose() * prior.sigma_rad.powi(2));
+        let held = self
+            .held_axis_body
+            .map(|a| a * a.transpose() * prior.sigma_rad.powi(2));
         let data = self.covariance_body_rad2 - held.unwrap_or_else(Matrix3::zeros);
         self.covariance_body_rad2 = data * (kappa * kappa) + held.unwrap_or_else(Matrix3::zeros);
-        self.sigma_rad = euler_sigma(&self.pod_from_body.to_rotation_matrix(), &self.covariance_body_rad2);
+        self.sigma_rad = euler_sigma(
+            &self.pod_from_body.to_rotation_matrix(),
+            &self.covariance_body_rad2,
+        );
         self.correlation_inflation *= kappa;
     }
 
     /// Adds a body-frame covariance (e.g. the GNSS-bias consider term) and recomputes σ.
     pub fn add_covariance(&mut self, extra_body_rad2: &Matrix3<f64>) {
         self.covariance_body_rad2 += extra_body_rad2;
-        self.sigma_rad = euler_sigma(&self.pod_from_body.to_rotation_matrix(), &self.covariance_body_rad2);
+        self.sigma_rad = euler_sigma(
+            &self.pod_from_body.to_rotation_matrix(),
+            &self.covariance_body_rad2,
+        );
     }
 }
 
@@ -131,7 +145,9 @@ pub struct BiasSensitivity {
 
 impl Default for BiasSensitivity {
     fn default() -> Self {
-        Self { g: Matrix3::zeros() }
+        Self {
+            g: Matrix3::zeros(),
+        }
     }
 }
 
@@ -149,7 +165,11 @@ impl BiasSensitivity {
 
     /// The consider covariance for `information` (the accumulator's `Σ w (I − l lᵀ)`),
     /// restricted to the axes the data determine (a held axis keeps its prior).
-    pub fn covariance(&self, information: &Matrix3<f64>, held_axis: Option<&Vector3<f64>>) -> Matrix3<f64> {
+    pub fn covariance(
+        &self,
+        information: &Matrix3<f64>,
+        held_axis: Option<&Vector3<f64>>,
+    ) -> Matrix3<f64> {
         let eigen = SymmetricEigen::new(*information);
         let mut inverse = Matrix3::zeros();
         for i in 0..3 {
@@ -167,7 +187,11 @@ impl BiasSensitivity {
 fn euler_sigma(rotation: &Rotation3<f64>, covariance: &Matrix3<f64>) -> [f64; 3] {
     let jacobian = euler_jacobian(rotation);
     let euler_cov = jacobian * covariance * jacobian.transpose();
-    [euler_cov[(0, 0)].sqrt(), euler_cov[(1, 1)].sqrt(), euler_cov[(2, 2)].sqrt()]
+    [
+        euler_cov[(0, 0)].sqrt(),
+        euler_cov[(1, 1)].sqrt(),
+        euler_cov[(2, 2)].sqrt(),
+    ]
 }
 
 /// Why there is no solution.
@@ -193,7 +217,13 @@ impl WahbaAccumulator {
     pub fn add_pair(&mut self, p_pod: &Vector3<f64>, l_body: &Vector3<f64>, w: f64) {
         let wl = l_body * w;
         self.b += p_pod * wl.transpose();
-        self.s += l_body * wl.transpose();
+        // S is symmetric: six products, not nine.
+        self.s[0] += l_body.x * wl.x;
+        self.s[1] += l_body.x * wl.y;
+        self.s[2] += l_body.x * wl.z;
+        self.s[3] += l_body.y * wl.y;
+        self.s[4] += l_body.y * wl.z;
+        self.s[5] += l_body.z * wl.z;
         self.sum_wl += wl;
         self.sum_w += w;
         self.n_eff += 1.0;
@@ -202,7 +232,9 @@ impl WahbaAccumulator {
     /// Adds everything another accumulator holds.
     pub fn merge(&mut self, other: &WahbaAccumulator) {
         self.b += other.b;
-        self.s += other.s;
+        for (a, b) in self.s.iter_mut().zip(other.s) {
+            *a += b;
+        }
         self.sum_wl += other.sum_wl;
         self.sum_w += other.sum_w;
         self.n_eff += other.n_eff;
@@ -211,7 +243,9 @@ impl WahbaAccumulator {
     /// Multiplies the past by `factor` in (0, 1]: exponential forgetting.
     pub fn scale(&mut self, factor: f64) {
         self.b *= factor;
-        self.s *= factor;
+        for a in &mut self.s {
+            *a *= factor;
+        }
         self.sum_wl *= factor;
         self.sum_w *= factor;
         self.n_eff *= factor;
@@ -230,7 +264,8 @@ impl WahbaAccumulator {
     /// The Fisher information of a small body-frame rotation per unit-weight variance:
     /// `Σ w (I − l lᵀ)`.
     pub fn information(&self) -> Matrix3<f64> {
-        Matrix3::identity() * self.sum_w - self.s
+        let [xx, xy, xz, yy, yz, zz] = self.s;
+        Matrix3::identity() * self.sum_w - Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
     }
 
     /// Weighted residual sum of squares `Σ w |p − R l|²` of a rotation, from B alone.
@@ -244,19 +279,17 @@ impl WahbaAccumulator {
         if self.n_eff < 2.0 || self.sum_w <= 0.0 {
             return Err(SolveError::TooFewObservations(self.n_eff));
         }
-        if !self.b.iter().chain(self.s.iter()).all(|v| v.is_finite()) {
+        if !self.b.iter().chain(self.s.iter()).all(|v| v.is_finite()) || !self.sum_w.is_finite() {
             return Err(SolveError::NonFinite);
         }
         let unconstrained = kabsch(&self.b);
 
         let info = self.information();
         let eigen = SymmetricEigen::new(info);
-        let (i_min, lambda_min) = eigen
-            .eigenvalues
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, f64::INFINITY), |acc, (i, v)| if v < acc.1 { (i, v) } else { acc });
+        let (i_min, lambda_min) = eigen.eigenvalues.iter().copied().enumerate().fold(
+            (0, f64::INFINITY),
+            |acc, (i, v)| if v < acc.1 { (i, v) } else { acc },
+        );
         let los_spread_rad = (lambda_min.max(0.0) / self.sum_w).sqrt();
         let observable = los_spread_rad >= config.min_los_spread_rad;
 
@@ -268,7 +301,11 @@ impl WahbaAccumulator {
         let rotation = if observable {
             unconstrained
         } else {
-            hold_axis_at_prior(&unconstrained, &weak_axis, prior.pod_from_body.to_rotation_matrix())
+            hold_axis_at_prior(
+                &unconstrained,
+                &weak_axis,
+                prior.pod_from_body.to_rotation_matrix(),
+            )
         };
 
         // Unit-weight variance from the residuals: 2 residual axes per observation, 3

@@ -21,9 +21,7 @@ fn camera() -> CameraModel {
 fn pose() -> VehiclePose {
     VehiclePose {
         antenna: Geodetic::from_degrees(31.46, 104.68, 1200.0),
-        body_from_ned: UnitQuaternion::from_rotation_matrix(&from_euler_321(
-            0.6, 0.05, -0.2,
-        )),
+        body_from_ned: UnitQuaternion::from_rotation_matrix(&from_euler_321(0.6, 0.05, -0.2)),
         lever_arm_body_m: Vector3::new(0.8, 0.0, 0.2),
     }
 }
@@ -32,7 +30,9 @@ fn pose() -> VehiclePose {
 fn pointing_with_the_true_calibration_centres_the_target() {
     let pose = pose();
     let pod_from_body = from_euler_321(4f64.to_radians(), -8f64.to_radians(), 2f64.to_radians());
-    let target = pose.antenna.offset_ned(&Vector3::new(1500.0, 700.0, 1150.0));
+    let target = pose
+        .antenna
+        .offset_ned(&Vector3::new(1500.0, 700.0, 1150.0));
     let angles = pointing_angles(&pod_from_body, &pose, &target, GeodesyModel::Wgs84);
     let cam_from_pod = from_euler_321(angles.yaw_rad, angles.pitch_rad, 0.0);
     // Forward model: where the target really appears with those gimbal angles.
@@ -40,13 +40,25 @@ fn pointing_with_the_true_calibration_centres_the_target() {
         - pose.lever_arm_body_m;
     let dir_cam = cam_from_pod * pod_from_body * l_body;
     let pixel = camera().project(&dir_cam).unwrap();
-    assert!((pixel[0] - 959.5).abs() < 1e-6 && (pixel[1] - 539.5).abs() < 1e-6, "{pixel:?}");
+    assert!(
+        (pixel[0] - 959.5).abs() < 1e-6 && (pixel[1] - 539.5).abs() < 1e-6,
+        "{pixel:?}"
+    );
 
     // Uncompensated (identity) pointing misses by the installation error: ~9° is far
     // outside a 25 mm lens's ±6.3° half field of view along u.
-    let naive = pointing_angles(&nalgebra::Rotation3::identity(), &pose, &target, GeodesyModel::Wgs84);
+    let naive = pointing_angles(
+        &nalgebra::Rotation3::identity(),
+        &pose,
+        &target,
+        GeodesyModel::Wgs84,
+    );
     let miss = from_euler_321(naive.yaw_rad, naive.pitch_rad, 0.0) * pod_from_body * l_body;
-    assert!(camera().project(&miss).is_none_or(|p| !camera().contains(p)));
+    assert!(
+        camera()
+            .project(&miss)
+            .is_none_or(|p| !camera().contains(p))
+    );
 }
 
 #[test]
@@ -65,8 +77,15 @@ fn geolocation_inverts_the_projection() {
         let Some(pixel) = camera().project(&(cam_from_pod * pod_from_body * l_body)) else {
             continue;
         };
-        let found =
-            geolocate(&pod_from_body, &pose, &cam_from_pod, &camera(), pixel, target.alt_m).unwrap();
+        let found = geolocate(
+            &pod_from_body,
+            &pose,
+            &cam_from_pod,
+            &camera(),
+            pixel,
+            target.alt_m,
+        )
+        .unwrap();
         let miss = target.ned_to(&found, GeodesyModel::Wgs84).norm();
         assert!(miss < 1e-3, "{miss} m off at {:.0} m", ned.norm());
     }

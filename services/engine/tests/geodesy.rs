@@ -8,7 +8,12 @@ use serde_json::Value;
 const TOLERANCE_M: f64 = 1e-3;
 
 fn v3(v: &Value) -> Vector3<f64> {
-    let a: Vec<f64> = v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let a: Vec<f64> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     Vector3::new(a[0], a[1], a[2])
 }
 
@@ -30,12 +35,25 @@ fn ecef_and_ned_match_pymap3d_to_a_millimetre() {
         let e1 = (target.to_ecef() - v3(&case["target_ecef_m"])).norm();
         let ned = origin.ned_to(&target, GeodesyModel::Wgs84);
         let e2 = (ned - v3(&case["ned_m"])).norm();
-        assert!(e0 < TOLERANCE_M && e1 < TOLERANCE_M, "case {i}: ecef off by {e0} / {e1} m");
-        assert!(e2 < TOLERANCE_M, "case {i}: ned off by {e2} m over {:.0} m", ned.norm());
+        assert!(
+            e0 < TOLERANCE_M && e1 < TOLERANCE_M,
+            "case {i}: ecef off by {e0} / {e1} m"
+        );
+        assert!(
+            e2 < TOLERANCE_M,
+            "case {i}: ned off by {e2} m over {:.0} m",
+            ned.norm()
+        );
         // And back: ECEF → geodetic.
         let back = Geodetic::from_ecef(&v3(&case["target_ecef_m"]));
-        assert!((back.alt_m - target.alt_m).abs() < TOLERANCE_M, "case {i}: height");
-        assert!((back.lat_rad - target.lat_rad).abs() * 6.4e6 < TOLERANCE_M, "case {i}: lat");
+        assert!(
+            (back.alt_m - target.alt_m).abs() < TOLERANCE_M,
+            "case {i}: height"
+        );
+        assert!(
+            (back.lat_rad - target.lat_rad).abs() * 6.4e6 < TOLERANCE_M,
+            "case {i}: lat"
+        );
     }
 }
 
@@ -58,7 +76,11 @@ fn paper_spherical_formula_drifts_at_kilometres() {
     let near = Vector3::new(300.0, 0.0, 900.0);
     // Height: the ellipsoid curves away by about d²/(2R) ≈ 0.6 m at 2.8 km.
     let expected_drop = 2800f64.powi(2) / (2.0 * 6.37e6);
-    assert!((drop_m(far).abs() - expected_drop).abs() < 0.1, "drop {}", drop_m(far));
+    assert!(
+        (drop_m(far).abs() - expected_drop).abs() < 0.1,
+        "drop {}",
+        drop_m(far)
+    );
     assert!(drop_m(near).abs() < 0.02, "near drop {}", drop_m(near));
     // Direction: at 2.8 km the error is ~0.01°, the size of the paper's best accuracy.
     assert!(angle_err_deg(far) > 0.008, "far {}", angle_err_deg(far));

@@ -36,7 +36,9 @@ fn run(los: &[Vector3<f64>], sigma_rad: &[f64], truth: &Rotation3<f64>, seed: u6
             let p = perturb(&mut rng, &(truth * l), *s);
             acc.add(&Observation::pair(p, *l, 1.0 / (s * s)));
         }
-        let sol = acc.solve(&SolveConfig::default(), &Prior::default()).expect("solvable");
+        let sol = acc
+            .solve(&SolveConfig::default(), &Prior::default())
+            .expect("solvable");
         let err = [
             wrap_pi(sol.euler.yaw_rad - true_euler.yaw_rad),
             sol.euler.pitch_rad - true_euler.pitch_rad,
@@ -80,15 +82,23 @@ fn check(spread: &Spread, label: &str) {
         let rep = spread.mean_reported_sigma_rad[k];
         let crb = spread.crb_sigma_rad[k];
         eprintln!("{label} {axis}: empirical {emp:.3e}  reported {rep:.3e}  CRB {crb:.3e}");
-        assert!((rep / emp - 1.0).abs() < 0.25, "{label} {axis}: reported σ {rep:e} vs spread {emp:e}");
-        assert!(emp <= 1.1 * crb, "{label} {axis}: spread {emp:e} above 1.1 × CRB {crb:e}");
+        assert!(
+            (rep / emp - 1.0).abs() < 0.25,
+            "{label} {axis}: reported σ {rep:e} vs spread {emp:e}"
+        );
+        assert!(
+            emp <= 1.1 * crb,
+            "{label} {axis}: spread {emp:e} above 1.1 × CRB {crb:e}"
+        );
     }
 }
 
 #[test]
 fn reported_sigma_matches_spread_and_bound_with_equal_noise() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let los: Vec<_> = (0..N_OBS).map(|_| pod_like_los(&mut rng, 45.0, (-70.0, -10.0))).collect();
+    let los: Vec<_> = (0..N_OBS)
+        .map(|_| pod_like_los(&mut rng, 45.0, (-70.0, -10.0)))
+        .collect();
     let sigma = vec![5e-4; N_OBS];
     let truth = from_euler_321(4f64.to_radians(), -8f64.to_radians(), 2f64.to_radians());
     check(&run(&los, &sigma, &truth, 2), "equal");
@@ -98,7 +108,9 @@ fn reported_sigma_matches_spread_and_bound_with_equal_noise() {
 fn reported_sigma_matches_spread_and_bound_with_unequal_noise() {
     // Near and far targets: GNSS error makes near observations noisier; the weights carry it.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let los: Vec<_> = (0..N_OBS).map(|_| pod_like_los(&mut rng, 60.0, (-50.0, -5.0))).collect();
+    let los: Vec<_> = (0..N_OBS)
+        .map(|_| pod_like_los(&mut rng, 60.0, (-50.0, -5.0)))
+        .collect();
     let sigma: Vec<f64> = (0..N_OBS).map(|_| rng.random_range(2e-4..3e-3)).collect();
     let truth = from_euler_321(-20f64.to_radians(), 10f64.to_radians(), -5f64.to_radians());
     check(&run(&los, &sigma, &truth, 4), "weighted");
@@ -116,7 +128,11 @@ fn consider_covariance_matches_the_spread_of_a_constant_gnss_bias() {
     let frames: Vec<(Vector3<f64>, f64, UnitQuaternion<f64>)> = (0..200)
         .map(|_| {
             let l = pod_like_los(&mut rng, 50.0, (-60.0, -10.0));
-            let q = UnitQuaternion::from_euler_angles(rng.random_range(-0.3..0.3), rng.random_range(-0.1..0.1), rng.random_range(-3.0..3.0));
+            let q = UnitQuaternion::from_euler_angles(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-3.0..3.0),
+            );
             (l, rng.random_range(300.0..1200.0), q)
         })
         .collect();
@@ -133,12 +149,18 @@ fn consider_covariance_matches_the_spread_of_a_constant_gnss_bias() {
     let mut sum_sq = Vector3::zeros();
     let trials = 2000;
     for _ in 0..trials {
-        let bias = Vector3::new(StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)) * sigma_b;
+        let bias = Vector3::new(
+            StandardNormal.sample(&mut rng),
+            StandardNormal.sample(&mut rng),
+            StandardNormal.sample(&mut rng),
+        ) * sigma_b;
         let mut acc = WahbaAccumulator::default();
         for (l, r, q) in &frames {
             acc.add(&make(l, *r, q, &bias));
         }
-        let est = acc.solve(&SolveConfig::default(), &Prior::default()).unwrap();
+        let est = acc
+            .solve(&SolveConfig::default(), &Prior::default())
+            .unwrap();
         let d = (truth.inverse() * est.pod_from_body.to_rotation_matrix()).scaled_axis();
         sum_sq += d.component_mul(&d);
     }
@@ -154,6 +176,9 @@ fn consider_covariance_matches_the_spread_of_a_constant_gnss_bias() {
         let emp = (sum_sq[k] / trials as f64).sqrt();
         let pred = predicted[(k, k)].sqrt();
         eprintln!("bias axis {k}: empirical {emp:.3e} predicted {pred:.3e}");
-        assert!((pred / emp - 1.0).abs() < 0.25, "axis {k}: predicted {pred:e} vs {emp:e}");
+        assert!(
+            (pred / emp - 1.0).abs() < 0.25,
+            "axis {k}: predicted {pred:e} vs {emp:e}"
+        );
     }
 }

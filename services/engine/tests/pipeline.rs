@@ -22,8 +22,17 @@ fn noise_free_flight_calibrates_to_truth() {
     // Streams at 50/100/5 Hz around 30 Hz frames: the residual error is interpolation
     // only (attitude slerp over 20 ms of a slow wobble, 5 Hz positions on a 25 m/s orbit).
     let flight = Flight::default();
-    let report = calibrate_messages(&flight.messages(), &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
-    let err = angle_between(&report.optimal.pod_from_body.to_rotation_matrix(), &truth(&flight));
+    let report = calibrate_messages(
+        &flight.messages(),
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
+    let err = angle_between(
+        &report.optimal.pod_from_body.to_rotation_matrix(),
+        &truth(&flight),
+    );
     assert!(err.to_degrees() < 1e-4, "error {:.2e}°", err.to_degrees());
     assert!(report.optimal.observable);
     assert_eq!(report.used(), 1800, "{:?}", report.rejected);
@@ -33,32 +42,77 @@ fn noise_free_flight_calibrates_to_truth() {
     let stat_err = (report.statistical.yaw_rad - flight.mount_rad[0])
         .abs()
         .max((report.statistical.pitch_rad - flight.mount_rad[1]).abs());
-    assert!(stat_err > 100.0 * err, "statistical {stat_err:e} vs optimal {err:e}");
+    assert!(
+        stat_err > 100.0 * err,
+        "statistical {stat_err:e} vs optimal {err:e}"
+    );
 }
 
 #[test]
 fn steady_orbit_is_unobservable_and_holds_an_axis() {
-    let flight = Flight { wobble_rad: [0.0; 3], pixel_sigma_px: 0.3, ..Flight::default() };
-    let report = calibrate_messages(&flight.messages(), &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
+    let flight = Flight {
+        wobble_rad: [0.0; 3],
+        pixel_sigma_px: 0.3,
+        ..Flight::default()
+    };
+    let report = calibrate_messages(
+        &flight.messages(),
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
     assert!(!report.optimal.observable);
     assert!(report.optimal.held_axis_body.is_some());
-    let varied = Flight { pixel_sigma_px: 0.3, ..Flight::default() };
-    let report = calibrate_messages(&varied.messages(), &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
+    let varied = Flight {
+        pixel_sigma_px: 0.3,
+        ..Flight::default()
+    };
+    let report = calibrate_messages(
+        &varied.messages(),
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
     assert!(report.optimal.observable);
     // With 0.3 px noise the estimate sits within 4σ of the truth on every axis.
     let t = truth(&varied);
     let e = boresight_engine::rotation::to_euler_321(&t);
     let est = report.optimal.euler;
-    for (k, (a, b)) in [(est.yaw_rad, e.yaw_rad), (est.pitch_rad, e.pitch_rad), (est.roll_rad, e.roll_rad)].iter().enumerate() {
-        assert!((a - b).abs() < 4.0 * report.optimal.sigma_rad[k] + 1e-6, "axis {k}: {a} vs {b} σ {}", report.optimal.sigma_rad[k]);
+    for (k, (a, b)) in [
+        (est.yaw_rad, e.yaw_rad),
+        (est.pitch_rad, e.pitch_rad),
+        (est.roll_rad, e.roll_rad),
+    ]
+    .iter()
+    .enumerate()
+    {
+        assert!(
+            (a - b).abs() < 4.0 * report.optimal.sigma_rad[k] + 1e-6,
+            "axis {k}: {a} vs {b} σ {}",
+            report.optimal.sigma_rad[k]
+        );
     }
 }
 
 #[test]
 fn moving_target_is_interpolated() {
-    let flight = Flight { target_circle_m: 150.0, ..Flight::default() };
-    let report = calibrate_messages(&flight.messages(), &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
-    let err = angle_between(&report.optimal.pod_from_body.to_rotation_matrix(), &truth(&flight));
+    let flight = Flight {
+        target_circle_m: 150.0,
+        ..Flight::default()
+    };
+    let report = calibrate_messages(
+        &flight.messages(),
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
+    let err = angle_between(
+        &report.optimal.pod_from_body.to_rotation_matrix(),
+        &truth(&flight),
+    );
     // 2 Hz fixes of a 5 m/s car on a 150 m circle: linear interpolation sags by at most
     // v²Δt²/(8r) ≈ 5 mm, ≈ 1e-6 rad at 800+ m.
     assert!(err < 2e-5, "error {err:e} rad");
@@ -66,21 +120,36 @@ fn moving_target_is_interpolated() {
 
 #[test]
 fn wrong_object_locks_are_gated_and_counted() {
-    let flight = Flight { pixel_sigma_px: 0.5, ..Flight::default() };
+    let flight = Flight {
+        pixel_sigma_px: 0.5,
+        ..Flight::default()
+    };
     let mut messages = flight.messages();
     let mut injected = 0;
     for m in messages.iter_mut() {
-        if let Message::Track(t) = m {
-            if (t.stamp_ns / 33_333_333) % 40 == 0 {
-                t.pixel[0] += 60.0;
-                injected += 1;
-            }
+        if let Message::Track(t) = m
+            && (t.stamp_ns / 33_333_333) % 40 == 0
+        {
+            t.pixel[0] += 60.0;
+            injected += 1;
         }
     }
     assert!(injected > 20);
-    let report = calibrate_messages(&messages, &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
-    assert_eq!(report.rejected.get("outlier").copied().unwrap_or(0), injected);
-    let err = angle_between(&report.optimal.pod_from_body.to_rotation_matrix(), &truth(&flight));
+    let report = calibrate_messages(
+        &messages,
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        report.rejected.get("outlier").copied().unwrap_or(0),
+        injected
+    );
+    let err = angle_between(
+        &report.optimal.pod_from_body.to_rotation_matrix(),
+        &truth(&flight),
+    );
     assert!(err < 5e-5, "error {err:e}");
 }
 
@@ -91,11 +160,27 @@ fn frames_outside_their_streams_are_rejected_by_reason() {
     // Remove the gimbal samples between 10 s and 11 s: frames there have a gap.
     messages.retain(|m| !matches!(m, Message::Gimbal(g) if g.stamp_ns > T0_NS + 10_000_000_000 && g.stamp_ns < T0_NS + 11_000_000_000));
     // A frame after the end of every stream, and one naming an unknown target.
-    let late = Track { vehicle: uav(), stamp_ns: T0_NS + 100_000_000_000, target: VehicleId::new("ugv-1").unwrap(), pixel: [960.0, 540.0] };
-    let ghost = Track { vehicle: uav(), stamp_ns: T0_NS + 5_000_000_000, target: VehicleId::new("ghost").unwrap(), pixel: [960.0, 540.0] };
+    let late = Track {
+        vehicle: uav(),
+        stamp_ns: T0_NS + 100_000_000_000,
+        target: VehicleId::new("ugv-1").unwrap(),
+        pixel: [960.0, 540.0],
+    };
+    let ghost = Track {
+        vehicle: uav(),
+        stamp_ns: T0_NS + 5_000_000_000,
+        target: VehicleId::new("ghost").unwrap(),
+        pixel: [960.0, 540.0],
+    };
     messages.push(Message::Track(late));
     messages.push(Message::Track(ghost));
-    let report = calibrate_messages(&messages, &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
+    let report = calibrate_messages(
+        &messages,
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
     // Frames strictly between 10 s and 11 s: 29 at 30 Hz (those at 10 s and 11 s sit on
     // a kept sample).
     assert_eq!(report.rejected.get("gimbal_gap"), Some(&29));
@@ -105,10 +190,35 @@ fn frames_outside_their_streams_are_rejected_by_reason() {
 
 #[test]
 fn too_few_observations_says_why() {
-    let flight = Flight { duration_s: 0.5, ..Flight::default() };
-    let err = calibrate_messages(&flight.messages(), &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap_err();
-    assert!(matches!(err, CalibrateError::TooFewObservations { used: 15, needed: 20, .. }), "{err}");
+    let flight = Flight {
+        duration_s: 0.5,
+        ..Flight::default()
+    };
+    let err = calibrate_messages(
+        &flight.messages(),
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CalibrateError::TooFewObservations {
+                used: 15,
+                needed: 20,
+                ..
+            }
+        ),
+        "{err}"
+    );
     let other = VehicleId::new("uav-9").unwrap();
-    let err = calibrate_messages(&flight.messages(), &other, &CalibrationConfig::default(), &Prior::default()).unwrap_err();
+    let err = calibrate_messages(
+        &flight.messages(),
+        &other,
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap_err();
     assert!(matches!(err, CalibrateError::NoTracks(_)));
 }

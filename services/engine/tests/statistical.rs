@@ -10,8 +10,18 @@ use common::pod_like_los;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-fn estimate(yaw_deg: f64, pitch_deg: f64, roll_deg: f64, az_deg: f64, el: (f64, f64)) -> (f64, f64) {
-    let truth = from_euler_321(yaw_deg.to_radians(), pitch_deg.to_radians(), roll_deg.to_radians());
+fn estimate(
+    yaw_deg: f64,
+    pitch_deg: f64,
+    roll_deg: f64,
+    az_deg: f64,
+    el: (f64, f64),
+) -> (f64, f64) {
+    let truth = from_euler_321(
+        yaw_deg.to_radians(),
+        pitch_deg.to_radians(),
+        roll_deg.to_radians(),
+    );
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut acc = StatisticalAccumulator::default();
     for _ in 0..500 {

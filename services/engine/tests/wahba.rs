@@ -42,13 +42,20 @@ use rand::Rng;
 fn merge_and_forgetting_preserve_the_solution() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let truth = from_euler_321(0.07, -0.14, 0.035);
-    let (mut all, mut first, mut second) =
-        (WahbaAccumulator::default(), WahbaAccumulator::default(), WahbaAccumulator::default());
+    let (mut all, mut first, mut second) = (
+        WahbaAccumulator::default(),
+        WahbaAccumulator::default(),
+        WahbaAccumulator::default(),
+    );
     for i in 0..400 {
         let l = pod_like_los(&mut rng, 60.0, (-70.0, -5.0));
         let o = obs(perturb(&mut rng, &(truth * l), 1e-3), l, 1e6);
         all.add(&o);
-        if i % 2 == 0 { first.add(&o) } else { second.add(&o) }
+        if i % 2 == 0 {
+            first.add(&o)
+        } else {
+            second.add(&o)
+        }
     }
     first.merge(&second);
     let cfg = SolveConfig::default();
@@ -82,10 +89,18 @@ fn determinant_correction_never_returns_a_reflection() {
     }
     let svd = b.svd(true, true);
     let naive = svd.u.unwrap() * svd.v_t.unwrap();
-    assert!(naive.determinant() < 0.0, "the case must exercise the correction");
+    assert!(
+        naive.determinant() < 0.0,
+        "the case must exercise the correction"
+    );
     let r = kabsch(&b);
     assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
-    assert!((r.matrix() * r.matrix().transpose() - Matrix3::identity()).abs().max() < 1e-12);
+    assert!(
+        (r.matrix() * r.matrix().transpose() - Matrix3::identity())
+            .abs()
+            .max()
+            < 1e-12
+    );
 }
 
 #[test]
@@ -106,7 +121,10 @@ fn parallel_lines_of_sight_hold_the_unobservable_axis_at_the_prior() {
     let s = acc.solve(&SolveConfig::default(), &prior).unwrap();
     assert!(!s.observable);
     let axis = s.held_axis_body.expect("a held axis is reported");
-    assert!(axis.dot(&los) > 0.999, "held axis {axis:?} is the line of sight");
+    assert!(
+        axis.dot(&los) > 0.999,
+        "held axis {axis:?} is the line of sight"
+    );
     // The data still fix where the line of sight points...
     let estimated = s.pod_from_body.to_rotation_matrix();
     assert!(((estimated * los) - (truth * los)).norm() < 1e-4);
@@ -132,9 +150,14 @@ fn parallel_lines_of_sight_hold_the_unobservable_axis_at_the_prior() {
 #[test]
 fn too_few_observations_is_an_error_not_a_number() {
     let mut acc = WahbaAccumulator::default();
-    assert!(acc.solve(&SolveConfig::default(), &Prior::default()).is_err());
+    assert!(
+        acc.solve(&SolveConfig::default(), &Prior::default())
+            .is_err()
+    );
     acc.add(&obs(Vector3::x(), Vector3::x(), 1.0));
-    assert!(acc.solve(&SolveConfig::default(), &Prior::default()).is_err());
+    assert!(
+        acc.solve(&SolveConfig::default(), &Prior::default())
+            .is_err()
+    );
     let _ = Rotation3::<f64>::identity();
 }
-

@@ -98,14 +98,20 @@ impl Flight {
 
     fn l_body_at(&self, t: f64) -> Vector3<f64> {
         let [y, p, r] = self.attitude_at(t);
-        let l_ned = self.uav_at(t).ned_to(&self.target_at(t), GeodesyModel::Wgs84);
+        let l_ned = self
+            .uav_at(t)
+            .ned_to(&self.target_at(t), GeodesyModel::Wgs84);
         from_euler_321(y, p, r) * l_ned - Vector3::from(self.lever_arm_m)
     }
 
     /// Gimbal angles: pointing at the target with a slowly varying servo deviation.
     fn gimbal_at(&self, t: f64) -> [f64; 3] {
         let (az, el) = azimuth_elevation(&(self.pod_from_body() * self.l_body_at(t)));
-        [az + 0.003 * (1.3 * t).sin(), el + 0.002 * (0.9 * t).cos(), 0.0]
+        [
+            az + 0.003 * (1.3 * t).sin(),
+            el + 0.002 * (0.9 * t).cos(),
+            0.0,
+        ]
     }
 
     pub fn messages(&self) -> Vec<Message> {
@@ -125,17 +131,35 @@ impl Flight {
                 resolution_px: cam.resolution_px,
                 principal_point_px: cam.principal_point_px,
             }),
-            Message::Mount(Mount { vehicle: uav.clone(), stamp_ns: 0, lever_arm_m: self.lever_arm_m }),
+            Message::Mount(Mount {
+                vehicle: uav.clone(),
+                stamp_ns: 0,
+                lever_arm_m: self.lever_arm_m,
+            }),
         ];
-        let steps = |hz: f64| (0..=((self.duration_s + 1.0) * hz) as usize).map(move |i| i as f64 / hz - 0.5);
+        let steps = |hz: f64| {
+            (0..=((self.duration_s + 1.0) * hz) as usize).map(move |i| i as f64 / hz - 0.5)
+        };
         for t in steps(50.0) {
             let [yaw_rad, pitch_rad, roll_rad] = self.attitude_at(t);
             let yaw_rad = boresight_engine::rotation::wrap_pi(yaw_rad);
-            out.push(Message::Attitude(Attitude { vehicle: uav.clone(), stamp_ns: stamp(t), yaw_rad, pitch_rad, roll_rad }));
+            out.push(Message::Attitude(Attitude {
+                vehicle: uav.clone(),
+                stamp_ns: stamp(t),
+                yaw_rad,
+                pitch_rad,
+                roll_rad,
+            }));
         }
         for t in steps(100.0) {
             let [yaw_rad, pitch_rad, roll_rad] = self.gimbal_at(t);
-            out.push(Message::Gimbal(Gimbal { vehicle: uav.clone(), stamp_ns: stamp(t), yaw_rad, pitch_rad, roll_rad }));
+            out.push(Message::Gimbal(Gimbal {
+                vehicle: uav.clone(),
+                stamp_ns: stamp(t),
+                yaw_rad,
+                pitch_rad,
+                roll_rad,
+            }));
         }
         for t in steps(5.0) {
             let p = self.uav_at(t);
@@ -150,7 +174,11 @@ impl Flight {
                 v_acc_m: Some(1.5),
             }));
         }
-        let target_steps: Vec<f64> = if self.target_circle_m == 0.0 { vec![0.0, 20.0, 40.0] } else { steps(2.0).collect() };
+        let target_steps: Vec<f64> = if self.target_circle_m == 0.0 {
+            vec![0.0, 20.0, 40.0]
+        } else {
+            steps(2.0).collect()
+        };
         for t in target_steps {
             let p = self.target_at(t);
             let v = self.target_vel(t);
@@ -170,12 +198,19 @@ impl Flight {
             let t = i as f64 / 30.0;
             let [gy, gp, gr] = self.gimbal_at(t);
             let dir = from_euler_321(gy, gp, gr) * self.pod_from_body() * self.l_body_at(t);
-            let Some(mut pixel) = cam.project(&dir) else { continue };
+            let Some(mut pixel) = cam.project(&dir) else {
+                continue;
+            };
             if self.pixel_sigma_px > 0.0 {
                 pixel[0] += noise.sample(&mut rng);
                 pixel[1] += noise.sample(&mut rng);
             }
-            out.push(Message::Track(Track { vehicle: uav.clone(), stamp_ns: stamp(t), target: ugv.clone(), pixel }));
+            out.push(Message::Track(Track {
+                vehicle: uav.clone(),
+                stamp_ns: stamp(t),
+                target: ugv.clone(),
+                pixel,
+            }));
         }
         // Logs need not be ordered: shuffle deterministically.
         for i in (1..out.len()).rev() {
