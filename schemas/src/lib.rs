@@ -11,12 +11,16 @@
 //!   focal length, ...) and returns a typed [`ValidationError`].
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+mod calibration;
 mod id;
 pub mod jsonl;
 mod messages;
+#[cfg(feature = "shm")]
+pub mod shm;
 pub mod validate;
 pub mod wire;
 
+pub use calibration::{Calibration, Status, TargetCount};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};
 pub use validate::ValidationError;

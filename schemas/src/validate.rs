@@ -74,6 +74,9 @@ pub enum ValidationError {
     /// Lever arm longer than MAX_LEVER_ARM_M.
     #[error("lever_arm_m {0:?} is longer than {MAX_LEVER_ARM_M} m")]
     LeverArmTooLong([f64; 3]),
+    /// A rotation quaternion whose norm is not 1.
+    #[error("quaternion norm {0} is not 1")]
+    NotUnitQuaternion(f64),
     /// A track names its own vehicle as the target.
     #[error("track of {0} names itself as its target")]
     SelfTarget(String),

@@ -1,0 +1,99 @@
+//! What calibrators publish: the calibration of one vehicle's pod, and its status.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{ValidationError, VehicleId};
+
+/// The latest calibration of one vehicle's pod (zenoh `boresight/v1/<vehicle>/calibration`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The calibrated vehicle.
+    pub vehicle: VehicleId,
+    /// Exposure time of the newest frame in the estimate, ns since the Unix epoch (GNSS time).
+    pub stamp_ns: u64,
+    /// `R_pod_body` as a unit quaternion, scalar first `[w, x, y, z]`.
+    pub pod_from_body_wxyz: [f64; 4],
+    /// Installation error 3-2-1 yaw, radians.
+    pub yaw_rad: f64,
+    /// Installation error 3-2-1 pitch, radians.
+    pub pitch_rad: f64,
+    /// Installation error 3-2-1 roll, radians.
+    pub roll_rad: f64,
+    /// 1σ of yaw, pitch, roll, radians.
+    pub sigma_rad: [f64; 3],
+    /// Whether all three axes are determined by the data.
+    pub observable: bool,
+    /// The body-frame axis held at the prior when not observable (unit vector).
+    pub held_axis_body: Option<[f64; 3]>,
+    /// σ of yaw and pitch are under the configured threshold: the calibration is usable.
+    pub converged: bool,
+    /// The data disagree with the previously persisted calibration by more than the
+    /// configured number of σ (pod re-mounted, damper deformed): recalibrating.
+    pub change_detected: bool,
+    /// Observations in the estimate.
+    pub observations_used: u64,
+    /// Frames rejected (alignment, outliers) since start.
+    pub observations_rejected: u64,
+    /// The paper's statistical yaw, radians (comparison only).
+    pub statistical_yaw_rad: f64,
+    /// The paper's statistical pitch, radians (comparison only).
+    pub statistical_pitch_rad: f64,
+    /// Observations contributed per target, in id order.
+    pub targets: Vec<TargetCount>,
+}
+
+/// How many observations a target contributed.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TargetCount {
+    /// The target vehicle.
+    pub target: VehicleId,
+    /// Observations from it.
+    pub observations: u64,
+}
+
+/// Health of one calibrator (zenoh `boresight/v1/<vehicle>/status`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    /// The calibrator's vehicle.
+    pub vehicle: VehicleId,
+    /// Wall-clock time of the report, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// The target the tracker follows now, if any.
+    pub current_target: Option<VehicleId>,
+    /// Targets whose geo is subscribed.
+    pub subscribed_targets: Vec<VehicleId>,
+    /// Targets that vanished (liveliness lost or geo silent), in id order.
+    pub lost_targets: Vec<VehicleId>,
+    /// Messages received on the vehicle's own streams.
+    pub own_messages: u64,
+    /// Geo fixes received from peers.
+    pub peer_fixes: u64,
+    /// Payloads that failed to decode or validate, dropped.
+    pub bad_payloads: u64,
+    /// Frames rejected, by reason key, in key order.
+    pub rejected: Vec<(String, u64)>,
+}
+
+fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {
+    if v.is_finite() { Ok(()) } else { Err(ValidationError::NonFinite { field }) }
+}
+
+impl Calibration {
+    /// Checks every number is finite and the quaternion is unit.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        for v in self.pod_from_body_wxyz {
+            finite("pod_from_body_wxyz", v)?;
+        }
+        let norm = self.pod_from_body_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > 1e-6 {
+            return Err(ValidationError::NotUnitQuaternion(norm));
+        }
+        finite("yaw_rad", self.yaw_rad)?;
+        finite("pitch_rad", self.pitch_rad)?;
+        finite("roll_rad", self.roll_rad)?;
+        for v in self.sigma_rad {
+            finite("sigma_rad", v)?;
+        }
+        Ok(())
+    }
+}
