@@ -190,6 +190,12 @@ impl<T> TimeSeries<T> {
         self.samples.len()
     }
 
+    fn newest(&self) -> Option<u64> {
+        self.samples.iter().map(|(t, _)| *t).next_back().map(|last| {
+            if self.sorted { last } else { self.samples.iter().map(|(t, _)| *t).max().unwrap_or(last) }
+        })
+    }
+
     /// Drops samples older than `t`, keeping the last one before it (it still brackets).
     fn prune_before(&mut self, t: u64) {
         self.sort();
@@ -401,6 +407,34 @@ impl Aligner {
             own_position_sigma_m: own_sigma,
             target_position_sigma_m: target_sigma.unwrap_or(cfg.default_position_sigma_m),
         })
+    }
+
+    /// Whether every stream the frame needs has a sample at or after its stamp (or, for a
+    /// static target, any fix), so that aligning it now gives the final answer. Online
+    /// use: a frame waits until this holds, or until its wait limit.
+    pub fn is_ready(&self, track: &Track) -> bool {
+        let t = track.stamp_ns;
+        let passed = |newest: Option<u64>| newest.is_some_and(|s| s >= t);
+        let target_ok = self
+            .geo
+            .get(&track.target)
+            .is_some_and(|g| g.is_static || passed(g.series.newest()));
+        passed(self.attitude.newest())
+            && passed(self.gimbal.newest())
+            && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()))
+            && target_ok
+    }
+
+    /// Newest stamp of any of the vehicle's own streams (attitude, gimbal, geo).
+    pub fn newest_own_ns(&self) -> Option<u64> {
+        [
+            self.attitude.newest(),
+            self.gimbal.newest(),
+            self.geo.get(&self.vehicle).and_then(|g| g.series.newest()),
+        ]
+        .into_iter()
+        .flatten()
+        .max()
     }
 
     /// Forgets samples older than `t` (online use), keeping one before it in each stream

@@ -205,10 +205,10 @@ pub fn calibrate_messages<'a>(
 }
 
 /// Observations with the target each came from.
-type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
+pub(crate) type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
 
 /// Solves, rejects residuals beyond the robust gate, and solves again until stable.
-fn solve_with_gating<'t>(
+pub(crate) fn solve_with_gating<'t>(
     mut kept: Tagged<'t>,
     config: &CalibrationConfig,
     prior: &Prior,
@@ -256,15 +256,7 @@ fn solve_with_gating<'t>(
     Ok((solution, kept))
 }
 
-/// How much the delete-a-block jackknife says σ must grow.
-///
-/// The white-noise covariance assumes independent frames; GNSS error is correlated over
-/// tens of seconds and attitude biases over a whole regime, so frames are not
-/// independent. Leaving out one contiguous block at a time and re-solving (cheap: the
-/// accumulators are constant-size) measures the estimate's real variability, geometry
-/// included. The ratio over each well-determined direction, largest first, is the
-/// inflation factor (never below 1). Errors correlated over longer than a block still
-/// escape it: the factor is a floor on honesty, not a proof of it.
+/// How much the delete-a-block jackknife says σ must grow (offline: equal-count blocks).
 fn jackknife_inflation(
     kept: &[(Observation, &VehicleId)],
     solution: &Solution,
@@ -278,6 +270,28 @@ fn jackknife_inflation(
     let mut blocks = vec![WahbaAccumulator::default(); k];
     for (i, (obs, _)) in kept.iter().enumerate() {
         blocks[i * k / kept.len()].add(obs);
+    }
+    jackknife_kappa(&blocks, solution, config, prior)
+}
+
+/// The delete-a-block jackknife over contiguous time `blocks`.
+///
+/// The white-noise covariance assumes independent frames; GNSS error is correlated over
+/// tens of seconds and attitude biases over a whole regime, so frames are not
+/// independent. Leaving out one contiguous block at a time and re-solving (cheap: the
+/// blocks are constant-size accumulators) measures the estimate's real variability,
+/// geometry included. The ratio over each well-determined direction, largest first, is
+/// the inflation factor (never below 1). Errors correlated over longer than a block still
+/// escape it (the GNSS-bias consider term covers the constant part).
+pub(crate) fn jackknife_kappa(
+    blocks: &[WahbaAccumulator],
+    solution: &Solution,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> f64 {
+    let k = blocks.len();
+    if config.jackknife_blocks < 2 || k < 5 {
+        return 1.0;
     }
     let full = solution.pod_from_body;
     let mut deltas = Vec::with_capacity(k);

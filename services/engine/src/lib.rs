@@ -11,7 +11,8 @@
 //! * [`align`]: streams at their own rates → inputs at a frame's exposure time.
 //! * [`observation`]: inputs → one weighted pair of unit vectors.
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE.
-//! * [`calibrate`]: the offline pipeline; [`compensate`]: using a calibration.
+//! * [`calibrate`]: the offline pipeline; [`online`]: the same, one message at a time;
+//!   [`compensate`]: using a calibration.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod align;
@@ -20,6 +21,7 @@ pub mod camera;
 pub mod compensate;
 pub mod geodesy;
 pub mod observation;
+pub mod online;
 pub mod residual;
 pub mod rotation;
 pub mod statistical;

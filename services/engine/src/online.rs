@@ -1,0 +1,473 @@
+//! The online calibrator: the offline pipeline's pieces fed one message at a time, with
+//! constant memory per vehicle. `boresight serve` wraps it in transports; it does no I/O.
+//!
+//! Frames wait until their streams have passed them (or a wait limit), then go through
+//! the same [`Aligner`], [`build_observation`], [`WahbaAccumulator`] and σ layers as
+//! `calibrate`. Outliers: the first `warmup_observations` are gated together, like the
+//! offline pipeline does; later frames are gated one by one against the current
+//! estimate. The jackknife uses time blocks that merge pairwise as the mission grows.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use boresight_schemas::{Calibration, Message, TargetCount, Track, VehicleId};
+
+use crate::align::{Aligner, RejectReason};
+use crate::calibrate::CalibrationConfig;
+use crate::observation::{Observation, build_observation};
+use crate::residual::residual_angle_rad;
+use crate::statistical::StatisticalAccumulator;
+use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
+
+/// Online settings, with documented defaults.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OnlineConfig {
+    /// The offline settings the online path shares (alignment, weights, gating, σ).
+    pub calibration: CalibrationConfig,
+    /// Converged when the 1σ of yaw and of pitch are both at or below this, radians
+    /// (default 0.05°, the paper's emergency-protocol criterion).
+    pub converge_sigma_rad: f64,
+    /// Longest a frame waits for its streams to pass it before it is aligned anyway
+    /// (and probably rejected), s of stream time (default 1.5: a 1 Hz target plus margin).
+    pub frame_wait_s: f64,
+    /// Stream history kept for alignment, s (default 10).
+    pub history_s: f64,
+    /// Observations gated together before streaming gating starts (default 200).
+    pub warmup_observations: usize,
+    /// Duration of a jackknife block, s (default 5); blocks merge pairwise beyond 20.
+    pub block_s: f64,
+    /// Fresh data that disagree with the persisted calibration by more than this many
+    /// combined σ on any axis mean the pod moved (default 3).
+    pub change_gate_sigma: f64,
+    /// Fresh observations needed before judging a change (default 300).
+    pub change_min_observations: u64,
+}
+
+impl Default for OnlineConfig {
+    fn default() -> Self {
+        Self {
+            calibration: CalibrationConfig::default(),
+            converge_sigma_rad: 0.05f64.to_radians(),
+            frame_wait_s: 1.5,
+            history_s: 10.0,
+            warmup_observations: 200,
+            block_s: 5.0,
+            change_gate_sigma: 3.0,
+            change_min_observations: 300,
+        }
+    }
+}
+
+const MAX_BLOCKS: usize = 20;
+
+/// Everything one estimate is made of: constant size.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Segment {
+    acc: WahbaAccumulator,
+    sensitivity: BiasSensitivity,
+    statistical: StatisticalAccumulator,
+    blocks: Vec<WahbaAccumulator>,
+    block_start_ns: u64,
+    block_span_ns: u64,
+    used: u64,
+    targets: BTreeMap<VehicleId, u64>,
+    newest_ns: u64,
+}
+
+impl Segment {
+    fn add(&mut self, obs: &Observation, target: &VehicleId, block_ns: u64) {
+        self.acc.add(obs);
+        self.sensitivity.add(obs);
+        self.statistical.add(obs);
+        if self.block_span_ns == 0 {
+            self.block_span_ns = block_ns.max(1);
+        }
+        if self.blocks.is_empty() || obs.stamp_ns >= self.block_start_ns + self.block_span_ns {
+            self.blocks.push(WahbaAccumulator::default());
+            self.block_start_ns = obs.stamp_ns;
+            if self.blocks.len() > MAX_BLOCKS {
+                // Merge neighbours: half as many blocks, each twice as long.
+                let merged: Vec<WahbaAccumulator> = self
+                    .blocks
+                    .chunks(2)
+                    .map(|pair| {
+                        let mut a = pair[0];
+                        if let Some(b) = pair.get(1) {
+                            a.merge(b);
+                        }
+                        a
+                    })
+                    .collect();
+                self.blocks = merged;
+                self.block_span_ns *= 2;
+            }
+        }
+        if let Some(last) = self.blocks.last_mut() {
+            last.add(obs);
+        }
+        self.used += 1;
+        *self.targets.entry(target.clone()).or_default() += 1;
+        self.newest_ns = self.newest_ns.max(obs.stamp_ns);
+    }
+
+    fn solve(&self, config: &CalibrationConfig, prior: &Prior) -> Option<Solution> {
+        let mut solution = self.acc.solve(&config.solve, prior).ok()?;
+        let kappa = crate::calibrate::jackknife_kappa(&self.blocks, &solution, config, prior);
+        solution.inflate(kappa, prior);
+        if config.consider_gnss_bias {
+            let consider =
+                self.sensitivity.covariance(&self.acc.information(), solution.held_axis_body.as_ref());
+            solution.add_covariance(&consider);
+        }
+        Some(solution)
+    }
+}
+
+/// A segment with its own outlier gate: a warm-up set gated together (as offline), then
+/// frame-by-frame gating against its own latest solution.
+#[derive(Clone, Debug, Default)]
+struct Gated {
+    segment: Segment,
+    latest: Option<Solution>,
+    warmup: Vec<(Observation, VehicleId)>,
+}
+
+/// What a gate did with an observation.
+enum Offer {
+    Added,
+    Buffered,
+    Outlier,
+}
+
+impl Gated {
+    fn from_segment(segment: Segment, config: &OnlineConfig, prior: &Prior) -> Self {
+        let latest = segment.solve(&config.calibration, prior);
+        Self { segment, latest, warmup: Vec::new() }
+    }
+
+    fn offer(&mut self, obs: Observation, target: VehicleId, config: &OnlineConfig) -> Offer {
+        let Some(solution) = &self.latest else {
+            self.warmup.push((obs, target));
+            return Offer::Buffered;
+        };
+        let cal = &config.calibration;
+        let angle = residual_angle_rad(&obs, &solution.pod_from_body.to_rotation_matrix());
+        // The unit-weight σ (per axis) is the scale the offline gate estimates robustly.
+        let gate = cal.outlier_gate_sigma * solution.unit_weight_sigma.max(1e-12);
+        if angle * obs.weight.sqrt() > gate && angle > cal.outlier_floor_rad {
+            return Offer::Outlier;
+        }
+        self.segment.add(&obs, &target, block_ns(config));
+        Offer::Added
+    }
+
+    /// Gates the warm-up set together and accumulates it; returns rejections by reason.
+    fn flush_warmup(&mut self, config: &OnlineConfig, prior: &Prior) -> BTreeMap<String, usize> {
+        let warmup = std::mem::take(&mut self.warmup);
+        let mut rejected = BTreeMap::new();
+        let tagged: Vec<(Observation, &VehicleId)> = warmup.iter().map(|(o, t)| (*o, t)).collect();
+        match crate::calibrate::solve_with_gating(tagged, &config.calibration, prior, &mut rejected) {
+            Ok((solution, kept)) => {
+                for (obs, target) in kept {
+                    self.segment.add(&obs, target, block_ns(config));
+                }
+                self.latest = Some(solution);
+            }
+            // Too degenerate to gate yet (e.g. all frames at one instant): keep them.
+            Err(_) => {
+                for (obs, target) in &warmup {
+                    self.segment.add(obs, target, block_ns(config));
+                }
+            }
+        }
+        rejected
+    }
+
+    fn solve(&mut self, config: &OnlineConfig, prior: &Prior) -> Option<Solution> {
+        if self.latest.is_none() && self.warmup.len() >= config.calibration.min_observations.max(2) {
+            self.flush_warmup(config, prior);
+        }
+        let solution = self.segment.solve(&config.calibration, prior)?;
+        self.latest = Some(solution);
+        Some(solution)
+    }
+}
+
+fn block_ns(config: &OnlineConfig) -> u64 {
+    (config.block_s * 1e9) as u64
+}
+
+/// A calibration persisted across restarts.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PersistedState {
+    /// Format version of this file.
+    pub version: u32,
+    /// The vehicle.
+    pub vehicle: VehicleId,
+    /// The accumulated estimate.
+    pub segment: Segment,
+    /// Frames rejected, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// The last published calibration.
+    pub calibration: Option<Calibration>,
+}
+
+/// Version of [`PersistedState`] this build writes.
+pub const PERSISTED_VERSION: u32 = 1;
+
+/// What happened to a pushed message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pushed {
+    /// Kept (a stream sample, or a frame queued).
+    Kept,
+    /// Not this calibrator's business (another vehicle's non-geo message).
+    Ignored,
+}
+
+/// The per-vehicle online calibrator.
+#[derive(Clone, Debug)]
+pub struct OnlineCalibrator {
+    vehicle: VehicleId,
+    config: OnlineConfig,
+    prior: Prior,
+    aligner: Aligner,
+    pending: VecDeque<Track>,
+    total: Gated,
+    /// Data since this process started, gated on its own, when resumed from a persisted
+    /// state: after a re-mount the old estimate would gate every new frame out.
+    fresh: Option<Gated>,
+    persisted: Option<Calibration>,
+    rejected: BTreeMap<String, u64>,
+    change_detected: bool,
+    current_target: Option<VehicleId>,
+}
+
+impl OnlineCalibrator {
+    /// A calibrator with no history.
+    pub fn new(vehicle: VehicleId, config: OnlineConfig, prior: Prior) -> Self {
+        Self {
+            aligner: Aligner::new(vehicle.clone(), config.calibration.sync),
+            vehicle,
+            config,
+            prior,
+            pending: VecDeque::new(),
+            total: Gated::default(),
+            fresh: None,
+            persisted: None,
+            rejected: BTreeMap::new(),
+            change_detected: false,
+            current_target: None,
+        }
+    }
+
+    /// A calibrator that continues a persisted state (after a crash or power cycle). The
+    /// persisted calibration becomes the prior and the reference for change detection.
+    pub fn resume(state: PersistedState, config: OnlineConfig, mut prior: Prior) -> Self {
+        if let Some(c) = &state.calibration {
+            let [w, x, y, z] = c.pod_from_body_wxyz;
+            prior.pod_from_body =
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        }
+        let mut me = Self::new(state.vehicle, config, prior);
+        me.total = Gated::from_segment(state.segment, &config, &prior);
+        me.rejected = state.rejected;
+        me.persisted = state.calibration;
+        me.fresh = Some(Gated::default());
+        me
+    }
+
+    /// The vehicle.
+    pub fn vehicle(&self) -> &VehicleId {
+        &self.vehicle
+    }
+
+    /// The target the newest frame named.
+    pub fn current_target(&self) -> Option<&VehicleId> {
+        self.current_target.as_ref()
+    }
+
+    /// Takes in one message.
+    pub fn push(&mut self, message: &Message) -> Pushed {
+        match message {
+            Message::Track(t) if t.vehicle == self.vehicle => {
+                self.current_target = Some(t.target.clone());
+                // Frames arrive nearly in order: insert from the back.
+                let at = self.pending.iter().rposition(|p| p.stamp_ns <= t.stamp_ns).map_or(0, |i| i + 1);
+                self.pending.insert(at, t.clone());
+                Pushed::Kept
+            }
+            Message::Track(_) => Pushed::Ignored,
+            other => {
+                if self.aligner.push(other) {
+                    Pushed::Kept
+                } else {
+                    Pushed::Ignored
+                }
+            }
+        }
+    }
+
+    /// Aligns and accumulates every frame that is ready (or has waited long enough).
+    /// Returns the number of frames consumed.
+    pub fn process(&mut self) -> usize {
+        let wait_ns = (self.config.frame_wait_s * 1e9) as u64;
+        let newest_own = self.aligner.newest_own_ns().unwrap_or(0);
+        let mut consumed = 0;
+        while let Some(track) = self.pending.front() {
+            let waited_out = newest_own.saturating_sub(track.stamp_ns) > wait_ns;
+            if !(self.aligner.is_ready(track) || waited_out) {
+                break;
+            }
+            let Some(track) = self.pending.pop_front() else { break };
+            consumed += 1;
+            let built = self.aligner.align(&track).and_then(|inputs| {
+                Ok(build_observation(&inputs, self.config.calibration.geodesy, &self.config.calibration.weights)?)
+            });
+            match built {
+                Ok(obs) => self.accept(obs, track.target),
+                Err(reason) => self.reject(reason),
+            }
+        }
+        let history_ns = (self.config.history_s * 1e9) as u64;
+        if consumed > 0 {
+            let keep_from = self.pending.front().map_or(newest_own, |t| t.stamp_ns.min(newest_own));
+            self.aligner.prune_before(keep_from.saturating_sub(history_ns));
+        }
+        consumed
+    }
+
+    fn reject(&mut self, reason: RejectReason) {
+        *self.rejected.entry(reason.key()).or_default() += 1;
+    }
+
+    fn accept(&mut self, obs: Observation, target: VehicleId) {
+        if let Some(fresh) = &mut self.fresh {
+            // Its own outliers are counted through the total's gate below.
+            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config) {
+                if fresh.warmup.len() >= self.config.warmup_observations {
+                    fresh.flush_warmup(&self.config, &self.prior);
+                }
+            }
+        }
+        match self.total.offer(obs, target, &self.config) {
+            Offer::Added => {}
+            Offer::Outlier => self.reject(RejectReason::Outlier),
+            Offer::Buffered => {
+                if self.total.warmup.len() >= self.config.warmup_observations {
+                    self.flush_total_warmup();
+                }
+            }
+        }
+    }
+
+    fn flush_total_warmup(&mut self) {
+        for (reason, n) in self.total.flush_warmup(&self.config, &self.prior) {
+            *self.rejected.entry(reason).or_default() += u64::try_from(n).unwrap_or(u64::MAX);
+        }
+    }
+
+    /// Solves now: the estimate, its σ, convergence and change detection.
+    pub fn solve(&mut self) -> Option<Calibration> {
+        if self.total.latest.is_none()
+            && self.total.warmup.len() >= self.config.calibration.min_observations.max(2)
+        {
+            self.flush_total_warmup();
+        }
+        self.detect_change();
+        let solution = self.total.solve(&self.config, &self.prior)?;
+        Some(self.calibration_of(&solution))
+    }
+
+    fn detect_change(&mut self) {
+        let (Some(fresh), Some(persisted)) = (&mut self.fresh, &self.persisted) else { return };
+        if fresh.segment.used < self.config.change_min_observations {
+            return;
+        }
+        let Some(now) = fresh.solve(&self.config, &self.prior) else { return };
+        if !now.observable {
+            return;
+        }
+        let before = [persisted.yaw_rad, persisted.pitch_rad, persisted.roll_rad];
+        let after = [now.euler.yaw_rad, now.euler.pitch_rad, now.euler.roll_rad];
+        let moved = (0..3).any(|k| {
+            let combined = (persisted.sigma_rad[k].powi(2) + now.sigma_rad[k].powi(2)).sqrt();
+            crate::rotation::wrap_pi(after[k] - before[k]).abs() > self.config.change_gate_sigma * combined
+        });
+        if moved {
+            // The pod moved: the old data describe another mounting. Start over from the
+            // fresh data alone, and let the new estimate be the prior from now on.
+            self.change_detected = true;
+            if let Some(fresh) = self.fresh.take() {
+                self.total = fresh;
+            }
+            self.prior.pod_from_body = now.pod_from_body;
+            self.persisted = None;
+        }
+    }
+
+    fn calibration_of(&self, s: &Solution) -> Calibration {
+        let q = s.pod_from_body;
+        let segment = &self.total.segment;
+        let stat = segment.statistical.solve();
+        Calibration {
+            vehicle: self.vehicle.clone(),
+            stamp_ns: segment.newest_ns,
+            pod_from_body_wxyz: [q.w, q.i, q.j, q.k],
+            yaw_rad: s.euler.yaw_rad,
+            pitch_rad: s.euler.pitch_rad,
+            roll_rad: s.euler.roll_rad,
+            sigma_rad: s.sigma_rad,
+            observable: s.observable,
+            held_axis_body: s.held_axis_body.map(|a| [a.x, a.y, a.z]),
+            converged: s.sigma_rad[0] <= self.config.converge_sigma_rad
+                && s.sigma_rad[1] <= self.config.converge_sigma_rad,
+            change_detected: self.change_detected,
+            observations_used: segment.used,
+            observations_rejected: self.rejected.values().sum(),
+            statistical_yaw_rad: stat.map_or(f64::NAN, |s| s.yaw_rad),
+            statistical_pitch_rad: stat.map_or(f64::NAN, |s| s.pitch_rad),
+            targets: segment
+                .targets
+                .iter()
+                .map(|(target, n)| TargetCount { target: target.clone(), observations: *n })
+                .collect(),
+        }
+    }
+
+    /// Frames rejected so far, by reason.
+    pub fn rejected(&self) -> &BTreeMap<String, u64> {
+        &self.rejected
+    }
+
+    /// Frames waiting for their streams.
+    pub fn pending(&self) -> usize {
+        self.pending.len() + self.total.warmup.len()
+    }
+
+    /// Everything needed to resume after a restart.
+    pub fn snapshot(&self, calibration: Option<Calibration>) -> PersistedState {
+        PersistedState {
+            version: PERSISTED_VERSION,
+            vehicle: self.vehicle.clone(),
+            segment: self.total.segment.clone(),
+            rejected: self.rejected.clone(),
+            calibration,
+        }
+    }
+
+    /// Forces every queued frame through (end of a replay, shutdown).
+    pub fn flush(&mut self) {
+        let wait = self.config.frame_wait_s;
+        self.config.frame_wait_s = -1.0;
+        self.process();
+        self.config.frame_wait_s = wait;
+        if !self.total.warmup.is_empty() {
+            self.flush_total_warmup();
+        }
+        if let Some(fresh) = &mut self.fresh
+            && !fresh.warmup.is_empty()
+        {
+            fresh.flush_warmup(&self.config, &self.prior);
+        }
+    }
+}
