@@ -10,6 +10,18 @@ use crate::SimError;
 /// Default start of simulated time: 2026-05-28T20:26:40Z, ns since the Unix epoch.
 pub const DEFAULT_START_UNIX_NS: u64 = 1_780_000_000_000_000_000;
 
+/// The shipped swarm demo (`scenarios/swarm-demo.toml`, documented in
+/// `docs/SIMULATOR.md`): six UAVs and two ground units, UAVs tracking ground units and
+/// each other and switching targets mid-flight, every UAV's calibration observable.
+/// Embedded so that a binary (`boresight demo`) can fly it without the file:
+/// `simulate(&Scenario::from_toml(DEMO_SCENARIO)?, seed)`.
+pub const DEMO_SCENARIO: &str = include_str!("../scenarios/swarm-demo.toml");
+
+/// [`DEMO_SCENARIO`], parsed and validated.
+pub fn demo_scenario() -> Result<Scenario, SimError> {
+    Scenario::from_toml(DEMO_SCENARIO)
+}
+
 /// A whole scenario.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -405,15 +417,24 @@ pub enum TrackStamp {
     Output,
 }
 
-/// The image tracker locked on one target.
+/// The image tracker: locked on one target (`target`, optionally within `windows_s`), or
+/// following a `schedule` that switches between targets mid-flight. Give `target` or
+/// `schedule`, not both.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackerSpec {
-    /// The tracked vehicle's id.
-    pub target: String,
-    /// Tracking windows `[start, end]`, s from the start (default: the whole run).
-    #[serde(default)]
+    /// The tracked vehicle's id (single-target form).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<String>,
+    /// Tracking windows `[start, end]`, s from the start (single-target form; default:
+    /// the whole run).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub windows_s: Vec<[f64; 2]>,
+    /// Target schedule: which vehicle is tracked when, in time order, not overlapping.
+    /// Between entries (and before the first) the pod slews by geocoordinates to the
+    /// next scheduled target; after the last it stays on the last one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub schedule: Vec<ScheduleEntry>,
     /// Pixel noise, 1σ per axis, px.
     #[serde(default)]
     pub pixel_noise_px: f64,
@@ -438,6 +459,66 @@ pub struct TrackerSpec {
     /// Image offset of the wrong object from the true target, px.
     #[serde(default = "default_wrong_offset")]
     pub wrong_lock_offset_px: [f64; 2],
+}
+
+/// One entry of a tracker's target schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleEntry {
+    /// The tracked vehicle's id.
+    pub target: String,
+    /// Start of tracking, s from the start of the run.
+    pub from_s: f64,
+    /// End of tracking, s from the start of the run (> `from_s`).
+    pub to_s: f64,
+}
+
+impl TrackerSpec {
+    /// The tracking intervals in time order, whichever form the scenario used: the
+    /// schedule as given, or `target` over each of `windows_s` (over the whole run,
+    /// `[0, ∞)`, when there are none). Intervals are closed; where two touch, the earlier
+    /// wins.
+    pub fn segments(&self) -> Vec<ScheduleEntry> {
+        if !self.schedule.is_empty() {
+            return self.schedule.clone();
+        }
+        let Some(target) = &self.target else {
+            return Vec::new();
+        };
+        if self.windows_s.is_empty() {
+            return vec![ScheduleEntry {
+                target: target.clone(),
+                from_s: 0.0,
+                to_s: f64::INFINITY,
+            }];
+        }
+        let mut out: Vec<ScheduleEntry> = self
+            .windows_s
+            .iter()
+            .map(|w| ScheduleEntry {
+                target: target.clone(),
+                from_s: w[0],
+                to_s: w[1],
+            })
+            .collect();
+        out.sort_by(|a, b| a.from_s.total_cmp(&b.from_s));
+        out
+    }
+
+    /// The distinct tracked vehicles, in order of first appearance.
+    pub fn targets(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for id in self
+            .target
+            .iter()
+            .chain(self.schedule.iter().map(|e| &e.target))
+        {
+            if !out.contains(id) {
+                out.push(id.clone());
+            }
+        }
+        out
+    }
 }
 
 fn default_episode() -> f64 {
@@ -566,31 +647,7 @@ impl Scenario {
                 positive(&format!("{q}.gimbal.servo_damping"), g.servo_damping)?;
                 positive(&format!("{q}.gimbal.max_rate_dps"), g.max_rate_dps)?;
                 let t = &pod.tracker;
-                if !ids.contains(&t.target.as_str()) || t.target == v.id {
-                    return Err(bad(
-                        &format!("{q}.tracker.target"),
-                        &format!("{:?} is not another vehicle of the scenario", t.target),
-                    ));
-                }
-                if let Some(target) = self.vehicles.iter().find(|o| o.id == t.target)
-                    && target.gnss.is_none()
-                {
-                    return Err(bad(
-                        &format!("{q}.tracker.target"),
-                        &format!(
-                            "{:?} publishes no geocoordinates ([gnss] missing)",
-                            t.target
-                        ),
-                    ));
-                }
-                for (k, w) in t.windows_s.iter().enumerate() {
-                    let f = format!("{q}.tracker.windows_s[{k}]");
-                    finite(&f, w[0])?;
-                    finite(&f, w[1])?;
-                    if w[0] < 0.0 || w[1] <= w[0] {
-                        return Err(bad(&f, "must be [start, end] with 0 <= start < end"));
-                    }
-                }
+                self.validate_tracker_targets(&format!("{q}.tracker"), t, &v.id)?;
                 non_negative(&format!("{q}.tracker.pixel_noise_px"), t.pixel_noise_px)?;
                 non_negative(&format!("{q}.tracker.latency_s"), t.latency_s)?;
                 if t.latency_s > 2.0 {
@@ -617,6 +674,95 @@ impl Scenario {
                     &format!("{q}.tracker.wrong_lock_offset_px[1]"),
                     t.wrong_lock_offset_px[1],
                 )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// `target` / `windows_s` / `schedule` of one tracker: one form or the other, every
+    /// target another vehicle with geocoordinates, schedule entries in order and apart.
+    fn validate_tracker_targets(
+        &self,
+        q: &str,
+        t: &TrackerSpec,
+        own_id: &str,
+    ) -> Result<(), SimError> {
+        let check_target = |field: &str, target: &str| -> Result<(), SimError> {
+            if target == own_id {
+                return Err(bad(
+                    field,
+                    &format!("{target:?} is the tracking vehicle itself"),
+                ));
+            }
+            let Some(vehicle) = self.vehicles.iter().find(|o| o.id == target) else {
+                return Err(bad(
+                    field,
+                    &format!("{target:?} is not another vehicle of the scenario"),
+                ));
+            };
+            if vehicle.gnss.is_none() {
+                return Err(bad(
+                    field,
+                    &format!("{target:?} publishes no geocoordinates ([gnss] missing)"),
+                ));
+            }
+            Ok(())
+        };
+        match (&t.target, t.schedule.is_empty()) {
+            (Some(_), false) => {
+                return Err(bad(
+                    &format!("{q}.schedule"),
+                    "give either `target` (with optional `windows_s`) or `schedule`, not both",
+                ));
+            }
+            (None, true) => {
+                return Err(bad(
+                    &format!("{q}.target"),
+                    "required (or a `schedule` of targets)",
+                ));
+            }
+            (Some(target), true) => {
+                check_target(&format!("{q}.target"), target)?;
+                for (k, w) in t.windows_s.iter().enumerate() {
+                    let f = format!("{q}.windows_s[{k}]");
+                    finite(&f, w[0])?;
+                    finite(&f, w[1])?;
+                    if w[0] < 0.0 || w[1] <= w[0] {
+                        return Err(bad(&f, "must be [start, end] with 0 <= start < end"));
+                    }
+                }
+            }
+            (None, false) => {
+                if !t.windows_s.is_empty() {
+                    return Err(bad(
+                        &format!("{q}.windows_s"),
+                        "belongs to the single-target form; with a `schedule` give from_s/to_s per entry",
+                    ));
+                }
+                for (k, e) in t.schedule.iter().enumerate() {
+                    let f = format!("{q}.schedule[{k}]");
+                    check_target(&format!("{f}.target"), &e.target)?;
+                    non_negative(&format!("{f}.from_s"), e.from_s)?;
+                    finite(&format!("{f}.to_s"), e.to_s)?;
+                    if e.to_s <= e.from_s {
+                        return Err(bad(&format!("{f}.to_s"), "must be > from_s"));
+                    }
+                    if k > 0 {
+                        let prev = &t.schedule[k - 1];
+                        if e.from_s < prev.to_s {
+                            return Err(bad(
+                                &format!("{f}.from_s"),
+                                &format!(
+                                    "overlaps (or precedes) schedule[{}], which ends at {} s: entries must be in time order and not overlap",
+                                    k - 1,
+                                    prev.to_s
+                                ),
+                            ));
+                        }
+                    }
+                }
             }
         }
         Ok(())

@@ -243,18 +243,33 @@ pub fn simulate(scenario: &Scenario, seed: u64) -> Result<SimOutput, SimError> {
             }
         }
         if let Some(pod) = &spec.pod {
-            let Some(target_model) = models.get(&pod.tracker.target) else {
-                return Err(SimError::Invalid {
-                    field: format!("vehicle {:?} pod.tracker.target", spec.id),
-                    reason: "unknown vehicle".into(),
+            let mut segments = Vec::new();
+            for entry in pod.tracker.segments() {
+                let Some(target_model) = models.get(&entry.target) else {
+                    return Err(SimError::Invalid {
+                        field: format!("vehicle {:?} pod.tracker target", spec.id),
+                        reason: format!("{:?} is not a vehicle of the scenario", entry.target),
+                    });
+                };
+                segments.push(Segment {
+                    from_s: entry.from_s,
+                    to_s: entry.to_s,
+                    target_id: vid(&entry.target)?,
+                    target_model,
                 });
-            };
+            }
+            if segments.is_empty() {
+                return Err(SimError::Invalid {
+                    field: format!("vehicle {:?} pod.tracker", spec.id),
+                    reason: "no target".into(),
+                });
+            }
             let run = PodRun {
                 scenario,
                 spec,
                 pod,
                 model,
-                target_model,
+                segments,
                 seed,
                 end_ns,
                 id: &id,
@@ -403,32 +418,52 @@ fn interpolate(history: &[[f64; 2]], tick_s: f64, t_s: f64) -> [f64; 2] {
     [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
 }
 
+/// One tracking interval of a pod, its target resolved.
+struct Segment<'a> {
+    from_s: f64,
+    to_s: f64,
+    target_id: VehicleId,
+    target_model: &'a VehicleModel,
+}
+
 struct PodRun<'a> {
     scenario: &'a Scenario,
     spec: &'a VehicleSpec,
     pod: &'a PodSpec,
     model: &'a VehicleModel,
-    target_model: &'a VehicleModel,
+    /// Tracking intervals in time order (at least one).
+    segments: Vec<Segment<'a>>,
     seed: u64,
     end_ns: u64,
     id: &'a VehicleId,
 }
 
 impl PodRun<'_> {
-    fn in_window(&self, t_s: f64) -> bool {
-        let w = &self.pod.tracker.windows_s;
-        w.is_empty() || w.iter().any(|[a, b]| t_s >= *a && t_s <= *b)
+    /// The segment being tracked at `t_s`, if any (the earlier one where two touch).
+    fn active(&self, t_s: f64) -> Option<usize> {
+        self.segments
+            .iter()
+            .position(|s| t_s >= s.from_s && t_s <= s.to_s)
+    }
+
+    /// The segment whose target the pod points at: the active one, else the next one
+    /// (acquisition by geocoordinates before it starts), else the last.
+    fn pointing(&self, t_s: f64) -> usize {
+        self.active(t_s)
+            .or_else(|| self.segments.iter().position(|s| s.from_s > t_s))
+            .unwrap_or(self.segments.len() - 1)
     }
 
     /// True pod-frame azimuth/elevation of the target at `t_s`, and the pod-frame LOS.
     fn true_direction(
         &self,
+        segment: usize,
         t_s: f64,
         pod_from_body: &Matrix3<f64>,
         lever: &Vector3<f64>,
     ) -> (Vector3<f64>, f64) {
         let own = self.model.state(t_s);
-        let target = self.target_model.geodetic(t_s);
+        let target = self.segments[segment].target_model.geodetic(t_s);
         let los = los_body_m(&own.geodetic, &own.body_from_ned, lever, &target);
         (pod_from_body * los, los.norm())
     }
@@ -454,7 +489,7 @@ impl PodRun<'_> {
             yaw_limits_rad: g.yaw_limits_deg.map(f64::to_radians),
             pitch_limits_rad: g.pitch_limits_deg.map(f64::to_radians),
         };
-        let (dir0, _) = self.true_direction(0.0, &pod_from_body, &lever);
+        let (dir0, _) = self.true_direction(self.pointing(0.0), 0.0, &pod_from_body, &lever);
         let (az0, el0) = azimuth_elevation(&dir0);
         let mut gimbal = Gimbal::new(params, [az0, el0]);
         let n_ticks = (self.scenario.duration_s / tick).ceil() as usize + 1;
@@ -464,7 +499,7 @@ impl PodRun<'_> {
         let frame_offsets: Vec<u64> =
             sample_offsets_ns(pod.camera.frame_rate_hz, pod.camera.phase_s, self.end_ns)
                 .into_iter()
-                .filter(|o| self.in_window(secs(*o)))
+                .filter(|o| self.active(secs(*o)).is_some())
                 .collect();
         let frame_dt = 1.0 / pod.camera.frame_rate_hz;
         let p_drop = 1.0 - (-tracker.dropout_rate_hz * frame_dt).exp();
@@ -479,12 +514,23 @@ impl PodRun<'_> {
         // refreshed at this interval.
         let handover_every = ((0.01 / tick).round() as usize).max(1);
         let mut was_tracking = false;
+        let mut was_target: Option<&VehicleId> = None;
         // With no tracker output for this long, the pod re-acquires by geocoordinates.
         const REACQUIRE_S: f64 = 1.0;
         let mut last_command_s = 0.0;
 
         for k in 1..=n_ticks {
             let t = k as f64 * tick;
+            let active = self.active(t);
+            let tracking = active.is_some();
+            let target = active.map(|i| &self.segments[i].target_id);
+            // A target switch: the old target's measurements still in the tracker's
+            // pipeline no longer steer the pod, which slews to the new target by its
+            // geocoordinates (re-acquisition).
+            let switched = tracking && was_tracking && target != was_target;
+            if switched {
+                pending.clear();
+            }
             while let Some((avail, exposure, dir)) = pending.front().copied() {
                 if avail > t - tick {
                     break;
@@ -493,17 +539,18 @@ impl PodRun<'_> {
                 last_command_s = t;
                 pending.pop_front();
             }
-            let tracking = self.in_window(t);
             let lost = tracking && t - last_command_s > REACQUIRE_S;
-            if (!tracking && (k % handover_every == 0 || was_tracking)) || lost {
+            if (!tracking && (k % handover_every == 0 || was_tracking)) || lost || switched {
                 last_command_s = t;
-                let (d0, _) = self.true_direction(t, &pod_from_body, &lever);
-                let (d1, _) = self.true_direction(t + 0.05, &pod_from_body, &lever);
+                let segment = self.pointing(t);
+                let (d0, _) = self.true_direction(segment, t, &pod_from_body, &lever);
+                let (d1, _) = self.true_direction(segment, t + 0.05, &pod_from_body, &lever);
                 let (a0, e0) = azimuth_elevation(&d0);
                 let (a1, e1) = azimuth_elevation(&d1);
                 let rate = [crate::rotation::wrap_pi(a1 - a0) / 0.05, (e1 - e0) / 0.05];
                 gimbal.hand_over(t, [a0, e0], rate);
             }
+            was_target = target;
             was_tracking = tracking;
             gimbal.step(t, tick);
             history.push(gimbal.angle_rad());
@@ -515,7 +562,10 @@ impl PodRun<'_> {
                 stats.frames += 1;
                 let [gy, gp] = interpolate(&history, tick, te);
                 let cam_from_pod = from_euler_321(gy, gp, 0.0);
-                let (dir_pod, range_m) = self.true_direction(te, &pod_from_body, &lever);
+                let Some(segment) = self.active(te) else {
+                    continue;
+                };
+                let (dir_pod, range_m) = self.true_direction(segment, te, &pod_from_body, &lever);
                 let Some(true_pixel) = cam.project(&(cam_from_pod * dir_pod)) else {
                     stats.out_of_view += 1;
                     continue;
@@ -550,11 +600,11 @@ impl PodRun<'_> {
                     TrackStamp::Exposure => start + offset,
                     TrackStamp::Output => start + offset + latency_ns,
                 };
-                let target = vid(&tracker.target)?;
+                let target = &self.segments[segment].target_id;
                 messages.push(Message::Track(Track {
                     vehicle: self.id.clone(),
                     stamp_ns,
-                    target,
+                    target: target.clone(),
                     pixel,
                 }));
                 stats.tracked += 1;
@@ -565,7 +615,7 @@ impl PodRun<'_> {
                     vehicle: self.spec.id.clone(),
                     exposure_ns: start + offset,
                     stamp_ns,
-                    target: tracker.target.clone(),
+                    target: target.to_string(),
                     true_pixel,
                     range_m,
                     wrong_lock: wrong,
