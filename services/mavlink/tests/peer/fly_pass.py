@@ -1,0 +1,391 @@
+#!/usr/bin/env python3
+"""An independent MAVLink peer: flies a simulated calibration pass from a known truth.
+
+It shares no code with boresight: its own rotation, quaternion and WGS84 arithmetic, and
+pymavlink for the wire. System 1 is the UAV (autopilot, three gimbal devices that report
+the same camera in the three ways GIMBAL_DEVICE_ATTITUDE_STATUS allows, a tracker);
+system 2 is a ground vehicle driving past, the cooperative target.
+
+  fly_pass.py --tlog OUT.tlog --truth OUT.json      write a telemetry log (+ the truth)
+  fly_pass.py --udp PORT [--speed 10]               send the same packets to 127.0.0.1
+
+Conventions are those of boresight's MODEL.md: R_child_parent = Rx(roll) Ry(pitch)
+Rz(yaw) (frame rotations), a MAVLink quaternion is R_parent_child.
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import socket
+import struct
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+# ---------------------------------------------------------------- the truth
+T0_S = 1_780_000_000.0  # UTC of the pass start
+DURATION_S = 150.0
+UAV_BOOT_BEFORE_S = 200.0  # the UAV autopilot booted this long before T0
+TARGET_BOOT_BEFORE_S = 1000.0  # the target's autopilot, on its own clock
+LAT0_DEG, LON0_DEG = 31.46, 104.68  # the target's start
+TARGET_H_M = 480.0  # ellipsoidal height of the target antenna
+GEOID_N0_M = -31.0  # geoid undulation at the start (≈ EGM96 there)
+GEOID_SLOPE_PER_M = 1e-5  # 1 cm per km northwards: the geoid is smooth
+MOUNT_ERROR_DEG = (2.0, -1.5, 0.8)  # R_pod_body yaw, pitch, roll (the unknown)
+EARTH_REF_ERROR_DEG = (1.2, 0.4, -0.3)  # earth-frame gimbal: its reference error
+VEHICLE_REF_ERROR_DEG = (-0.9, 0.25, 0.35)  # vehicle-frame gimbal: its reference error
+LEVER_ARM_BODY_M = (0.6, 0.1, 0.35)
+CAMERA = {
+    "focal_length_m": 0.025,
+    "pixel_pitch_m": [2.9e-6, 2.9e-6],
+    "resolution_px": [1920, 1080],
+    "principal_point_px": [959.5, 539.5],
+}
+TRACK_LATENCY_S = 0.05  # exposure to status, as the tracker's integrator documents it
+UAV, TARGET = 1, 2
+AUTOPILOT, GIMBAL_JOINT, GIMBAL_EARTH, GIMBAL_VEHICLE, TRACKER = 1, 154, 155, 156, 100
+
+# Noise (1σ) and link behaviour.
+ATT_NOISE_DEG = 0.01
+ENC_NOISE_DEG = 0.01
+PIXEL_NOISE_PX = 0.3
+GNSS_NOISE_H_M, GNSS_NOISE_V_M = 0.05, 0.08
+LINK_LATENCY_S = (0.005, 0.025)  # uniform, telemetry
+TRACK_JITTER_S = 0.004  # uniform on top of TRACK_LATENCY_S
+
+# WGS84
+A_M = 6378137.0
+F = 1 / 298.257223563
+E2 = F * (2 - F)
+
+
+# ---------------------------------------------------------------- arithmetic
+def rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]
+
+
+def ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return [[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]]
+
+
+def rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return [[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]]
+
+
+def mm(a, b):
+    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def mv(a, v):
+    return [sum(a[i][k] * v[k] for k in range(3)) for i in range(3)]
+
+
+def tr(a):
+    return [[a[j][i] for j in range(3)] for i in range(3)]
+
+
+def euler(yaw, pitch, roll):
+    """R_child_parent of 3-2-1 angles (radians)."""
+    return mm(rx(roll), mm(ry(pitch), rz(yaw)))
+
+
+def euler_deg(angles):
+    return euler(*[math.radians(a) for a in angles])
+
+
+def to_euler(r):
+    return (math.atan2(r[0][1], r[0][0]), -math.asin(max(-1.0, min(1.0, r[0][2]))),
+            math.atan2(r[1][2], r[2][2]))
+
+
+def quat_of(parent_from_child):
+    """Hamilton quaternion [w, x, y, z] of an active rotation matrix (Shepperd)."""
+    m = parent_from_child
+    t = m[0][0] + m[1][1] + m[2][2]
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = [0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s]
+    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
+        s = math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2]) * 2
+        q = [(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s]
+    elif m[1][1] > m[2][2]:
+        s = math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2]) * 2
+        q = [(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1]) * 2
+        q = [(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s]
+    if q[0] < 0:
+        q = [-c for c in q]
+    return q
+
+
+def ecef(lat, lon, h):
+    n = A_M / math.sqrt(1 - E2 * math.sin(lat) ** 2)
+    return [(n + h) * math.cos(lat) * math.cos(lon), (n + h) * math.cos(lat) * math.sin(lon),
+            (n * (1 - E2) + h) * math.sin(lat)]
+
+
+def ned_from_ecef(lat, lon):
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    return [[-sl * co, -sl * so, cl], [-so, co, 0.0], [-cl * co, -cl * so, -sl]]
+
+
+def local_to_geodetic(n_m, e_m, h_m):
+    """Truth positions are defined by this map (its approximation does not matter: the
+    line of sight below is computed exactly from the geodetic coordinates it gives)."""
+    lat0 = math.radians(LAT0_DEG)
+    m_rad = A_M * (1 - E2) / (1 - E2 * math.sin(lat0) ** 2) ** 1.5
+    n_rad = A_M / math.sqrt(1 - E2 * math.sin(lat0) ** 2)
+    return (lat0 + n_m / m_rad, math.radians(LON0_DEG) + e_m / (n_rad * math.cos(lat0)), h_m)
+
+
+def geoid_n(north_m):
+    return GEOID_N0_M + GEOID_SLOPE_PER_M * north_m
+
+
+# ---------------------------------------------------------------- the flight
+W = 2 * math.pi / 300.0  # figure-eight angular rate
+
+
+def uav_state(t):
+    """Local NED position (m), velocity (m/s) and attitude (rad) of the UAV at t."""
+    n = 2200.0 + 1400.0 * math.sin(W * t)
+    e = 900.0 * math.sin(2 * W * t)
+    h = TARGET_H_M + 650.0 + 120.0 * math.sin(1.5 * W * t)
+    vn, ve = 1400.0 * W * math.cos(W * t), 1800.0 * W * math.cos(2 * W * t)
+    vu = 180.0 * W * math.cos(1.5 * W * t)
+    an, ae = -1400.0 * W * W * math.sin(W * t), -3600.0 * W * W * math.sin(2 * W * t)
+    speed = math.hypot(vn, ve)
+    yaw = math.atan2(ve, vn) + math.radians(1.5) * math.sin(0.3 * t)  # + sideslip
+    turn_rate = (vn * ae - ve * an) / (speed * speed)
+    roll = math.atan(speed * turn_rate / 9.80665) + math.radians(3.0) * math.sin(0.7 * t)
+    pitch = math.atan2(vu, speed) + math.radians(2.0) + math.radians(2.0) * math.sin(0.5 * t)
+    return (n, e, h), (vn, ve, -vu), (yaw, pitch, roll)
+
+
+def target_state(t):
+    return (1.0 * t, 3.0 * t, TARGET_H_M), (1.0, 3.0, 0.0)
+
+
+def line_of_sight_ned(uav_local, target_local):
+    la, lo, h = local_to_geodetic(*uav_local)
+    lt, lot, ht = local_to_geodetic(*target_local)
+    a, b = ecef(la, lo, h), ecef(lt, lot, ht)
+    return mv(ned_from_ecef(la, lo), [b[i] - a[i] for i in range(3)])
+
+
+def unit(v):
+    n = math.sqrt(sum(c * c for c in v))
+    return [c / n for c in v]
+
+
+# ---------------------------------------------------------------- packets
+class Sender:
+    """One pymavlink encoder per (system, component): each keeps its own sequence."""
+
+    def __init__(self):
+        self.links = {}
+
+    def pack(self, sysid, compid, msg):
+        link = self.links.get((sysid, compid))
+        if link is None:
+            link = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            self.links[(sysid, compid)] = link
+        return msg.pack(link)
+
+
+def boot_ms(t, before_s):
+    return int(math.floor((t + before_s) * 1000.0))
+
+
+def simulate(seed, faults):
+    rng = random.Random(seed)
+    sender = Sender()
+    enc = mav.MAVLink(None)  # message constructors only
+    packets = []  # (receipt_s, bytes)
+    counts = {"nan_attitude": 0, "bad_latitude": 0, "crc_corrupted": 0,
+              "unknown_message": 0, "garbage_runs": 0, "tracks": 0}
+
+    def send(t_s, sysid, compid, msg, latency=None):
+        lat = rng.uniform(*LINK_LATENCY_S) if latency is None else latency
+        packets.append([T0_S + t_s + lat, sender.pack(sysid, compid, msg)])
+
+    mount = euler_deg(MOUNT_ERROR_DEG)
+    e_earth = euler_deg(EARTH_REF_ERROR_DEG)
+    e_vehicle = euler_deg(VEHICLE_REF_ERROR_DEG)
+    noisy = lambda deg: math.radians(rng.gauss(0.0, deg))  # noqa: E731
+
+    steps = int(DURATION_S * 1000)
+    for ms in range(0, steps, 10):  # a 100 Hz master clock
+        t = ms / 1000.0
+        uav_local, uav_vel, (yaw, pitch, roll) = uav_state(t)
+        body_from_ned = euler(yaw, pitch, roll)
+        tgt_local, tgt_vel = target_state(t)
+        # The gimbal servo keeps the target near the image centre, with a small lag.
+        l_ned = line_of_sight_ned(uav_local, tgt_local)
+        l_body = mv(body_from_ned, l_ned)
+        l_body = unit([l_body[i] - LEVER_ARM_BODY_M[i] for i in range(3)])
+        p_pod = mv(mount, l_body)
+        g_yaw = math.atan2(p_pod[1], p_pod[0]) + math.radians(0.4) * math.sin(1.3 * t)
+        g_pitch = (math.atan2(-p_pod[2], math.hypot(p_pod[0], p_pod[1]))
+                   + math.radians(0.3) * math.cos(1.1 * t))
+        cam_from_pod = euler(g_yaw, g_pitch, 0.0)
+        cam_from_ned = mm(cam_from_pod, mm(mount, body_from_ned))
+        bms = boot_ms(t, UAV_BOOT_BEFORE_S)
+
+        if ms % 20 == 0:  # attitude at 50 Hz, both messages as PX4 sends them
+            y, p, r = yaw + noisy(ATT_NOISE_DEG), pitch + noisy(ATT_NOISE_DEG), roll + noisy(ATT_NOISE_DEG)
+            q = quat_of(tr(euler(y, p, r)))
+            if faults and ms % 7000 == 3000:
+                q = [float("nan")] * 4
+                counts["nan_attitude"] += 1
+            send(t, UAV, AUTOPILOT, enc.attitude_quaternion_encode(bms, *q, 0.0, 0.0, 0.0))
+            send(t, UAV, AUTOPILOT, enc.attitude_encode(bms, r, p, y, 0.0, 0.0, 0.0))
+            # Three gimbal devices report the same camera, one in each way.
+            enc_noise = euler(noisy(ENC_NOISE_DEG), noisy(ENC_NOISE_DEG), noisy(ENC_NOISE_DEG))
+            cam_from_pod_meas = mm(enc_noise, cam_from_pod)
+            send(t, UAV, GIMBAL_JOINT, enc.gimbal_device_attitude_status_encode(
+                0, 0, bms, 0, quat_of(tr(cam_from_pod_meas)), 0.0, 0.0, 0.0, 0,
+                float("nan"), float("nan"), 0))
+            # Earth frame: R_G_ned = E_earth, so R_cam_G = R_cam_ned · E_earthᵀ.
+            cam_from_g = mm(enc_noise, mm(cam_from_ned, tr(e_earth)))
+            flags = mav.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | mav.GIMBAL_DEVICE_FLAGS_PITCH_LOCK | \
+                mav.GIMBAL_DEVICE_FLAGS_YAW_LOCK | mav.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME
+            send(t, UAV, GIMBAL_EARTH, enc.gimbal_device_attitude_status_encode(
+                0, 0, bms, flags, quat_of(tr(cam_from_g)), 0.0, 0.0, 0.0, 0, yaw, 0.0, 0))
+            # Vehicle frame: R_G_ned = E_vehicle · Rz(vehicle yaw).
+            cam_from_g = mm(enc_noise, mm(cam_from_ned, tr(mm(e_vehicle, rz(yaw)))))
+            flags = mav.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | mav.GIMBAL_DEVICE_FLAGS_PITCH_LOCK | \
+                mav.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+            send(t, UAV, GIMBAL_VEHICLE, enc.gimbal_device_attitude_status_encode(
+                0, 0, bms, flags, quat_of(tr(cam_from_g)), 0.0, 0.0, 0.0, 0, yaw, 0.0, 0))
+
+        if ms % 200 == 0:  # GNSS at 5 Hz, own and target
+            for sysid, local, vel, before, with_raw in (
+                    (UAV, uav_local, uav_vel, UAV_BOOT_BEFORE_S, True),
+                    (TARGET, tgt_local, tgt_vel, TARGET_BOOT_BEFORE_S, False)):
+                n_m = local[0] + rng.gauss(0, GNSS_NOISE_H_M)
+                e_m = local[1] + rng.gauss(0, GNSS_NOISE_H_M)
+                h_m = local[2] + rng.gauss(0, GNSS_NOISE_V_M)
+                la, lo, h = local_to_geodetic(n_m, e_m, h_m)
+                msl_mm = int(round((h - geoid_n(local[0])) * 1000))
+                lat_e7, lon_e7 = int(round(math.degrees(la) * 1e7)), int(round(math.degrees(lo) * 1e7))
+                if faults and sysid == TARGET and ms % 15000 == 7400:
+                    lat_e7 = 950_000_000  # 95°: must be dropped, never forwarded
+                    counts["bad_latitude"] += 1
+                bt = boot_ms(t, before)
+                send(t, sysid, AUTOPILOT, enc.global_position_int_encode(
+                    bt, lat_e7, lon_e7, msl_mm, 0, *[int(round(v * 100)) for v in vel], 65535))
+                if with_raw:
+                    send(t, sysid, AUTOPILOT, enc.gps_raw_int_encode(
+                        int((T0_S + t) * 1e6), 6, lat_e7, lon_e7, msl_mm, 80, 120, 0, 0, 18,
+                        int(round(h * 1000)), 50, 80, 50, 0, 0))
+
+        if ms % 1000 == 0:
+            send(t, UAV, AUTOPILOT, enc.system_time_encode(int(round((T0_S + t) * 1e6)), bms))
+            for sysid in (UAV, TARGET):
+                send(t, sysid, AUTOPILOT, enc.heartbeat_encode(1, 8, 0, 0, 4, 3))
+
+        if ms % 30 == 0:  # 33 Hz tracker frames, exposed at t
+            u = CAMERA["principal_point_px"][0]
+            v = CAMERA["principal_point_px"][1]
+            # The true ray from the pod centre (= the optical centre), into the camera.
+            ray_cam = mv(cam_from_pod, p_pod)
+            scale = CAMERA["focal_length_m"] / CAMERA["pixel_pitch_m"][0]
+            u += scale * ray_cam[1] / ray_cam[0] + rng.gauss(0, PIXEL_NOISE_PX)
+            v += scale * ray_cam[2] / ray_cam[0] + rng.gauss(0, PIXEL_NOISE_PX)
+            w, hgt = CAMERA["resolution_px"]
+            x, y = (u + 0.5) / w, (v + 0.5) / hgt
+            status = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+            send(t, UAV, TRACKER, enc.camera_tracking_image_status_encode(
+                status, mav.CAMERA_TRACKING_MODE_POINT, mav.CAMERA_TRACKING_TARGET_DATA_IN_STATUS,
+                x, y, 0.01, float("nan"), float("nan"), float("nan"), float("nan"), 0),
+                latency=TRACK_LATENCY_S + rng.uniform(0, TRACK_JITTER_S))
+            counts["tracks"] += 1
+
+    packets.sort(key=lambda p: p[0])
+    if faults:
+        inject_faults(packets, rng, counts)
+    return packets, counts
+
+
+def inject_faults(packets, rng, counts):
+    """Corrupt a few frames the ways links do; the reader must count and skip them."""
+    for i in rng.sample(range(1000, len(packets) - 1000, 97), 5):
+        frame = bytearray(packets[i][1])
+        frame[10 + rng.randrange(frame[1])] ^= 0x5A  # a payload byte: checksum fails
+        packets[i][1] = bytes(frame)
+        counts["crc_corrupted"] += 1
+    for i in (2000, 9000, 21000):
+        # A well-formed frame of a message id the common dialect lacks (60000).
+        payload = bytes(rng.randrange(256) for _ in range(12))
+        frame = bytes([0xFD, len(payload), 0, 0, 0, UAV, 42, 0x60, 0xEA, 0x00]) + payload + b"\x00\x00"
+        packets.insert(i, [packets[i][0], frame])
+        counts["unknown_message"] += 1
+    for i in (5000, 15000, 30000):
+        # Line noise between records (no timestamp, no frame), starting with a 0xFD.
+        packets[i][1] = packets[i][1] + bytes([0xFD]) + bytes(rng.randrange(256) for _ in range(36))
+        counts["garbage_runs"] += 1
+
+
+def truth(counts, seed):
+    return {
+        "seed": seed,
+        "t0_utc_s": T0_S,
+        "duration_s": DURATION_S,
+        "uav": {"system_id": UAV, "vehicle": "uav-1"},
+        "target": {"system_id": TARGET, "vehicle": "ugv-1"},
+        "gimbals": {"joint_angles": GIMBAL_JOINT, "earth_frame": GIMBAL_EARTH,
+                    "vehicle_frame": GIMBAL_VEHICLE},
+        "tracker_component": TRACKER,
+        "track_latency_s": TRACK_LATENCY_S,
+        "camera": CAMERA,
+        "lever_arm_body_m": list(LEVER_ARM_BODY_M),
+        "mount_error_deg": list(MOUNT_ERROR_DEG),
+        "earth_reference_error_deg": list(EARTH_REF_ERROR_DEG),
+        "vehicle_reference_error_deg": list(VEHICLE_REF_ERROR_DEG),
+        "geoid_undulation_m": GEOID_N0_M,
+        "faults": counts,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tlog", help="write a telemetry log here")
+    ap.add_argument("--truth", help="write the scenario's truth (JSON) here")
+    ap.add_argument("--udp", type=int, help="send the packets to 127.0.0.1:PORT")
+    ap.add_argument("--speed", type=float, default=1.0, help="UDP replay speed factor")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--no-faults", action="store_true", help="no corrupt frames or bad fields")
+    args = ap.parse_args()
+    if not (args.tlog or args.udp):
+        ap.error("give --tlog and/or --udp")
+    packets, counts = simulate(args.seed, not args.no_faults)
+    if args.truth:
+        with open(args.truth, "w") as f:
+            json.dump(truth(counts, args.seed), f, indent=1)
+    if args.tlog:
+        with open(args.tlog, "wb") as f:
+            for receipt_s, frame in packets:
+                f.write(struct.pack(">Q", int(round(receipt_s * 1e6))) + frame)
+    if args.udp:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        start, first = time.monotonic(), packets[0][0]
+        for receipt_s, frame in packets:
+            due = (receipt_s - first) / args.speed
+            delay = due - (time.monotonic() - start)
+            if delay > 0:
+                time.sleep(delay)
+            sock.sendto(frame, ("127.0.0.1", args.udp))
+    print(f"{len(packets)} packets, faults {counts}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
