@@ -4,11 +4,14 @@
 //!
 //! For each, the engine calibrates on the first T seconds of tracking, T = 1, 2, 3, ...;
 //! reported is the first T at which the engine's σ on yaw and pitch are both ≤ 0.05°, and
-//! the true error at that moment (which says whether that σ can be believed).
+//! the true error at that moment (which says whether that σ can be believed): per axis for
+//! yaw and pitch, the axes the criterion is about, and as the total rotation angle, which
+//! also carries roll, the weak axis of these short, nearly straight flights.
 
 use std::fmt::Write as _;
 
 use boresight_engine::calibrate::CalibrationConfig;
+use boresight_engine::rotation::{Euler321, wrap_pi};
 
 use crate::experiments::ExperimentError;
 use crate::experiments::common::{angle_between_deg, calibrate_window, true_mount};
@@ -53,8 +56,11 @@ pub struct ProtocolResult {
     pub vehicle: String,
     /// Per run: seconds of tracking until σ ≤ threshold (None = never within the flight).
     pub seconds_to_threshold: Vec<Option<f64>>,
-    /// Per converged run: true error then, degrees.
+    /// Per converged run: true error then (angle of `R̂·R_trueᵀ`), degrees.
     pub true_error_deg: Vec<f64>,
+    /// Per converged run: true error then per axis, estimate minus truth of the 3-2-1
+    /// angles `[yaw, pitch, roll]`, degrees.
+    pub true_axis_error_deg: Vec<[f64; 3]>,
     /// Per converged run: (σ yaw, σ pitch) then, degrees.
     pub sigma_deg: Vec<[f64; 2]>,
     /// Per converged run: observable then.
@@ -72,6 +78,7 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
             vehicle: vehicle.into(),
             seconds_to_threshold: vec![],
             true_error_deg: vec![],
+            true_axis_error_deg: vec![],
             sigma_deg: vec![],
             observable: vec![],
         };
@@ -79,6 +86,12 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
             let out =
                 simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
             let truth = true_mount(&out, vehicle)?;
+            let truth_deg = out
+                .truth
+                .vehicles
+                .get(vehicle)
+                .map(|t| t.mount_deg)
+                .ok_or_else(|| ExperimentError::Setup(format!("{vehicle} has no pod")))?;
             let first = out
                 .frames
                 .iter()
@@ -111,6 +124,8 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
                         &report.optimal.pod_from_body.to_rotation_matrix(),
                         &truth,
                     ));
+                    r.true_axis_error_deg
+                        .push(axis_errors_deg(&report.optimal.euler, truth_deg));
                     r.sigma_deg.push([
                         report.optimal.sigma_rad[0].to_degrees(),
                         report.optimal.sigma_rad[1].to_degrees(),
@@ -131,6 +146,8 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
                             &report.optimal.pod_from_body.to_rotation_matrix(),
                             &truth,
                         ));
+                        r.true_axis_error_deg
+                            .push(axis_errors_deg(&report.optimal.euler, truth_deg));
                         r.sigma_deg.push([
                             report.optimal.sigma_rad[0].to_degrees(),
                             report.optimal.sigma_rad[1].to_degrees(),
@@ -146,6 +163,12 @@ pub fn run(runs: u64) -> Result<(Vec<ProtocolResult>, String), ExperimentError> 
     Ok((results, text))
 }
 
+/// Estimate minus truth of the 3-2-1 angles, degrees, wrapped to (−180, 180].
+fn axis_errors_deg(estimate: &Euler321, truth_deg: [f64; 3]) -> [f64; 3] {
+    let e = [estimate.yaw_rad, estimate.pitch_rad, estimate.roll_rad];
+    [0, 1, 2].map(|i| wrap_pi(e[i] - truth_deg[i].to_radians()).to_degrees())
+}
+
 fn render(results: &[ProtocolResult], runs: u64) -> String {
     let mut s = String::new();
     let _ = writeln!(
@@ -154,13 +177,16 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
     );
     let _ = writeln!(
         s,
-        "Seconds of tracking until the engine's σ(yaw) and σ(pitch) ≤ {SIGMA_THRESHOLD_DEG}°, and the true error (rotation angle) at that moment.\n"
+        "Seconds of tracking until the engine's σ(yaw) and σ(pitch) ≤ {SIGMA_THRESHOLD_DEG}°, and the true error at that moment: \
+         yaw and pitch (estimate − truth), the axes the criterion is about, and the total rotation angle, which also \
+         carries roll, the weak axis of these protocols (short, nearly straight flights spread the lines of sight little). \
+         A run that never reaches the threshold shows the whole flight's values.\n"
     );
     let _ = writeln!(
         s,
-        "| protocol | vehicle | seconds (per run) | true error then | σ yaw, pitch then | all axes observable |"
+        "| protocol | vehicle | seconds (per run) | true yaw, pitch error then | total angle then | σ yaw, pitch then | all axes observable |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for r in results {
         let secs: Vec<String> = r
             .seconds_to_threshold
@@ -172,6 +198,11 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
             .iter()
             .map(|e| format!("{e:.4}°"))
             .collect();
+        let axes: Vec<String> = r
+            .true_axis_error_deg
+            .iter()
+            .map(|[y, p, _]| format!("{y:+.4}°/{p:+.4}°"))
+            .collect();
         let sig: Vec<String> = r
             .sigma_deg
             .iter()
@@ -180,10 +211,11 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
         let obs: Vec<String> = r.observable.iter().map(|o| o.to_string()).collect();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} |",
             r.name,
             r.vehicle,
             secs.join(", "),
+            axes.join(", "),
             errs.join(", "),
             sig.join(", "),
             obs.join(", ")
