@@ -65,7 +65,8 @@ impl Datum {
         if !self.config.use_gps_raw_int || !fix_3d || gps.alt_ellipsoid == 0 {
             return None;
         }
-        let n_m = f64::from(gps.alt_ellipsoid - gps.alt) / 1000.0;
+        // In i64: two arbitrary i32 from the wire can overflow an i32 difference.
+        let n_m = (i64::from(gps.alt_ellipsoid) - i64::from(gps.alt)) as f64 / 1000.0;
         (n_m.abs() <= self.config.max_undulation_m).then_some(n_m)
     }
 
