@@ -90,6 +90,10 @@ pub struct Bridge {
     stats: BridgeStats,
 }
 
+/// GIMBAL_DEVICE_ERROR_FLAGS that make a reported attitude unusable: ENCODER, POWER,
+/// MOTOR, SOFTWARE, COMMS errors and CALIBRATION_RUNNING (8 | 16 | 32 | 64 | 128 | 256).
+const GIMBAL_FAULT_BITS: u32 = 0x1F8;
+
 fn key_of(message: &Message) -> &'static str {
     message.kind().as_str()
 }
@@ -591,7 +595,9 @@ impl Bridge {
             return;
         };
         let kind = system.gimbals[index].kind.clone();
-        if !d.failure_flags.is_empty() {
+        // At a limit or without a manager the reported attitude is still true; an encoder,
+        // motor, power, software or link fault or a running calibration makes it suspect.
+        if d.failure_flags.bits() & GIMBAL_FAULT_BITS != 0 {
             self.stats.drop("gimbal_failure");
             return;
         }
