@@ -343,10 +343,10 @@ impl OnlineCalibrator {
     fn accept(&mut self, obs: Observation, target: VehicleId) {
         if let Some(fresh) = &mut self.fresh {
             // Its own outliers are counted through the total's gate below.
-            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config) {
-                if fresh.warmup.len() >= self.config.warmup_observations {
-                    fresh.flush_warmup(&self.config, &self.prior);
-                }
+            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config)
+                && fresh.warmup.len() >= self.config.warmup_observations
+            {
+                fresh.flush_warmup(&self.config, &self.prior);
             }
         }
         match self.total.offer(obs, target, &self.config) {

@@ -1,0 +1,11 @@
+//! Middleware glue, kept apart from the pure engine.
+//!
+//! * [`names`]: every zenoh key expression and iceoryx2 service name, in one place.
+//! * [`zconfig`]: the zenoh session configuration (peer mode, endpoints, scouting, TLS,
+//!   a JSON5 pass-through file).
+//! * [`shm`]: a vehicle's own streams over iceoryx2 publish-subscribe (zero-copy).
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
+pub mod names;
+pub mod shm;
+pub mod zconfig;
