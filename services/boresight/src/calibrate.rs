@@ -17,27 +17,39 @@ use crate::config::Config;
 
 /// Arguments of the subcommand.
 pub struct Args {
+    /// The log file.
     pub log: PathBuf,
+    /// The vehicle to calibrate.
     pub vehicle: String,
+    /// One JSON object instead of a table.
     pub json: bool,
+    /// TOML configuration.
     pub config: Option<PathBuf>,
+    /// A previous `--json` output to hold unobservable axes at.
     pub prior: Option<PathBuf>,
 }
 
 /// The `--json` output (and the `--prior` input). Degrees: this is an edge.
 #[derive(Serialize, Deserialize)]
 pub struct Output {
+    /// The calibrated vehicle.
     pub vehicle: String,
+    /// Observation counts.
     pub observations: Counts,
+    /// The optimal (Wahba) solution.
     pub optimal: Optimal,
+    /// The paper's statistical method.
     pub statistical: Statistical,
+    /// The paper's accuracy figure.
     pub residual_mae_deg: Mae,
     /// Observations used per target vehicle.
     pub targets: BTreeMap<String, usize>,
 }
 
 #[derive(Serialize, Deserialize)]
+/// Observation counts.
 pub struct Counts {
+    /// Observations in the estimate.
     pub used: usize,
     /// Bad lines plus rejected frames.
     pub rejected: usize,
@@ -48,12 +60,17 @@ pub struct Counts {
 }
 
 #[derive(Serialize, Deserialize)]
+/// The optimal solution, degrees.
 pub struct Optimal {
+    /// 3-2-1 yaw of `R_pod_body`.
     pub yaw_deg: f64,
+    /// 3-2-1 pitch.
     pub pitch_deg: f64,
+    /// 3-2-1 roll.
     pub roll_deg: f64,
     /// 1σ of yaw, pitch, roll.
     pub sigma_deg: [f64; 3],
+    /// All three axes determined by the data.
     pub observable: bool,
     /// Body-frame axis held at the prior when not observable.
     pub held_axis_body: Option<[f64; 3]>,
@@ -66,33 +83,30 @@ pub struct Optimal {
 }
 
 #[derive(Serialize, Deserialize)]
+/// The statistical method, degrees.
 pub struct Statistical {
+    /// Mean azimuth difference.
     pub yaw_deg: f64,
+    /// Mean elevation difference.
     pub pitch_deg: f64,
 }
 
 #[derive(Serialize, Deserialize)]
+/// Mean absolute residuals, degrees.
 pub struct Mae {
+    /// Azimuth.
     pub azimuth: f64,
+    /// Elevation.
     pub elevation: f64,
 }
 
+/// Runs the command.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let vehicle = VehicleId::new(args.vehicle.clone()).context("--vehicle")?;
-    let config = match &args.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default(),
-    };
+    let config = Config::load_or_default(args.config.as_deref())?;
     let prior = match &args.prior {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
-        None => Prior {
-            pod_from_body: nalgebra::UnitQuaternion::from_rotation_matrix(&from_euler_321(
-                config.prior.mount_deg[0].to_radians(),
-                config.prior.mount_deg[1].to_radians(),
-                config.prior.mount_deg[2].to_radians(),
-            )),
-            sigma_rad: config.prior.sigma_deg.to_radians(),
-        },
+        None => config.prior.to_prior(),
     };
 
     let file =

@@ -1,19 +1,30 @@
 //! The configuration file: serde structs whose defaults are documented in
 //! `services/boresight/boresight.toml` (a test keeps that file and these defaults in step).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use boresight_engine::calibrate::CalibrationConfig;
+use boresight_engine::online::OnlineConfig;
+use boresight_engine::rotation::from_euler_321;
+use boresight_engine::wahba::Prior;
+use boresight_transport::names::{DEFAULT_ROOT, Names};
+use boresight_transport::zconfig::ZenohSettings;
 
 /// Everything `boresight` reads from its TOML file.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
-    /// Engine settings.
+    /// Engine settings, shared by `calibrate` and `serve`.
     pub calibration: CalibrationConfig,
     /// The prior an unobservable axis is held at.
     pub prior: PriorConfig,
+    /// Online-only settings of `serve`.
+    pub online: OnlineConfig,
+    /// The calibrator daemon.
+    pub serve: ServeConfig,
+    /// How to join the zenoh network.
+    pub zenoh: ZenohSettings,
 }
 
 /// The prior, in degrees (the edge of the system).
@@ -29,9 +40,55 @@ pub struct PriorConfig {
 
 impl Default for PriorConfig {
     fn default() -> Self {
+        Self { mount_deg: [0.0; 3], sigma_deg: 5.0 }
+    }
+}
+
+impl PriorConfig {
+    /// As the engine's prior.
+    pub fn to_prior(&self) -> Prior {
+        let [y, p, r] = self.mount_deg.map(f64::to_radians);
+        Prior {
+            pod_from_body: nalgebra::UnitQuaternion::from_rotation_matrix(&from_euler_321(y, p, r)),
+            sigma_rad: self.sigma_deg.to_radians(),
+        }
+    }
+}
+
+/// The calibrator daemon's settings.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServeConfig {
+    /// Root of every zenoh key and iceoryx2 service name (default `boresight/v1`).
+    pub root: String,
+    /// Where the calibration is persisted, one file per vehicle (default
+    /// `boresight-state` in the working directory).
+    pub state_dir: PathBuf,
+    /// Solves (and publishes the calibration and status) per second (default 2; at
+    /// least 1 so that the calibration is published at ≥ 1 Hz).
+    pub solve_hz: f64,
+    /// How often the iceoryx2 streams are polled, ms (default 2).
+    pub poll_ms: u64,
+    /// A target's geo subscription is dropped when no frame named it for this long, s
+    /// (default 30).
+    pub target_idle_s: f64,
+    /// A subscribed target whose geo has been silent this long (or whose liveliness
+    /// token went away) is reported lost, s (default 5).
+    pub target_silence_s: f64,
+    /// Republish the vehicle's own GNSS on zenoh for its peers (default true).
+    pub share_own_geo: bool,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
         Self {
-            mount_deg: [0.0; 3],
-            sigma_deg: 5.0,
+            root: DEFAULT_ROOT.into(),
+            state_dir: PathBuf::from("boresight-state"),
+            solve_hz: 2.0,
+            poll_ms: 2,
+            target_idle_s: 30.0,
+            target_silence_s: 5.0,
+            share_own_geo: true,
         }
     }
 }
@@ -42,6 +99,21 @@ impl Config {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read config {}", path.display()))?;
         toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))
+    }
+
+    /// The file if given, else the defaults.
+    pub fn load_or_default(path: Option<&Path>) -> anyhow::Result<Self> {
+        path.map_or_else(|| Ok(Self::default()), Self::load)
+    }
+
+    /// The online settings with the shared `[calibration]` table filled in.
+    pub fn online(&self) -> OnlineConfig {
+        OnlineConfig { calibration: self.calibration, ..self.online }
+    }
+
+    /// The namespace of keys and services.
+    pub fn names(&self) -> Names {
+        Names::new(self.serve.root.clone())
     }
 }
 
@@ -59,5 +131,6 @@ mod tests {
     #[test]
     fn unknown_keys_are_rejected() {
         assert!(toml::from_str::<Config>("[calibration]\nmin_observatons = 3\n").is_err());
+        assert!(toml::from_str::<Config>("[serve]\nsolve_hz = 2\nbogus = 1\n").is_err());
     }
 }

@@ -1,12 +1,16 @@
 //! `boresight`: calibrate a UAV pod's installation error from tracking a cooperative target.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
-mod calibrate;
-mod config;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
+use anyhow::Context;
+use boresight::config::Config;
+use boresight::{calibrate, replay, serve, status};
+use boresight_schemas::VehicleId;
 use clap::{Parser, Subcommand};
 
 /// Calibrate the mounting error of a UAV's gimbal pod while it tracks a cooperative target.
@@ -36,24 +40,151 @@ enum Command {
         #[arg(long)]
         prior: Option<PathBuf>,
     },
+    /// Run the calibrator of one vehicle: own streams over iceoryx2, peers over zenoh.
+    Serve {
+        /// The vehicle this calibrator runs on.
+        #[arg(long)]
+        vehicle: String,
+        /// TOML configuration.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Publish a recorded log live through iceoryx2 and zenoh.
+    Replay {
+        /// The log file.
+        log: PathBuf,
+        /// Time scale (2 = twice as fast as recorded).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Vehicles whose own streams go over iceoryx2 (default: every vehicle with tracks).
+        #[arg(long = "vehicle")]
+        vehicles: Vec<String>,
+        /// Seconds to wait for those vehicles' calibrators to come up.
+        #[arg(long, default_value_t = 10.0)]
+        wait_s: f64,
+        /// TOML configuration.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Print the latest calibration of one or all vehicles, asked over zenoh.
+    Status {
+        /// Only this vehicle.
+        #[arg(long)]
+        vehicle: Option<String>,
+        /// Print a JSON array instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Seconds to wait for answers.
+        #[arg(long, default_value_t = 2.0)]
+        timeout_s: f64,
+        /// TOML configuration.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    use std::io::IsTerminal;
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+}
+
+fn vehicle_id(s: &str) -> anyhow::Result<VehicleId> {
+    VehicleId::new(s).with_context(|| format!("--vehicle {s:?}"))
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    // zenoh needs the multi-threaded runtime.
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")
+}
+
+/// Resolves when SIGINT or SIGTERM arrives.
+async fn terminated() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(s) => s,
+            Err(_) => {
+                let _ = ctrl_c.await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Calibrate {
-            log,
-            vehicle,
-            json,
-            config,
-            prior,
-        } => calibrate::run(&calibrate::Args {
-            log,
-            vehicle,
-            json,
-            config,
-            prior,
-        }),
+        Command::Calibrate { log, vehicle, json, config, prior } => {
+            calibrate::run(&calibrate::Args { log, vehicle, json, config, prior })
+        }
+        Command::Serve { vehicle, config } => (|| {
+            init_logging();
+            let vehicle = vehicle_id(&vehicle)?;
+            let config = Config::load_or_default(config.as_deref())?;
+            runtime()?.block_on(async {
+                let (tx, rx) = tokio::sync::watch::channel(false);
+                tokio::spawn(async move {
+                    terminated().await;
+                    let _ = tx.send(true);
+                });
+                serve::run(vehicle, config, rx).await
+            })
+        })(),
+        Command::Replay { log, speed, vehicles, wait_s, config } => (|| {
+            init_logging();
+            let config = Config::load_or_default(config.as_deref())?;
+            let vehicles = vehicles.iter().map(|v| vehicle_id(v)).collect::<anyhow::Result<Vec<_>>>()?;
+            let (messages, bad) = replay::load_log(&log)?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let rt = runtime()?;
+            {
+                let stop = stop.clone();
+                rt.spawn(async move {
+                    terminated().await;
+                    stop.store(true, Ordering::Relaxed);
+                });
+            }
+            let options = replay::ReplayOptions { speed, vehicles, wait_for_calibrators_s: wait_s };
+            let stats = replay::run(&messages, &options, &config, &stop)?;
+            tracing::info!(shm = stats.shm_messages, zenoh = stats.zenoh_fixes, bad_lines = bad, "replay done");
+            Ok(())
+        })(),
+        Command::Status { vehicle, json, timeout_s, config } => (|| {
+            let config = Config::load_or_default(config.as_deref())?;
+            let vehicle = vehicle.as_deref().map(vehicle_id).transpose()?;
+            runtime()?.block_on(async {
+                let session = zenoh::open(config.zenoh.to_zenoh()?)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+                let (calibrations, bad) =
+                    status::query(&session, &config, vehicle.as_ref(), Duration::from_secs_f64(timeout_s)).await?;
+                let _ = session.close().await;
+                if json {
+                    let array: Vec<_> = calibrations.iter().map(status::to_json).collect();
+                    println!("{}", serde_json::to_string(&array)?);
+                } else {
+                    status::print_table(&calibrations);
+                }
+                if bad > 0 {
+                    eprintln!("{bad} replies did not decode");
+                }
+                anyhow::ensure!(!calibrations.is_empty(), "no calibrator answered within {timeout_s} s");
+                Ok(())
+            })
+        })(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

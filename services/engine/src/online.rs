@@ -23,6 +23,8 @@ use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 #[serde(default, deny_unknown_fields)]
 pub struct OnlineConfig {
     /// The offline settings the online path shares (alignment, weights, gating, σ).
+    /// Not read from the `[online]` table: applications fill it from `[calibration]`.
+    #[serde(skip)]
     pub calibration: CalibrationConfig,
     /// Converged when the 1σ of yaw and of pitch are both at or below this, radians
     /// (default 0.05°, the paper's emergency-protocol criterion).
@@ -210,6 +212,13 @@ pub struct PersistedState {
     pub rejected: BTreeMap<String, u64>,
     /// The last published calibration.
     pub calibration: Option<Calibration>,
+}
+
+impl PersistedState {
+    /// Observations in the persisted estimate.
+    pub fn segment_used(&self) -> u64 {
+        self.segment.used
+    }
 }
 
 /// Version of [`PersistedState`] this build writes.

@@ -63,8 +63,7 @@ pub enum ShmError {
 /// An iceoryx2 node that leaves signal handling to the application (tokio's handler and
 /// ours decide shutdown, not iceoryx2's).
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
-    // iceoryx2 warns on every start that it found no config file; its defaults are ours.
-    set_log_level_from_env_or(LogLevel::Error);
+    quiet();
     let node_name = NodeName::new(name).map_err(|e| ShmError::Node(format!("{e:?}")))?;
     NodeBuilder::new()
         .name(&node_name)
@@ -73,10 +72,16 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
         .map_err(|e| ShmError::Node(format!("{e:?}")))
 }
 
+/// iceoryx2 warns on every start that it found no config file; its defaults are ours.
+fn quiet() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
 /// Removes what processes that died without cleaning up (SIGKILL, power loss) left
 /// behind, so their stale ports do not count against the service limits. Returns how
 /// many dead nodes were cleaned.
 pub fn cleanup_dead_nodes() -> usize {
+    quiet();
     let mut cleaned = 0;
     let listed = Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {

@@ -1,0 +1,174 @@
+//! `boresight replay LOG.jsonl [--speed X]`: flies a recorded (or simulated) log live
+//! through the real transports — the calibrated vehicles' own streams over iceoryx2,
+//! every other vehicle's GNSS over zenoh — so that running calibrators cannot tell it
+//! from a flight.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::io::BufReader;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use boresight_schemas::jsonl::read_log;
+use boresight_schemas::wire::encode;
+use boresight_schemas::{Message, VehicleId};
+use boresight_transport::shm;
+use zenoh::Wait;
+
+use crate::config::Config;
+use crate::serve::ZenohContext;
+
+/// What to replay and how.
+pub struct ReplayOptions {
+    /// Time scale: 2 plays twice as fast as recorded.
+    pub speed: f64,
+    /// Vehicles whose own streams go over iceoryx2 (they run a calibrator); empty means
+    /// every vehicle that has tracks.
+    pub vehicles: Vec<VehicleId>,
+    /// How long to wait for those vehicles' calibrators to announce themselves, s.
+    pub wait_for_calibrators_s: f64,
+}
+
+/// What a replay did.
+#[derive(Debug, Default)]
+pub struct ReplayStats {
+    /// Messages published over iceoryx2.
+    pub shm_messages: u64,
+    /// Geo fixes published over zenoh.
+    pub zenoh_fixes: u64,
+    /// Lines of the log that were skipped.
+    pub bad_lines: usize,
+}
+
+/// Reads a log, reporting bad lines on stderr; the good messages sorted by stamp.
+pub fn load_log(path: &Path) -> anyhow::Result<(Vec<Message>, usize)> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let log = read_log(BufReader::new(file));
+    for rejected in &log.rejected {
+        eprintln!("{}:{rejected}", path.display());
+    }
+    let mut messages: Vec<Message> = log.messages.into_iter().map(|(_, m)| m).collect();
+    messages.sort_by_key(Message::stamp_ns);
+    Ok((messages, log.rejected.len()))
+}
+
+/// Publishes `messages` in real time (scaled by `speed`) until done or `stop`.
+pub fn run(
+    messages: &[Message],
+    options: &ReplayOptions,
+    config: &Config,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<ReplayStats> {
+    anyhow::ensure!(options.speed > 0.0 && options.speed.is_finite(), "--speed must be positive");
+    let names = config.names();
+    let served: BTreeSet<VehicleId> = if options.vehicles.is_empty() {
+        messages
+            .iter()
+            .filter_map(|m| match m {
+                Message::Track(t) => Some(t.vehicle.clone()),
+                _ => None,
+            })
+            .collect()
+    } else {
+        options.vehicles.iter().cloned().collect()
+    };
+    let others: BTreeSet<VehicleId> = messages
+        .iter()
+        .filter_map(|m| match m {
+            Message::Geo(g) if !served.contains(&g.vehicle) => Some(g.vehicle.clone()),
+            _ => None,
+        })
+        .collect();
+
+    shm::cleanup_dead_nodes();
+    let node = shm::node(&format!("boresight-replay-{}", std::process::id())).context("iceoryx2 node")?;
+    let mut publishers = BTreeMap::new();
+    for v in &served {
+        publishers.insert(v.clone(), shm::OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?);
+    }
+    let session = zenoh::open(config.zenoh.to_zenoh()?).wait().zctx("cannot open the zenoh session")?;
+    let mut geo_pubs = BTreeMap::new();
+    let mut tokens = Vec::new();
+    for v in &others {
+        geo_pubs.insert(v.clone(), session.declare_publisher(names.geo(v)).wait().zctx("geo publisher")?);
+        tokens.push(session.liveliness().declare_token(names.alive(v)).wait().zctx("liveliness token")?);
+    }
+    wait_for_calibrators(&session, &names, &served, options.wait_for_calibrators_s);
+
+    let first = messages.iter().map(Message::stamp_ns).find(|s| *s > 0).unwrap_or(0);
+    let start = Instant::now();
+    let mut stats = ReplayStats::default();
+    let mut announcements: BTreeMap<(VehicleId, &'static str), Message> = BTreeMap::new();
+    let mut last_announce = Instant::now();
+    for message in messages {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let due = Duration::from_secs_f64(message.stamp_ns().saturating_sub(first) as f64 * 1e-9 / options.speed);
+        if let Some(wait) = due.checked_sub(start.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        let vehicle = message.vehicle();
+        if let Some(publisher) = publishers.get(vehicle) {
+            publisher.publish(message).context("iceoryx2 publish")?;
+            stats.shm_messages += 1;
+            if matches!(message, Message::Camera(_) | Message::Mount(_)) {
+                // Late subscribers get intrinsics and lever arm from the re-announcement.
+                announcements.insert((vehicle.clone(), message.kind().as_str()), message.clone());
+            }
+        } else if let (Message::Geo(_), Some(publisher)) = (message, geo_pubs.get(vehicle)) {
+            publisher.put(encode(message)?).wait().zctx("zenoh put")?;
+            stats.zenoh_fixes += 1;
+        }
+        if last_announce.elapsed() > Duration::from_secs(1) {
+            last_announce = Instant::now();
+            for ((v, _), m) in &announcements {
+                if let Some(publisher) = publishers.get(v) {
+                    publisher.publish(m).context("iceoryx2 publish")?;
+                }
+            }
+        }
+    }
+    drop(tokens);
+    session.close().wait().zctx("closing the zenoh session")?;
+    Ok(stats)
+}
+
+/// Waits (bounded) until every served vehicle's calibrator has a liveliness token.
+fn wait_for_calibrators(
+    session: &zenoh::Session,
+    names: &boresight_transport::names::Names,
+    served: &BTreeSet<VehicleId>,
+    timeout_s: f64,
+) {
+    let deadline = Instant::now() + Duration::from_secs_f64(timeout_s.max(0.0));
+    loop {
+        let mut seen = BTreeSet::new();
+        if let Ok(replies) = session
+            .liveliness()
+            .get(names.all_alive())
+            .timeout(Duration::from_millis(500))
+            .wait()
+        {
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result()
+                    && let Some(v) = names.vehicle_of(sample.key_expr().as_str())
+                {
+                    seen.insert(v);
+                }
+            }
+        }
+        let missing: Vec<&VehicleId> = served.iter().filter(|v| !seen.contains(*v)).collect();
+        if missing.is_empty() {
+            return;
+        }
+        if Instant::now() > deadline {
+            tracing::warn!(?missing, "replaying without these calibrators");
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
