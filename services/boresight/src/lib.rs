@@ -4,6 +4,7 @@
 
 pub mod calibrate;
 pub mod config;
+pub mod demo;
 pub mod persist;
 pub mod replay;
 pub mod serve;

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use boresight::config::Config;
-use boresight::{calibrate, replay, serve, status};
+use boresight::{calibrate, demo, replay, serve, status};
 use boresight_schemas::VehicleId;
 use clap::{Parser, Subcommand};
 
@@ -65,6 +65,19 @@ enum Command {
         /// TOML configuration.
         #[arg(long)]
         config: Option<PathBuf>,
+    },
+    /// Fly an embedded simulated swarm (6 UAVs, 2 ground units) that calibrates itself
+    /// over real zenoh and iceoryx2, with a live table and a summary.
+    Demo {
+        /// Print the summary as a JSON array on stdout (the live table goes to stderr).
+        #[arg(long)]
+        json: bool,
+        /// Replay speed of the 75 s flight.
+        #[arg(long, default_value_t = 1.5)]
+        speed: f64,
+        /// Simulation seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Print the latest calibration of one or all vehicles, asked over zenoh.
     Status {
@@ -160,6 +173,17 @@ fn main() -> ExitCode {
             let options = replay::ReplayOptions { speed, vehicles, wait_for_calibrators_s: wait_s };
             let stats = replay::run(&messages, &options, &config, &stop)?;
             tracing::info!(shm = stats.shm_messages, zenoh = stats.zenoh_fixes, bad_lines = bad, "replay done");
+            Ok(())
+        })(),
+        Command::Demo { json, speed, seed } => (|| {
+            init_logging();
+            let summary = demo::run(&demo::DemoOptions { json, speed, seed })?;
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                demo::print_summary(&summary);
+            }
+            anyhow::ensure!(summary.iter().all(|s| s.error_deg.is_finite()), "some calibrators published nothing");
             Ok(())
         })(),
         Command::Status { vehicle, json, timeout_s, config } => (|| {

@@ -152,6 +152,13 @@ impl Gated {
             self.warmup.push((obs, target));
             return Offer::Buffered;
         };
+        if !solution.observable {
+            // An axis is held at the prior, not known: frames from a new geometry (a
+            // new target, a turn) would look like outliers and be thrown away exactly
+            // when they make the axis observable.
+            self.segment.add(&obs, &target, block_ns(config));
+            return Offer::Added;
+        }
         let cal = &config.calibration;
         let angle = residual_angle_rad(&obs, &solution.pod_from_body.to_rotation_matrix());
         // The unit-weight σ (per axis) is the scale the offline gate estimates robustly.
