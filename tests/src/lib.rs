@@ -85,3 +85,89 @@ pub fn boresight(args: &[&std::ffi::OsStr]) -> Output {
     c.args(args);
     run(c, Duration::from_secs(120))
 }
+
+/// A child process killed (SIGKILL) when dropped, with its stderr captured to a file.
+pub struct Child {
+    /// The process.
+    pub process: std::process::Child,
+    /// Where its stderr goes.
+    pub log: PathBuf,
+}
+
+impl Child {
+    /// Spawns `command` with stderr to `log`.
+    pub fn spawn(mut command: Command, log: PathBuf) -> Self {
+        let file = std::fs::File::create(&log).expect("log file");
+        let process = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(file)
+            .spawn()
+            .expect("process starts");
+        Self { process, log }
+    }
+
+    /// Its stderr so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// SIGKILL, no cleanup: what a crash or a power cut does.
+    pub fn kill_hard(&mut self) {
+        let _ = self.process.kill();
+        let _ = self.process.wait();
+    }
+
+    /// SIGTERM, then wait (bounded) for a clean exit; true if it exited 0.
+    pub fn terminate(&mut self, timeout: Duration) -> bool {
+        let pid = self.process.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Ok(Some(status)) = self.process.try_wait() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.kill_hard();
+        false
+    }
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        self.kill_hard();
+    }
+}
+
+/// A namespace no other test (or run) shares: zenoh keys and iceoryx2 services.
+pub fn unique_root(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!("bstest-{tag}-{}-{nanos}", std::process::id())
+}
+
+/// A boresight config file: namespace `root`, state in `state_dir`, zenoh on loopback
+/// only (multicast off), connecting to `seed`.
+pub fn write_config(path: &Path, root: &str, state_dir: &Path, seed: &[String]) {
+    let seed: Vec<String> = seed.iter().map(|s| format!("{s:?}")).collect();
+    let text = format!(
+        "[serve]\nroot = {root:?}\nstate_dir = {:?}\n\n[zenoh]\nmode = \"peer\"\nlisten = [\"tcp/127.0.0.1:0\"]\nconnect = [{}]\nmulticast_scouting = false\ngossip_scouting = true\n",
+        state_dir.display().to_string(),
+        seed.join(", ")
+    );
+    std::fs::write(path, text).expect("config written");
+}
+
+/// Polls `check` every 100 ms until it returns Some, or panics after `timeout`.
+pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Option<T>) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = check() {
+            return v;
+        }
+        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
