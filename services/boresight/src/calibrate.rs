@@ -1,8 +1,7 @@
-//! `boresight calibrate LOG --vehicle ID [--json]`.
+//! `boresight calibrate LOG --vehicle ID [--json]`: LOG is log format v1 (JSON Lines) or a
+//! MAVLink `.tlog` (with `--mavlink-config`), read by [`crate::input`].
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufReader;
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
@@ -10,7 +9,6 @@ use boresight_engine::calibrate::{CalibrationReport, calibrate_messages};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
 use boresight_schemas::VehicleId;
-use boresight_schemas::jsonl::read_log;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
@@ -27,6 +25,8 @@ pub struct Args {
     pub config: Option<PathBuf>,
     /// A previous `--json` output to hold unobservable axes at.
     pub prior: Option<PathBuf>,
+    /// The MAVLink bridge configuration, for a `.tlog`.
+    pub mavlink_config: Option<PathBuf>,
 }
 
 /// The `--json` output (and the `--prior` input). Degrees: this is an edge.
@@ -53,7 +53,8 @@ pub struct Counts {
     pub used: usize,
     /// Bad lines plus rejected frames.
     pub rejected: usize,
-    /// Lines that did not parse or validate.
+    /// Records that did not parse or validate: JSONL lines, or MAVLink frames and
+    /// refused fields of a tlog.
     pub bad_lines: usize,
     /// Rejected frames by reason.
     pub rejected_frames: BTreeMap<String, usize>,
@@ -109,26 +110,23 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         None => config.prior.to_prior(),
     };
 
-    let file =
-        File::open(&args.log).with_context(|| format!("cannot open {}", args.log.display()))?;
-    let log = read_log(BufReader::new(file));
-    for rejected in &log.rejected {
-        eprintln!("{}:{rejected}", args.log.display());
+    let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
+    for line in &input.report {
+        eprintln!("{line}");
     }
-    let messages = log.messages.iter().map(|(_, m)| m);
-    let report = match calibrate_messages(messages, &vehicle, &config.calibration, &prior) {
+    let report = match calibrate_messages(&input.messages, &vehicle, &config.calibration, &prior) {
         Ok(report) => report,
         Err(e) => bail!(
             "cannot calibrate {vehicle} from {}: {e}{}",
             args.log.display(),
-            if log.rejected.is_empty() {
+            if input.bad == 0 {
                 String::new()
             } else {
-                format!(" ({} bad lines skipped)", log.rejected.len())
+                format!(" ({} bad records skipped)", input.bad)
             }
         ),
     };
-    let output = to_output(&report, log.rejected.len());
+    let output = to_output(&report, input.bad);
     if args.json {
         println!("{}", serde_json::to_string(&output)?);
     } else {
@@ -208,7 +206,7 @@ fn print_table(o: &Output) {
     let opt = &o.optimal;
     println!("pod installation error of {}", o.vehicle);
     println!(
-        "  observations: {} used, {} rejected ({} bad lines{})",
+        "  observations: {} used, {} rejected ({} bad records{})",
         o.observations.used,
         o.observations.rejected,
         o.observations.bad_lines,

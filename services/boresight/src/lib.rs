@@ -4,7 +4,9 @@
 
 pub mod calibrate;
 pub mod config;
+pub mod convert;
 pub mod demo;
+pub mod input;
 pub mod persist;
 pub mod replay;
 pub mod serve;

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use boresight::config::Config;
-use boresight::{calibrate, demo, replay, serve, status};
+use boresight::{calibrate, convert, demo, replay, serve, status};
 use boresight_schemas::VehicleId;
 use clap::{Parser, Subcommand};
 
@@ -23,9 +23,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Calibrate one vehicle offline from a recorded log (log format v1, JSON Lines).
+    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, or a
+    /// MAVLink .tlog with --mavlink-config).
     Calibrate {
-        /// The log file.
+        /// The log file (.tlog detected by extension or content).
         log: PathBuf,
         /// The vehicle whose pod to calibrate.
         #[arg(long)]
@@ -39,6 +40,23 @@ enum Command {
         /// A previous `calibrate --json` output: the prior an unobservable axis is held at.
         #[arg(long)]
         prior: Option<PathBuf>,
+        /// MAVLink bridge configuration (TOML, docs/MAVLINK.md), needed for a .tlog.
+        #[arg(long)]
+        mavlink_config: Option<PathBuf>,
+    },
+    /// Convert a MAVLink telemetry log to log format v1 (JSON Lines), for inspection.
+    Convert {
+        /// The .tlog file.
+        input: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "jsonl")]
+        to: convert::Format,
+        /// MAVLink bridge configuration (TOML, docs/MAVLINK.md).
+        #[arg(long)]
+        mavlink_config: Option<PathBuf>,
+        /// Output file (default stdout).
+        #[arg(short = 'o', long)]
+        output: Option<PathBuf>,
     },
     /// Run the calibrator of one vehicle: own streams over iceoryx2, peers over zenoh.
     Serve {
@@ -113,7 +131,10 @@ fn vehicle_id(s: &str) -> anyhow::Result<VehicleId> {
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     // zenoh needs the multi-threaded runtime.
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")
 }
 
 /// Resolves when SIGINT or SIGTERM arrives.
@@ -121,13 +142,14 @@ async fn terminated() {
     let ctrl_c = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(s) => s,
-            Err(_) => {
-                let _ = ctrl_c.await;
-                return;
-            }
-        };
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => {
+                    let _ = ctrl_c.await;
+                    return;
+                }
+            };
         tokio::select! {
             _ = ctrl_c => {}
             _ = term.recv() => {}
@@ -140,9 +162,33 @@ async fn terminated() {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Calibrate { log, vehicle, json, config, prior } => {
-            calibrate::run(&calibrate::Args { log, vehicle, json, config, prior })
-        }
+        Command::Calibrate {
+            log,
+            vehicle,
+            json,
+            config,
+            prior,
+            mavlink_config,
+        } => calibrate::run(&calibrate::Args {
+            log,
+            vehicle,
+            json,
+            config,
+            prior,
+            mavlink_config,
+        }),
+        Command::Convert {
+            input,
+            to,
+            mavlink_config,
+            output,
+        } => convert::run(&convert::Args {
+            input,
+            to,
+            mavlink_config,
+            output,
+        })
+        .map(|_| ()),
         Command::Serve { vehicle, config } => (|| {
             init_logging();
             let vehicle = vehicle_id(&vehicle)?;
@@ -156,10 +202,19 @@ fn main() -> ExitCode {
                 serve::run(vehicle, config, rx).await
             })
         })(),
-        Command::Replay { log, speed, vehicles, wait_s, config } => (|| {
+        Command::Replay {
+            log,
+            speed,
+            vehicles,
+            wait_s,
+            config,
+        } => (|| {
             init_logging();
             let config = Config::load_or_default(config.as_deref())?;
-            let vehicles = vehicles.iter().map(|v| vehicle_id(v)).collect::<anyhow::Result<Vec<_>>>()?;
+            let vehicles = vehicles
+                .iter()
+                .map(|v| vehicle_id(v))
+                .collect::<anyhow::Result<Vec<_>>>()?;
             let (messages, bad) = replay::load_log(&log)?;
             let stop = Arc::new(AtomicBool::new(false));
             let rt = runtime()?;
@@ -170,9 +225,18 @@ fn main() -> ExitCode {
                     stop.store(true, Ordering::Relaxed);
                 });
             }
-            let options = replay::ReplayOptions { speed, vehicles, wait_for_calibrators_s: wait_s };
+            let options = replay::ReplayOptions {
+                speed,
+                vehicles,
+                wait_for_calibrators_s: wait_s,
+            };
             let stats = replay::run(&messages, &options, &config, &stop)?;
-            tracing::info!(shm = stats.shm_messages, zenoh = stats.zenoh_fixes, bad_lines = bad, "replay done");
+            tracing::info!(
+                shm = stats.shm_messages,
+                zenoh = stats.zenoh_fixes,
+                bad_lines = bad,
+                "replay done"
+            );
             Ok(())
         })(),
         Command::Demo { json, speed, seed } => (|| {
@@ -183,18 +247,31 @@ fn main() -> ExitCode {
             } else {
                 demo::print_summary(&summary);
             }
-            anyhow::ensure!(summary.iter().all(|s| s.error_deg.is_finite()), "some calibrators published nothing");
+            anyhow::ensure!(
+                summary.iter().all(|s| s.error_deg.is_finite()),
+                "some calibrators published nothing"
+            );
             Ok(())
         })(),
-        Command::Status { vehicle, json, timeout_s, config } => (|| {
+        Command::Status {
+            vehicle,
+            json,
+            timeout_s,
+            config,
+        } => (|| {
             let config = Config::load_or_default(config.as_deref())?;
             let vehicle = vehicle.as_deref().map(vehicle_id).transpose()?;
             runtime()?.block_on(async {
                 let session = zenoh::open(config.zenoh.to_zenoh()?)
                     .await
                     .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
-                let (calibrations, bad) =
-                    status::query(&session, &config, vehicle.as_ref(), Duration::from_secs_f64(timeout_s)).await?;
+                let (calibrations, bad) = status::query(
+                    &session,
+                    &config,
+                    vehicle.as_ref(),
+                    Duration::from_secs_f64(timeout_s),
+                )
+                .await?;
                 let _ = session.close().await;
                 if json {
                     let array: Vec<_> = calibrations.iter().map(status::to_json).collect();
@@ -205,7 +282,10 @@ fn main() -> ExitCode {
                 if bad > 0 {
                     eprintln!("{bad} replies did not decode");
                 }
-                anyhow::ensure!(!calibrations.is_empty(), "no calibrator answered within {timeout_s} s");
+                anyhow::ensure!(
+                    !calibrations.is_empty(),
+                    "no calibrator answered within {timeout_s} s"
+                );
                 Ok(())
             })
         })(),

@@ -1,0 +1,53 @@
+//! `boresight convert FLIGHT.tlog --to jsonl [-o OUT]`: a telemetry log as log format v1,
+//! through the same bridge and reader as `calibrate`, for inspection or for the tools that
+//! read JSON Lines (`replay`, plotting).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use boresight_schemas::jsonl::to_line;
+
+/// Output formats.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Log format v1, JSON Lines.
+    Jsonl,
+}
+
+/// Arguments of the subcommand.
+pub struct Args {
+    /// The input (a `.tlog`, or a JSONL log, which is validated and rewritten).
+    pub input: PathBuf,
+    /// The output format.
+    pub to: Format,
+    /// The MAVLink bridge configuration.
+    pub mavlink_config: Option<PathBuf>,
+    /// The output file (default stdout).
+    pub output: Option<PathBuf>,
+}
+
+/// Runs the command. Bad records are reported on stderr; the count is returned.
+pub fn run(args: &Args) -> anyhow::Result<usize> {
+    let (_, input) = crate::input::load(&args.input, args.mavlink_config.as_deref())?;
+    for line in &input.report {
+        eprintln!("{line}");
+    }
+    let mut out: Box<dyn Write> = match &args.output {
+        Some(path) => Box::new(std::io::BufWriter::new(
+            std::fs::File::create(path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        )),
+        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    match args.to {
+        Format::Jsonl => {
+            for message in &input.messages {
+                let line = to_line(message).context("cannot render a message")?;
+                writeln!(out, "{line}").context("cannot write the output")?;
+            }
+        }
+    }
+    out.flush().context("cannot write the output")?;
+    Ok(input.bad)
+}

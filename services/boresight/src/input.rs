@@ -1,0 +1,156 @@
+//! Reading a recorded flight, whichever form it has: a log format v1 JSON Lines file, or a
+//! MAVLink telemetry log (`.tlog`) mapped through the bridge. `calibrate` and `convert`
+//! share this one path.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::Path;
+
+use anyhow::Context;
+use boresight_mavlink::{BridgeConfig, bridge_records, read_tlog};
+use boresight_schemas::Message;
+use boresight_schemas::jsonl::read_log;
+
+/// What the file was.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputKind {
+    /// Log format v1, JSON Lines.
+    Jsonl,
+    /// A MAVLink telemetry log (8-byte big-endian µs timestamp before each packet).
+    Tlog,
+}
+
+/// A recorded flight in log format v1, with what was unusable in it.
+#[derive(Debug, Default)]
+pub struct Loaded {
+    /// Usable messages in file order.
+    pub messages: Vec<Message>,
+    /// Records (lines, or MAVLink frames and fields) that did not parse or validate.
+    pub bad: usize,
+    /// One human-readable line per bad line, or per refusal reason of a tlog.
+    pub report: Vec<String>,
+}
+
+/// Reads a `BridgeConfig` (TOML, docs/MAVLINK.md "Configuration").
+pub fn load_bridge_config(path: &Path) -> anyhow::Result<BridgeConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read MAVLink config {}", path.display()))?;
+    let config: BridgeConfig = toml::from_str(&text)
+        .with_context(|| format!("invalid MAVLink config {}", path.display()))?;
+    config
+        .validate()
+        .with_context(|| format!("invalid MAVLink config {}", path.display()))?;
+    Ok(config)
+}
+
+/// `.tlog` by extension; `.jsonl`/`.json` by extension; otherwise by content: a file
+/// whose first byte is not JSON and whose ninth byte is a MAVLink start marker (0xFD or
+/// 0xFE, after the 8-byte timestamp) is a tlog.
+pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("tlog") => return Ok(InputKind::Tlog),
+        Some("jsonl" | "json") => return Ok(InputKind::Jsonl),
+        _ => {}
+    }
+    let mut head = [0u8; 9];
+    let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        }
+    }
+    let looks_json = head[..got]
+        .iter()
+        .find(|b| !b.is_ascii_whitespace())
+        .is_none_or(|&b| b == b'{');
+    Ok(
+        if !looks_json && got == 9 && matches!(head[8], 0xFD | 0xFE) {
+            InputKind::Tlog
+        } else {
+            InputKind::Jsonl
+        },
+    )
+}
+
+/// Reads `path` as log format v1. A tlog needs the bridge configuration (which system is
+/// which vehicle, the camera, what each gimbal's quaternion means).
+pub fn load(path: &Path, mavlink_config: Option<&Path>) -> anyhow::Result<(InputKind, Loaded)> {
+    let kind = detect(path)?;
+    let loaded = match kind {
+        InputKind::Jsonl => load_jsonl(path)?,
+        InputKind::Tlog => {
+            let config_path = mavlink_config.with_context(|| {
+                format!(
+                    "{} is a MAVLink telemetry log: give --mavlink-config FILE (which system is \
+                     which vehicle, the camera, the gimbal kinds; docs/MAVLINK.md)",
+                    path.display()
+                )
+            })?;
+            load_tlog(path, load_bridge_config(config_path)?)?
+        }
+    };
+    Ok((kind, loaded))
+}
+
+fn load_jsonl(path: &Path) -> anyhow::Result<Loaded> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let log = read_log(BufReader::new(file));
+    Ok(Loaded {
+        bad: log.rejected.len(),
+        report: log
+            .rejected
+            .iter()
+            .map(|r| format!("{}:{r}", path.display()))
+            .collect(),
+        messages: log.messages.into_iter().map(|(_, m)| m).collect(),
+    })
+}
+
+/// Reads a tlog and maps it with the bridge. Refused frames (checksum, garbage, unknown
+/// ids, truncation) and fields the bridge refused (`invalid_*`: NaN, out of range) are the
+/// bad records; other bridge drops (a duplicate attitude source, unconfigured systems) are
+/// policy, reported but not counted as bad.
+pub fn load_tlog(path: &Path, config: BridgeConfig) -> anyhow::Result<Loaded> {
+    let (records, tlog_stats) = read_tlog(path)?;
+    let (messages, stats) = bridge_records(config, &records).context("MAVLink config")?;
+    let mut report = Vec::new();
+    let mut bad = 0;
+    for (reason, n) in &tlog_stats.refused {
+        report.push(format!("{}: {n} frames refused ({reason})", path.display()));
+        bad += *n as usize;
+    }
+    let mut policy: BTreeMap<&str, u64> = BTreeMap::new();
+    for (reason, n) in &stats.dropped {
+        if reason.starts_with("invalid_") {
+            report.push(format!(
+                "{}: {n} messages refused ({reason})",
+                path.display()
+            ));
+            bad += *n as usize;
+        } else {
+            policy.insert(reason, *n);
+        }
+    }
+    if !policy.is_empty() {
+        let list: Vec<String> = policy.iter().map(|(k, v)| format!("{v} {k}")).collect();
+        report.push(format!(
+            "{}: bridge dropped {} (by design)",
+            path.display(),
+            list.join(", ")
+        ));
+    }
+    Ok(Loaded {
+        messages,
+        bad,
+        report,
+    })
+}
