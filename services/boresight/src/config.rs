@@ -40,7 +40,10 @@ pub struct PriorConfig {
 
 impl Default for PriorConfig {
     fn default() -> Self {
-        Self { mount_deg: [0.0; 3], sigma_deg: 5.0 }
+        Self {
+            mount_deg: [0.0; 3],
+            sigma_deg: 5.0,
+        }
     }
 }
 
@@ -108,7 +111,10 @@ impl Config {
 
     /// The online settings with the shared `[calibration]` table filled in.
     pub fn online(&self) -> OnlineConfig {
-        OnlineConfig { calibration: self.calibration, ..self.online }
+        OnlineConfig {
+            calibration: self.calibration,
+            ..self.online
+        }
     }
 
     /// The namespace of keys and services.

@@ -38,8 +38,8 @@ pub fn load(path: &Path, vehicle: &VehicleId) -> anyhow::Result<Option<Persisted
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
     };
-    let state: PersistedState =
-        serde_json::from_slice(&bytes).with_context(|| format!("{} is not a calibrator state", path.display()))?;
+    let state: PersistedState = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{} is not a calibrator state", path.display()))?;
     anyhow::ensure!(
         state.version == PERSISTED_VERSION,
         "{} has state version {} (this build reads {PERSISTED_VERSION})",
@@ -67,12 +67,18 @@ mod tests {
         let v = VehicleId::new("uav-1").unwrap();
         let path = state_path(&dir, &v);
         assert!(load(&path, &v).unwrap().is_none());
-        let state = OnlineCalibrator::new(v.clone(), OnlineConfig::default(), Prior::default()).snapshot(None);
+        let state = OnlineCalibrator::new(v.clone(), OnlineConfig::default(), Prior::default())
+            .snapshot(None);
         save(&path, &state).unwrap();
         assert_eq!(load(&path, &v).unwrap(), Some(state));
         assert!(!path.with_extension("json.tmp").exists());
         let other = VehicleId::new("uav-2").unwrap();
-        assert!(load(&path, &other).unwrap_err().to_string().contains("belongs to uav-1"));
+        assert!(
+            load(&path, &other)
+                .unwrap_err()
+                .to_string()
+                .contains("belongs to uav-1")
+        );
         fs::write(&path, b"{ half a file").unwrap();
         assert!(load(&path, &v).is_err());
         fs::remove_dir_all(&dir).unwrap();

@@ -62,7 +62,10 @@ pub fn run(
     config: &Config,
     stop: &Arc<AtomicBool>,
 ) -> anyhow::Result<ReplayStats> {
-    anyhow::ensure!(options.speed > 0.0 && options.speed.is_finite(), "--speed must be positive");
+    anyhow::ensure!(
+        options.speed > 0.0 && options.speed.is_finite(),
+        "--speed must be positive"
+    );
     let names = config.names();
     let served: BTreeSet<VehicleId> = if options.vehicles.is_empty() {
         messages
@@ -84,21 +87,43 @@ pub fn run(
         .collect();
 
     shm::cleanup_dead_nodes();
-    let node = shm::node(&format!("boresight-replay-{}", std::process::id())).context("iceoryx2 node")?;
+    let node =
+        shm::node(&format!("boresight-replay-{}", std::process::id())).context("iceoryx2 node")?;
     let mut publishers = BTreeMap::new();
     for v in &served {
-        publishers.insert(v.clone(), shm::OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?);
+        publishers.insert(
+            v.clone(),
+            shm::OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?,
+        );
     }
-    let session = zenoh::open(config.zenoh.to_zenoh()?).wait().zctx("cannot open the zenoh session")?;
+    let session = zenoh::open(config.zenoh.to_zenoh()?)
+        .wait()
+        .zctx("cannot open the zenoh session")?;
     let mut geo_pubs = BTreeMap::new();
     let mut tokens = Vec::new();
     for v in &others {
-        geo_pubs.insert(v.clone(), session.declare_publisher(names.geo(v)).wait().zctx("geo publisher")?);
-        tokens.push(session.liveliness().declare_token(names.alive(v)).wait().zctx("liveliness token")?);
+        geo_pubs.insert(
+            v.clone(),
+            session
+                .declare_publisher(names.geo(v))
+                .wait()
+                .zctx("geo publisher")?,
+        );
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(names.alive(v))
+                .wait()
+                .zctx("liveliness token")?,
+        );
     }
     wait_for_calibrators(&session, &names, &served, options.wait_for_calibrators_s);
 
-    let first = messages.iter().map(Message::stamp_ns).find(|s| *s > 0).unwrap_or(0);
+    let first = messages
+        .iter()
+        .map(Message::stamp_ns)
+        .find(|s| *s > 0)
+        .unwrap_or(0);
     let start = Instant::now();
     let mut stats = ReplayStats::default();
     let mut announcements: BTreeMap<(VehicleId, &'static str), Message> = BTreeMap::new();
@@ -107,8 +132,14 @@ pub fn run(
         if stop.load(Ordering::Relaxed) {
             break;
         }
-        let due = Duration::from_secs_f64(message.stamp_ns().saturating_sub(first) as f64 * 1e-9 / options.speed);
-        if let Some(wait) = due.checked_sub(start.elapsed()) {
+        let due = Duration::from_secs_f64(
+            message.stamp_ns().saturating_sub(first) as f64 * 1e-9 / options.speed,
+        );
+        // Sleep only when a millisecond or more ahead: one wake-up per batch of messages
+        // rather than one per message.
+        if let Some(wait) = due.checked_sub(start.elapsed())
+            && wait >= Duration::from_millis(1)
+        {
             std::thread::sleep(wait);
         }
         let vehicle = message.vehicle();

@@ -66,7 +66,11 @@ struct Counters {
 }
 
 /// Runs the calibrator of `vehicle` until `shutdown` turns true.
-pub async fn run(vehicle: VehicleId, config: Config, mut shutdown: watch::Receiver<bool>) -> anyhow::Result<()> {
+pub async fn run(
+    vehicle: VehicleId,
+    config: Config,
+    mut shutdown: watch::Receiver<bool>,
+) -> anyhow::Result<()> {
     let names = config.names();
     let state_path = persist::state_path(&config.serve.state_dir, &vehicle);
     let prior = config.prior.to_prior();
@@ -87,12 +91,26 @@ pub async fn run(vehicle: VehicleId, config: Config, mut shutdown: watch::Receiv
     let dropped = Arc::new(AtomicU64::new(0));
 
     let zconfig = config.zenoh.to_zenoh().context("zenoh configuration")?;
-    let session = zenoh::open(zconfig).await.zctx("cannot open the zenoh session")?;
-    let _token = session.liveliness().declare_token(names.alive(&vehicle)).await.zctx("liveliness token")?;
-    let calibration_pub =
-        session.declare_publisher(names.calibration(&vehicle)).await.zctx("calibration publisher")?;
-    let status_pub = session.declare_publisher(names.status(&vehicle)).await.zctx("status publisher")?;
-    let geo_pub = session.declare_publisher(names.geo(&vehicle)).await.zctx("geo publisher")?;
+    let session = zenoh::open(zconfig)
+        .await
+        .zctx("cannot open the zenoh session")?;
+    let _token = session
+        .liveliness()
+        .declare_token(names.alive(&vehicle))
+        .await
+        .zctx("liveliness token")?;
+    let calibration_pub = session
+        .declare_publisher(names.calibration(&vehicle))
+        .await
+        .zctx("calibration publisher")?;
+    let status_pub = session
+        .declare_publisher(names.status(&vehicle))
+        .await
+        .zctx("status publisher")?;
+    let geo_pub = session
+        .declare_publisher(names.geo(&vehicle))
+        .await
+        .zctx("geo publisher")?;
     let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
     let _queryable = {
         let latest = latest.clone();
@@ -131,7 +149,13 @@ pub async fn run(vehicle: VehicleId, config: Config, mut shutdown: watch::Receiv
     };
 
     let stop_shm = Arc::new(AtomicBool::new(false));
-    let shm_thread = spawn_own_streams(&names, &vehicle, config.serve.poll_ms, tx.clone(), stop_shm.clone())?;
+    let shm_thread = spawn_own_streams(
+        &names,
+        &vehicle,
+        config.serve.poll_ms,
+        tx.clone(),
+        stop_shm.clone(),
+    )?;
 
     let mut targets: BTreeMap<VehicleId, TargetState> = BTreeMap::new();
     let mut lost: BTreeSet<VehicleId> = BTreeSet::new();
@@ -139,7 +163,9 @@ pub async fn run(vehicle: VehicleId, config: Config, mut shutdown: watch::Receiv
     let mut last_own = Instant::now();
     let mut was_converged = false;
     let mut was_changed = false;
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.serve.solve_hz.max(1.0)));
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(
+        1.0 / config.serve.solve_hz.max(1.0),
+    ));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     tracing::info!(%vehicle, root = names.root(), "calibrator running");
 
@@ -244,7 +270,8 @@ pub async fn run(vehicle: VehicleId, config: Config, mut shutdown: watch::Receiv
     if let Some(cal) = &calibration {
         publish_calibration(cal, &calibration_pub, &latest).await?;
     }
-    persist::save(&state_path, &calibrator.snapshot(calibration)).context("persisting at shutdown")?;
+    persist::save(&state_path, &calibrator.snapshot(calibration))
+        .context("persisting at shutdown")?;
     drop(targets);
     if shm_thread.join().is_err() {
         tracing::warn!(%vehicle, "the iceoryx2 thread panicked");
@@ -294,7 +321,12 @@ async fn follow(
     tracing::info!(%target, "following a new target");
     targets.insert(
         target.clone(),
-        TargetState { _subscriber: subscriber, last_named: Instant::now(), last_fix: None, alive: None },
+        TargetState {
+            _subscriber: subscriber,
+            last_named: Instant::now(),
+            last_fix: None,
+            alive: None,
+        },
     );
     Ok(())
 }
@@ -315,7 +347,8 @@ fn update_targets(
         keep
     });
     for (target, t) in targets.iter() {
-        let silent = t.last_fix.is_none_or(|f| f.elapsed() > silence) && t.last_named.elapsed() > silence;
+        let silent =
+            t.last_fix.is_none_or(|f| f.elapsed() > silence) && t.last_named.elapsed() > silence;
         let is_lost = t.alive == Some(false) || silent;
         if is_lost && lost.insert(target.clone()) {
             tracing::warn!(%vehicle, %target, "target lost (liveliness gone or geo silent); keeping the estimate");
@@ -335,7 +368,10 @@ async fn publish_calibration(
     if let Ok(mut l) = latest.lock() {
         *l = Some(bytes.clone());
     }
-    publisher.put(bytes).await.zctx("publishing the calibration")
+    publisher
+        .put(bytes)
+        .await
+        .zctx("publishing the calibration")
 }
 
 fn status_of(
@@ -346,7 +382,11 @@ fn status_of(
     counters: &Counters,
     dropped: u64,
 ) -> Status {
-    let mut rejected: Vec<(String, u64)> = calibrator.rejected().iter().map(|(k, v)| (k.clone(), *v)).collect();
+    let mut rejected: Vec<(String, u64)> = calibrator
+        .rejected()
+        .iter()
+        .map(|(k, v)| (k.clone(), *v))
+        .collect();
     if dropped > 0 {
         rejected.push(("dropped_events".into(), dropped));
     }
@@ -381,40 +421,43 @@ fn spawn_own_streams(
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     let names = names.clone();
     let vehicle = vehicle.clone();
-    let handle = std::thread::Builder::new().name(format!("shm-{vehicle}")).spawn(move || {
-        let cleaned = shm::cleanup_dead_nodes();
-        if cleaned > 0 {
-            tracing::info!(cleaned, "removed resources of dead iceoryx2 nodes");
-        }
-        let opened = shm::node(&format!("boresight-serve-{vehicle}"))
-            .and_then(|node| shm::OwnSubscriber::new(&node, &names, &vehicle).map(|s| (node, s)));
-        let (_node, subscriber) = match opened {
-            Ok(pair) => {
-                let _ = ready_tx.send(Ok(()));
-                pair
+    let handle = std::thread::Builder::new()
+        .name(format!("shm-{vehicle}"))
+        .spawn(move || {
+            let cleaned = shm::cleanup_dead_nodes();
+            if cleaned > 0 {
+                tracing::info!(cleaned, "removed resources of dead iceoryx2 nodes");
             }
-            Err(e) => {
-                let _ = ready_tx.send(Err(e.to_string()));
-                return;
-            }
-        };
-        let period = Duration::from_millis(poll_ms.max(1));
-        while !stop.load(Ordering::Relaxed) {
-            let drained = subscriber.drain(|m| {
-                let event = match m {
-                    Ok(message) => Event::Own(message),
-                    Err(e) => Event::OwnBad(e.to_string()),
-                };
-                // Blocking here is back-pressure on our own reader, never on a producer:
-                // iceoryx2's safe overflow keeps publishers wait-free.
-                let _ = tx.blocking_send(event);
+            let opened = shm::node(&format!("boresight-serve-{vehicle}")).and_then(|node| {
+                shm::OwnSubscriber::new(&node, &names, &vehicle).map(|s| (node, s))
             });
-            if let Err(e) = drained {
-                tracing::warn!("iceoryx2 receive failed: {e}");
+            let (_node, subscriber) = match opened {
+                Ok(pair) => {
+                    let _ = ready_tx.send(Ok(()));
+                    pair
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return;
+                }
+            };
+            let period = Duration::from_millis(poll_ms.max(1));
+            while !stop.load(Ordering::Relaxed) {
+                let drained = subscriber.drain(|m| {
+                    let event = match m {
+                        Ok(message) => Event::Own(message),
+                        Err(e) => Event::OwnBad(e.to_string()),
+                    };
+                    // Blocking here is back-pressure on our own reader, never on a producer:
+                    // iceoryx2's safe overflow keeps publishers wait-free.
+                    let _ = tx.blocking_send(event);
+                });
+                if let Err(e) = drained {
+                    tracing::warn!("iceoryx2 receive failed: {e}");
+                }
+                std::thread::sleep(period);
             }
-            std::thread::sleep(period);
-        }
-    })?;
+        })?;
     match ready_rx.recv_timeout(Duration::from_secs(10)) {
         Ok(Ok(())) => Ok(handle),
         Ok(Err(e)) => anyhow::bail!("cannot open the own-stream services: {e}"),

@@ -191,9 +191,17 @@ impl<T> TimeSeries<T> {
     }
 
     fn newest(&self) -> Option<u64> {
-        self.samples.iter().map(|(t, _)| *t).next_back().map(|last| {
-            if self.sorted { last } else { self.samples.iter().map(|(t, _)| *t).max().unwrap_or(last) }
-        })
+        self.samples
+            .iter()
+            .map(|(t, _)| *t)
+            .next_back()
+            .map(|last| {
+                if self.sorted {
+                    last
+                } else {
+                    self.samples.iter().map(|(t, _)| *t).max().unwrap_or(last)
+                }
+            })
     }
 
     /// Drops samples older than `t`, keeping the last one before it (it still brackets).

@@ -117,8 +117,9 @@ impl Segment {
         let kappa = crate::calibrate::jackknife_kappa(&self.blocks, &solution, config, prior);
         solution.inflate(kappa, prior);
         if config.consider_gnss_bias {
-            let consider =
-                self.sensitivity.covariance(&self.acc.information(), solution.held_axis_body.as_ref());
+            let consider = self
+                .sensitivity
+                .covariance(&self.acc.information(), solution.held_axis_body.as_ref());
             solution.add_covariance(&consider);
         }
         Some(solution)
@@ -144,7 +145,11 @@ enum Offer {
 impl Gated {
     fn from_segment(segment: Segment, config: &OnlineConfig, prior: &Prior) -> Self {
         let latest = segment.solve(&config.calibration, prior);
-        Self { segment, latest, warmup: Vec::new() }
+        Self {
+            segment,
+            latest,
+            warmup: Vec::new(),
+        }
     }
 
     fn offer(&mut self, obs: Observation, target: VehicleId, config: &OnlineConfig) -> Offer {
@@ -175,7 +180,8 @@ impl Gated {
         let warmup = std::mem::take(&mut self.warmup);
         let mut rejected = BTreeMap::new();
         let tagged: Vec<(Observation, &VehicleId)> = warmup.iter().map(|(o, t)| (*o, t)).collect();
-        match crate::calibrate::solve_with_gating(tagged, &config.calibration, prior, &mut rejected) {
+        match crate::calibrate::solve_with_gating(tagged, &config.calibration, prior, &mut rejected)
+        {
             Ok((solution, kept)) => {
                 for (obs, target) in kept {
                     self.segment.add(&obs, target, block_ns(config));
@@ -193,7 +199,8 @@ impl Gated {
     }
 
     fn solve(&mut self, config: &OnlineConfig, prior: &Prior) -> Option<Solution> {
-        if self.latest.is_none() && self.warmup.len() >= config.calibration.min_observations.max(2) {
+        if self.latest.is_none() && self.warmup.len() >= config.calibration.min_observations.max(2)
+        {
             self.flush_warmup(config, prior);
         }
         let solution = self.segment.solve(&config.calibration, prior)?;
@@ -308,7 +315,11 @@ impl OnlineCalibrator {
             Message::Track(t) if t.vehicle == self.vehicle => {
                 self.current_target = Some(t.target.clone());
                 // Frames arrive nearly in order: insert from the back.
-                let at = self.pending.iter().rposition(|p| p.stamp_ns <= t.stamp_ns).map_or(0, |i| i + 1);
+                let at = self
+                    .pending
+                    .iter()
+                    .rposition(|p| p.stamp_ns <= t.stamp_ns)
+                    .map_or(0, |i| i + 1);
                 self.pending.insert(at, t.clone());
                 Pushed::Kept
             }
@@ -334,10 +345,16 @@ impl OnlineCalibrator {
             if !(self.aligner.is_ready(track) || waited_out) {
                 break;
             }
-            let Some(track) = self.pending.pop_front() else { break };
+            let Some(track) = self.pending.pop_front() else {
+                break;
+            };
             consumed += 1;
             let built = self.aligner.align(&track).and_then(|inputs| {
-                Ok(build_observation(&inputs, self.config.calibration.geodesy, &self.config.calibration.weights)?)
+                Ok(build_observation(
+                    &inputs,
+                    self.config.calibration.geodesy,
+                    &self.config.calibration.weights,
+                )?)
             });
             match built {
                 Ok(obs) => self.accept(obs, track.target),
@@ -346,8 +363,12 @@ impl OnlineCalibrator {
         }
         let history_ns = (self.config.history_s * 1e9) as u64;
         if consumed > 0 {
-            let keep_from = self.pending.front().map_or(newest_own, |t| t.stamp_ns.min(newest_own));
-            self.aligner.prune_before(keep_from.saturating_sub(history_ns));
+            let keep_from = self
+                .pending
+                .front()
+                .map_or(newest_own, |t| t.stamp_ns.min(newest_own));
+            self.aligner
+                .prune_before(keep_from.saturating_sub(history_ns));
         }
         consumed
     }
@@ -395,11 +416,15 @@ impl OnlineCalibrator {
     }
 
     fn detect_change(&mut self) {
-        let (Some(fresh), Some(persisted)) = (&mut self.fresh, &self.persisted) else { return };
+        let (Some(fresh), Some(persisted)) = (&mut self.fresh, &self.persisted) else {
+            return;
+        };
         if fresh.segment.used < self.config.change_min_observations {
             return;
         }
-        let Some(now) = fresh.solve(&self.config, &self.prior) else { return };
+        let Some(now) = fresh.solve(&self.config, &self.prior) else {
+            return;
+        };
         if !now.observable {
             return;
         }
@@ -407,7 +432,8 @@ impl OnlineCalibrator {
         let after = [now.euler.yaw_rad, now.euler.pitch_rad, now.euler.roll_rad];
         let moved = (0..3).any(|k| {
             let combined = (persisted.sigma_rad[k].powi(2) + now.sigma_rad[k].powi(2)).sqrt();
-            crate::rotation::wrap_pi(after[k] - before[k]).abs() > self.config.change_gate_sigma * combined
+            crate::rotation::wrap_pi(after[k] - before[k]).abs()
+                > self.config.change_gate_sigma * combined
         });
         if moved {
             // The pod moved: the old data describe another mounting. Start over from the
@@ -445,7 +471,10 @@ impl OnlineCalibrator {
             targets: segment
                 .targets
                 .iter()
-                .map(|(target, n)| TargetCount { target: target.clone(), observations: *n })
+                .map(|(target, n)| TargetCount {
+                    target: target.clone(),
+                    observations: *n,
+                })
                 .collect(),
         }
     }

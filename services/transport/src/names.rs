@@ -6,6 +6,8 @@
 //! | its calibration (put ≥ 1 Hz, and a queryable) | `<root>/<vehicle>/calibration` | `wire::encode(Calibration)` |
 //! | its calibrator's status | `<root>/<vehicle>/status` | `wire::encode(Status)` |
 //! | liveliness | `<root>/<vehicle>/alive` (token) | — |
+//! | point the gimbal at a geocoordinate (queryable of `boresight mavlink`) | `<root>/<vehicle>/point` | request and reply JSON (docs/MAVLINK.md) |
+//! | the tracked object located with the calibration (known height) | `<root>/<vehicle>/target_fix` | `wire::encode(Message::Geo)` of the target |
 //! | own streams on the vehicle | `<root>/<vehicle>/{attitude,gimbal,geo,track,camera,mount}` (iceoryx2) | `shm::*Sample` |
 //!
 //! `<root>` is `boresight/v1` unless configured otherwise; tests use a unique root per
@@ -55,14 +57,18 @@ pub struct Names {
 
 impl Default for Names {
     fn default() -> Self {
-        Self { root: DEFAULT_ROOT.into() }
+        Self {
+            root: DEFAULT_ROOT.into(),
+        }
     }
 }
 
 impl Names {
     /// A namespace under `root` (no leading or trailing `/`).
     pub fn new(root: impl Into<String>) -> Self {
-        Self { root: root.into().trim_matches('/').to_string() }
+        Self {
+            root: root.into().trim_matches('/').to_string(),
+        }
     }
 
     /// The root.
@@ -100,6 +106,18 @@ impl Names {
         format!("{}/*/alive", self.root)
     }
 
+    /// zenoh: the queryable of a vehicle's MAVLink bridge that points its gimbal at a
+    /// geocoordinate (`boresight point`).
+    pub fn point_request(&self, vehicle: &VehicleId) -> String {
+        format!("{}/{vehicle}/point", self.root)
+    }
+
+    /// zenoh: the geocoordinates of the object a vehicle's tracker follows, located from
+    /// its pixel with the calibration applied.
+    pub fn target_fix(&self, vehicle: &VehicleId) -> String {
+        format!("{}/{vehicle}/target_fix", self.root)
+    }
+
     /// The vehicle named by a key of this namespace (`<root>/<vehicle>/...`).
     pub fn vehicle_of(&self, key: &str) -> Option<VehicleId> {
         let rest = key.strip_prefix(&self.root)?.strip_prefix('/')?;
@@ -124,10 +142,18 @@ mod tests {
         assert_eq!(n.calibration(&v), "boresight/v1/uav-1/calibration");
         assert_eq!(n.status(&v), "boresight/v1/uav-1/status");
         assert_eq!(n.alive(&v), "boresight/v1/uav-1/alive");
-        assert_eq!(n.own_stream(&v, OwnStream::Track), "boresight/v1/uav-1/track");
+        assert_eq!(n.point_request(&v), "boresight/v1/uav-1/point");
+        assert_eq!(n.target_fix(&v), "boresight/v1/uav-1/target_fix");
+        assert_eq!(
+            n.own_stream(&v, OwnStream::Track),
+            "boresight/v1/uav-1/track"
+        );
         assert_eq!(n.vehicle_of("boresight/v1/uav-1/geo"), Some(v));
         assert_eq!(n.vehicle_of("other/uav-1/geo"), None);
         assert_eq!(n.vehicle_of("boresight/v1/UAV/geo"), None);
-        assert_eq!(Names::new("/t/x/").geo(&VehicleId::new("a").unwrap()), "t/x/a/geo");
+        assert_eq!(
+            Names::new("/t/x/").geo(&VehicleId::new("a").unwrap()),
+            "t/x/a/geo"
+        );
     }
 }

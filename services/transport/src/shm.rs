@@ -98,13 +98,17 @@ pub fn cleanup_dead_nodes() -> usize {
     cleaned
 }
 
-type Factory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type Factory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
 fn open<T: Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> Result<Factory<T>, ShmError> {
-    let err = |e: String| ShmError::Service { name: name.into(), message: e };
+    let err = |e: String| ShmError::Service {
+        name: name.into(),
+        message: e,
+    };
     let service_name = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
     node.service_builder(&service_name)
         .publish_subscribe::<T>()
@@ -129,15 +133,25 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
         let port = factory
             .publisher_builder()
             .create()
-            .map_err(|e| ShmError::Port { name: name.clone(), message: format!("{e:?}") })?;
-        Ok(Self { name, _factory: factory, port })
+            .map_err(|e| ShmError::Port {
+                name: name.clone(),
+                message: format!("{e:?}"),
+            })?;
+        Ok(Self {
+            name,
+            _factory: factory,
+            port,
+        })
     }
 
     fn send(&self, value: T) -> Result<(), ShmError> {
         self.port
             .send_copy(value)
             .map(|_| ())
-            .map_err(|e| ShmError::Transfer { name: self.name.clone(), message: format!("{e:?}") })
+            .map_err(|e| ShmError::Transfer {
+                name: self.name.clone(),
+                message: format!("{e:?}"),
+            })
     }
 }
 
@@ -153,17 +167,24 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
         let port = factory
             .subscriber_builder()
             .create()
-            .map_err(|e| ShmError::Port { name: name.clone(), message: format!("{e:?}") })?;
-        Ok(Self { name, _factory: factory, port })
+            .map_err(|e| ShmError::Port {
+                name: name.clone(),
+                message: format!("{e:?}"),
+            })?;
+        Ok(Self {
+            name,
+            _factory: factory,
+            port,
+        })
     }
 
     fn drain(&self, mut each: impl FnMut(T)) -> Result<usize, ShmError> {
         let mut n = 0;
         loop {
-            let received = self
-                .port
-                .receive()
-                .map_err(|e| ShmError::Transfer { name: self.name.clone(), message: format!("{e:?}") })?;
+            let received = self.port.receive().map_err(|e| ShmError::Transfer {
+                name: self.name.clone(),
+                message: format!("{e:?}"),
+            })?;
             let Some(sample) = received else { return Ok(n) };
             each(*sample.payload());
             n += 1;
@@ -184,7 +205,11 @@ pub struct OwnPublisher {
 
 impl OwnPublisher {
     /// Opens (or creates) the six services of `vehicle` and a publisher on each.
-    pub fn new(node: &Node<ipc::Service>, names: &Names, vehicle: &VehicleId) -> Result<Self, ShmError> {
+    pub fn new(
+        node: &Node<ipc::Service>,
+        names: &Names,
+        vehicle: &VehicleId,
+    ) -> Result<Self, ShmError> {
         let n = |s| names.own_stream(vehicle, s);
         Ok(Self {
             vehicle: vehicle.clone(),
@@ -228,7 +253,11 @@ pub struct OwnSubscriber {
 
 impl OwnSubscriber {
     /// Opens (or creates) the six services of `vehicle` and a subscriber on each.
-    pub fn new(node: &Node<ipc::Service>, names: &Names, vehicle: &VehicleId) -> Result<Self, ShmError> {
+    pub fn new(
+        node: &Node<ipc::Service>,
+        names: &Names,
+        vehicle: &VehicleId,
+    ) -> Result<Self, ShmError> {
         let n = |s| names.own_stream(vehicle, s);
         Ok(Self {
             vehicle: vehicle.clone(),
@@ -241,9 +270,29 @@ impl OwnSubscriber {
         })
     }
 
+    /// Hands every waiting sample of one stream, converted and validated, to `each`.
+    pub fn drain_stream(
+        &self,
+        stream: OwnStream,
+        mut each: impl FnMut(Result<Message, SampleError>),
+    ) -> Result<usize, ShmError> {
+        let v = &self.vehicle;
+        match stream {
+            OwnStream::Camera => self.camera.drain(|s| each(s.to_message(v))),
+            OwnStream::Mount => self.mount.drain(|s| each(s.to_message(v))),
+            OwnStream::Attitude => self.attitude.drain(|s| each(s.to_message(v))),
+            OwnStream::Gimbal => self.gimbal.drain(|s| each(s.to_message(v))),
+            OwnStream::Geo => self.geo.drain(|s| each(s.to_message(v))),
+            OwnStream::Track => self.track.drain(|s| each(s.to_message(v))),
+        }
+    }
+
     /// Hands every waiting sample, converted and validated, to `each`; returns how many.
     /// Camera and mount come first so that frames find their intrinsics.
-    pub fn drain(&self, mut each: impl FnMut(Result<Message, SampleError>)) -> Result<usize, ShmError> {
+    pub fn drain(
+        &self,
+        mut each: impl FnMut(Result<Message, SampleError>),
+    ) -> Result<usize, ShmError> {
         let v = &self.vehicle;
         let mut n = self.camera.drain(|s| each(s.to_message(v)))?;
         n += self.mount.drain(|s| each(s.to_message(v)))?;

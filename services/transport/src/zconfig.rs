@@ -103,7 +103,10 @@ impl ZenohSettings {
         let mut set = |key: &'static str, json5: String| {
             config
                 .insert_json5(key, &json5)
-                .map_err(|e| ZenohConfigError::Key { key, message: e.to_string() })
+                .map_err(|e| ZenohConfigError::Key {
+                    key,
+                    message: e.to_string(),
+                })
         };
         if let Some(mode) = self.mode {
             set("mode", json(&mode))?;
@@ -122,11 +125,26 @@ impl ZenohSettings {
         }
         if let Some(tls) = &self.tls {
             let files = [
-                ("transport/link/tls/root_ca_certificate", &tls.root_ca_certificate),
-                ("transport/link/tls/listen_certificate", &tls.listen_certificate),
-                ("transport/link/tls/listen_private_key", &tls.listen_private_key),
-                ("transport/link/tls/connect_certificate", &tls.connect_certificate),
-                ("transport/link/tls/connect_private_key", &tls.connect_private_key),
+                (
+                    "transport/link/tls/root_ca_certificate",
+                    &tls.root_ca_certificate,
+                ),
+                (
+                    "transport/link/tls/listen_certificate",
+                    &tls.listen_certificate,
+                ),
+                (
+                    "transport/link/tls/listen_private_key",
+                    &tls.listen_private_key,
+                ),
+                (
+                    "transport/link/tls/connect_certificate",
+                    &tls.connect_certificate,
+                ),
+                (
+                    "transport/link/tls/connect_private_key",
+                    &tls.connect_private_key,
+                ),
             ];
             for (key, path) in files {
                 if let Some(path) = path {
@@ -144,7 +162,13 @@ impl ZenohSettings {
 /// The locators a session listens on (with port 0, the ports the OS picked), so that
 /// another session can connect to it.
 pub async fn locators(session: &zenoh::Session) -> Vec<String> {
-    session.info().locators().await.iter().map(ToString::to_string).collect()
+    session
+        .info()
+        .locators()
+        .await
+        .iter()
+        .map(ToString::to_string)
+        .collect()
 }
 
 /// A value rendered for `insert_json5` (JSON is valid JSON5). Strings, booleans and
@@ -159,7 +183,9 @@ mod tests {
 
     #[test]
     fn loopback_settings_make_a_valid_config() {
-        let c = ZenohSettings::loopback(vec!["tcp/127.0.0.1:7447".into()]).to_zenoh().unwrap();
+        let c = ZenohSettings::loopback(vec!["tcp/127.0.0.1:7447".into()])
+            .to_zenoh()
+            .unwrap();
         let text = format!("{c}");
         assert!(text.contains("127.0.0.1:0"), "{text}");
     }
@@ -169,19 +195,44 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("bs-zcfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("zenoh.json5");
-        std::fs::write(&file, "{ mode: 'client', connect: { endpoints: ['tcp/10.0.0.1:7447'] } }").unwrap();
-        let only_file = ZenohSettings { config_file: Some(file.clone()), ..Default::default() };
+        std::fs::write(
+            &file,
+            "{ mode: 'client', connect: { endpoints: ['tcp/10.0.0.1:7447'] } }",
+        )
+        .unwrap();
+        let only_file = ZenohSettings {
+            config_file: Some(file.clone()),
+            ..Default::default()
+        };
         let text = format!("{}", only_file.to_zenoh().unwrap());
-        assert!(text.contains("10.0.0.1:7447") && text.contains(r#""mode":"client""#), "{text}");
-        let overridden = ZenohSettings { connect: Some(vec!["tcp/127.0.0.1:9".into()]), ..only_file };
+        assert!(
+            text.contains("10.0.0.1:7447") && text.contains(r#""mode":"client""#),
+            "{text}"
+        );
+        let overridden = ZenohSettings {
+            connect: Some(vec!["tcp/127.0.0.1:9".into()]),
+            ..only_file
+        };
         let text = format!("{}", overridden.to_zenoh().unwrap());
-        assert!(text.contains("127.0.0.1:9") && !text.contains("10.0.0.1"), "{text}");
+        assert!(
+            text.contains("127.0.0.1:9") && !text.contains("10.0.0.1"),
+            "{text}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn bad_files_are_named() {
-        let missing = ZenohSettings { config_file: Some("/nonexistent.json5".into()), ..Default::default() };
-        assert!(missing.to_zenoh().unwrap_err().to_string().contains("/nonexistent.json5"));
+        let missing = ZenohSettings {
+            config_file: Some("/nonexistent.json5".into()),
+            ..Default::default()
+        };
+        assert!(
+            missing
+                .to_zenoh()
+                .unwrap_err()
+                .to_string()
+                .contains("/nonexistent.json5")
+        );
     }
 }

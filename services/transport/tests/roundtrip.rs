@@ -10,8 +10,14 @@ use boresight_transport::shm::{OwnPublisher, OwnSubscriber, node};
 use boresight_transport::zconfig::{ZenohSettings, locators};
 
 fn unique_root(tag: &str) -> Names {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
-    Names::new(format!("bstest/{tag}-{}-{}", std::process::id(), nanos % 1_000_000_000))
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    Names::new(format!(
+        "bstest/{tag}-{}-{}",
+        std::process::id(),
+        nanos % 1_000_000_000
+    ))
 }
 
 fn samples() -> Vec<Message> {
@@ -54,10 +60,17 @@ fn own_streams_round_trip_over_iceoryx2() {
 #[tokio::test(flavor = "multi_thread")]
 async fn geo_crosses_two_zenoh_sessions_on_loopback() {
     let names = unique_root("zenoh");
-    let a = zenoh::open(ZenohSettings::loopback(vec![]).to_zenoh().unwrap()).await.unwrap();
+    let a = zenoh::open(ZenohSettings::loopback(vec![]).to_zenoh().unwrap())
+        .await
+        .unwrap();
     let seed = locators(&a).await;
-    assert!(seed.iter().all(|l| l.starts_with("tcp/127.0.0.1:")), "{seed:?}");
-    let b = zenoh::open(ZenohSettings::loopback(seed).to_zenoh().unwrap()).await.unwrap();
+    assert!(
+        seed.iter().all(|l| l.starts_with("tcp/127.0.0.1:")),
+        "{seed:?}"
+    );
+    let b = zenoh::open(ZenohSettings::loopback(seed).to_zenoh().unwrap())
+        .await
+        .unwrap();
     let uav = VehicleId::new("uav-1").unwrap();
     let sub = a.declare_subscriber(names.geo(&uav)).await.unwrap();
     let geo = samples().remove(4);
@@ -66,10 +79,15 @@ async fn geo_crosses_two_zenoh_sessions_on_loopback() {
     let start = Instant::now();
     let received = loop {
         b.put(names.geo(&uav), bytes.clone()).await.unwrap();
-        if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await {
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await
+        {
             break sample;
         }
-        assert!(start.elapsed() < Duration::from_secs(10), "no sample within 10 s");
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "no sample within 10 s"
+        );
     };
     let payload = received.payload().to_bytes();
     assert_eq!(decode_message(&payload).unwrap(), geo);
