@@ -7,6 +7,7 @@ pub mod config;
 pub mod convert;
 pub mod demo;
 pub mod input;
+pub mod mavlink;
 pub mod persist;
 pub mod replay;
 pub mod serve;

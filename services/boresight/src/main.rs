@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use boresight::config::Config;
-use boresight::{calibrate, convert, demo, replay, serve, status};
+use boresight::{calibrate, convert, demo, input, mavlink, replay, serve, status};
 use boresight_schemas::VehicleId;
 use clap::{Parser, Subcommand};
 
@@ -57,6 +57,57 @@ enum Command {
         /// Output file (default stdout).
         #[arg(short = 'o', long)]
         output: Option<PathBuf>,
+    },
+    /// Bridge a live MAVLink link (autopilot, gimbals, tracker) into the vehicle's
+    /// iceoryx2 streams and zenoh; aim the gimbal on request; publish target fixes.
+    Mavlink {
+        /// udpin:IP:PORT, udpout:HOST:PORT, tcp:HOST:PORT (serial:PATH:BAUD is not yet
+        /// supported).
+        #[arg(long)]
+        connect: String,
+        /// The vehicle whose calibrator gets the streams.
+        #[arg(long)]
+        vehicle: String,
+        /// TOML configuration (namespace, zenoh).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// MAVLink bridge configuration (TOML, docs/MAVLINK.md).
+        #[arg(long)]
+        mavlink_config: PathBuf,
+        /// Our MAVLink component id on the vehicle's system (191: onboard computer).
+        #[arg(long, default_value_t = 191)]
+        component_id: u8,
+        /// Seconds between counter reports in the log.
+        #[arg(long, default_value_t = 10.0)]
+        stats_period_s: f64,
+    },
+    /// Aim a vehicle's gimbal at a geocoordinate with its calibration applied, through its
+    /// running `boresight mavlink`; prints the angles sent.
+    Point {
+        /// The vehicle.
+        #[arg(long)]
+        vehicle: String,
+        /// Target latitude, degrees.
+        #[arg(long, allow_hyphen_values = true)]
+        lat: f64,
+        /// Target longitude, degrees.
+        #[arg(long, allow_hyphen_values = true)]
+        lon: f64,
+        /// Target WGS84 ellipsoidal height, metres.
+        #[arg(long, allow_hyphen_values = true)]
+        alt: f64,
+        /// The gimbal device (component id) to aim (default: the first configured).
+        #[arg(long)]
+        gimbal: Option<u8>,
+        /// Print the reply as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Seconds to wait for the bridge.
+        #[arg(long, default_value_t = 5.0)]
+        timeout_s: f64,
+        /// TOML configuration (namespace, zenoh).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Run the calibrator of one vehicle: own streams over iceoryx2, peers over zenoh.
     Serve {
@@ -189,6 +240,89 @@ fn main() -> ExitCode {
             output,
         })
         .map(|_| ()),
+        Command::Mavlink {
+            connect,
+            vehicle,
+            config,
+            mavlink_config,
+            component_id,
+            stats_period_s,
+        } => (|| {
+            init_logging();
+            let options = mavlink::Options {
+                link: connect.parse()?,
+                vehicle: vehicle_id(&vehicle)?,
+                component_id,
+                stats_period: Duration::try_from_secs_f64(stats_period_s.max(0.1))
+                    .context("--stats-period-s")?,
+            };
+            let config = Config::load_or_default(config.as_deref())?;
+            let bridge_config = input::load_bridge_config(&mavlink_config)?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let rt = runtime()?;
+            {
+                let stop = stop.clone();
+                rt.spawn(async move {
+                    terminated().await;
+                    stop.store(true, Ordering::Relaxed);
+                });
+            }
+            mavlink::run(&options, &config, bridge_config, &stop)
+        })(),
+        Command::Point {
+            vehicle,
+            lat,
+            lon,
+            alt,
+            gimbal,
+            json,
+            timeout_s,
+            config,
+        } => (|| {
+            let config = Config::load_or_default(config.as_deref())?;
+            let vehicle = vehicle_id(&vehicle)?;
+            let request = mavlink::PointRequest {
+                lat_deg: lat,
+                lon_deg: lon,
+                alt_m: alt,
+                gimbal_component: gimbal,
+            };
+            let rt = runtime()?;
+            let _guard = rt.enter();
+            use zenoh::Wait;
+            let session = zenoh::open(config.zenoh.to_zenoh()?)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+            let reply = mavlink::request_point(
+                &session,
+                &config.names(),
+                &vehicle,
+                &request,
+                Duration::from_secs_f64(timeout_s.max(0.1)),
+            );
+            let _ = session.close().wait();
+            let reply = reply?;
+            if json {
+                println!("{}", serde_json::to_string(&reply)?);
+            } else {
+                println!(
+                    "{} gimbal {}: yaw {:.4}°, pitch {:.4}° (uncompensated {:.4}°, {:.4}°; calibration of {}{})",
+                    reply.vehicle,
+                    reply.gimbal_component,
+                    reply.yaw_deg,
+                    reply.pitch_deg,
+                    reply.uncompensated_deg[0],
+                    reply.uncompensated_deg[1],
+                    reply.calibration_vehicle,
+                    if reply.calibration_converged {
+                        ", converged"
+                    } else {
+                        ", NOT converged"
+                    }
+                );
+            }
+            Ok(())
+        })(),
         Command::Serve { vehicle, config } => (|| {
             init_logging();
             let vehicle = vehicle_id(&vehicle)?;

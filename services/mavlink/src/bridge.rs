@@ -164,6 +164,18 @@ impl Bridge {
         out
     }
 
+    /// Whether the attitude of a reference vehicle (a horizon-stabilised gimbal's frame) is
+    /// currently level + north (`Some(true)`) or level + vehicle heading (`Some(false)`);
+    /// `None` for an unknown vehicle or before the gimbal's flags have said.
+    pub fn reference_yaw_is_earth(&self, reference: &VehicleId) -> Option<bool> {
+        self.systems
+            .values()
+            .flat_map(|s| &s.references)
+            .find(|r| &r.vehicle == reference)
+            .and_then(|r| r.yaw)
+            .map(|y| y == ResolvedYaw::Earth)
+    }
+
     /// Builds a TIMESYNC request to send to the vehicles now (`now_ns`, receiver UTC). Their
     /// answers, passed to [`Bridge::push`], map their boot clocks to the receiver's UTC.
     pub fn timesync_request(&mut self, now_ns: u64) -> MavMessage {

@@ -107,6 +107,11 @@ pub struct TrackerConfig {
     /// tracker) (default false: a prediction is not a measurement).
     #[serde(default)]
     pub accept_coasting: bool,
+    /// WGS84 ellipsoidal height of the tracked object, metres, when it is known (a ground
+    /// target on a surveyed site): `boresight mavlink` then locates every track with the
+    /// calibration applied and publishes the fix (default none: no geolocation).
+    #[serde(default)]
+    pub target_alt_m: Option<f64>,
 }
 
 fn default_track_latency_s() -> f64 {
@@ -385,6 +390,12 @@ impl BridgeConfig {
                 }
                 if !(tracker.latency_s.is_finite() && tracker.latency_s >= 0.0) {
                     return Err(ConfigError::BadLatency(tracker.latency_s, system.system_id));
+                }
+                if tracker
+                    .target_alt_m
+                    .is_some_and(|h| !(h.is_finite() && h.abs() < 20_000.0))
+                {
+                    return Err(ConfigError::OutOfRange("tracker.target_alt_m"));
                 }
                 if tracker.target == system.vehicle {
                     return Err(ConfigError::SelfTarget(system.vehicle.clone()));

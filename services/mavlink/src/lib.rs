@@ -3,7 +3,8 @@
 //!
 //! * [`tlog`]: QGroundControl / MAVProxy telemetry logs, robust to truncated, garbage and
 //!   checksum-failing frames (each counted by reason, skipped, never a panic).
-//! * [`frame`]: one MAVLink 1 or 2 frame from bytes (the same path for UDP datagrams).
+//! * [`frame`]: one MAVLink 1 or 2 frame from bytes.
+//! * [`stream`]: frames from a live link (stream or datagrams), bad bytes counted.
 //! * [`Bridge`]: pure and synchronous, `(receipt time, sysid, compid, message)` in,
 //!   [`boresight_schemas::Message`]s out, every one validated.
 //! * [`config`]: what MAVLink cannot say (which system is which vehicle, what a gimbal's
@@ -18,6 +19,7 @@ pub mod clock;
 pub mod config;
 pub mod datum;
 pub mod frame;
+pub mod stream;
 pub mod tlog;
 
 pub use bridge::{Bridge, BridgeStats, bridge_records};
@@ -28,4 +30,5 @@ pub use config::{
 pub use frame::{Frame, FrameError, decode_frame, encode_frame_v2};
 /// The `mavlink` crate this library is built against (use its `common::MavMessage`).
 pub use mavlink;
+pub use stream::{StreamDecoder, StreamStats};
 pub use tlog::{TlogReader, TlogRecord, TlogStats, read_tlog};

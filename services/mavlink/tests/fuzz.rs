@@ -2,6 +2,7 @@
 //! log, random field values. Nothing may panic, every emitted message must validate, and
 //! corruption may only cost the records it touches. Fixed seed: reproducible in CI.
 
+use boresight_mavlink::StreamDecoder;
 use boresight_mavlink::mavlink::dialects::common::{
     ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, CAMERA_TRACKING_IMAGE_STATUS_DATA,
     CameraTrackingStatusFlags, FOLLOW_TARGET_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
@@ -160,6 +161,7 @@ fn bridge() -> Bridge {
                 target: id("ugv-1"),
                 latency_s: 0.05,
                 accept_coasting: true,
+                target_alt_m: None,
             }),
             gimbals: vec![
                 GimbalConfig {
@@ -254,5 +256,29 @@ proptest! {
                 prop_assert!(out.validate().is_ok(), "forwarded an invalid {:?}", out);
             }
         }
+    }
+
+    #[test]
+    fn live_stream_and_datagrams_never_panic_and_keep_untouched_frames(
+        messages in proptest::collection::vec(message(), 1..30),
+        noise in proptest::collection::vec(any::<u8>(), 0..200),
+        chunk in 1usize..300,
+    ) {
+        let mut bytes = Vec::new();
+        for (i, m) in messages.iter().enumerate() {
+            bytes.extend(encode_frame_v2(1, 1, i as u8, m));
+        }
+        // Noise in front: every frame after it must still come through, however cut.
+        let mut noisy = noise.clone();
+        noisy.extend(&bytes);
+        let mut stream = StreamDecoder::new();
+        // A bogus header near the end waits for the bytes it announces: a live stream goes
+        // on, here one frame's worth of idle bytes follows.
+        noisy.extend([0u8; boresight_mavlink::stream::MAX_FRAME_LEN]);
+        let got: usize = noisy.chunks(chunk).map(|c| stream.push_stream(c).len()).sum();
+        prop_assert!(got >= messages.len(), "{} of {} frames", got, messages.len());
+        let mut datagrams = StreamDecoder::new();
+        let _ = datagrams.push_datagram(&noise);
+        prop_assert_eq!(datagrams.push_datagram(&bytes).len(), messages.len());
     }
 }

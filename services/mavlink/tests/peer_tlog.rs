@@ -86,6 +86,7 @@ fn config(truth: &Value) -> BridgeConfig {
                     target: id("ugv-1"),
                     latency_s: f(&truth["track_latency_s"]),
                     accept_coasting: false,
+                    target_alt_m: None,
                 }),
                 gimbals: vec![
                     GimbalConfig {

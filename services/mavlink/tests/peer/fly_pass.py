@@ -7,7 +7,17 @@ the same camera in the three ways GIMBAL_DEVICE_ATTITUDE_STATUS allows, a tracke
 system 2 is a ground vehicle driving past, the cooperative target.
 
   fly_pass.py --tlog OUT.tlog --truth OUT.json      write a telemetry log (+ the truth)
-  fly_pass.py --udp PORT [--speed 10]               send the same packets to 127.0.0.1
+  fly_pass.py --udp PORT [--speed X] [--duration S] [--linger S] [--received OUT.jsonl]
+      fly live to 127.0.0.1:PORT (a bridge listening with udpin), starting now
+  fly_pass.py --tcp-listen PORT ...                 the same as a TCP server (one client)
+
+Live, every clock (boot times, SYSTEM_TIME, GPS time, receipt) is the wall clock from the
+start; with --speed X the motion runs X times faster than the clocks (velocities scaled
+to match), so a 150 s pass takes 150/X s. After --duration the UAV and the target hold
+their final state (a hover) for --linger seconds, still sending and tracking. Everything
+received back is decoded and written to --received (JSON lines, flushed per message);
+each GIMBAL_MANAGER_SET_PITCHYAW is judged with this script's own forward model: how far
+the commanded optical axis is from the linger target point (truth "linger").
 
 Conventions are those of boresight's MODEL.md: R_child_parent = Rx(roll) Ry(pitch)
 Rz(yaw) (frame rotations), a MAVLink quaternion is R_parent_child.
@@ -21,6 +31,7 @@ import random
 import socket
 import struct
 import sys
+import threading
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -205,7 +216,9 @@ def boot_ms(t, before_s):
     return int(math.floor((t + before_s) * 1000.0))
 
 
-def simulate(seed, faults):
+def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s=0.0):
+    """Packets of a pass: physics at simulation time t, every clock at t0 + t / speed.
+    After duration_s the state is frozen (a hover) for linger_s more seconds."""
     rng = random.Random(seed)
     sender = Sender()
     enc = mav.MAVLink(None)  # message constructors only
@@ -213,37 +226,48 @@ def simulate(seed, faults):
     counts = {"nan_attitude": 0, "bad_latitude": 0, "crc_corrupted": 0,
               "unknown_message": 0, "garbage_runs": 0, "tracks": 0}
 
+    def wall(t_s):
+        return t0_s + t_s / speed
+
     def send(t_s, sysid, compid, msg, latency=None):
         lat = rng.uniform(*LINK_LATENCY_S) if latency is None else latency
-        packets.append([T0_S + t_s + lat, sender.pack(sysid, compid, msg)])
+        packets.append([wall(t_s) + lat, sender.pack(sysid, compid, msg)])
+
+    def boot(t_s, before_s):
+        return int(math.floor((t_s / speed + before_s) * 1000.0))
 
     mount = euler_deg(MOUNT_ERROR_DEG)
     e_earth = euler_deg(EARTH_REF_ERROR_DEG)
     e_vehicle = euler_deg(VEHICLE_REF_ERROR_DEG)
     noisy = lambda deg: math.radians(rng.gauss(0.0, deg))  # noqa: E731
 
-    steps = int(DURATION_S * 1000)
+    steps = int(round((duration_s + linger_s) * 1000))
     for ms in range(0, steps, 10):  # a 100 Hz master clock
-        t = ms / 1000.0
-        uav_local, uav_vel, (yaw, pitch, roll) = uav_state(t)
+        t = ms / 1000.0  # clocks
+        ts = min(t, duration_s)  # physics: frozen after the pass
+        hover = t > duration_s
+        faults_now = faults and not hover
+        uav_local, uav_vel, (yaw, pitch, roll) = uav_state(ts)
+        tgt_local, tgt_vel = target_state(ts)
+        uav_vel, tgt_vel = [(0.0 if hover else v * speed) for v in uav_vel], \
+            [(0.0 if hover else v * speed) for v in tgt_vel]
         body_from_ned = euler(yaw, pitch, roll)
-        tgt_local, tgt_vel = target_state(t)
         # The gimbal servo keeps the target near the image centre, with a small lag.
         l_ned = line_of_sight_ned(uav_local, tgt_local)
         l_body = mv(body_from_ned, l_ned)
         l_body = unit([l_body[i] - LEVER_ARM_BODY_M[i] for i in range(3)])
         p_pod = mv(mount, l_body)
-        g_yaw = math.atan2(p_pod[1], p_pod[0]) + math.radians(0.4) * math.sin(1.3 * t)
+        g_yaw = math.atan2(p_pod[1], p_pod[0]) + math.radians(0.4) * math.sin(1.3 * ts)
         g_pitch = (math.atan2(-p_pod[2], math.hypot(p_pod[0], p_pod[1]))
-                   + math.radians(0.3) * math.cos(1.1 * t))
+                   + math.radians(0.3) * math.cos(1.1 * ts))
         cam_from_pod = euler(g_yaw, g_pitch, 0.0)
         cam_from_ned = mm(cam_from_pod, mm(mount, body_from_ned))
-        bms = boot_ms(t, UAV_BOOT_BEFORE_S)
+        bms = boot(t, UAV_BOOT_BEFORE_S)
 
         if ms % 20 == 0:  # attitude at 50 Hz, both messages as PX4 sends them
             y, p, r = yaw + noisy(ATT_NOISE_DEG), pitch + noisy(ATT_NOISE_DEG), roll + noisy(ATT_NOISE_DEG)
             q = quat_of(tr(euler(y, p, r)))
-            if faults and ms % 7000 == 3000:
+            if faults_now and ms % 7000 == 3000:
                 q = [float("nan")] * 4
                 counts["nan_attitude"] += 1
             send(t, UAV, AUTOPILOT, enc.attitude_quaternion_encode(bms, *q, 0.0, 0.0, 0.0))
@@ -277,19 +301,19 @@ def simulate(seed, faults):
                 la, lo, h = local_to_geodetic(n_m, e_m, h_m)
                 msl_mm = int(round((h - geoid_n(local[0])) * 1000))
                 lat_e7, lon_e7 = int(round(math.degrees(la) * 1e7)), int(round(math.degrees(lo) * 1e7))
-                if faults and sysid == TARGET and ms % 15000 == 7400:
+                if faults_now and sysid == TARGET and ms % 15000 == 7400:
                     lat_e7 = 950_000_000  # 95°: must be dropped, never forwarded
                     counts["bad_latitude"] += 1
-                bt = boot_ms(t, before)
+                bt = boot(t, before)
                 send(t, sysid, AUTOPILOT, enc.global_position_int_encode(
                     bt, lat_e7, lon_e7, msl_mm, 0, *[int(round(v * 100)) for v in vel], 65535))
                 if with_raw:
                     send(t, sysid, AUTOPILOT, enc.gps_raw_int_encode(
-                        int((T0_S + t) * 1e6), 6, lat_e7, lon_e7, msl_mm, 80, 120, 0, 0, 18,
+                        int(wall(t) * 1e6), 6, lat_e7, lon_e7, msl_mm, 80, 120, 0, 0, 18,
                         int(round(h * 1000)), 50, 80, 50, 0, 0))
 
         if ms % 1000 == 0:
-            send(t, UAV, AUTOPILOT, enc.system_time_encode(int(round((T0_S + t) * 1e6)), bms))
+            send(t, UAV, AUTOPILOT, enc.system_time_encode(int(round(wall(t) * 1e6)), bms))
             for sysid in (UAV, TARGET):
                 send(t, sysid, AUTOPILOT, enc.heartbeat_encode(1, 8, 0, 0, 4, 3))
 
@@ -335,11 +359,53 @@ def inject_faults(packets, rng, counts):
         counts["garbage_runs"] += 1
 
 
-def truth(counts, seed):
+def hover_truth(duration_s):
+    """The state held after the pass, and the point a bridge is asked to aim at: the
+    ground target's antenna (ellipsoidal height)."""
+    uav_local, _, (yaw, pitch, roll) = uav_state(duration_s)
+    tgt_local, _ = target_state(duration_s)
+    la, lo, h = local_to_geodetic(*uav_local)
+    lt, lot, ht = local_to_geodetic(*tgt_local)
+    return {
+        "uav_lat_deg": math.degrees(la), "uav_lon_deg": math.degrees(lo), "uav_alt_m": h,
+        "uav_attitude_deg": [math.degrees(a) for a in (yaw, pitch, roll)],
+        "target_lat_deg": math.degrees(lt), "target_lon_deg": math.degrees(lot), "target_alt_m": ht,
+    }
+
+
+def judge(msg, duration_s):
+    """Where the target point lands for a received GIMBAL_MANAGER_SET_PITCHYAW, by this
+    script's forward model at the hover state: the angle between the commanded optical
+    axis and the line of sight from the pod centre, and the pixel it is seen at."""
+    uav_local, _, (yaw, pitch, roll) = uav_state(duration_s)
+    tgt_local, _ = target_state(duration_s)
+    body_from_ned = euler(yaw, pitch, roll)
+    l_body = mv(body_from_ned, line_of_sight_ned(uav_local, tgt_local))
+    l_body = [l_body[i] - LEVER_ARM_BODY_M[i] for i in range(3)]
+    commanded = euler(msg.yaw, msg.pitch, 0.0)
+    mount = euler_deg(MOUNT_ERROR_DEG)
+    if msg.gimbal_device_id in (0, GIMBAL_JOINT):  # R_cam_pod: joint angles
+        cam_from_body = mm(commanded, mount)
+    elif msg.gimbal_device_id == GIMBAL_EARTH:  # R_cam_G, G = E_earth · ned
+        cam_from_body = mm(commanded, mm(euler_deg(EARTH_REF_ERROR_DEG), tr(body_from_ned)))
+    elif msg.gimbal_device_id == GIMBAL_VEHICLE:  # G = E_vehicle · Rz(yaw) · ned
+        cam_from_body = mm(commanded, mm(mm(euler_deg(VEHICLE_REF_ERROR_DEG), rz(yaw)), tr(body_from_ned)))
+    else:
+        return {}
+    ray_cam = mv(cam_from_body, l_body)
+    off = math.degrees(math.acos(max(-1.0, min(1.0, unit(ray_cam)[0]))))
+    scale = CAMERA["focal_length_m"] / CAMERA["pixel_pitch_m"][0]
+    pixel = [CAMERA["principal_point_px"][0] + scale * ray_cam[1] / ray_cam[0],
+             CAMERA["principal_point_px"][1] + scale * ray_cam[2] / ray_cam[0]] if ray_cam[0] > 0 else None
+    return {"off_axis_deg": off, "pixel": pixel}
+
+
+def truth(counts, seed, t0_s=T0_S, duration_s=DURATION_S):
     return {
         "seed": seed,
-        "t0_utc_s": T0_S,
-        "duration_s": DURATION_S,
+        "t0_utc_s": t0_s,
+        "duration_s": duration_s,
+        "hover": hover_truth(duration_s),
         "uav": {"system_id": UAV, "vehicle": "uav-1"},
         "target": {"system_id": TARGET, "vehicle": "ugv-1"},
         "gimbals": {"joint_angles": GIMBAL_JOINT, "earth_frame": GIMBAL_EARTH,
@@ -356,34 +422,129 @@ def truth(counts, seed):
     }
 
 
+class Receiver:
+    """Decodes what the bridge sends back and writes it to a JSON-lines file."""
+
+    def __init__(self, path, duration_s):
+        self.out = open(path, "w") if path else None
+        self.parser = mav.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.duration_s = duration_s
+        self.lock = threading.Lock()
+
+    def feed(self, data):
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception as e:  # a bad frame must not stop the peer
+            msgs = []
+            print(f"peer: undecodable bytes from the bridge: {e}", file=sys.stderr)
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            rec = {"type": m.get_type(), "system": m.get_srcSystem(), "component": m.get_srcComponent(),
+                   "fields": {k: v for k, v in m.to_dict().items() if k != "mavpackettype"}}
+            if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW":
+                rec["judged"] = judge(m, self.duration_s)
+            if self.out:
+                with self.lock:
+                    self.out.write(json.dumps(rec) + "\n")
+                    self.out.flush()
+
+
+def send_live(packets, transmit, receiver_loop):
+    threading.Thread(target=receiver_loop, daemon=True).start()
+    for receipt_s, frame in packets:
+        delay = receipt_s - time.time()
+        if delay > 0:
+            time.sleep(delay)
+        if not transmit(frame):
+            print("peer: the bridge went away", file=sys.stderr)
+            return
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tlog", help="write a telemetry log here")
     ap.add_argument("--truth", help="write the scenario's truth (JSON) here")
-    ap.add_argument("--udp", type=int, help="send the packets to 127.0.0.1:PORT")
-    ap.add_argument("--speed", type=float, default=1.0, help="UDP replay speed factor")
+    ap.add_argument("--udp", type=int, help="fly live to 127.0.0.1:PORT (UDP)")
+    ap.add_argument("--tcp-listen", type=int, help="fly live to the one client of a TCP server on 127.0.0.1:PORT")
+    ap.add_argument("--speed", type=float, default=1.0, help="live: motion runs this much faster than the clocks")
+    ap.add_argument("--duration", type=float, default=DURATION_S, help="live: seconds of the pass (simulation time)")
+    ap.add_argument("--linger", type=float, default=0.0, help="live: seconds to hover after the pass")
+    ap.add_argument("--received", help="live: write decoded messages from the bridge here (JSON lines)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-faults", action="store_true", help="no corrupt frames or bad fields")
     args = ap.parse_args()
-    if not (args.tlog or args.udp):
-        ap.error("give --tlog and/or --udp")
-    packets, counts = simulate(args.seed, not args.no_faults)
-    if args.truth:
-        with open(args.truth, "w") as f:
-            json.dump(truth(counts, args.seed), f, indent=1)
-    if args.tlog:
+    live = args.udp is not None or args.tcp_listen is not None
+    if not (args.tlog or live):
+        ap.error("give --tlog, --udp or --tcp-listen")
+    if args.tlog and live:
+        ap.error("a tlog is written on the fixed T0 clock; fly live in a separate run")
+    if live:
+        server = None
+        if args.tcp_listen is not None:
+            server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            server.bind(("127.0.0.1", args.tcp_listen))
+            server.listen(1)
+            server.settimeout(60)
+            conn, _ = server.accept()
+        # Clocks start when sending does: after simulating (~1 s per 100 s of frames).
+        t0 = time.time() + 0.5 + 0.012 * (args.duration + args.linger * args.speed)
+        # Frames with a sim duration_s = args.duration; the whole linger on the clocks.
+        packets, counts = simulate(args.seed, not args.no_faults, t0, args.speed, args.duration,
+                                   args.linger * args.speed)
+        # Simulating takes a while: start the clocks when sending starts.
+        shift = time.time() + 0.2 - t0
+        if shift > 0:
+            packets, counts = simulate(args.seed, not args.no_faults, t0 + shift, args.speed,
+                                       args.duration, args.linger * args.speed)
+            t0 += shift
+        if args.truth:
+            with open(args.truth, "w") as f:
+                json.dump(truth(counts, args.seed, t0, args.duration), f, indent=1)
+        receiver = Receiver(args.received, args.duration)
+        if server is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+            def transmit(frame):
+                sock.sendto(frame, ("127.0.0.1", args.udp))
+                return True
+
+            def receive():
+                while True:
+                    try:
+                        data, _ = sock.recvfrom(65536)
+                    except OSError:
+                        time.sleep(0.05)  # nothing sent yet, or the bridge is not up
+                        continue
+                    receiver.feed(data)
+        else:
+            def transmit(frame):
+                try:
+                    conn.sendall(frame)
+                    return True
+                except OSError:
+                    return False
+
+            def receive():
+                while True:
+                    try:
+                        data = conn.recv(65536)
+                    except OSError:
+                        return
+                    if not data:
+                        return
+                    receiver.feed(data)
+        send_live(packets, transmit, receive)
+    else:
+        packets, counts = simulate(args.seed, not args.no_faults)
+        if args.truth:
+            with open(args.truth, "w") as f:
+                json.dump(truth(counts, args.seed), f, indent=1)
         with open(args.tlog, "wb") as f:
             for receipt_s, frame in packets:
                 f.write(struct.pack(">Q", int(round(receipt_s * 1e6))) + frame)
-    if args.udp:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        start, first = time.monotonic(), packets[0][0]
-        for receipt_s, frame in packets:
-            due = (receipt_s - first) / args.speed
-            delay = due - (time.monotonic() - start)
-            if delay > 0:
-                time.sleep(delay)
-            sock.sendto(frame, ("127.0.0.1", args.udp))
     print(f"{len(packets)} packets, faults {counts}", file=sys.stderr)
 
 

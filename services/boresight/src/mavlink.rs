@@ -1,0 +1,916 @@
+//! `boresight mavlink --connect URL --vehicle ID`: the live MAVLink bridge of one vehicle.
+//!
+//! ```text
+//! link (udpin/udpout/tcp) ─▶ StreamDecoder ─▶ Bridge ─┬▶ iceoryx2 own streams (vehicle + gimbal reference vehicles)
+//!                                                     ├▶ zenoh <root>/<peer>/geo (other systems, FOLLOW_TARGET)
+//!                                                     └▶ latest pose ─┬▶ zenoh <root>/<vehicle>/target_fix (tracks located)
+//! zenoh <root>/<vehicle>/point (query) ───────────────────────────────┴▶ GIMBAL_MANAGER_SET_PITCHYAW ─▶ link
+//! ```
+//!
+//! One thread does everything (iceoryx2 ports are not `Send`); the link is read with a
+//! short timeout so that shutdown, queries and the periodic work are never held up.
+
+use std::collections::BTreeMap;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, bail};
+use boresight_engine::camera::CameraModel;
+use boresight_engine::compensate::{VehiclePose, geolocate, pointing_angles};
+use boresight_engine::geodesy::{GeodesyModel, Geodetic};
+use boresight_engine::rotation::from_euler_321;
+use boresight_mavlink::mavlink::dialects::common::{
+    GIMBAL_MANAGER_SET_PITCHYAW_DATA, GimbalManagerFlags, HEARTBEAT_DATA, MavAutopilot, MavMessage,
+    MavModeFlag, MavState, MavType,
+};
+use boresight_mavlink::{Bridge, BridgeConfig, Frame, GimbalKind, StreamDecoder, encode_frame_v2};
+use boresight_schemas::wire::{decode, encode};
+use boresight_schemas::{Calibration, Camera, Geo, Message, VehicleId};
+use boresight_transport::names::Names;
+use boresight_transport::shm::{self, OwnPublisher};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+
+use crate::config::Config;
+
+/// Where the autopilot is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LinkUrl {
+    /// Listen on a UDP address; replies go to the last sender (`udpin:127.0.0.1:14550`).
+    UdpIn(SocketAddr),
+    /// Send to a UDP address and listen on an ephemeral port (`udpout:HOST:PORT`).
+    UdpOut(String),
+    /// Connect to a TCP server (`tcp:HOST:PORT`), reconnecting when it drops.
+    Tcp(String),
+    /// A serial port (`serial:/dev/ttyUSB0:57600`): parsed, not yet supported.
+    Serial {
+        /// Device path.
+        path: String,
+        /// Baud rate.
+        baud: u32,
+    },
+}
+
+impl std::str::FromStr for LinkUrl {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        let (scheme, rest) = s.split_once(':').with_context(|| {
+            format!("{s:?}: expected SCHEME:ADDRESS (udpin, udpout, tcp, serial)")
+        })?;
+        match scheme {
+            "udpin" => Ok(Self::UdpIn(
+                rest.parse()
+                    .with_context(|| format!("{s:?}: udpin needs IP:PORT"))?,
+            )),
+            "udpout" | "udp" => Ok(Self::UdpOut(host_port(s, rest)?)),
+            "tcp" | "tcpout" => Ok(Self::Tcp(host_port(s, rest)?)),
+            "serial" => {
+                let (path, baud) = rest
+                    .rsplit_once(':')
+                    .with_context(|| format!("{s:?}: serial needs PATH:BAUD"))?;
+                let baud = baud
+                    .parse()
+                    .with_context(|| format!("{s:?}: bad baud rate"))?;
+                Ok(Self::Serial {
+                    path: path.into(),
+                    baud,
+                })
+            }
+            other => bail!("{s:?}: unknown link scheme {other:?} (udpin, udpout, tcp, serial)"),
+        }
+    }
+}
+
+fn host_port(url: &str, rest: &str) -> anyhow::Result<String> {
+    let ok = rest
+        .rsplit_once(':')
+        .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok());
+    anyhow::ensure!(ok, "{url:?}: expected HOST:PORT");
+    Ok(rest.to_string())
+}
+
+/// Options of the command.
+pub struct Options {
+    /// The link.
+    pub link: LinkUrl,
+    /// The vehicle whose streams go to its calibrator.
+    pub vehicle: VehicleId,
+    /// Our component id on the vehicle's system (default 191, onboard computer).
+    pub component_id: u8,
+    /// Period of the counters in the log.
+    pub stats_period: Duration,
+}
+
+/// A point request (`<root>/<vehicle>/point`, JSON payload). Degrees and metres: an edge.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointRequest {
+    /// Target latitude, degrees.
+    pub lat_deg: f64,
+    /// Target longitude, degrees.
+    pub lon_deg: f64,
+    /// Target WGS84 ellipsoidal height, metres.
+    pub alt_m: f64,
+    /// The gimbal device to aim (default: the first configured gimbal of the vehicle).
+    #[serde(default)]
+    pub gimbal_component: Option<u8>,
+}
+
+/// The reply: the angles sent in GIMBAL_MANAGER_SET_PITCHYAW.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointReply {
+    /// The vehicle.
+    pub vehicle: String,
+    /// The gimbal device aimed.
+    pub gimbal_component: u8,
+    /// Whose calibration was applied (the vehicle, or a gimbal's reference vehicle).
+    pub calibration_vehicle: String,
+    /// Whether that calibration had converged.
+    pub calibration_converged: bool,
+    /// Commanded yaw, degrees, in the frame `flags` say.
+    pub yaw_deg: f64,
+    /// Commanded pitch, degrees.
+    pub pitch_deg: f64,
+    /// What the angles would be without the calibration, degrees `[yaw, pitch]`.
+    pub uncompensated_deg: [f64; 2],
+    /// GIMBAL_MANAGER_FLAGS sent.
+    pub flags: u32,
+    /// Age of the attitude the angles were computed from, seconds.
+    pub pose_age_s: f64,
+}
+
+/// What a pointing or geolocation needs of one (reference) vehicle: its latest streams.
+#[derive(Default)]
+struct Pose {
+    attitude: Option<(Instant, Rotation3<f64>)>,
+    geo: Option<(Instant, Geodetic)>,
+    gimbal: Option<Rotation3<f64>>,
+    lever_arm_body_m: Vector3<f64>,
+    camera: Option<Camera>,
+}
+
+impl Pose {
+    fn vehicle_pose(&self, max_age: Duration) -> Result<(VehiclePose, f64), String> {
+        let (t_att, body_from_ned) = self.attitude.ok_or("no attitude received yet")?;
+        let (t_geo, antenna) = self.geo.ok_or("no position received yet")?;
+        let age = t_att.elapsed().max(t_geo.elapsed());
+        if age > max_age {
+            return Err(format!(
+                "attitude/position are {:.1} s old",
+                age.as_secs_f64()
+            ));
+        }
+        Ok((
+            VehiclePose {
+                antenna,
+                body_from_ned: UnitQuaternion::from_rotation_matrix(&body_from_ned),
+                lever_arm_body_m: self.lever_arm_body_m,
+            },
+            t_att.elapsed().as_secs_f64(),
+        ))
+    }
+}
+
+#[derive(Default)]
+struct Counters {
+    datagrams: u64,
+    frames: u64,
+    shm: u64,
+    zenoh_geo: u64,
+    target_fixes: u64,
+    geolocation_failed: u64,
+    point_requests: u64,
+    point_refused: u64,
+    sent: u64,
+    send_errors: u64,
+}
+
+enum Conn {
+    Udp {
+        socket: UdpSocket,
+        peer: Option<SocketAddr>,
+    },
+    Tcp {
+        address: String,
+        stream: Option<TcpStream>,
+        retry_at: Instant,
+    },
+}
+
+const READ_TIMEOUT: Duration = Duration::from_millis(10);
+
+impl Conn {
+    fn open(link: &LinkUrl) -> anyhow::Result<Self> {
+        match link {
+            LinkUrl::UdpIn(addr) => {
+                let socket =
+                    UdpSocket::bind(addr).with_context(|| format!("cannot bind UDP {addr}"))?;
+                socket
+                    .set_read_timeout(Some(READ_TIMEOUT))
+                    .context("UDP socket")?;
+                Ok(Self::Udp { socket, peer: None })
+            }
+            LinkUrl::UdpOut(address) => {
+                let peer = address
+                    .to_socket_addrs()
+                    .with_context(|| format!("cannot resolve {address}"))?
+                    .next()
+                    .with_context(|| format!("{address} resolves to nothing"))?;
+                let local: SocketAddr = if peer.is_ipv4() {
+                    "0.0.0.0:0"
+                } else {
+                    "[::]:0"
+                }
+                .parse()
+                .context("local address")?;
+                let socket = UdpSocket::bind(local).context("cannot bind a UDP socket")?;
+                socket
+                    .set_read_timeout(Some(READ_TIMEOUT))
+                    .context("UDP socket")?;
+                Ok(Self::Udp {
+                    socket,
+                    peer: Some(peer),
+                })
+            }
+            LinkUrl::Tcp(address) => Ok(Self::Tcp {
+                address: address.clone(),
+                stream: None,
+                retry_at: Instant::now(),
+            }),
+            LinkUrl::Serial { path, baud } => bail!(
+                "serial links ({path} at {baud} Bd) are not supported yet: bridge the port to UDP \
+                 (e.g. `mavproxy.py --master {path},{baud} --out udp:127.0.0.1:14550`) and use \
+                 `--connect udpin:127.0.0.1:14550`"
+            ),
+        }
+    }
+
+    /// Reads what is there (waiting at most [`READ_TIMEOUT`]) and decodes it.
+    fn receive(
+        &mut self,
+        decoder: &mut StreamDecoder,
+        buf: &mut [u8],
+        counters: &mut Counters,
+    ) -> Vec<Frame> {
+        match self {
+            Self::Udp { socket, peer } => match socket.recv_from(buf) {
+                Ok((n, from)) => {
+                    counters.datagrams += 1;
+                    if peer.is_none_or(|p| p != from) {
+                        tracing::info!(%from, "MAVLink peer");
+                        *peer = Some(from);
+                    }
+                    decoder.push_datagram(&buf[..n])
+                }
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                    Vec::new()
+                }
+                Err(e) => {
+                    // ICMP port unreachable from an earlier send, and the like: not fatal.
+                    tracing::debug!("UDP receive: {e}");
+                    std::thread::sleep(READ_TIMEOUT);
+                    Vec::new()
+                }
+            },
+            Self::Tcp {
+                address,
+                stream,
+                retry_at,
+            } => {
+                if stream.is_none() {
+                    if Instant::now() < *retry_at {
+                        std::thread::sleep(READ_TIMEOUT);
+                        return Vec::new();
+                    }
+                    *retry_at = Instant::now() + Duration::from_secs(1);
+                    match connect_tcp(address) {
+                        Ok(s) => {
+                            tracing::info!(%address, "TCP connected");
+                            *stream = Some(s);
+                        }
+                        Err(e) => {
+                            tracing::warn!(%address, "TCP connect failed, retrying in 1 s: {e:#}");
+                            return Vec::new();
+                        }
+                    }
+                }
+                let Some(s) = stream.as_mut() else {
+                    return Vec::new();
+                };
+                match s.read(buf) {
+                    Ok(0) => {
+                        tracing::warn!(%address, "TCP connection closed, reconnecting");
+                        *stream = None;
+                        Vec::new()
+                    }
+                    Ok(n) => decoder.push_stream(&buf[..n]),
+                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                        Vec::new()
+                    }
+                    Err(e) => {
+                        tracing::warn!(%address, "TCP read failed, reconnecting: {e}");
+                        *stream = None;
+                        Vec::new()
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sends one frame; false if there is nobody to send to yet.
+    fn send(&mut self, bytes: &[u8]) -> std::io::Result<bool> {
+        match self {
+            Self::Udp {
+                socket,
+                peer: Some(peer),
+            } => socket.send_to(bytes, *peer).map(|_| true),
+            Self::Udp { peer: None, .. } => Ok(false),
+            Self::Tcp {
+                stream: Some(s), ..
+            } => s.write_all(bytes).map(|()| true),
+            Self::Tcp { stream: None, .. } => Ok(false),
+        }
+    }
+}
+
+fn connect_tcp(address: &str) -> anyhow::Result<TcpStream> {
+    let addr = address
+        .to_socket_addrs()
+        .with_context(|| format!("cannot resolve {address}"))?
+        .next()
+        .with_context(|| format!("{address} resolves to nothing"))?;
+    let s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).context("connect")?;
+    s.set_read_timeout(Some(READ_TIMEOUT))
+        .context("TCP socket")?;
+    s.set_nodelay(true).context("TCP socket")?;
+    Ok(s)
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn rotation_of(c: &Calibration) -> Rotation3<f64> {
+    let [w, x, y, z] = c.pod_from_body_wxyz;
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)).to_rotation_matrix()
+}
+
+/// How one gimbal is aimed: whose calibration and pose apply, and the command's flags.
+struct GimbalAim {
+    component: u8,
+    calibration_vehicle: VehicleId,
+    /// A horizon-stabilised gimbal: the flags depend on its reference frame's yaw.
+    horizon: bool,
+}
+
+struct Service {
+    vehicle: VehicleId,
+    system_id: u8,
+    component_id: u8,
+    names: Names,
+    bridge: Bridge,
+    conn: Conn,
+    publishers: BTreeMap<VehicleId, OwnPublisher>,
+    poses: BTreeMap<VehicleId, Pose>,
+    calibrations: BTreeMap<VehicleId, Calibration>,
+    /// Camera and mount of the own vehicles: iceoryx2 keeps no history, so they are
+    /// repeated every second for calibrators that start later.
+    statics: Vec<Message>,
+    aims: Vec<GimbalAim>,
+    target: Option<(VehicleId, f64)>,
+    counters: Counters,
+    sequence: u8,
+}
+
+/// Runs the bridge until `stop` is set.
+pub fn run(
+    options: &Options,
+    config: &Config,
+    bridge_config: BridgeConfig,
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
+    let system = bridge_config
+        .systems
+        .iter()
+        .find(|s| s.vehicle == options.vehicle)
+        .with_context(|| {
+            format!(
+                "the MAVLink config maps no system id to vehicle {}",
+                options.vehicle
+            )
+        })?
+        .clone();
+    let bridge = Bridge::new(bridge_config).context("invalid MAVLink config")?;
+    let names = config.names();
+
+    let mut own = vec![options.vehicle.clone()];
+    let mut aims = Vec::new();
+    for gimbal in &system.gimbals {
+        let reference = gimbal
+            .reference_vehicle(&system.vehicle)
+            .context("gimbal reference vehicle")?;
+        let horizon = matches!(gimbal.kind, GimbalKind::HorizonStabilised { .. });
+        let calibration_vehicle = reference.clone().unwrap_or_else(|| system.vehicle.clone());
+        if let Some(r) = reference {
+            own.push(r);
+        }
+        aims.push(GimbalAim {
+            component: gimbal.component_id,
+            calibration_vehicle,
+            horizon,
+        });
+    }
+
+    let conn = Conn::open(&options.link)?;
+    let cleaned = shm::cleanup_dead_nodes();
+    if cleaned > 0 {
+        tracing::info!(cleaned, "removed iceoryx2 resources of dead processes");
+    }
+    let node =
+        shm::node(&format!("boresight-mavlink-{}", options.vehicle)).context("iceoryx2 node")?;
+    let mut publishers = BTreeMap::new();
+    let mut poses = BTreeMap::new();
+    for v in &own {
+        publishers.insert(
+            v.clone(),
+            OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?,
+        );
+        poses.insert(v.clone(), Pose::default());
+    }
+
+    let session = zenoh::open(config.zenoh.to_zenoh()?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+    let calibration_subs = own
+        .iter()
+        .map(|v| {
+            session
+                .declare_subscriber(names.calibration(v))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("calibration subscriber: {e}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let point_queryable = session
+        .declare_queryable(names.point_request(&options.vehicle))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("point queryable: {e}"))?;
+    let fix_publisher = session
+        .declare_publisher(names.target_fix(&options.vehicle))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("target fix publisher: {e}"))?;
+
+    let target = system
+        .tracker
+        .as_ref()
+        .and_then(|t| t.target_alt_m.map(|h| (t.target.clone(), h)));
+    let mut service = Service {
+        vehicle: options.vehicle.clone(),
+        system_id: system.system_id,
+        component_id: options.component_id,
+        names,
+        bridge,
+        conn,
+        publishers,
+        poses,
+        calibrations: BTreeMap::new(),
+        statics: Vec::new(),
+        aims,
+        target,
+        counters: Counters::default(),
+        sequence: 0,
+    };
+    tracing::info!(
+        vehicle = %options.vehicle,
+        link = ?options.link,
+        streams = ?own.iter().map(ToString::to_string).collect::<Vec<_>>(),
+        "MAVLink bridge up"
+    );
+
+    let mut decoder = StreamDecoder::new();
+    let mut buf = vec![0u8; 65536];
+    let mut last_second = Instant::now() - Duration::from_secs(2);
+    let mut last_stats = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let frames = service
+            .conn
+            .receive(&mut decoder, &mut buf, &mut service.counters);
+        let receipt_ns = now_ns();
+        let mut fixes = Vec::new();
+        for frame in &frames {
+            service.counters.frames += 1;
+            let out = service.bridge.push(
+                receipt_ns,
+                frame.system_id,
+                frame.component_id,
+                &frame.message,
+            );
+            for message in out {
+                if let Some(fix) = service.route(&message, &session) {
+                    fixes.push(fix);
+                }
+            }
+        }
+        for fix in fixes {
+            match encode(&Message::Geo(fix)) {
+                Ok(bytes) => match fix_publisher.put(bytes).wait() {
+                    Ok(()) => service.counters.target_fixes += 1,
+                    Err(e) => tracing::warn!("target fix put: {e}"),
+                },
+                Err(e) => tracing::warn!("target fix encoding: {e}"),
+            }
+        }
+        for sub in &calibration_subs {
+            while let Ok(Some(sample)) = sub.try_recv() {
+                match decode::<Calibration>(&sample.payload().to_bytes()) {
+                    Ok(c) if c.validate().is_ok() => {
+                        service.calibrations.insert(c.vehicle.clone(), c);
+                    }
+                    _ => tracing::debug!("undecodable calibration on {}", sample.key_expr()),
+                }
+            }
+        }
+        while let Ok(Some(query)) = point_queryable.try_recv() {
+            service.counters.point_requests += 1;
+            let reply = service.point(query.payload().map(|p| p.to_bytes().into_owned()), &session);
+            let key = query.key_expr().clone();
+            let result = match reply {
+                Ok(r) => serde_json::to_vec(&r)
+                    .map_err(|e| e.to_string())
+                    .and_then(|bytes| query.reply(key, bytes).wait().map_err(|e| e.to_string())),
+                Err(message) => {
+                    service.counters.point_refused += 1;
+                    tracing::warn!("point request refused: {message}");
+                    query.reply_err(message).wait().map_err(|e| e.to_string())
+                }
+            };
+            if let Err(e) = result {
+                tracing::warn!("point reply: {e}");
+            }
+        }
+        if last_second.elapsed() >= Duration::from_secs(1) {
+            last_second = Instant::now();
+            service.every_second();
+        }
+        if last_stats.elapsed() >= options.stats_period {
+            last_stats = Instant::now();
+            service.log_counters(&decoder);
+        }
+    }
+    service.log_counters(&decoder);
+    drop(point_queryable);
+    let _ = session.close().wait();
+    tracing::info!("MAVLink bridge stopped");
+    Ok(())
+}
+
+impl Service {
+    /// Sends one message to the vehicle (counted; failures logged, never fatal).
+    fn send(&mut self, message: &MavMessage) -> bool {
+        let bytes = encode_frame_v2(self.system_id, self.component_id, self.sequence, message);
+        self.sequence = self.sequence.wrapping_add(1);
+        match self.conn.send(&bytes) {
+            Ok(true) => {
+                self.counters.sent += 1;
+                true
+            }
+            Ok(false) => false,
+            Err(e) => {
+                self.counters.send_errors += 1;
+                tracing::debug!("MAVLink send: {e}");
+                false
+            }
+        }
+    }
+
+    fn every_second(&mut self) {
+        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        self.send(&heartbeat);
+        let timesync = self.bridge.timesync_request(now_ns());
+        self.send(&timesync);
+        for message in &self.statics {
+            if let Some(p) = self.publishers.get(message.vehicle())
+                && let Err(e) = p.publish(message)
+            {
+                tracing::warn!("iceoryx2 publish: {e}");
+            }
+        }
+    }
+
+    fn log_counters(&self, decoder: &StreamDecoder) {
+        let c = &self.counters;
+        let stats = self.bridge.stats();
+        tracing::info!(
+            datagrams = c.datagrams,
+            frames = c.frames,
+            refused = ?decoder.stats().refused,
+            emitted = ?stats.emitted,
+            dropped = ?stats.dropped,
+            shm = c.shm,
+            zenoh_geo = c.zenoh_geo,
+            target_fixes = c.target_fixes,
+            geolocation_failed = c.geolocation_failed,
+            point_requests = c.point_requests,
+            point_refused = c.point_refused,
+            sent = c.sent,
+            send_errors = c.send_errors,
+            "MAVLink counters"
+        );
+    }
+
+    /// Publishes one bridged message where it belongs; returns a target fix to publish.
+    fn route(&mut self, message: &Message, session: &zenoh::Session) -> Option<Geo> {
+        let vehicle = message.vehicle().clone();
+        let Some(publisher) = self.publishers.get(&vehicle) else {
+            // Another system: only its position is of use (a peer, a cooperative target).
+            if let Message::Geo(_) = message {
+                match encode(message) {
+                    Ok(bytes) => match session.put(self.names.geo(&vehicle), bytes).wait() {
+                        Ok(()) => self.counters.zenoh_geo += 1,
+                        Err(e) => tracing::warn!("geo put: {e}"),
+                    },
+                    Err(e) => tracing::warn!("geo encoding: {e}"),
+                }
+            }
+            return None;
+        };
+        match publisher.publish(message) {
+            Ok(_) => self.counters.shm += 1,
+            Err(e) => tracing::warn!("iceoryx2 publish: {e}"),
+        }
+        let now = Instant::now();
+        let pose = self.poses.entry(vehicle.clone()).or_default();
+        match message {
+            Message::Attitude(a) => {
+                pose.attitude = Some((now, from_euler_321(a.yaw_rad, a.pitch_rad, a.roll_rad)));
+            }
+            Message::Geo(g) => {
+                pose.geo = Some((now, Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m)))
+            }
+            Message::Gimbal(g) => {
+                pose.gimbal = Some(from_euler_321(g.yaw_rad, g.pitch_rad, g.roll_rad))
+            }
+            Message::Mount(m) => {
+                pose.lever_arm_body_m = Vector3::from(m.lever_arm_m);
+                self.statics.push(message.clone());
+            }
+            Message::Camera(c) => {
+                pose.camera = Some(c.clone());
+                self.statics.push(message.clone());
+            }
+            Message::Track(t) => return self.locate(&vehicle, t.pixel, t.stamp_ns),
+        }
+        None
+    }
+
+    /// The tracked object's position from its pixel, with the calibration of the first
+    /// gimbal's frame (the one `point` aims by default).
+    fn locate(&mut self, vehicle: &VehicleId, pixel: [f64; 2], stamp_ns: u64) -> Option<Geo> {
+        let (target, alt_m) = self.target.clone()?;
+        let aim = self.aims.first()?;
+        if &aim.calibration_vehicle != vehicle {
+            return None;
+        }
+        let calibration = self.calibrations.get(vehicle)?;
+        let pose = self.poses.get(vehicle)?;
+        let (Some(cam_from_pod), Some(camera)) = (pose.gimbal, pose.camera.as_ref()) else {
+            return None;
+        };
+        let Ok((vehicle_pose, _)) = pose.vehicle_pose(Duration::from_secs(1)) else {
+            return None;
+        };
+        match geolocate(
+            &rotation_of(calibration),
+            &vehicle_pose,
+            &cam_from_pod,
+            &CameraModel::from(camera),
+            pixel,
+            alt_m,
+        ) {
+            Ok(p) => {
+                let (lat, lon) = (p.lat_rad.to_degrees(), p.lon_rad.to_degrees());
+                let geo = Geo {
+                    vehicle: target,
+                    stamp_ns,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    alt_m: p.alt_m,
+                    vel_ned_mps: None,
+                    h_acc_m: None,
+                    v_acc_m: None,
+                };
+                Message::Geo(geo.clone()).validate().is_ok().then_some(geo)
+            }
+            Err(_) => {
+                self.counters.geolocation_failed += 1;
+                None
+            }
+        }
+    }
+
+    /// Answers a point request: computes the compensated angles, sends them, replies.
+    fn point(
+        &mut self,
+        payload: Option<Vec<u8>>,
+        session: &zenoh::Session,
+    ) -> Result<PointReply, String> {
+        let payload = payload.ok_or("a point request needs a JSON payload")?;
+        let request: PointRequest =
+            serde_json::from_slice(&payload).map_err(|e| format!("bad point request: {e}"))?;
+        if !(request.lat_deg.is_finite()
+            && request.lat_deg.abs() <= 90.0
+            && request.lon_deg.is_finite()
+            && request.lon_deg.abs() <= 180.0
+            && request.alt_m.is_finite()
+            && request.alt_m.abs() < 1.0e5)
+        {
+            return Err("the target coordinates are out of range".into());
+        }
+        let aim = match request.gimbal_component {
+            Some(c) => self.aims.iter().find(|a| a.component == c).ok_or_else(|| {
+                format!(
+                    "gimbal component {c} is not configured for {}",
+                    self.vehicle
+                )
+            })?,
+            None => self
+                .aims
+                .first()
+                .ok_or_else(|| format!("no gimbal is configured for {}", self.vehicle))?,
+        };
+        let (component, calibration_vehicle, horizon) =
+            (aim.component, aim.calibration_vehicle.clone(), aim.horizon);
+        if !self.calibrations.contains_key(&calibration_vehicle) {
+            // Not published since we started: ask the calibrator.
+            let names = self.names.clone();
+            if let Ok(replies) = session
+                .get(names.calibration(&calibration_vehicle))
+                .timeout(Duration::from_secs(2))
+                .wait()
+            {
+                while let Ok(reply) = replies.recv() {
+                    if let Ok(sample) = reply.result()
+                        && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
+                        && c.validate().is_ok()
+                        && c.vehicle == calibration_vehicle
+                    {
+                        self.calibrations.insert(c.vehicle.clone(), c);
+                    }
+                }
+            }
+        }
+        let calibration = self
+            .calibrations
+            .get(&calibration_vehicle)
+            .ok_or_else(|| format!("no calibration of {calibration_vehicle} is available"))?
+            .clone();
+        let pose = self.poses.get(&calibration_vehicle).ok_or("no pose")?;
+        let (vehicle_pose, pose_age_s) = pose.vehicle_pose(Duration::from_secs(1))?;
+        let target = Geodetic::from_degrees(request.lat_deg, request.lon_deg, request.alt_m);
+        let angles = pointing_angles(
+            &rotation_of(&calibration),
+            &vehicle_pose,
+            &target,
+            GeodesyModel::Wgs84,
+        );
+        let raw = pointing_angles(
+            &Rotation3::identity(),
+            &vehicle_pose,
+            &target,
+            GeodesyModel::Wgs84,
+        );
+        let flags = if horizon {
+            let earth = self
+                .bridge
+                .reference_yaw_is_earth(&calibration_vehicle)
+                .ok_or("the gimbal has not said its yaw frame yet")?;
+            GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
+                | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+                | if earth {
+                    GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_LOCK
+                        | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_EARTH_FRAME
+                } else {
+                    GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
+                }
+        } else {
+            // Joint angles of a pod: relative to its base, i.e. to the vehicle.
+            GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
+        };
+        let command = MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(GIMBAL_MANAGER_SET_PITCHYAW_DATA {
+            flags,
+            pitch: angles.pitch_rad as f32,
+            yaw: angles.yaw_rad as f32,
+            pitch_rate: f32::NAN,
+            yaw_rate: f32::NAN,
+            target_system: self.system_id,
+            target_component: 1, // MAV_COMP_ID_AUTOPILOT1: the usual gimbal manager
+            gimbal_device_id: component,
+        });
+        if !self.send(&command) {
+            return Err("the link has no peer to send to yet".into());
+        }
+        tracing::info!(
+            gimbal = component,
+            yaw_deg = angles.yaw_rad.to_degrees(),
+            pitch_deg = angles.pitch_rad.to_degrees(),
+            "GIMBAL_MANAGER_SET_PITCHYAW sent"
+        );
+        Ok(PointReply {
+            vehicle: self.vehicle.to_string(),
+            gimbal_component: component,
+            calibration_vehicle: calibration_vehicle.to_string(),
+            calibration_converged: calibration.converged,
+            yaw_deg: angles.yaw_rad.to_degrees(),
+            pitch_deg: angles.pitch_rad.to_degrees(),
+            uncompensated_deg: [raw.yaw_rad.to_degrees(), raw.pitch_rad.to_degrees()],
+            flags: flags.bits(),
+            pose_age_s,
+        })
+    }
+}
+
+/// `boresight point`: asks the vehicle's `boresight mavlink` to aim, returns its reply.
+pub fn request_point(
+    session: &zenoh::Session,
+    names: &Names,
+    vehicle: &VehicleId,
+    request: &PointRequest,
+    timeout: Duration,
+) -> anyhow::Result<PointReply> {
+    let payload = serde_json::to_vec(request).context("point request")?;
+    let replies = session
+        .get(names.point_request(vehicle))
+        .payload(payload)
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("point request: {e}"))?;
+    match replies.recv() {
+        Ok(reply) => match reply.result() {
+            Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes())
+                .context("the bridge's reply is not a point reply"),
+            Err(e) => bail!(
+                "the bridge of {vehicle} refused: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            ),
+        },
+        Err(_) => bail!(
+            "no `boresight mavlink --vehicle {vehicle}` answered on {} within {:.1} s",
+            names.point_request(vehicle),
+            timeout.as_secs_f64()
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_parse_or_say_why_not() {
+        assert_eq!(
+            "udpin:127.0.0.1:14550".parse::<LinkUrl>().unwrap(),
+            LinkUrl::UdpIn("127.0.0.1:14550".parse().unwrap())
+        );
+        assert_eq!(
+            "udpout:localhost:14550".parse::<LinkUrl>().unwrap(),
+            LinkUrl::UdpOut("localhost:14550".into())
+        );
+        assert_eq!(
+            "tcp:127.0.0.1:5760".parse::<LinkUrl>().unwrap(),
+            LinkUrl::Tcp("127.0.0.1:5760".into())
+        );
+        assert_eq!(
+            "serial:/dev/ttyUSB0:57600".parse::<LinkUrl>().unwrap(),
+            LinkUrl::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: 57600
+            }
+        );
+        for bad in [
+            "",
+            "udpin:nope",
+            "tcp:5760",
+            "serial:/dev/ttyS0",
+            "http://x",
+            "udpin:1.2.3.4:99999",
+        ] {
+            assert!(bad.parse::<LinkUrl>().is_err(), "{bad:?} parsed");
+        }
+        let e = Conn::open(&"serial:/dev/ttyUSB0:57600".parse().unwrap())
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("not supported yet"), "{e}");
+    }
+}
