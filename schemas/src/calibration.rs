@@ -75,7 +75,11 @@ pub struct Status {
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {
-    if v.is_finite() { Ok(()) } else { Err(ValidationError::NonFinite { field }) }
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ValidationError::NonFinite { field })
+    }
 }
 
 impl Calibration {
@@ -84,7 +88,12 @@ impl Calibration {
         for v in self.pod_from_body_wxyz {
             finite("pod_from_body_wxyz", v)?;
         }
-        let norm = self.pod_from_body_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let norm = self
+            .pod_from_body_wxyz
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt();
         if (norm - 1.0).abs() > 1e-6 {
             return Err(ValidationError::NotUnitQuaternion(norm));
         }

@@ -154,7 +154,12 @@ impl AttitudeSample {
 
 impl From<&Attitude> for AttitudeSample {
     fn from(m: &Attitude) -> Self {
-        Self { stamp_ns: m.stamp_ns, yaw_rad: m.yaw_rad, pitch_rad: m.pitch_rad, roll_rad: m.roll_rad }
+        Self {
+            stamp_ns: m.stamp_ns,
+            yaw_rad: m.yaw_rad,
+            pitch_rad: m.pitch_rad,
+            roll_rad: m.roll_rad,
+        }
     }
 }
 
@@ -173,7 +178,12 @@ impl GimbalSample {
 
 impl From<&Gimbal> for GimbalSample {
     fn from(m: &Gimbal) -> Self {
-        Self { stamp_ns: m.stamp_ns, yaw_rad: m.yaw_rad, pitch_rad: m.pitch_rad, roll_rad: m.roll_rad }
+        Self {
+            stamp_ns: m.stamp_ns,
+            yaw_rad: m.yaw_rad,
+            pitch_rad: m.pitch_rad,
+            roll_rad: m.roll_rad,
+        }
     }
 }
 
@@ -223,7 +233,10 @@ impl TrackSample {
     /// The validated message of `vehicle`.
     pub fn to_message(&self, vehicle: &VehicleId) -> Result<Message, SampleError> {
         let len = usize::from(self.target_len);
-        let bytes = self.target.get(..len).ok_or(SampleError::TargetLength(self.target_len))?;
+        let bytes = self
+            .target
+            .get(..len)
+            .ok_or(SampleError::TargetLength(self.target_len))?;
         let target = VehicleId::new(String::from_utf8_lossy(bytes).into_owned())?;
         checked(Message::Track(Track {
             vehicle: vehicle.clone(),
@@ -240,7 +253,12 @@ impl From<&Track> for TrackSample {
         let id = m.target.as_str().as_bytes();
         let mut target = [0u8; 32];
         target[..id.len()].copy_from_slice(id);
-        Self { stamp_ns: m.stamp_ns, pixel: m.pixel, target, target_len: id.len() as u8 }
+        Self {
+            stamp_ns: m.stamp_ns,
+            pixel: m.pixel,
+            target,
+            target_len: id.len() as u8,
+        }
     }
 }
 
@@ -283,7 +301,10 @@ impl MountSample {
 
 impl From<&Mount> for MountSample {
     fn from(m: &Mount) -> Self {
-        Self { stamp_ns: m.stamp_ns, lever_arm_m: m.lever_arm_m }
+        Self {
+            stamp_ns: m.stamp_ns,
+            lever_arm_m: m.lever_arm_m,
+        }
     }
 }
 
@@ -327,16 +348,33 @@ mod tests {
     #[test]
     fn bad_samples_are_errors_not_messages() {
         let v = id("uav-1");
-        let nan = AttitudeSample { stamp_ns: 1, yaw_rad: f64::NAN, ..Default::default() };
+        let nan = AttitudeSample {
+            stamp_ns: 1,
+            yaw_rad: f64::NAN,
+            ..Default::default()
+        };
         assert!(matches!(nan.to_message(&v), Err(SampleError::Invalid(_))));
-        let mut t = TrackSample { stamp_ns: 1, target_len: 40, ..Default::default() };
-        assert!(matches!(t.to_message(&v), Err(SampleError::TargetLength(40))));
+        let mut t = TrackSample {
+            stamp_ns: 1,
+            target_len: 40,
+            ..Default::default()
+        };
+        assert!(matches!(
+            t.to_message(&v),
+            Err(SampleError::TargetLength(40))
+        ));
         t.target_len = 0;
         assert!(matches!(t.to_message(&v), Err(SampleError::TargetId(_))));
         t.target[..2].copy_from_slice(b"A!");
         t.target_len = 2;
         assert!(matches!(t.to_message(&v), Err(SampleError::TargetId(_))));
-        let geo = GeoSample { lat_deg: 91.0, ..Default::default() };
-        assert!(matches!(geo.to_message(&v), Err(SampleError::Invalid(ValidationError::LatitudeOutOfRange(_)))));
+        let geo = GeoSample {
+            lat_deg: 91.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            geo.to_message(&v),
+            Err(SampleError::Invalid(ValidationError::LatitudeOutOfRange(_)))
+        ));
     }
 }

@@ -32,33 +32,61 @@ fn run_online(calibrator: &mut OnlineCalibrator, messages: &[Message]) -> Option
 }
 
 fn euler_deg(c: &Calibration) -> [f64; 3] {
-    [c.yaw_rad.to_degrees(), c.pitch_rad.to_degrees(), c.roll_rad.to_degrees()]
+    [
+        c.yaw_rad.to_degrees(),
+        c.pitch_rad.to_degrees(),
+        c.roll_rad.to_degrees(),
+    ]
 }
 
 #[test]
 fn online_agrees_with_offline_and_converges() {
-    let flight = Flight { pixel_sigma_px: 0.5, ..Flight::default() };
+    let flight = Flight {
+        pixel_sigma_px: 0.5,
+        ..Flight::default()
+    };
     let messages = flight.messages();
-    let offline = calibrate_messages(&messages, &uav(), &CalibrationConfig::default(), &Prior::default()).unwrap();
+    let offline = calibrate_messages(
+        &messages,
+        &uav(),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .unwrap();
     let mut online = OnlineCalibrator::new(uav(), OnlineConfig::default(), Prior::default());
     let cal = run_online(&mut online, &messages).expect("a calibration");
     let off = offline.optimal.euler.to_degrees();
     let on = euler_deg(&cal);
     for k in 0..3 {
         // Same observations, same solver: only gating order may differ.
-        assert!((off[k] - on[k]).abs() < 1e-3, "axis {k}: offline {} online {}", off[k], on[k]);
+        assert!(
+            (off[k] - on[k]).abs() < 1e-3,
+            "axis {k}: offline {} online {}",
+            off[k],
+            on[k]
+        );
     }
     assert_eq!(cal.observations_used as usize, offline.used());
     // Converged means σ of yaw and pitch at or under the threshold (0.05°).
     let threshold = OnlineConfig::default().converge_sigma_rad;
-    assert_eq!(cal.converged, cal.sigma_rad[0] <= threshold && cal.sigma_rad[1] <= threshold);
-    assert!(cal.observable && cal.sigma_rad[0] < 2.0 * threshold, "{cal:?}");
+    assert_eq!(
+        cal.converged,
+        cal.sigma_rad[0] <= threshold && cal.sigma_rad[1] <= threshold
+    );
+    assert!(
+        cal.observable && cal.sigma_rad[0] < 2.0 * threshold,
+        "{cal:?}"
+    );
     assert_eq!(cal.targets.len(), 1);
 }
 
 #[test]
 fn resume_continues_and_change_is_detected() {
-    let before = Flight { pixel_sigma_px: 0.5, duration_s: 40.0, ..Flight::default() };
+    let before = Flight {
+        pixel_sigma_px: 0.5,
+        duration_s: 40.0,
+        ..Flight::default()
+    };
     let mut first = OnlineCalibrator::new(uav(), OnlineConfig::default(), Prior::default());
     let cal = run_online(&mut first, &before.messages()).unwrap();
     let state = first.snapshot(Some(cal.clone()));
@@ -70,10 +98,18 @@ fn resume_continues_and_change_is_detected() {
     let mut resumed = OnlineCalibrator::resume(restored, OnlineConfig::default(), Prior::default());
     let after = run_online(&mut resumed, &same.messages()).unwrap();
     assert!(!after.change_detected, "{after:?}");
-    assert!(after.observations_used > cal.observations_used + 1000, "{:?}", resumed.rejected());
+    assert!(
+        after.observations_used > cal.observations_used + 1000,
+        "{:?}",
+        resumed.rejected()
+    );
 
     // The pod was re-mounted 1.5° off in yaw: detected, and the estimate follows.
-    let moved = Flight { seed: 3, mount_rad: [5.5f64.to_radians(), -8f64.to_radians(), 2f64.to_radians()], ..before };
+    let moved = Flight {
+        seed: 3,
+        mount_rad: [5.5f64.to_radians(), -8f64.to_radians(), 2f64.to_radians()],
+        ..before
+    };
     let restored = serde_json::from_str(&json).unwrap();
     let mut resumed = OnlineCalibrator::resume(restored, OnlineConfig::default(), Prior::default());
     let after = run_online(&mut resumed, &moved.messages()).unwrap();
@@ -92,6 +128,13 @@ fn frames_without_their_streams_are_counted_not_kept_forever() {
     messages.retain(|m| !matches!(m, Message::Gimbal(_)));
     let mut online = OnlineCalibrator::new(uav(), OnlineConfig::default(), Prior::default());
     assert!(run_online(&mut online, &messages).is_none());
-    assert!(online.rejected().get("gimbal_not_bracketed").copied().unwrap_or(0) > 1000);
+    assert!(
+        online
+            .rejected()
+            .get("gimbal_not_bracketed")
+            .copied()
+            .unwrap_or(0)
+            > 1000
+    );
     assert_eq!(online.pending(), 0);
 }
