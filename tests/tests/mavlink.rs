@@ -13,10 +13,16 @@
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-use boresight_e2e::{boresight, run, workspace};
+use boresight_e2e::{Child, bin, boresight, run, unique_root, wait_for, workspace, write_config};
+use boresight_schemas::wire::{decode, decode_message};
+use boresight_schemas::{Calibration, Geo, Message, VehicleId};
+use boresight_transport::names::Names;
+use boresight_transport::zconfig::ZenohSettings;
 use serde_json::Value;
+use zenoh::Wait;
 
 /// Offline tolerance per axis, degrees: the peer's own test of the bridge library
 /// (`services/mavlink/tests/peer_tlog.rs`) derives 0.03° from the link timing model
@@ -239,4 +245,454 @@ fn tlog_calibrates_like_jsonl_and_converts() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--mavlink-config"));
+}
+
+/// Live tolerance per axis, degrees. At `--speed 3` the motion runs three times faster
+/// than the clocks, so a stamp error δt costs 3× the line-of-sight rate × δt: up to
+/// 15°/s × 4 ms (the peer's track jitter, plus its sleep scheduling) ≈ 0.06° on a single
+/// frame, averaging out over a pass that turns both ways (offline it is < 0.001°). 0.05°
+/// leaves room for the scheduling of three processes on two cores and is still six times
+/// tighter than any frame or sign error (≥ 0.3°).
+const LIVE_TOLERANCE_DEG: f64 = 0.05;
+/// Live against offline, same data through the two paths: both within their tolerances.
+const LIVE_VS_OFFLINE_DEG: f64 = LIVE_TOLERANCE_DEG;
+/// Pointing: the calibration's error (≤ the live tolerance per axis, ≤ 0.07° combined),
+/// the noise of the one attitude sample used (0.01° per axis) and GNSS (5–8 cm at 2.3 km,
+/// 0.002°): 0.1°. The uncompensated command is ~2.6° off, so a missing compensation fails.
+const POINT_TOLERANCE_DEG: f64 = 0.1;
+/// Geolocation of the hovering target: the ray meets the ground at ~15° depression from
+/// ~2.1 km, so an angular error δ moves the fix by ≈ 2100 m · δ / sin 15°: 0.07° → 10 m;
+/// single-fix attitude noise adds ~1.5 m. The median fix must be within 10 m.
+const FIX_TOLERANCE_M: f64 = 10.0;
+const SPEED: f64 = 3.0;
+const LINGER_S: f64 = 30.0;
+
+/// The port a process says it bound (`... 127.0.0.1:PORT` on the line containing `what`).
+fn bound_port(child: &Child, what: &str) -> u16 {
+    wait_for(what, Duration::from_secs(60), || {
+        child
+            .log_text()
+            .lines()
+            .find(|l| l.contains(what))
+            .and_then(|l| {
+                let at = l.find("127.0.0.1:")? + "127.0.0.1:".len();
+                let digits: String = l[at..].chars().take_while(char::is_ascii_digit).collect();
+                digits.parse().ok()
+            })
+    })
+}
+
+struct Net {
+    session: zenoh::Session,
+    names: Names,
+    config: PathBuf,
+}
+
+fn net(dir: &Path, tag: &str) -> Net {
+    let root = unique_root(tag);
+    let session = zenoh::open(ZenohSettings::loopback(vec![]).to_zenoh().unwrap())
+        .wait()
+        .unwrap();
+    let seed: Vec<String> = session
+        .info()
+        .locators()
+        .wait()
+        .iter()
+        .map(ToString::to_string)
+        .collect();
+    assert!(
+        !seed.is_empty() && seed.iter().all(|l| l.contains("127.0.0.1")),
+        "{seed:?}"
+    );
+    let config = dir.join("boresight.toml");
+    write_config(&config, &root, &dir.join("state"), &seed);
+    Net {
+        session,
+        names: Names::new(root),
+        config,
+    }
+}
+
+fn spawn_boresight(args: &[&OsStr], log: PathBuf) -> Child {
+    let mut c = Command::new(bin("boresight"));
+    c.args(args).env("RUST_LOG", "info,zenoh=warn");
+    Child::spawn(c, log)
+}
+
+fn query_calibration(
+    session: &zenoh::Session,
+    names: &Names,
+    vehicle: &str,
+) -> Option<Calibration> {
+    let v = VehicleId::new(vehicle).unwrap();
+    let replies = session
+        .get(names.calibration(&v))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let mut out = None;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result()
+            && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
+        {
+            out = Some(c);
+        }
+    }
+    out
+}
+
+fn calibration_deg(c: &Calibration) -> [f64; 3] {
+    [c.yaw_rad, c.pitch_rad, c.roll_rad].map(f64::to_degrees)
+}
+
+/// Horizontal distance, metres (equirectangular: exact enough over metres).
+fn distance_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
+    let r = 6_371_000.0;
+    let dn = (lat2 - lat1).to_radians() * r;
+    let de = (lon2 - lon1).to_radians() * r * lat1.to_radians().cos();
+    dn.hypot(de)
+}
+
+#[test]
+fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
+    let Some(python) = python() else {
+        eprintln!("{}", skip_reason());
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (tlog, config, truth) = write_tlog(&python, dir.path());
+    // The target is a ground vehicle at a known height: geolocation is configured.
+    let target_alt_m = truth["hover"]["target_alt_m"].as_f64().unwrap();
+    let text = std::fs::read_to_string(&config).unwrap().replace(
+        "latency_s = 0.05 }",
+        &format!("latency_s = 0.05, target_alt_m = {target_alt_m:?} }}"),
+    );
+    assert!(text.contains("target_alt_m"), "{text}");
+    std::fs::write(&config, text).unwrap();
+    let offline: Vec<[f64; 3]> = ["uav-1", "uav-1-earth"]
+        .iter()
+        .map(|v| euler_deg(&calibrate_json(&tlog, v, Some(&config)).0))
+        .collect();
+
+    let net = net(dir.path(), "mavlink");
+    let fixes: Arc<Mutex<Vec<(Instant, Geo)>>> = Arc::default();
+    let _fix_sub = {
+        let fixes = fixes.clone();
+        net.session
+            .declare_subscriber(net.names.target_fix(&VehicleId::new("uav-1").unwrap()))
+            .callback(move |s| {
+                if let Ok(Message::Geo(g)) = decode_message(&s.payload().to_bytes()) {
+                    fixes.lock().unwrap().push((Instant::now(), g));
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+    let cfg = net.config.as_os_str();
+    let mut serves: Vec<Child> = ["uav-1", "uav-1-earth"]
+        .iter()
+        .map(|v| {
+            spawn_boresight(
+                &[
+                    OsStr::new("serve"),
+                    OsStr::new("--vehicle"),
+                    OsStr::new(v),
+                    OsStr::new("--config"),
+                    cfg,
+                ],
+                dir.path().join(format!("serve-{v}.log")),
+            )
+        })
+        .collect();
+    // Port 0: the bridge binds a free port and logs it (no race with other processes).
+    let url = "udpin:127.0.0.1:0";
+    let mut bridge = spawn_boresight(
+        &[
+            OsStr::new("mavlink"),
+            OsStr::new("--connect"),
+            OsStr::new(url),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--config"),
+            cfg,
+            OsStr::new("--mavlink-config"),
+            config.as_os_str(),
+            OsStr::new("--stats-period-s"),
+            OsStr::new("5"),
+        ],
+        dir.path().join("mavlink.log"),
+    );
+    wait_for("the bridge to come up", Duration::from_secs(60), || {
+        bridge
+            .log_text()
+            .contains("MAVLink bridge up")
+            .then_some(())
+    });
+    let port = bound_port(&bridge, "UDP listening");
+
+    let (received, live_truth) = (
+        dir.path().join("received.jsonl"),
+        dir.path().join("live-truth.json"),
+    );
+    let mut peer_cmd = Command::new(&python);
+    peer_cmd
+        .arg(peer_script())
+        .args(["--udp", &port.to_string(), "--speed", &SPEED.to_string()])
+        .args(["--linger", &LINGER_S.to_string()])
+        .arg("--received")
+        .arg(&received)
+        .arg("--truth")
+        .arg(&live_truth);
+    let mut peer = Child::spawn(peer_cmd, dir.path().join("peer.log"));
+    let live: Value = wait_for("the peer's truth", Duration::from_secs(30), || {
+        std::fs::read_to_string(&live_truth)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+    });
+    let pass_s = live["duration_s"].as_f64().unwrap() / SPEED;
+    let started = Instant::now();
+    // The pass, then the hover: by then every track of the pass has been solved.
+    let calibrated = |v: &str| {
+        wait_for(
+            &format!("{v}'s calibration of the whole pass"),
+            Duration::from_secs_f64(pass_s + 25.0),
+            || {
+                query_calibration(&net.session, &net.names, v).filter(|c| {
+                    started.elapsed().as_secs_f64() > pass_s + 3.0 && c.observations_used > 4000
+                })
+            },
+        )
+    };
+    let c = calibrated("uav-1");
+    let ce = calibrated("uav-1-earth");
+    eprintln!(
+        "live uav-1 {:?} used {} σ {:?}",
+        calibration_deg(&c),
+        c.observations_used,
+        c.sigma_rad.map(f64::to_degrees)
+    );
+    eprintln!(
+        "live uav-1-earth {:?} used {}",
+        calibration_deg(&ce),
+        ce.observations_used
+    );
+    assert!(c.converged && c.observable, "{c:?}");
+    assert_close(
+        "live uav-1",
+        calibration_deg(&c),
+        truth_deg(&truth["mount_error_deg"]),
+        LIVE_TOLERANCE_DEG,
+    );
+    assert_close(
+        "live uav-1 vs calibrate",
+        calibration_deg(&c),
+        offline[0],
+        LIVE_VS_OFFLINE_DEG,
+    );
+    assert_close(
+        "live uav-1-earth",
+        calibration_deg(&ce),
+        truth_deg(&truth["earth_reference_error_deg"]),
+        LIVE_TOLERANCE_DEG,
+    );
+    assert_close(
+        "live uav-1-earth vs calibrate",
+        calibration_deg(&ce),
+        offline[1],
+        LIVE_VS_OFFLINE_DEG,
+    );
+
+    // Point at the hovering target, with both gimbal kinds; the peer judges each command
+    // with its own forward model at its true state.
+    let hover = &live["hover"];
+    let h = |k: &str| hover[k].as_f64().unwrap().to_string();
+    for gimbal in [154u8, 155] {
+        let out = boresight(&[
+            OsStr::new("point"),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--lat"),
+            OsStr::new(&h("target_lat_deg")),
+            OsStr::new("--lon"),
+            OsStr::new(&h("target_lon_deg")),
+            OsStr::new("--alt"),
+            OsStr::new(&h("target_alt_m")),
+            OsStr::new("--gimbal"),
+            OsStr::new(&gimbal.to_string()),
+            OsStr::new("--json"),
+            OsStr::new("--timeout-s"),
+            OsStr::new("10"),
+            OsStr::new("--config"),
+            cfg,
+        ]);
+        assert!(
+            out.status.success(),
+            "point {gimbal}: {}\nbridge: {}",
+            String::from_utf8_lossy(&out.stderr),
+            bridge.log_text()
+        );
+        let reply: Value = serde_json::from_slice(&out.stdout).unwrap();
+        eprintln!("point {gimbal}: {reply}");
+        let judged: Value = wait_for(
+            "the peer to receive GIMBAL_MANAGER_SET_PITCHYAW",
+            Duration::from_secs(10),
+            || {
+                std::fs::read_to_string(&received)
+                    .ok()?
+                    .lines()
+                    .find_map(|l| {
+                        let v: Value = serde_json::from_str(l).ok()?;
+                        (v["type"] == "GIMBAL_MANAGER_SET_PITCHYAW"
+                            && v["fields"]["gimbal_device_id"] == gimbal)
+                            .then_some(v)
+                    })
+            },
+        );
+        eprintln!("peer: {judged}");
+        let f = &judged["fields"];
+        // The peer got what `point` printed (f32 on the wire).
+        for (sent, printed) in [("yaw", "yaw_deg"), ("pitch", "pitch_deg")] {
+            let diff = f[sent].as_f64().unwrap().to_degrees() - reply[printed].as_f64().unwrap();
+            assert!(diff.abs() < 1e-4, "{sent}: {judged} vs {reply}");
+        }
+        assert_eq!(f["target_system"], truth["uav"]["system_id"]);
+        let off = judged["judged"]["off_axis_deg"].as_f64().unwrap();
+        assert!(
+            off < POINT_TOLERANCE_DEG,
+            "gimbal {gimbal}: target {off:.4}° off the optical axis"
+        );
+        let un = &reply["uncompensated_deg"];
+        let correction = (un[0].as_f64().unwrap() - reply["yaw_deg"].as_f64().unwrap())
+            .hypot(un[1].as_f64().unwrap() - reply["pitch_deg"].as_f64().unwrap());
+        assert!(
+            correction > 10.0 * POINT_TOLERANCE_DEG,
+            "the calibration hardly changed the command: {reply}"
+        );
+    }
+
+    // Target geolocation during the hover (the last 3 s of fixes): the known height, the
+    // calibration applied, against where the peer's target really is.
+    let (lat, lon) = (
+        hover["target_lat_deg"].as_f64().unwrap(),
+        hover["target_lon_deg"].as_f64().unwrap(),
+    );
+    let mut errors: Vec<f64> = fixes
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, _)| t.elapsed() < Duration::from_secs(3))
+        .map(|(_, g)| distance_m(lat, lon, g.lat_deg, g.lon_deg))
+        .collect();
+    assert!(
+        errors.len() > 20,
+        "only {} target fixes in the last 3 s",
+        errors.len()
+    );
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    eprintln!(
+        "target fixes: {} in 3 s, median error {median:.2} m",
+        errors.len()
+    );
+    assert!(
+        median < FIX_TOLERANCE_M,
+        "median target fix {median:.2} m off"
+    );
+
+    // Counters in the log, and a clean shutdown on SIGTERM.
+    let log = bridge.log_text();
+    assert!(
+        log.contains("MAVLink counters") && log.contains("crc_mismatch"),
+        "{log}"
+    );
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(
+        bridge.terminate(Duration::from_secs(10)),
+        "the bridge did not exit cleanly: {}",
+        bridge.log_text()
+    );
+    peer.kill_hard();
+    for s in &mut serves {
+        assert!(s.terminate(Duration::from_secs(10)), "{}", s.log_text());
+    }
+}
+
+#[test]
+fn tcp_link_bridges_peers_to_zenoh() {
+    let Some(python) = python() else {
+        eprintln!("{}", skip_reason());
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (_, config, _) = write_tlog(&python, dir.path());
+    let net = net(dir.path(), "mavtcp");
+    let geo: Arc<Mutex<Vec<Geo>>> = Arc::default();
+    let _sub = {
+        let geo = geo.clone();
+        net.session
+            .declare_subscriber(net.names.geo(&VehicleId::new("ugv-1").unwrap()))
+            .callback(move |s| {
+                if let Ok(Message::Geo(g)) = decode_message(&s.payload().to_bytes()) {
+                    geo.lock().unwrap().push(g);
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+    let mut peer_cmd = Command::new(&python);
+    peer_cmd
+        .arg(peer_script())
+        .args(["--tcp-listen", "0", "--duration", "8", "--linger", "0"])
+        .arg("--received")
+        .arg(dir.path().join("received.jsonl"));
+    let peer = Child::spawn(peer_cmd, dir.path().join("peer.log"));
+    let port = bound_port(&peer, "listening on tcp");
+    let url = format!("tcp:127.0.0.1:{port}");
+    let mut bridge = spawn_boresight(
+        &[
+            OsStr::new("mavlink"),
+            OsStr::new("--connect"),
+            OsStr::new(&url),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--config"),
+            net.config.as_os_str(),
+            OsStr::new("--mavlink-config"),
+            config.as_os_str(),
+        ],
+        dir.path().join("mavlink.log"),
+    );
+    // 5 Hz target fixes for 8 s; the bridge retries the connection every second.
+    let start = Instant::now();
+    let n = loop {
+        let n = geo.lock().unwrap().len();
+        if n >= 10 {
+            break n;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(40),
+            "{n} target fixes on zenoh over the TCP link after 40 s\nbridge: {}\npeer: {}",
+            bridge.log_text(),
+            peer.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let g = geo.lock().unwrap()[0].clone();
+    assert!(
+        (g.lat_deg - 31.46).abs() < 0.01 && (g.lon_deg - 104.68).abs() < 0.01,
+        "{g:?}"
+    );
+    eprintln!("{n} target fixes over TCP");
+    // Our heartbeats reach the peer over the same connection.
+    wait_for("a heartbeat back over TCP", Duration::from_secs(10), || {
+        std::fs::read_to_string(dir.path().join("received.jsonl"))
+            .ok()?
+            .contains("HEARTBEAT")
+            .then_some(())
+    });
+    assert!(
+        bridge.terminate(Duration::from_secs(10)),
+        "{}",
+        bridge.log_text()
+    );
 }

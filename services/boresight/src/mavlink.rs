@@ -209,6 +209,9 @@ impl Conn {
             LinkUrl::UdpIn(addr) => {
                 let socket =
                     UdpSocket::bind(addr).with_context(|| format!("cannot bind UDP {addr}"))?;
+                if let Ok(local) = socket.local_addr() {
+                    tracing::info!(%local, "UDP listening");
+                }
                 socket
                     .set_read_timeout(Some(READ_TIMEOUT))
                     .context("UDP socket")?;

@@ -342,6 +342,8 @@ def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s
 
 def inject_faults(packets, rng, counts):
     """Corrupt a few frames the ways links do; the reader must count and skip them."""
+    if len(packets) < 40000:
+        return  # a short live flight: no link faults (they need the full pass's indices)
     for i in rng.sample(range(1000, len(packets) - 1000, 97), 5):
         frame = bytearray(packets[i][1])
         frame[10 + rng.randrange(frame[1])] ^= 0x5A  # a payload byte: checksum fails
@@ -441,8 +443,11 @@ class Receiver:
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 continue
+            # NaN ("ignore this field") is not JSON: written as null.
+            fields = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                      for k, v in m.to_dict().items() if k != "mavpackettype"}
             rec = {"type": m.get_type(), "system": m.get_srcSystem(), "component": m.get_srcComponent(),
-                   "fields": {k: v for k, v in m.to_dict().items() if k != "mavpackettype"}}
+                   "fields": fields}
             if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW":
                 rec["judged"] = judge(m, self.duration_s)
             if self.out:
@@ -488,6 +493,8 @@ def main():
             server.bind(("127.0.0.1", args.tcp_listen))
             server.listen(1)
             server.settimeout(60)
+            # Port 0: the system picks one; the caller reads it here.
+            print(f"listening on tcp 127.0.0.1:{server.getsockname()[1]}", file=sys.stderr, flush=True)
             conn, _ = server.accept()
         # Clocks start when sending does: after simulating (~1 s per 100 s of frames).
         t0 = time.time() + 0.5 + 0.012 * (args.duration + args.linger * args.speed)
