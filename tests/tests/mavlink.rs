@@ -527,8 +527,9 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         ]);
         assert!(
             out.status.success(),
-            "point {gimbal}: {}\nbridge: {}",
+            "point {gimbal}: {}\nbridge ({:?}): {}",
             String::from_utf8_lossy(&out.stderr),
+            bridge.process.try_wait(),
             bridge.log_text()
         );
         let reply: Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -853,10 +853,32 @@ pub fn request_point(
     timeout: Duration,
 ) -> anyhow::Result<PointReply> {
     let payload = serde_json::to_vec(request).context("point request")?;
-    let replies = session
-        .get(names.point_request(vehicle))
-        .payload(payload)
+    let deadline = Instant::now() + timeout;
+    // A query sent before this new session has learnt of the bridge's queryable reaches
+    // nobody: wait (bounded) until it matches one, then ask once.
+    let querier = session
+        .declare_querier(names.point_request(vehicle))
         .timeout(timeout)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("point querier: {e}"))?;
+    while !querier
+        .matching_status()
+        .wait()
+        .map_err(|e| anyhow::anyhow!("point querier: {e}"))?
+        .matching()
+    {
+        if Instant::now() >= deadline {
+            bail!(
+                "no `boresight mavlink --vehicle {vehicle}` is serving {} (waited {:.1} s)",
+                names.point_request(vehicle),
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let replies = querier
+        .get()
+        .payload(payload)
         .wait()
         .map_err(|e| anyhow::anyhow!("point request: {e}"))?;
     match replies.recv() {
