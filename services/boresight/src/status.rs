@@ -21,12 +21,25 @@ pub async fn query(
     let names = config.names();
     let key = vehicle.map_or_else(|| names.all_calibrations(), |v| names.calibration(v));
     // Every calibrator answers on its own key; don't let zenoh collapse the replies.
-    let replies = session
-        .get(key)
+    let querier = session
+        .declare_querier(key)
         .consolidation(ConsolidationMode::None)
         .timeout(timeout)
         .await
-        .zctx("calibration query")?;
+        .zctx("calibration querier")?;
+    // A query sent before a fresh session has learnt of the calibrators' queryables
+    // reaches nobody: wait (bounded) until one matches.
+    let deadline = std::time::Instant::now() + timeout;
+    while !querier
+        .matching_status()
+        .await
+        .zctx("calibration querier")?
+        .matching()
+        && std::time::Instant::now() < deadline
+    {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let replies = querier.get().await.zctx("calibration query")?;
     let mut out: Vec<Calibration> = Vec::new();
     let mut bad = 0;
     while let Ok(reply) = replies.recv_async().await {
