@@ -174,3 +174,25 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// The test's own zenoh session on 127.0.0.1 (multicast off) and the locators it listens
+/// on: the seed every process of the test connects to.
+pub fn seed_session() -> (zenoh::Session, Vec<String>) {
+    use zenoh::Wait;
+    let settings = boresight_transport::zconfig::ZenohSettings::loopback(vec![]);
+    let session = zenoh::open(settings.to_zenoh().expect("loopback config"))
+        .wait()
+        .expect("zenoh session");
+    let seed: Vec<String> = session
+        .info()
+        .locators()
+        .wait()
+        .iter()
+        .map(ToString::to_string)
+        .collect();
+    assert!(
+        !seed.is_empty() && seed.iter().all(|l| l.contains("127.0.0.1")),
+        "{seed:?}"
+    );
+    (session, seed)
+}

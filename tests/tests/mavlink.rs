@@ -16,11 +16,12 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use boresight_e2e::{Child, bin, boresight, run, unique_root, wait_for, workspace, write_config};
+use boresight_e2e::{
+    Child, bin, boresight, run, seed_session, unique_root, wait_for, workspace, write_config,
+};
 use boresight_schemas::wire::{decode, decode_message};
 use boresight_schemas::{Calibration, Geo, Message, VehicleId};
 use boresight_transport::names::Names;
-use boresight_transport::zconfig::ZenohSettings;
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -290,20 +291,7 @@ struct Net {
 
 fn net(dir: &Path, tag: &str) -> Net {
     let root = unique_root(tag);
-    let session = zenoh::open(ZenohSettings::loopback(vec![]).to_zenoh().unwrap())
-        .wait()
-        .unwrap();
-    let seed: Vec<String> = session
-        .info()
-        .locators()
-        .wait()
-        .iter()
-        .map(ToString::to_string)
-        .collect();
-    assert!(
-        !seed.is_empty() && seed.iter().all(|l| l.contains("127.0.0.1")),
-        "{seed:?}"
-    );
+    let (session, seed) = seed_session();
     let config = dir.join("boresight.toml");
     write_config(&config, &root, &dir.join("state"), &seed);
     Net {

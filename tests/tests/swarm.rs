@@ -12,12 +12,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, simulate, unique_root, wait_for, workspace, write_config,
+    Child, bin, boresight, seed_session, simulate, unique_root, wait_for, workspace, write_config,
 };
 use boresight_schemas::wire::decode;
 use boresight_schemas::{Calibration, Status, VehicleId};
 use boresight_transport::names::Names;
-use boresight_transport::zconfig::ZenohSettings;
 use serde_json::Value;
 use zenoh::Wait;
 use zenoh::query::ConsolidationMode;
@@ -93,20 +92,7 @@ fn a_simulated_swarm_calibrates_itself_over_zenoh_and_iceoryx2() {
     // The test's own zenoh session is the seed every process connects to.
     let root = unique_root("swarm");
     let names = Names::new(root.clone());
-    let session = zenoh::open(ZenohSettings::loopback(vec![]).to_zenoh().unwrap())
-        .wait()
-        .unwrap();
-    let seed: Vec<String> = session
-        .info()
-        .locators()
-        .wait()
-        .iter()
-        .map(ToString::to_string)
-        .collect();
-    assert!(
-        !seed.is_empty() && seed.iter().all(|l| l.contains("127.0.0.1")),
-        "{seed:?}"
-    );
+    let (session, seed) = seed_session();
     let statuses: Arc<Mutex<BTreeMap<String, Status>>> = Arc::default();
     let _status_sub = {
         let statuses = statuses.clone();
