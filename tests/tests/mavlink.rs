@@ -30,6 +30,15 @@ use zenoh::Wait;
 /// (track-latency jitter × line-of-sight rate); the process adds nothing to that.
 const OFFLINE_TOLERANCE_DEG: f64 = 0.03;
 
+/// The three calibrations of the peer's pass, each with the key of its truth: the pod's
+/// mounting, and the attitude references of the horizon-stabilised gimbals with earth-frame
+/// and with vehicle-frame yaw (docs/MAVLINK.md, "Gimbal kinds").
+const CALIBRATIONS: [(&str, &str); 3] = [
+    ("uav-1", "mount_error_deg"),
+    ("uav-1-earth", "earth_reference_error_deg"),
+    ("uav-1-heading", "vehicle_reference_error_deg"),
+];
+
 fn python() -> Option<PathBuf> {
     let python = workspace().join(".venv/bin/python");
     if !python.exists() {
@@ -172,11 +181,7 @@ fn tlog_calibrates_like_jsonl_and_converts() {
     let n = |k: &str| faults[k].as_u64().unwrap();
 
     // The three calibrations the peer's pass contains, each against its truth.
-    for (vehicle, key) in [
-        ("uav-1", "mount_error_deg"),
-        ("uav-1-earth", "earth_reference_error_deg"),
-        ("uav-1-heading", "vehicle_reference_error_deg"),
-    ] {
+    for (vehicle, key) in CALIBRATIONS {
         let (json, stderr) = calibrate_json(&tlog, vehicle, Some(&config));
         eprintln!("{vehicle}: {}", json["optimal"]);
         assert_eq!(json["optimal"]["observable"], Value::Bool(true), "{json}");
@@ -259,7 +264,8 @@ const LIVE_TOLERANCE_DEG: f64 = 0.05;
 const LIVE_VS_OFFLINE_DEG: f64 = LIVE_TOLERANCE_DEG;
 /// Pointing: the calibration's error (≤ the live tolerance per axis, ≤ 0.07° combined),
 /// the noise of the one attitude sample used (0.01° per axis) and GNSS (5–8 cm at 2.3 km,
-/// 0.002°): 0.1°. The uncompensated command is ~2.6° off, so a missing compensation fails.
+/// 0.002°): 0.1°. Uncompensated, the commands are 1.0–2.6° off (the three truths), so a
+/// missing compensation fails.
 const POINT_TOLERANCE_DEG: f64 = 0.1;
 /// Geolocation of the hovering target: the ray meets the ground at ~15° depression from
 /// ~2.1 km, so an angular error δ moves the fix by ≈ 2100 m · δ / sin 15°: 0.07° → 10 m;
@@ -357,8 +363,9 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     );
     assert!(text.contains("target_alt_m"), "{text}");
     std::fs::write(&config, text).unwrap();
-    let offline: Vec<[f64; 3]> = ["uav-1", "uav-1-earth"]
+    let offline: Vec<[f64; 3]> = CALIBRATIONS
         .iter()
+        .map(|(v, _)| v)
         .map(|v| euler_deg(&calibrate_json(&tlog, v, Some(&config)).0))
         .collect();
 
@@ -377,9 +384,9 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
             .unwrap()
     };
     let cfg = net.config.as_os_str();
-    let mut serves: Vec<Child> = ["uav-1", "uav-1-earth"]
+    let mut serves: Vec<Child> = CALIBRATIONS
         .iter()
-        .map(|v| {
+        .map(|(v, _)| {
             spawn_boresight(
                 &[
                     OsStr::new("serve"),
@@ -451,50 +458,38 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
             },
         )
     };
-    let c = calibrated("uav-1");
-    let ce = calibrated("uav-1-earth");
-    eprintln!(
-        "live uav-1 {:?} used {} σ {:?}",
-        calibration_deg(&c),
-        c.observations_used,
-        c.sigma_rad.map(f64::to_degrees)
-    );
-    eprintln!(
-        "live uav-1-earth {:?} used {}",
-        calibration_deg(&ce),
-        ce.observations_used
-    );
-    assert!(c.converged && c.observable, "{c:?}");
-    assert_close(
-        "live uav-1",
-        calibration_deg(&c),
-        truth_deg(&truth["mount_error_deg"]),
-        LIVE_TOLERANCE_DEG,
-    );
-    assert_close(
-        "live uav-1 vs calibrate",
-        calibration_deg(&c),
-        offline[0],
-        LIVE_VS_OFFLINE_DEG,
-    );
-    assert_close(
-        "live uav-1-earth",
-        calibration_deg(&ce),
-        truth_deg(&truth["earth_reference_error_deg"]),
-        LIVE_TOLERANCE_DEG,
-    );
-    assert_close(
-        "live uav-1-earth vs calibrate",
-        calibration_deg(&ce),
-        offline[1],
-        LIVE_VS_OFFLINE_DEG,
-    );
+    for ((vehicle, truth_key), offline) in CALIBRATIONS.iter().zip(&offline) {
+        let c = calibrated(vehicle);
+        eprintln!(
+            "live {vehicle} {:?} used {} σ {:?}",
+            calibration_deg(&c),
+            c.observations_used,
+            c.sigma_rad.map(f64::to_degrees)
+        );
+        assert!(c.converged && c.observable, "{c:?}");
+        assert_close(
+            &format!("live {vehicle}"),
+            calibration_deg(&c),
+            truth_deg(&truth[*truth_key]),
+            LIVE_TOLERANCE_DEG,
+        );
+        assert_close(
+            &format!("live {vehicle} vs calibrate"),
+            calibration_deg(&c),
+            *offline,
+            LIVE_VS_OFFLINE_DEG,
+        );
+    }
 
-    // Point at the hovering target, with both gimbal kinds; the peer judges each command
-    // with its own forward model at its true state.
+    // Point at the hovering target with each gimbal (joint angles, earth-frame yaw,
+    // vehicle-frame yaw); the peer judges each command with its own forward model at its
+    // true state.
     let hover = &live["hover"];
     let h = |k: &str| hover[k].as_f64().unwrap().to_string();
-    for gimbal in [154u8, 155] {
+    let g = &truth["gimbals"];
+    let gimbals = ["joint_angles", "earth_frame", "vehicle_frame"]
+        .map(|k| u8::try_from(g[k].as_u64().expect("gimbal component")).unwrap());
+    for gimbal in gimbals {
         let out = boresight(&[
             OsStr::new("point"),
             OsStr::new("--vehicle"),
@@ -553,8 +548,9 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         let un = &reply["uncompensated_deg"];
         let correction = (un[0].as_f64().unwrap() - reply["yaw_deg"].as_f64().unwrap())
             .hypot(un[1].as_f64().unwrap() - reply["pitch_deg"].as_f64().unwrap());
+        // Every truth moves the command by ≥ 1°: half of that is far above the tolerance.
         assert!(
-            correction > 10.0 * POINT_TOLERANCE_DEG,
+            correction > 5.0 * POINT_TOLERANCE_DEG,
             "the calibration hardly changed the command: {reply}"
         );
     }
@@ -606,15 +602,32 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     }
 }
 
+/// A byte-stream link (TCP or a serial line) carries the peer's frames in and ours out.
+enum StreamLink {
+    Tcp,
+    Serial,
+}
+
 #[test]
 fn tcp_link_bridges_peers_to_zenoh() {
+    stream_link_bridges_peers_to_zenoh(StreamLink::Tcp, "mavtcp");
+}
+
+/// A pseudo-terminal is a real tty (termios, the kernel's line discipline): the bridge
+/// opens it as it opens a USB telemetry radio.
+#[test]
+fn serial_link_bridges_peers_to_zenoh() {
+    stream_link_bridges_peers_to_zenoh(StreamLink::Serial, "mavserial");
+}
+
+fn stream_link_bridges_peers_to_zenoh(link: StreamLink, tag: &str) {
     let Some(python) = python() else {
         eprintln!("{}", skip_reason());
         return;
     };
     let dir = tempfile::tempdir().unwrap();
     let (_, config, _) = write_tlog(&python, dir.path());
-    let net = net(dir.path(), "mavtcp");
+    let net = net(dir.path(), tag);
     let geo: Arc<Mutex<Vec<Geo>>> = Arc::default();
     let _sub = {
         let geo = geo.clone();
@@ -629,14 +642,27 @@ fn tcp_link_bridges_peers_to_zenoh() {
             .unwrap()
     };
     let mut peer_cmd = Command::new(&python);
+    peer_cmd.arg(peer_script());
+    match link {
+        StreamLink::Tcp => peer_cmd.args(["--tcp-listen", "0"]),
+        StreamLink::Serial => peer_cmd.arg("--serial-pty"),
+    };
     peer_cmd
-        .arg(peer_script())
-        .args(["--tcp-listen", "0", "--duration", "8", "--linger", "0"])
+        .args(["--duration", "8", "--linger", "0"])
         .arg("--received")
         .arg(dir.path().join("received.jsonl"));
     let peer = Child::spawn(peer_cmd, dir.path().join("peer.log"));
-    let port = bound_port(&peer, "listening on tcp");
-    let url = format!("tcp:127.0.0.1:{port}");
+    let url = match link {
+        StreamLink::Tcp => format!("tcp:127.0.0.1:{}", bound_port(&peer, "listening on tcp")),
+        StreamLink::Serial => {
+            let path = wait_for("the peer's pty", Duration::from_secs(60), || {
+                peer.log_text()
+                    .lines()
+                    .find_map(|l| l.strip_prefix("serial pty ").map(str::to_owned))
+            });
+            format!("serial:{path}:57600")
+        }
+    };
     let mut bridge = spawn_boresight(
         &[
             OsStr::new("mavlink"),
@@ -651,7 +677,7 @@ fn tcp_link_bridges_peers_to_zenoh() {
         ],
         dir.path().join("mavlink.log"),
     );
-    // 5 Hz target fixes for 8 s; the bridge retries the connection every second.
+    // 5 Hz target fixes for 8 s; a TCP bridge retries the connection every second.
     let start = Instant::now();
     let n = loop {
         let n = geo.lock().unwrap().len();
@@ -660,7 +686,7 @@ fn tcp_link_bridges_peers_to_zenoh() {
         }
         assert!(
             start.elapsed() < Duration::from_secs(40),
-            "{n} target fixes on zenoh over the TCP link after 40 s\nbridge: {}\npeer: {}",
+            "{n} target fixes on zenoh over {url} after 40 s\nbridge: {}\npeer: {}",
             bridge.log_text(),
             peer.log_text()
         );
@@ -671,14 +697,18 @@ fn tcp_link_bridges_peers_to_zenoh() {
         (g.lat_deg - 31.46).abs() < 0.01 && (g.lon_deg - 104.68).abs() < 0.01,
         "{g:?}"
     );
-    eprintln!("{n} target fixes over TCP");
-    // Our heartbeats reach the peer over the same connection.
-    wait_for("a heartbeat back over TCP", Duration::from_secs(10), || {
-        std::fs::read_to_string(dir.path().join("received.jsonl"))
-            .ok()?
-            .contains("HEARTBEAT")
-            .then_some(())
-    });
+    eprintln!("{n} target fixes over {url}");
+    // Our heartbeats reach the peer over the same link.
+    wait_for(
+        "a heartbeat back over the link",
+        Duration::from_secs(10),
+        || {
+            std::fs::read_to_string(dir.path().join("received.jsonl"))
+                .ok()?
+                .contains("HEARTBEAT")
+                .then_some(())
+        },
+    );
     assert!(
         bridge.terminate(Duration::from_secs(10)),
         "{}",

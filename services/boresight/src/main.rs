@@ -61,8 +61,7 @@ enum Command {
     /// Bridge a live MAVLink link (autopilot, gimbals, tracker) into the vehicle's
     /// iceoryx2 streams and zenoh; aim the gimbal on request; publish target fixes.
     Mavlink {
-        /// udpin:IP:PORT, udpout:HOST:PORT, tcp:HOST:PORT (serial:PATH:BAUD is not yet
-        /// supported).
+        /// udpin:IP:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:PATH:BAUD.
         #[arg(long)]
         connect: String,
         /// The vehicle whose calibrator gets the streams.

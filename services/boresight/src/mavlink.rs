@@ -1,7 +1,7 @@
 //! `boresight mavlink --connect URL --vehicle ID`: the live MAVLink bridge of one vehicle.
 //!
 //! ```text
-//! link (udpin/udpout/tcp) ─▶ StreamDecoder ─▶ Bridge ─┬▶ iceoryx2 own streams (vehicle + gimbal reference vehicles)
+//! link (udpin/udpout/tcp/serial) ─▶ StreamDecoder ─▶ Bridge ─┬▶ iceoryx2 own streams (vehicle + gimbal reference vehicles)
 //!                                                     ├▶ zenoh <root>/<peer>/geo (other systems, FOLLOW_TARGET)
 //!                                                     └▶ latest pose ─┬▶ zenoh <root>/<vehicle>/target_fix (tracks located)
 //! zenoh <root>/<vehicle>/point (query) ───────────────────────────────┴▶ GIMBAL_MANAGER_SET_PITCHYAW ─▶ link
@@ -45,7 +45,8 @@ pub enum LinkUrl {
     UdpOut(String),
     /// Connect to a TCP server (`tcp:HOST:PORT`), reconnecting when it drops.
     Tcp(String),
-    /// A serial port (`serial:/dev/ttyUSB0:57600`): parsed, not yet supported.
+    /// A serial port (`serial:/dev/ttyUSB0:57600`, 8N1, no flow control), reopened when
+    /// it fails (a USB adapter unplugged and plugged back in).
     Serial {
         /// Device path.
         path: String,
@@ -199,6 +200,27 @@ enum Conn {
         stream: Option<TcpStream>,
         retry_at: Instant,
     },
+    Serial {
+        path: String,
+        baud: u32,
+        port: Option<serialport::TTYPort>,
+        retry_at: Instant,
+    },
+}
+
+/// How long a lost TCP or serial link waits before the next attempt.
+const RECONNECT_PERIOD: Duration = Duration::from_secs(1);
+
+fn open_serial(path: &str, baud: u32) -> anyhow::Result<serialport::TTYPort> {
+    // 8N1 without flow control: what autopilot telemetry ports and radios use.
+    serialport::new(path, baud)
+        .data_bits(serialport::DataBits::Eight)
+        .parity(serialport::Parity::None)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .timeout(READ_TIMEOUT)
+        .open_native()
+        .with_context(|| format!("cannot open serial port {path} at {baud} Bd"))
 }
 
 const READ_TIMEOUT: Duration = Duration::from_millis(10);
@@ -244,11 +266,18 @@ impl Conn {
                 stream: None,
                 retry_at: Instant::now(),
             }),
-            LinkUrl::Serial { path, baud } => bail!(
-                "serial links ({path} at {baud} Bd) are not supported yet: bridge the port to UDP \
-                 (e.g. `mavproxy.py --master {path},{baud} --out udp:127.0.0.1:14550`) and use \
-                 `--connect udpin:127.0.0.1:14550`"
-            ),
+            LinkUrl::Serial { path, baud } => {
+                // Opened now so that a wrong path or a missing permission (the dialout
+                // group) stops the command at once instead of retrying forever.
+                let port = open_serial(path, *baud)?;
+                tracing::info!(%path, baud, "serial port open");
+                Ok(Self::Serial {
+                    path: path.clone(),
+                    baud: *baud,
+                    port: Some(port),
+                    retry_at: Instant::now(),
+                })
+            }
         }
     }
 
@@ -289,7 +318,7 @@ impl Conn {
                         std::thread::sleep(READ_TIMEOUT);
                         return Vec::new();
                     }
-                    *retry_at = Instant::now() + Duration::from_secs(1);
+                    *retry_at = Instant::now() + RECONNECT_PERIOD;
                     match connect_tcp(address) {
                         Ok(s) => {
                             tracing::info!(%address, "TCP connected");
@@ -321,6 +350,50 @@ impl Conn {
                     }
                 }
             }
+            Self::Serial {
+                path,
+                baud,
+                port,
+                retry_at,
+            } => {
+                if port.is_none() {
+                    if Instant::now() < *retry_at {
+                        std::thread::sleep(READ_TIMEOUT);
+                        return Vec::new();
+                    }
+                    *retry_at = Instant::now() + RECONNECT_PERIOD;
+                    match open_serial(path, *baud) {
+                        Ok(p) => {
+                            tracing::info!(%path, baud, "serial port reopened");
+                            *port = Some(p);
+                        }
+                        Err(e) => {
+                            tracing::warn!("{e:#}; retrying in 1 s");
+                            return Vec::new();
+                        }
+                    }
+                }
+                let Some(p) = port.as_mut() else {
+                    return Vec::new();
+                };
+                match p.read(buf) {
+                    Ok(0) => {
+                        // A tty reads 0 only at a hangup: the device is gone.
+                        tracing::warn!(%path, "serial port hung up, reopening");
+                        *port = None;
+                        Vec::new()
+                    }
+                    Ok(n) => decoder.push_stream(&buf[..n]),
+                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                        Vec::new()
+                    }
+                    Err(e) => {
+                        tracing::warn!(%path, "serial read failed, reopening: {e}");
+                        *port = None;
+                        Vec::new()
+                    }
+                }
+            }
         }
     }
 
@@ -336,6 +409,8 @@ impl Conn {
                 stream: Some(s), ..
             } => s.write_all(bytes).map(|()| true),
             Self::Tcp { stream: None, .. } => Ok(false),
+            Self::Serial { port: Some(p), .. } => p.write_all(bytes).map(|()| true),
+            Self::Serial { port: None, .. } => Ok(false),
         }
     }
 }
@@ -933,9 +1008,14 @@ mod tests {
         ] {
             assert!(bad.parse::<LinkUrl>().is_err(), "{bad:?} parsed");
         }
-        let e = Conn::open(&"serial:/dev/ttyUSB0:57600".parse().unwrap())
+        // A port that is not there stops the command with its name.
+        let e = Conn::open(&"serial:/nonexistent/ttyUSB9:57600".parse().unwrap())
             .err()
             .unwrap();
-        assert!(e.to_string().contains("not supported yet"), "{e}");
+        let text = format!("{e:#}");
+        assert!(
+            text.contains("/nonexistent/ttyUSB9") && text.contains("57600"),
+            "{text}"
+        );
     }
 }

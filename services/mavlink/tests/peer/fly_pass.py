@@ -10,6 +10,8 @@ system 2 is a ground vehicle driving past, the cooperative target.
   fly_pass.py --udp PORT [--speed X] [--duration S] [--linger S] [--received OUT.jsonl]
       fly live to 127.0.0.1:PORT (a bridge listening with udpin), starting now
   fly_pass.py --tcp-listen PORT ...                 the same as a TCP server (one client)
+  fly_pass.py --serial-pty ...                      the same over a pseudo-terminal (a serial
+      line: the path of its far end is printed; the clocks start when the bridge first sends)
 
 Live, every clock (boot times, SYSTEM_TIME, GPS time, receipt) is the wall clock from the
 start; with --speed X the motion runs X times faster than the clocks (velocities scaled
@@ -28,11 +30,13 @@ import json
 import math
 import os
 import random
+import select
 import socket
 import struct
 import sys
 import threading
 import time
+import tty
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
@@ -473,6 +477,7 @@ def main():
     ap.add_argument("--truth", help="write the scenario's truth (JSON) here")
     ap.add_argument("--udp", type=int, help="fly live to 127.0.0.1:PORT (UDP)")
     ap.add_argument("--tcp-listen", type=int, help="fly live to the one client of a TCP server on 127.0.0.1:PORT")
+    ap.add_argument("--serial-pty", action="store_true", help="fly live over a pseudo-terminal (serial line)")
     ap.add_argument("--speed", type=float, default=1.0, help="live: motion runs this much faster than the clocks")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="live: seconds of the pass (simulation time)")
     ap.add_argument("--linger", type=float, default=0.0, help="live: seconds to hover after the pass")
@@ -480,9 +485,9 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-faults", action="store_true", help="no corrupt frames or bad fields")
     args = ap.parse_args()
-    live = args.udp is not None or args.tcp_listen is not None
+    live = args.udp is not None or args.tcp_listen is not None or args.serial_pty
     if not (args.tlog or live):
-        ap.error("give --tlog, --udp or --tcp-listen")
+        ap.error("give --tlog, --udp, --tcp-listen or --serial-pty")
     if args.tlog and live:
         ap.error("a tlog is written on the fixed T0 clock; fly live in a separate run")
     if live:
@@ -496,6 +501,21 @@ def main():
             # Port 0: the system picks one; the caller reads it here.
             print(f"listening on tcp 127.0.0.1:{server.getsockname()[1]}", file=sys.stderr, flush=True)
             conn, _ = server.accept()
+        receiver = Receiver(args.received, args.duration)
+        pty_master = None
+        if args.serial_pty:
+            pty_master, pty_slave = os.openpty()
+            # Raw from the start, like a UART: no echo or line editing before the bridge
+            # opens it (it sets its own termios then). The slave stays open here so the
+            # master never sees a hangup between the bridge's reopenings.
+            tty.setraw(pty_slave)
+            print(f"serial pty {os.ttyname(pty_slave)}", file=sys.stderr, flush=True)
+            # A serial line has no connection: the bridge is there when it first sends
+            # (its heartbeat).
+            ready, _, _ = select.select([pty_master], [], [], 60)
+            if not ready:
+                sys.exit("peer: nothing from the bridge on the serial line in 60 s")
+            receiver.feed(os.read(pty_master, 65536))
         # Clocks start when sending does: after simulating (~1 s per 100 s of frames).
         t0 = time.time() + 0.5 + 0.012 * (args.duration + args.linger * args.speed)
         # Frames with a sim duration_s = args.duration; the whole linger on the clocks.
@@ -510,8 +530,24 @@ def main():
         if args.truth:
             with open(args.truth, "w") as f:
                 json.dump(truth(counts, args.seed, t0, args.duration), f, indent=1)
-        receiver = Receiver(args.received, args.duration)
-        if server is None:
+        if pty_master is not None:
+            def transmit(frame):
+                try:
+                    while frame:
+                        frame = frame[os.write(pty_master, frame):]
+                    return True
+                except OSError:
+                    return False
+
+            def receive():
+                while True:
+                    try:
+                        data = os.read(pty_master, 65536)
+                    except OSError:  # EIO: nobody holds the line open
+                        time.sleep(0.05)
+                        continue
+                    receiver.feed(data)
+        elif server is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
             def transmit(frame):
