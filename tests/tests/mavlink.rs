@@ -584,8 +584,49 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         "median target fix {median:.2} m off"
     );
 
-    // Counters in the log, and a clean shutdown on SIGTERM.
+    // TIMESYNC both ways. The bridge answers the autopilot's requests with its UTC: the
+    // peer, on the same machine clock, finds tc1 inside its round trip (|error| ≤ RTT/2).
+    let answers: Vec<Value> = std::fs::read_to_string(&received)
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|v| v["type"] == "TIMESYNC" && v["component"] == 191 && v["judged"].is_object())
+        .collect();
+    assert!(
+        answers.len() >= 10,
+        "{} TIMESYNC answers over the pass",
+        answers.len()
+    );
+    let mut rtts: Vec<f64> = Vec::new();
+    for a in &answers {
+        let (rtt, err) = (
+            a["judged"]["rtt_s"].as_f64().unwrap(),
+            a["judged"]["offset_error_s"].as_f64().unwrap(),
+        );
+        // 1 µs: the f64 seconds of two ns clocks.
+        assert!(
+            err.abs() <= rtt / 2.0 + 1e-6,
+            "TIMESYNC answer outside its round trip: {a}"
+        );
+        rtts.push(rtt);
+    }
+    rtts.sort_by(f64::total_cmp);
+    eprintln!(
+        "{} TIMESYNC answers, median round trip {:.1} ms",
+        answers.len(),
+        rtts[rtts.len() / 2] * 1e3
+    );
+    // And the peer's answers to the bridge's requests map the target's clock, which has
+    // no SYSTEM_TIME: its positions are stamped by `timesync`, not by the receipt bound.
     let log = bridge.log_text();
+    let stamped = log
+        .lines()
+        .rfind(|l| l.contains("MAVLink counters"))
+        .unwrap_or_default();
+    assert!(stamped.contains("\"timesync\": "), "{stamped}");
+    assert!(!stamped.contains("timesync_answered=0"), "{stamped}");
+
+    // Counters in the log, and a clean shutdown on SIGTERM.
     assert!(
         log.contains("MAVLink counters") && log.contains("crc_mismatch"),
         "{log}"

@@ -186,6 +186,7 @@ struct Counters {
     geolocation_failed: u64,
     point_requests: u64,
     point_refused: u64,
+    timesync_answered: u64,
     sent: u64,
     send_errors: u64,
 }
@@ -582,6 +583,17 @@ pub fn run(
         let mut fixes = Vec::new();
         for frame in &frames {
             service.counters.frames += 1;
+            if let MavMessage::TIMESYNC(request) = &frame.message
+                && let Some(answer) = Bridge::timesync_answer(
+                    request,
+                    (frame.system_id, frame.component_id),
+                    (service.system_id, service.component_id),
+                    receipt_ns,
+                )
+                && service.send(&answer)
+            {
+                service.counters.timesync_answered += 1;
+            }
             let out = service.bridge.push(
                 receipt_ns,
                 frame.system_id,
@@ -696,6 +708,8 @@ impl Service {
             refused = ?decoder.stats().refused,
             emitted = ?stats.emitted,
             dropped = ?stats.dropped,
+            stamped = ?stats.stamped,
+            timesync_answered = c.timesync_answered,
             shm = c.shm,
             zenoh_geo = c.zenoh_geo,
             target_fixes = c.target_fixes,

@@ -188,6 +188,30 @@ impl Bridge {
         })
     }
 
+    /// The answer to a TIMESYNC request from `from` (system, component), if it is one
+    /// addressed to us (`own`: our system and component ids; 0 in the request's target
+    /// means anyone). `now_ns` is our clock (receiver UTC), which the requester maps onto
+    /// its own: autopilots use this to stamp what an onboard computer sends them.
+    pub fn timesync_answer(
+        request: &TIMESYNC_DATA,
+        from: (u8, u8),
+        own: (u8, u8),
+        now_ns: u64,
+    ) -> Option<MavMessage> {
+        let for_us = |target: u8, id: u8| target == 0 || target == id;
+        (request.tc1 == 0
+            && for_us(request.target_system, own.0)
+            && for_us(request.target_component, own.1))
+        .then(|| {
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: i64::try_from(now_ns).unwrap_or(i64::MAX),
+                ts1: request.ts1,
+                target_system: from.0,
+                target_component: from.1,
+            })
+        })
+    }
+
     /// Offline only: learns the first clock offset and geoid undulation of each source
     /// before the messages are mapped, so that a log's first seconds (before the first
     /// SYSTEM_TIME or GPS_RAW_INT) are stamped and referenced like the rest. Call for

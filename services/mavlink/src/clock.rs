@@ -5,8 +5,9 @@
 //!    its boot time sampled together, so no link delay enters. Residual: the 1 ms
 //!    quantisation of `time_boot_ms` (averaged by the running mean) plus crystal drift
 //!    between updates (tens of µs at 1 Hz).
-//! 2. TIMESYNC answered by the component to a request this bridge sent: the receiver's
-//!    UTC clock, residual at most half the round trip plus its asymmetry.
+//! 2. TIMESYNC answered by the component to a request this bridge sent (broadcast, so
+//!    every component with a clock answers it): the receiver's UTC clock, residual at most
+//!    half the round trip plus its asymmetry.
 //! 3. A source of another component of the same system, if this component's messages
 //!    show it shares the clock (the stamp lands within the link-latency window).
 //! 4. The earliest-arrival bound: the smallest receipt − boot time seen, i.e. the
@@ -163,10 +164,11 @@ impl ClockMap {
         if tc1 <= 0 {
             return false; // a request, not an answer
         }
-        let Some(pos) = self.pending_timesync.iter().position(|&t| t == ts1) else {
+        // Requests are broadcast and every component with a clock answers the same one,
+        // so a request stays pending after an answer; the round-trip limit ages it out.
+        if !self.pending_timesync.contains(&ts1) {
             return false;
-        };
-        self.pending_timesync.remove(pos);
+        }
         let rtt_ns = i128::from(receipt_ns) - i128::from(ts1);
         if rtt_ns < 0 || rtt_ns as f64 > self.config.timesync_max_rtt_s * 1e9 {
             return false;
@@ -312,6 +314,30 @@ mod tests {
         let (t, source) = clocks.to_utc_ns(1, 1, 50_000_000_000).expect("mapped");
         assert_eq!(source, ClockSource::Timesync);
         assert_eq!(t, T0_NS);
+    }
+
+    #[test]
+    fn every_component_answering_a_broadcast_request_is_mapped() {
+        let mut clocks = ClockMap::new(TimeConfig::default());
+        let ts1 = clocks.timesync_request(T0_NS);
+        // Two autopilots on their own boot clocks (booted 50 s and 900 s before T0), both
+        // answering 2 ms into a 4 ms round trip.
+        for (system, booted_s) in [(1u8, 50i64), (2, 900)] {
+            let tc1 = booted_s * 1_000_000_000 + 2_000_000;
+            assert!(clocks.timesync(system, 1, tc1, ts1, T0_NS + 4_000_000));
+        }
+        for (system, booted_s) in [(1u8, 50i128), (2, 900)] {
+            let (t, source) = clocks
+                .to_utc_ns(system, 1, booted_s * 1_000_000_000)
+                .expect("mapped");
+            assert_eq!(
+                (t, source),
+                (T0_NS, ClockSource::Timesync),
+                "system {system}"
+            );
+        }
+        // An answer after the round-trip limit is not used.
+        assert!(!clocks.timesync(3, 1, 1, ts1, T0_NS + 300_000_000));
     }
 
     #[test]

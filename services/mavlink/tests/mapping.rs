@@ -447,3 +447,37 @@ fn configuration_errors_each_have_their_variant() {
         "unknown keys are refused"
     );
 }
+
+#[test]
+fn timesync_requests_addressed_to_us_are_answered_with_our_clock() {
+    use boresight_mavlink::mavlink::dialects::common::TIMESYNC_DATA;
+    let request = |target_system, target_component| TIMESYNC_DATA {
+        tc1: 0,
+        ts1: 123_456_789,
+        target_system,
+        target_component,
+    };
+    let (autopilot, us) = ((1, 1), (1, 191));
+    // Broadcast, or addressed to our system and component: answered, back to the sender.
+    for r in [request(0, 0), request(1, 0), request(1, 191)] {
+        let answer = Bridge::timesync_answer(&r, autopilot, us, T0_NS);
+        let Some(MavMessage::TIMESYNC(a)) = answer else {
+            panic!("{r:?} not answered: {answer:?}");
+        };
+        assert_eq!(
+            (a.tc1, a.ts1, a.target_system, a.target_component),
+            (T0_NS as i64, 123_456_789, 1, 1)
+        );
+    }
+    // Another system's or component's request, and an answer (tc1 ≠ 0): no reply.
+    let answered = TIMESYNC_DATA {
+        tc1: 5,
+        ..request(0, 0)
+    };
+    for r in [request(2, 0), request(1, 190), answered] {
+        assert!(
+            Bridge::timesync_answer(&r, autopilot, us, T0_NS).is_none(),
+            "{r:?}"
+        );
+    }
+}

@@ -220,9 +220,11 @@ def boot_ms(t, before_s):
     return int(math.floor((t + before_s) * 1000.0))
 
 
-def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s=0.0):
+def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s=0.0,
+             timesync_requests=False):
     """Packets of a pass: physics at simulation time t, every clock at t0 + t / speed.
-    After duration_s the state is frozen (a hover) for linger_s more seconds."""
+    After duration_s the state is frozen (a hover) for linger_s more seconds. Live, the
+    UAV's autopilot also asks for TIMESYNC once a second, as PX4 asks an onboard computer."""
     rng = random.Random(seed)
     sender = Sender()
     enc = mav.MAVLink(None)  # message constructors only
@@ -315,6 +317,12 @@ def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s
                     send(t, sysid, AUTOPILOT, enc.gps_raw_int_encode(
                         int(wall(t) * 1e6), 6, lat_e7, lon_e7, msl_mm, 80, 120, 0, 0, 18,
                         int(round(h * 1000)), 50, 80, 50, 0, 0))
+
+        if timesync_requests and ms % 1000 == 500:
+            # ts1: the autopilot's boot clock, ns, at the moment it is sent (no latency
+            # drawn, so the random stream is that of a tlog run).
+            boot_ns = int(round((t / speed + UAV_BOOT_BEFORE_S) * 1e9))
+            send(t, UAV, AUTOPILOT, enc.timesync_encode(0, boot_ns), latency=0.0)
 
         if ms % 1000 == 0:
             send(t, UAV, AUTOPILOT, enc.system_time_encode(int(round(wall(t) * 1e6)), bms))
@@ -437,8 +445,31 @@ class Receiver:
         self.parser.robust_parsing = True
         self.duration_s = duration_s
         self.lock = threading.Lock()
+        # Set once the clocks have started: then TIMESYNC requests are answered.
+        self.t0 = None
+        self.transmit = None
+        self.sender = Sender()
+        self.enc = mav.MAVLink(None)
+
+    def timesync(self, m, rx_s):
+        """Answers the bridge's TIMESYNC requests from both autopilots on their own boot
+        clocks, as PX4 and ArduPilot do; judges the bridge's answers to the UAV's requests:
+        tc1 (the bridge's UTC) against the midpoint of the round trip on this clock."""
+        if self.t0 is None:
+            return None
+        if m.tc1 == 0:
+            if self.transmit is not None:
+                for sysid, before in ((UAV, UAV_BOOT_BEFORE_S), (TARGET, TARGET_BOOT_BEFORE_S)):
+                    boot_ns = int(round((time.time() - self.t0 + before) * 1e9))
+                    # pymavlink's dialect predates TIMESYNC's target fields: broadcast.
+                    self.transmit(self.sender.pack(sysid, AUTOPILOT,
+                                                   self.enc.timesync_encode(boot_ns, m.ts1)))
+            return None
+        sent_s = self.t0 + m.ts1 / 1e9 - UAV_BOOT_BEFORE_S
+        return {"rtt_s": rx_s - sent_s, "offset_error_s": m.tc1 / 1e9 - (sent_s + rx_s) / 2}
 
     def feed(self, data):
+        rx_s = time.time()
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception as e:  # a bad frame must not stop the peer
@@ -454,6 +485,10 @@ class Receiver:
                    "fields": fields}
             if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW":
                 rec["judged"] = judge(m, self.duration_s)
+            if m.get_type() == "TIMESYNC":
+                judged = self.timesync(m, rx_s)
+                if judged is not None:
+                    rec["judged"] = judged
             if self.out:
                 with self.lock:
                     self.out.write(json.dumps(rec) + "\n")
@@ -520,12 +555,13 @@ def main():
         t0 = time.time() + 0.5 + 0.012 * (args.duration + args.linger * args.speed)
         # Frames with a sim duration_s = args.duration; the whole linger on the clocks.
         packets, counts = simulate(args.seed, not args.no_faults, t0, args.speed, args.duration,
-                                   args.linger * args.speed)
+                                   args.linger * args.speed, timesync_requests=True)
         # Simulating takes a while: start the clocks when sending starts.
         shift = time.time() + 0.2 - t0
         if shift > 0:
             packets, counts = simulate(args.seed, not args.no_faults, t0 + shift, args.speed,
-                                       args.duration, args.linger * args.speed)
+                                       args.duration, args.linger * args.speed,
+                                       timesync_requests=True)
             t0 += shift
         if args.truth:
             with open(args.truth, "w") as f:
@@ -579,6 +615,15 @@ def main():
                     if not data:
                         return
                     receiver.feed(data)
+        # The receiver answers TIMESYNC from its own thread: one frame at a time on the link.
+        link_lock = threading.Lock()
+        unlocked = transmit
+
+        def transmit(frame):
+            with link_lock:
+                return unlocked(frame)
+
+        receiver.t0, receiver.transmit = t0, transmit
         send_live(packets, transmit, receive)
     else:
         packets, counts = simulate(args.seed, not args.no_faults)
