@@ -262,12 +262,18 @@ fn tlog_calibrates_like_jsonl_and_converts() {
 const LIVE_TOLERANCE_DEG: f64 = 0.05;
 /// Live against offline, same data through the two paths: both within their tolerances.
 const LIVE_VS_OFFLINE_DEG: f64 = LIVE_TOLERANCE_DEG;
-/// Pointing: the calibration's error (≤ the live tolerance per axis, ≤ 0.07° combined),
-/// the noise of the one attitude sample used (0.01° per axis) and GNSS (5–8 cm at 2.3 km,
-/// 0.002°): 0.1°. Uncompensated, the commands are 1.0–2.6° off (the three truths), so a
-/// missing compensation fails.
+/// Pointing, judged by the peer at the true state when the command arrives while the UAV
+/// flies on: the calibration's error (≤ the live tolerance per axis, ≤ 0.07° combined),
+/// the noise of the newest attitude sample (0.01° per axis), GNSS (5–8 cm at 2.3 km,
+/// 0.002°), and what the prediction over the samples' age (5–30 ms) leaves: rate noise
+/// over the 50 ms baseline (0.3°/s) and angular acceleration (~13°/s² at --speed 3)
+/// give ≤ 0.02°. 0.1° in all. Uncompensated, the commands are 1.0–2.6° off (the three
+/// truths), so a missing compensation fails; so does a missing prediction at the roll
+/// rates of the weave (≤ 6°/s × 30 ms = 0.19° at the worst moments).
 const POINT_TOLERANCE_DEG: f64 = 0.1;
-/// Geolocation of the hovering target: the ray meets the ground at ~15° depression from
+/// A hold: commands re-sent for this long, seconds, at `[point] rate_hz` (10 Hz).
+const HOLD_S: f64 = 4.0;
+/// Geolocation of the parked target: the ray meets the ground at ~15° depression from
 /// ~2.1 km, so an angular error δ moves the fix by ≈ 2100 m · δ / sin 15°: 0.07° → 10 m;
 /// single-fix attitude noise adds ~1.5 m. The median fix must be within 10 m.
 const FIX_TOLERANCE_M: f64 = 10.0;
@@ -356,7 +362,7 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     let dir = tempfile::tempdir().unwrap();
     let (tlog, config, truth) = write_tlog(&python, dir.path());
     // The target is a ground vehicle at a known height: geolocation is configured.
-    let target_alt_m = truth["hover"]["target_alt_m"].as_f64().unwrap();
+    let target_alt_m = truth["linger"]["target_alt_m"].as_f64().unwrap();
     let text = std::fs::read_to_string(&config).unwrap().replace(
         "latency_s = 0.05 }",
         &format!("latency_s = 0.05, target_alt_m = {target_alt_m:?} }}"),
@@ -446,7 +452,7 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     });
     let pass_s = live["duration_s"].as_f64().unwrap() / SPEED;
     let started = Instant::now();
-    // The pass, then the hover: by then every track of the pass has been solved.
+    // The pass, then the linger: by then every track of the pass has been solved.
     let calibrated = |v: &str| {
         wait_for(
             &format!("{v}'s calibration of the whole pass"),
@@ -481,27 +487,26 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         );
     }
 
-    // Point at the hovering target with each gimbal (joint angles, earth-frame yaw,
-    // vehicle-frame yaw); the peer judges each command with its own forward model at its
-    // true state.
-    let hover = &live["hover"];
-    let h = |k: &str| hover[k].as_f64().unwrap().to_string();
-    let g = &truth["gimbals"];
-    let gimbals = ["joint_angles", "earth_frame", "vehicle_frame"]
-        .map(|k| u8::try_from(g[k].as_u64().expect("gimbal component")).unwrap());
-    for gimbal in gimbals {
+    // Point at the parked target with each gimbal (joint angles, earth-frame yaw,
+    // vehicle-frame yaw) while the UAV flies on; the peer judges each command with its own
+    // forward model at its true state when the command arrives.
+    let linger = &live["linger"];
+    let l = |k: &str| linger[k].as_f64().unwrap().to_string();
+    let point = |gimbal: u8, hold_s: f64| -> Value {
         let out = boresight(&[
             OsStr::new("point"),
             OsStr::new("--vehicle"),
             OsStr::new("uav-1"),
             OsStr::new("--lat"),
-            OsStr::new(&h("target_lat_deg")),
+            OsStr::new(&l("target_lat_deg")),
             OsStr::new("--lon"),
-            OsStr::new(&h("target_lon_deg")),
+            OsStr::new(&l("target_lon_deg")),
             OsStr::new("--alt"),
-            OsStr::new(&h("target_alt_m")),
+            OsStr::new(&l("target_alt_m")),
             OsStr::new("--gimbal"),
             OsStr::new(&gimbal.to_string()),
+            OsStr::new("--hold-s"),
+            OsStr::new(&hold_s.to_string()),
             OsStr::new("--json"),
             OsStr::new("--timeout-s"),
             OsStr::new("10"),
@@ -510,27 +515,35 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         ]);
         assert!(
             out.status.success(),
-            "point {gimbal}: {}\nbridge ({:?}): {}",
+            "point {gimbal}: {}\nbridge: {}",
             String::from_utf8_lossy(&out.stderr),
-            bridge.process.try_wait(),
             bridge.log_text()
         );
-        let reply: Value = serde_json::from_slice(&out.stdout).unwrap();
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    // The GIMBAL_MANAGER_SET_PITCHYAW the peer received for one gimbal, in order.
+    let commands = |gimbal: u8| -> Vec<Value> {
+        std::fs::read_to_string(&received)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+            .filter(|v| {
+                v["type"] == "GIMBAL_MANAGER_SET_PITCHYAW"
+                    && v["fields"]["gimbal_device_id"] == gimbal
+            })
+            .collect()
+    };
+    let off_axis = |c: &Value| c["judged"]["off_axis_deg"].as_f64().expect("judged");
+    let g = &truth["gimbals"];
+    let gimbals = ["joint_angles", "earth_frame", "vehicle_frame"]
+        .map(|k| u8::try_from(g[k].as_u64().expect("gimbal component")).unwrap());
+    for gimbal in gimbals {
+        let reply = point(gimbal, 0.0);
         eprintln!("point {gimbal}: {reply}");
-        let judged: Value = wait_for(
+        let judged = wait_for(
             "the peer to receive GIMBAL_MANAGER_SET_PITCHYAW",
             Duration::from_secs(10),
-            || {
-                std::fs::read_to_string(&received)
-                    .ok()?
-                    .lines()
-                    .find_map(|l| {
-                        let v: Value = serde_json::from_str(l).ok()?;
-                        (v["type"] == "GIMBAL_MANAGER_SET_PITCHYAW"
-                            && v["fields"]["gimbal_device_id"] == gimbal)
-                            .then_some(v)
-                    })
-            },
+            || commands(gimbal).into_iter().next(),
         );
         eprintln!("peer: {judged}");
         let f = &judged["fields"];
@@ -540,7 +553,7 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
             assert!(diff.abs() < 1e-4, "{sent}: {judged} vs {reply}");
         }
         assert_eq!(f["target_system"], truth["uav"]["system_id"]);
-        let off = judged["judged"]["off_axis_deg"].as_f64().unwrap();
+        let off = off_axis(&judged);
         assert!(
             off < POINT_TOLERANCE_DEG,
             "gimbal {gimbal}: target {off:.4}° off the optical axis"
@@ -555,11 +568,46 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
         );
     }
 
-    // Target geolocation during the hover (the last 3 s of fixes): the known height, the
-    // calibration applied, against where the peer's target really is.
+    // Geocoordinate tracking (the paper's Fig. 4): a hold keeps re-sending the joint-angle
+    // gimbal's command from the newest pose, predicted to now, while the UAV weaves on.
+    let joint = gimbals[0];
+    let reply = point(joint, HOLD_S);
+    assert_eq!(reply["hold_s"].as_f64(), Some(HOLD_S), "{reply}");
+    std::thread::sleep(Duration::from_secs_f64(HOLD_S + 1.0));
+    let held: Vec<Value> = commands(joint).into_iter().skip(1).collect();
+    // 10 Hz for HOLD_S, less what three processes on two cores may cost the loop.
+    assert!(
+        (25..=42).contains(&held.len()),
+        "{} commands in a {HOLD_S} s hold",
+        held.len()
+    );
+    let mut offs: Vec<f64> = held.iter().map(off_axis).collect();
+    offs.sort_by(f64::total_cmp);
+    let (median, worst) = (offs[offs.len() / 2], offs[offs.len() - 1]);
+    // Where the target would be had the gimbal kept its first command.
+    let stale = held
+        .last()
+        .and_then(|c| c["judged"]["first_command_off_axis_deg"].as_f64())
+        .unwrap();
+    eprintln!(
+        "hold: {} commands, off axis median {median:.4}°, worst {worst:.4}°; the first \
+         command alone would be {stale:.2}° off by the end",
+        held.len()
+    );
+    assert!(
+        worst < POINT_TOLERANCE_DEG,
+        "a held command {worst:.4}° off"
+    );
+    assert!(
+        stale > 5.0 * POINT_TOLERANCE_DEG,
+        "the UAV hardly moved during the hold ({stale:.3}°): the test shows nothing"
+    );
+
+    // Target geolocation of the parked target (the last 3 s of fixes): the known height,
+    // the calibration applied, against where the peer's target really is.
     let (lat, lon) = (
-        hover["target_lat_deg"].as_f64().unwrap(),
-        hover["target_lon_deg"].as_f64().unwrap(),
+        linger["target_lat_deg"].as_f64().unwrap(),
+        linger["target_lon_deg"].as_f64().unwrap(),
     );
     let mut errors: Vec<f64> = fixes
         .lock()

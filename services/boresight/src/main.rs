@@ -98,6 +98,11 @@ enum Command {
         /// The gimbal device (component id) to aim (default: the first configured).
         #[arg(long)]
         gimbal: Option<u8>,
+        /// Keep the geocoordinate in the image centre for this long, seconds: the bridge
+        /// re-sends the command from the newest pose (`[point] rate_hz`). 0 sends one
+        /// command and ends a running hold of that gimbal.
+        #[arg(long, default_value_t = 0.0)]
+        hold_s: f64,
         /// Print the reply as JSON.
         #[arg(long)]
         json: bool,
@@ -274,6 +279,7 @@ fn main() -> ExitCode {
             lon,
             alt,
             gimbal,
+            hold_s,
             json,
             timeout_s,
             config,
@@ -285,6 +291,7 @@ fn main() -> ExitCode {
                 lon_deg: lon,
                 alt_m: alt,
                 gimbal_component: gimbal,
+                hold_s,
             };
             let rt = runtime()?;
             let _guard = rt.enter();
@@ -319,6 +326,9 @@ fn main() -> ExitCode {
                         ", NOT converged"
                     }
                 );
+                if reply.hold_s > 0.0 {
+                    println!("held for {} s, re-sent from the newest pose", reply.hold_s);
+                }
             }
             Ok(())
         })(),

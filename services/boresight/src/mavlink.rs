@@ -10,16 +10,17 @@
 //! One thread does everything (iceoryx2 ports are not `Send`); the link is read with a
 //! short timeout so that shutdown, queries and the periodic work are never held up.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, bail};
-use boresight_engine::camera::CameraModel;
+use boresight_engine::align::Aligner;
 use boresight_engine::compensate::{VehiclePose, geolocate, pointing_angles};
 use boresight_engine::geodesy::{GeodesyModel, Geodetic};
+use boresight_engine::predict::PosePredictor;
 use boresight_engine::rotation::from_euler_321;
 use boresight_mavlink::mavlink::dialects::common::{
     GIMBAL_MANAGER_SET_PITCHYAW_DATA, GimbalManagerFlags, HEARTBEAT_DATA, MavAutopilot, MavMessage,
@@ -27,14 +28,14 @@ use boresight_mavlink::mavlink::dialects::common::{
 };
 use boresight_mavlink::{Bridge, BridgeConfig, Frame, GimbalKind, StreamDecoder, encode_frame_v2};
 use boresight_schemas::wire::{decode, encode};
-use boresight_schemas::{Calibration, Camera, Geo, Message, VehicleId};
+use boresight_schemas::{Calibration, Geo, Message, VehicleId};
 use boresight_transport::names::Names;
 use boresight_transport::shm::{self, OwnPublisher};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::config::Config;
+use crate::config::{Config, PointConfig};
 
 /// Where the autopilot is.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -119,6 +120,11 @@ pub struct PointRequest {
     /// The gimbal device to aim (default: the first configured gimbal of the vehicle).
     #[serde(default)]
     pub gimbal_component: Option<u8>,
+    /// Keep the geocoordinate in the image centre for this long, seconds, re-sending the
+    /// command at `[point] rate_hz` from the newest pose (default 0: one command). A new
+    /// request for the same gimbal replaces the hold; 0 ends it.
+    #[serde(default)]
+    pub hold_s: f64,
 }
 
 /// The reply: the angles sent in GIMBAL_MANAGER_SET_PITCHYAW.
@@ -140,40 +146,33 @@ pub struct PointReply {
     pub uncompensated_deg: [f64; 2],
     /// GIMBAL_MANAGER_FLAGS sent.
     pub flags: u32,
-    /// Age of the attitude the angles were computed from, seconds.
+    /// Age of the newest attitude when the angles were computed, seconds: the pose was
+    /// predicted over it (plus `[point] lead_s`).
     pub pose_age_s: f64,
+    /// How long the bridge keeps re-sending the command, seconds (0: sent once).
+    pub hold_s: f64,
 }
 
-/// What a pointing or geolocation needs of one (reference) vehicle: its latest streams.
-#[derive(Default)]
-struct Pose {
-    attitude: Option<(Instant, Rotation3<f64>)>,
-    geo: Option<(Instant, Geodetic)>,
-    gimbal: Option<Rotation3<f64>>,
-    lever_arm_body_m: Vector3<f64>,
-    camera: Option<Camera>,
+/// Tracks of the geolocated vehicle waiting until its own streams pass their exposure
+/// time: the pose and gimbal angles are interpolated there, not taken at arrival (at a
+/// 5°/s line-of-sight rate the tracker's 50 ms would be 0.25°, 30 m on the ground).
+struct Locator {
+    aligner: Aligner,
+    /// (exposure ns, pixel), oldest first.
+    pending: VecDeque<(u64, [f64; 2])>,
+    last_prune: Instant,
 }
 
-impl Pose {
-    fn vehicle_pose(&self, max_age: Duration) -> Result<(VehiclePose, f64), String> {
-        let (t_att, body_from_ned) = self.attitude.ok_or("no attitude received yet")?;
-        let (t_geo, antenna) = self.geo.ok_or("no position received yet")?;
-        let age = t_att.elapsed().max(t_geo.elapsed());
-        if age > max_age {
-            return Err(format!(
-                "attitude/position are {:.1} s old",
-                age.as_secs_f64()
-            ));
-        }
-        Ok((
-            VehiclePose {
-                antenna,
-                body_from_ned: UnitQuaternion::from_rotation_matrix(&body_from_ned),
-                lever_arm_body_m: self.lever_arm_body_m,
-            },
-            t_att.elapsed().as_secs_f64(),
-        ))
-    }
+/// A track waits at most this long for the streams to pass it, ns.
+const LOCATE_WAIT_NS: u64 = 500_000_000;
+/// Tracks waiting at most (a stalled attitude stream must not grow the queue), 10 s at 50 Hz.
+const LOCATE_MAX_PENDING: usize = 500;
+
+/// A geocoordinate kept in the image centre of one gimbal.
+struct Hold {
+    target: Geodetic,
+    until: Instant,
+    next: Instant,
 }
 
 #[derive(Default)]
@@ -186,6 +185,8 @@ struct Counters {
     geolocation_failed: u64,
     point_requests: u64,
     point_refused: u64,
+    hold_commands: u64,
+    hold_skipped: u64,
     timesync_answered: u64,
     sent: u64,
     send_errors: u64,
@@ -456,12 +457,15 @@ struct Service {
     bridge: Bridge,
     conn: Conn,
     publishers: BTreeMap<VehicleId, OwnPublisher>,
-    poses: BTreeMap<VehicleId, Pose>,
+    poses: BTreeMap<VehicleId, PosePredictor>,
+    locator: Option<Locator>,
     calibrations: BTreeMap<VehicleId, Calibration>,
     /// Camera and mount of the own vehicles: iceoryx2 keeps no history, so they are
     /// repeated every second for calibrators that start later.
     statics: Vec<Message>,
     aims: Vec<GimbalAim>,
+    holds: BTreeMap<u8, Hold>,
+    point_config: PointConfig,
     target: Option<(VehicleId, f64)>,
     counters: Counters,
     sequence: u8,
@@ -520,7 +524,7 @@ pub fn run(
             v.clone(),
             OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?,
         );
-        poses.insert(v.clone(), Pose::default());
+        poses.insert(v.clone(), PosePredictor::default());
     }
 
     let session = zenoh::open(config.zenoh.to_zenoh()?)
@@ -557,9 +561,18 @@ pub fn run(
         conn,
         publishers,
         poses,
+        locator: target.as_ref().and_then(|_| {
+            aims.first().map(|aim| Locator {
+                aligner: Aligner::new(aim.calibration_vehicle.clone(), config.calibration.sync),
+                pending: VecDeque::new(),
+                last_prune: Instant::now(),
+            })
+        }),
         calibrations: BTreeMap::new(),
         statics: Vec::new(),
         aims,
+        holds: BTreeMap::new(),
+        point_config: config.point.clone(),
         target,
         counters: Counters::default(),
         sequence: 0,
@@ -580,7 +593,6 @@ pub fn run(
             .conn
             .receive(&mut decoder, &mut buf, &mut service.counters);
         let receipt_ns = now_ns();
-        let mut fixes = Vec::new();
         for frame in &frames {
             service.counters.frames += 1;
             if let MavMessage::TIMESYNC(request) = &frame.message
@@ -601,12 +613,10 @@ pub fn run(
                 &frame.message,
             );
             for message in out {
-                if let Some(fix) = service.route(&message, &session) {
-                    fixes.push(fix);
-                }
+                service.route(&message, &session);
             }
         }
-        for fix in fixes {
+        for fix in service.locate_pending() {
             match encode(&Message::Geo(fix)) {
                 Ok(bytes) => match fix_publisher.put(bytes).wait() {
                     Ok(()) => service.counters.target_fixes += 1,
@@ -643,6 +653,7 @@ pub fn run(
                 tracing::warn!("point reply: {e}");
             }
         }
+        service.run_holds();
         if last_second.elapsed() >= Duration::from_secs(1) {
             last_second = Instant::now();
             service.every_second();
@@ -716,14 +727,17 @@ impl Service {
             geolocation_failed = c.geolocation_failed,
             point_requests = c.point_requests,
             point_refused = c.point_refused,
+            hold_commands = c.hold_commands,
+            hold_skipped = c.hold_skipped,
             sent = c.sent,
             send_errors = c.send_errors,
             "MAVLink counters"
         );
     }
 
-    /// Publishes one bridged message where it belongs; returns a target fix to publish.
-    fn route(&mut self, message: &Message, session: &zenoh::Session) -> Option<Geo> {
+    /// Publishes one bridged message where it belongs, and keeps what pointing and
+    /// geolocation need of it.
+    fn route(&mut self, message: &Message, session: &zenoh::Session) {
         let vehicle = message.vehicle().clone();
         let Some(publisher) = self.publishers.get(&vehicle) else {
             // Another system: only its position is of use (a peer, a cooperative target).
@@ -736,83 +750,121 @@ impl Service {
                     Err(e) => tracing::warn!("geo encoding: {e}"),
                 }
             }
-            return None;
+            return;
         };
         match publisher.publish(message) {
             Ok(_) => self.counters.shm += 1,
             Err(e) => tracing::warn!("iceoryx2 publish: {e}"),
         }
-        let now = Instant::now();
+        if let Some(locator) = self.locator.as_mut()
+            && locator.aligner.vehicle() == &vehicle
+        {
+            match message {
+                Message::Track(t) if locator.pending.len() < LOCATE_MAX_PENDING => {
+                    locator.pending.push_back((t.stamp_ns, t.pixel));
+                }
+                Message::Track(_) => self.counters.geolocation_failed += 1,
+                other => {
+                    locator.aligner.push(other);
+                }
+            }
+        }
         let pose = self.poses.entry(vehicle.clone()).or_default();
         match message {
-            Message::Attitude(a) => {
-                pose.attitude = Some((now, from_euler_321(a.yaw_rad, a.pitch_rad, a.roll_rad)));
-            }
-            Message::Geo(g) => {
-                pose.geo = Some((now, Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m)))
-            }
-            Message::Gimbal(g) => {
-                pose.gimbal = Some(from_euler_321(g.yaw_rad, g.pitch_rad, g.roll_rad))
-            }
+            Message::Attitude(a) => pose.push_attitude(
+                a.stamp_ns,
+                UnitQuaternion::from_rotation_matrix(&from_euler_321(
+                    a.yaw_rad,
+                    a.pitch_rad,
+                    a.roll_rad,
+                )),
+            ),
+            Message::Geo(g) => pose.push_position(
+                g.stamp_ns,
+                Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m),
+                g.vel_ned_mps.map(Vector3::from),
+            ),
             Message::Mount(m) => {
                 pose.lever_arm_body_m = Vector3::from(m.lever_arm_m);
                 self.statics.push(message.clone());
             }
-            Message::Camera(c) => {
-                pose.camera = Some(c.clone());
-                self.statics.push(message.clone());
-            }
-            Message::Track(t) => return self.locate(&vehicle, t.pixel, t.stamp_ns),
+            Message::Camera(_) => self.statics.push(message.clone()),
+            Message::Gimbal(_) | Message::Track(_) => {}
         }
-        None
     }
 
-    /// The tracked object's position from its pixel, with the calibration of the first
-    /// gimbal's frame (the one `point` aims by default).
-    fn locate(&mut self, vehicle: &VehicleId, pixel: [f64; 2], stamp_ns: u64) -> Option<Geo> {
-        let (target, alt_m) = self.target.clone()?;
-        let aim = self.aims.first()?;
-        if &aim.calibration_vehicle != vehicle {
-            return None;
-        }
-        let calibration = self.calibrations.get(vehicle)?;
-        let pose = self.poses.get(vehicle)?;
-        let (Some(cam_from_pod), Some(camera)) = (pose.gimbal, pose.camera.as_ref()) else {
-            return None;
+    /// Locates the tracks whose exposure the own streams have passed (or that waited
+    /// [`LOCATE_WAIT_NS`]), with the calibration of the first gimbal's frame (the one
+    /// `point` aims by default): the target fixes to publish.
+    fn locate_pending(&mut self) -> Vec<Geo> {
+        let Self {
+            locator: Some(locator),
+            target: Some((target, alt_m)),
+            calibrations,
+            counters,
+            ..
+        } = self
+        else {
+            return Vec::new();
         };
-        let Ok((vehicle_pose, _)) = pose.vehicle_pose(Duration::from_secs(1)) else {
-            return None;
-        };
-        match geolocate(
-            &rotation_of(calibration),
-            &vehicle_pose,
-            &cam_from_pod,
-            &CameraModel::from(camera),
-            pixel,
-            alt_m,
-        ) {
-            Ok(p) => {
-                let (lat, lon) = (p.lat_rad.to_degrees(), p.lon_rad.to_degrees());
-                let geo = Geo {
-                    vehicle: target,
-                    stamp_ns,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: p.alt_m,
-                    vel_ned_mps: None,
-                    h_acc_m: None,
-                    v_acc_m: None,
+        let now = now_ns();
+        let mut fixes = Vec::new();
+        while let Some(&(stamp_ns, pixel)) = locator.pending.front() {
+            if !locator.aligner.own_ready(stamp_ns) && now.saturating_sub(stamp_ns) < LOCATE_WAIT_NS
+            {
+                break;
+            }
+            locator.pending.pop_front();
+            let Some(calibration) = calibrations.get(locator.aligner.vehicle()) else {
+                continue;
+            };
+            let located = locator.aligner.own_at(stamp_ns).ok().and_then(|own| {
+                let pose = VehiclePose {
+                    antenna: own.own,
+                    body_from_ned: own.body_from_ned,
+                    lever_arm_body_m: own.lever_arm_body_m,
                 };
-                Message::Geo(geo.clone()).validate().is_ok().then_some(geo)
-            }
-            Err(_) => {
-                self.counters.geolocation_failed += 1;
-                None
+                geolocate(
+                    &rotation_of(calibration),
+                    &pose,
+                    &own.cam_from_pod,
+                    &own.camera,
+                    pixel,
+                    *alt_m,
+                )
+                .ok()
+            });
+            let Some(p) = located else {
+                counters.geolocation_failed += 1;
+                continue;
+            };
+            let geo = Geo {
+                vehicle: target.clone(),
+                stamp_ns,
+                lat_deg: p.lat_rad.to_degrees(),
+                lon_deg: p.lon_rad.to_degrees(),
+                alt_m: p.alt_m,
+                vel_ned_mps: None,
+                h_acc_m: None,
+                v_acc_m: None,
+            };
+            if Message::Geo(geo.clone()).validate().is_ok() {
+                fixes.push(geo);
             }
         }
+        if locator.last_prune.elapsed() >= Duration::from_secs(1) {
+            locator.last_prune = Instant::now();
+            // Two seconds behind the oldest waiting track: brackets for all of them.
+            let oldest = locator.pending.front().map_or(now, |(t, _)| *t);
+            locator
+                .aligner
+                .prune_before(oldest.saturating_sub(2_000_000_000));
+        }
+        fixes
     }
 
-    /// Answers a point request: computes the compensated angles, sends them, replies.
+    /// Answers a point request: computes the compensated angles, sends them, replies;
+    /// starts, replaces or ends the gimbal's hold.
     fn point(
         &mut self,
         payload: Option<Vec<u8>>,
@@ -830,57 +882,142 @@ impl Service {
         {
             return Err("the target coordinates are out of range".into());
         }
-        let aim = match request.gimbal_component {
-            Some(c) => self.aims.iter().find(|a| a.component == c).ok_or_else(|| {
-                format!(
-                    "gimbal component {c} is not configured for {}",
-                    self.vehicle
-                )
-            })?,
-            None => self
+        let max_hold_s = self.point_config.max_hold_s;
+        if !(request.hold_s.is_finite() && (0.0..=max_hold_s).contains(&request.hold_s)) {
+            return Err(format!(
+                "hold_s must be between 0 and {max_hold_s} s (got {})",
+                request.hold_s
+            ));
+        }
+        let index = match request.gimbal_component {
+            Some(c) => self
                 .aims
-                .first()
-                .ok_or_else(|| format!("no gimbal is configured for {}", self.vehicle))?,
+                .iter()
+                .position(|a| a.component == c)
+                .ok_or_else(|| {
+                    format!(
+                        "gimbal component {c} is not configured for {}",
+                        self.vehicle
+                    )
+                })?,
+            None if self.aims.is_empty() => {
+                return Err(format!("no gimbal is configured for {}", self.vehicle));
+            }
+            None => 0,
         };
-        let (component, calibration_vehicle, horizon) =
-            (aim.component, aim.calibration_vehicle.clone(), aim.horizon);
+        let calibration_vehicle = self.aims[index].calibration_vehicle.clone();
         if !self.calibrations.contains_key(&calibration_vehicle) {
-            // Not published since we started: ask the calibrator.
-            let names = self.names.clone();
-            if let Ok(replies) = session
-                .get(names.calibration(&calibration_vehicle))
-                .timeout(Duration::from_secs(2))
-                .wait()
+            self.fetch_calibration(&calibration_vehicle, session);
+        }
+        let target = Geodetic::from_degrees(request.lat_deg, request.lon_deg, request.alt_m);
+        let component = self.aims[index].component;
+        // A new request replaces the gimbal's hold, whether or not this one can be sent.
+        self.holds.remove(&component);
+        let mut reply = self.aim_once(index, &target)?;
+        tracing::info!(
+            gimbal = component,
+            yaw_deg = reply.yaw_deg,
+            pitch_deg = reply.pitch_deg,
+            hold_s = request.hold_s,
+            "GIMBAL_MANAGER_SET_PITCHYAW sent"
+        );
+        if request.hold_s > 0.0 {
+            let now = Instant::now();
+            self.holds.insert(
+                component,
+                Hold {
+                    target,
+                    until: now + Duration::from_secs_f64(request.hold_s),
+                    next: now + self.hold_period(),
+                },
+            );
+            reply.hold_s = request.hold_s;
+        }
+        Ok(reply)
+    }
+
+    fn hold_period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.point_config.rate_hz.clamp(0.1, 100.0))
+    }
+
+    /// Not published since we started: asks the calibrator (bounded).
+    fn fetch_calibration(&mut self, vehicle: &VehicleId, session: &zenoh::Session) {
+        let Ok(replies) = session
+            .get(self.names.calibration(vehicle))
+            .timeout(Duration::from_secs(2))
+            .wait()
+        else {
+            return;
+        };
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result()
+                && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
+                && c.validate().is_ok()
+                && &c.vehicle == vehicle
             {
-                while let Ok(reply) = replies.recv() {
-                    if let Ok(sample) = reply.result()
-                        && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
-                        && c.validate().is_ok()
-                        && c.vehicle == calibration_vehicle
-                    {
-                        self.calibrations.insert(c.vehicle.clone(), c);
-                    }
+                self.calibrations.insert(c.vehicle.clone(), c);
+            }
+        }
+    }
+
+    /// Re-sends the commands of the holds that are due, from the newest pose.
+    fn run_holds(&mut self) {
+        if self.holds.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        self.holds.retain(|_, h| h.until > now);
+        let due: Vec<(u8, Geodetic)> = self
+            .holds
+            .iter()
+            .filter(|(_, h)| h.next <= now)
+            .map(|(c, h)| (*c, h.target))
+            .collect();
+        let period = self.hold_period();
+        for (component, target) in due {
+            if let Some(h) = self.holds.get_mut(&component) {
+                // From now, not from the missed slot: a stall must not cause a burst.
+                h.next = now + period;
+            }
+            let Some(index) = self.aims.iter().position(|a| a.component == component) else {
+                continue;
+            };
+            match self.aim_once(index, &target) {
+                Ok(_) => self.counters.hold_commands += 1,
+                Err(e) => {
+                    self.counters.hold_skipped += 1;
+                    tracing::debug!(gimbal = component, "hold command skipped: {e}");
                 }
             }
         }
+    }
+
+    /// Computes the compensated angles of one gimbal for `target` from the pose predicted
+    /// to when the gimbal acts, and sends GIMBAL_MANAGER_SET_PITCHYAW.
+    fn aim_once(&mut self, index: usize, target: &Geodetic) -> Result<PointReply, String> {
+        let aim = &self.aims[index];
+        let (component, calibration_vehicle, horizon) =
+            (aim.component, aim.calibration_vehicle.clone(), aim.horizon);
         let calibration = self
             .calibrations
             .get(&calibration_vehicle)
             .ok_or_else(|| format!("no calibration of {calibration_vehicle} is available"))?
             .clone();
         let pose = self.poses.get(&calibration_vehicle).ok_or("no pose")?;
-        let (vehicle_pose, pose_age_s) = pose.vehicle_pose(Duration::from_secs(1))?;
-        let target = Geodetic::from_degrees(request.lat_deg, request.lon_deg, request.alt_m);
+        let lead_ns = (self.point_config.lead_s.clamp(0.0, 10.0) * 1e9) as u64;
+        let predicted = pose
+            .predict(now_ns() + lead_ns, &self.point_config.predict)
+            .map_err(|e| e.to_string())?;
         let angles = pointing_angles(
             &rotation_of(&calibration),
-            &vehicle_pose,
-            &target,
+            &predicted.pose,
+            target,
             GeodesyModel::Wgs84,
         );
         let raw = pointing_angles(
             &Rotation3::identity(),
-            &vehicle_pose,
-            &target,
+            &predicted.pose,
+            target,
             GeodesyModel::Wgs84,
         );
         let flags = if horizon {
@@ -913,7 +1050,7 @@ impl Service {
         if !self.send(&command) {
             return Err("the link has no peer to send to yet".into());
         }
-        tracing::info!(
+        tracing::debug!(
             gimbal = component,
             yaw_deg = angles.yaw_rad.to_degrees(),
             pitch_deg = angles.pitch_rad.to_degrees(),
@@ -928,7 +1065,8 @@ impl Service {
             pitch_deg: angles.pitch_rad.to_degrees(),
             uncompensated_deg: [raw.yaw_rad.to_degrees(), raw.pitch_rad.to_degrees()],
             flags: flags.bits(),
-            pose_age_s,
+            pose_age_s: predicted.attitude_age_s,
+            hold_s: 0.0,
         })
     }
 }

@@ -9,7 +9,7 @@
 use std::collections::BTreeMap;
 
 use boresight_schemas::{Geo, Message, Track, VehicleId};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
 use crate::camera::CameraModel;
 use crate::geodesy::Geodetic;
@@ -275,6 +275,25 @@ fn seconds_to_ns(s: f64) -> u64 {
     (s * 1e9) as u64
 }
 
+/// The vehicle's own streams at one instant ([`Aligner::own_at`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OwnInputs {
+    /// The instant, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Vehicle attitude `R_body_ned`.
+    pub body_from_ned: UnitQuaternion<f64>,
+    /// Gimbal encoder rotation `R_cam_pod`.
+    pub cam_from_pod: Rotation3<f64>,
+    /// The vehicle's GNSS antenna.
+    pub own: Geodetic,
+    /// Camera intrinsics in force.
+    pub camera: CameraModel,
+    /// Pod centre relative to the antenna, body axes, metres.
+    pub lever_arm_body_m: Vector3<f64>,
+    /// 1σ position error per axis of the vehicle's fix, metres.
+    pub own_position_sigma_m: f64,
+}
+
 /// The streams one vehicle's calibration needs: its own attitude, gimbal, camera, mount
 /// and geo, and the geo of every vehicle it might track.
 #[derive(Clone, Debug)]
@@ -365,8 +384,31 @@ impl Aligner {
 
     /// Interpolates every stream to the track's exposure time.
     pub fn align(&mut self, track: &Track) -> Result<FrameInputs, RejectReason> {
+        let own = self.own_at(track.stamp_ns)?;
+        let cfg = &self.config;
+        let target_stream = self
+            .geo
+            .get(&track.target)
+            .ok_or(RejectReason::UnknownTarget)?;
+        let (target, target_sigma) = target_at(target_stream, own.stamp_ns, cfg)?;
+        Ok(FrameInputs {
+            stamp_ns: own.stamp_ns,
+            body_from_ned: own.body_from_ned,
+            cam_from_pod: own.cam_from_pod,
+            own: own.own,
+            target,
+            pixel: track.pixel,
+            camera: own.camera,
+            lever_arm_body_m: own.lever_arm_body_m,
+            own_position_sigma_m: own.own_position_sigma_m,
+            target_position_sigma_m: target_sigma.unwrap_or(cfg.default_position_sigma_m),
+        })
+    }
+
+    /// The vehicle's own streams interpolated to `t`: all a frame needs but the target
+    /// (a geolocation, which is how the target is found).
+    pub fn own_at(&mut self, t: u64) -> Result<OwnInputs, RejectReason> {
         self.sort();
-        let t = track.stamp_ns;
         let cfg = &self.config;
         let camera = self
             .camera
@@ -396,25 +438,24 @@ impl Aligner {
                 .bracket(t, seconds_to_ns(cfg.max_own_geo_gap_s), Stream::OwnGeo)?;
         let own = lerp_geodetic(&w0.position, &w1.position, a);
         let own_sigma = w0.sigma_m.unwrap_or(cfg.default_position_sigma_m);
-
-        let target_stream = self
-            .geo
-            .get(&track.target)
-            .ok_or(RejectReason::UnknownTarget)?;
-        let (target, target_sigma) = target_at(target_stream, t, cfg)?;
-
-        Ok(FrameInputs {
+        Ok(OwnInputs {
             stamp_ns: t,
             body_from_ned,
             cam_from_pod,
             own,
-            target,
-            pixel: track.pixel,
             camera,
             lever_arm_body_m,
             own_position_sigma_m: own_sigma,
-            target_position_sigma_m: target_sigma.unwrap_or(cfg.default_position_sigma_m),
         })
+    }
+
+    /// Whether the vehicle's attitude, gimbal and geo each have a sample at or after `t`,
+    /// so that [`Aligner::own_at`] interpolates rather than fails.
+    pub fn own_ready(&self, t: u64) -> bool {
+        let passed = |newest: Option<u64>| newest.is_some_and(|s| s >= t);
+        passed(self.attitude.newest())
+            && passed(self.gimbal.newest())
+            && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()))
     }
 
     /// Whether every stream the frame needs has a sample at or after its stamp (or, for a
@@ -422,15 +463,11 @@ impl Aligner {
     /// use: a frame waits until this holds, or until its wait limit.
     pub fn is_ready(&self, track: &Track) -> bool {
         let t = track.stamp_ns;
-        let passed = |newest: Option<u64>| newest.is_some_and(|s| s >= t);
         let target_ok = self
             .geo
             .get(&track.target)
-            .is_some_and(|g| g.is_static || passed(g.series.newest()));
-        passed(self.attitude.newest())
-            && passed(self.gimbal.newest())
-            && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()))
-            && target_ok
+            .is_some_and(|g| g.is_static || g.series.newest().is_some_and(|s| s >= t));
+        self.own_ready(t) && target_ok
     }
 
     /// Newest stamp of any of the vehicle's own streams (attitude, gimbal, geo).

@@ -12,7 +12,7 @@
 //! * [`observation`]: inputs → one weighted pair of unit vectors.
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE.
 //! * [`calibrate`]: the offline pipeline; [`online`]: the same, one message at a time;
-//!   [`compensate`]: using a calibration.
+//!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod align;
@@ -22,6 +22,7 @@ pub mod compensate;
 pub mod geodesy;
 pub mod observation;
 pub mod online;
+pub mod predict;
 pub mod residual;
 pub mod rotation;
 pub mod statistical;

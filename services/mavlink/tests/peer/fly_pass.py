@@ -15,11 +15,12 @@ system 2 is a ground vehicle driving past, the cooperative target.
 
 Live, every clock (boot times, SYSTEM_TIME, GPS time, receipt) is the wall clock from the
 start; with --speed X the motion runs X times faster than the clocks (velocities scaled
-to match), so a 150 s pass takes 150/X s. After --duration the UAV and the target hold
-their final state (a hover) for --linger seconds, still sending and tracking. Everything
-received back is decoded and written to --received (JSON lines, flushed per message);
-each GIMBAL_MANAGER_SET_PITCHYAW is judged with this script's own forward model: how far
-the commanded optical axis is from the linger target point (truth "linger").
+to match), so a 150 s pass takes 150/X s. After --duration the target parks where it is
+(truth "linger") and the UAV flies on for --linger seconds, still sending and tracking.
+Everything received back is decoded and written to --received (JSON lines, flushed per
+message); each GIMBAL_MANAGER_SET_PITCHYAW is judged with this script's own forward model
+at the true state when it arrives: how far the commanded optical axis is from the parked
+target, and how far the first command that gimbal received would be by then.
 
 Conventions are those of boresight's MODEL.md: R_child_parent = Rx(roll) Ry(pitch)
 Rz(yaw) (frame rotations), a MAVLink quaternion is R_parent_child.
@@ -223,7 +224,7 @@ def boot_ms(t, before_s):
 def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s=0.0,
              timesync_requests=False):
     """Packets of a pass: physics at simulation time t, every clock at t0 + t / speed.
-    After duration_s the state is frozen (a hover) for linger_s more seconds. Live, the
+    After duration_s the target parks and the UAV flies on for linger_s more seconds. Live, the
     UAV's autopilot also asks for TIMESYNC once a second, as PX4 asks an onboard computer."""
     rng = random.Random(seed)
     sender = Sender()
@@ -250,22 +251,21 @@ def simulate(seed, faults, t0_s=T0_S, speed=1.0, duration_s=DURATION_S, linger_s
     steps = int(round((duration_s + linger_s) * 1000))
     for ms in range(0, steps, 10):  # a 100 Hz master clock
         t = ms / 1000.0  # clocks
-        ts = min(t, duration_s)  # physics: frozen after the pass
-        hover = t > duration_s
-        faults_now = faults and not hover
-        uav_local, uav_vel, (yaw, pitch, roll) = uav_state(ts)
-        tgt_local, tgt_vel = target_state(ts)
-        uav_vel, tgt_vel = [(0.0 if hover else v * speed) for v in uav_vel], \
-            [(0.0 if hover else v * speed) for v in tgt_vel]
+        parked = t > duration_s  # the target stops after the pass; the UAV flies on
+        faults_now = faults and not parked
+        uav_local, uav_vel, (yaw, pitch, roll) = uav_state(t)
+        tgt_local, tgt_vel = target_state(min(t, duration_s))
+        uav_vel = [v * speed for v in uav_vel]
+        tgt_vel = [(0.0 if parked else v * speed) for v in tgt_vel]
         body_from_ned = euler(yaw, pitch, roll)
         # The gimbal servo keeps the target near the image centre, with a small lag.
         l_ned = line_of_sight_ned(uav_local, tgt_local)
         l_body = mv(body_from_ned, l_ned)
         l_body = unit([l_body[i] - LEVER_ARM_BODY_M[i] for i in range(3)])
         p_pod = mv(mount, l_body)
-        g_yaw = math.atan2(p_pod[1], p_pod[0]) + math.radians(0.4) * math.sin(1.3 * ts)
+        g_yaw = math.atan2(p_pod[1], p_pod[0]) + math.radians(0.4) * math.sin(1.3 * t)
         g_pitch = (math.atan2(-p_pod[2], math.hypot(p_pod[0], p_pod[1]))
-                   + math.radians(0.3) * math.cos(1.1 * ts))
+                   + math.radians(0.3) * math.cos(1.1 * t))
         cam_from_pod = euler(g_yaw, g_pitch, 0.0)
         cam_from_ned = mm(cam_from_pod, mm(mount, body_from_ned))
         bms = boot(t, UAV_BOOT_BEFORE_S)
@@ -373,26 +373,20 @@ def inject_faults(packets, rng, counts):
         counts["garbage_runs"] += 1
 
 
-def hover_truth(duration_s):
-    """The state held after the pass, and the point a bridge is asked to aim at: the
-    ground target's antenna (ellipsoidal height)."""
-    uav_local, _, (yaw, pitch, roll) = uav_state(duration_s)
+def linger_truth(duration_s):
+    """Where the target parks after the pass: the point a bridge is asked to aim at (the
+    ground target's antenna, ellipsoidal height)."""
     tgt_local, _ = target_state(duration_s)
-    la, lo, h = local_to_geodetic(*uav_local)
     lt, lot, ht = local_to_geodetic(*tgt_local)
-    return {
-        "uav_lat_deg": math.degrees(la), "uav_lon_deg": math.degrees(lo), "uav_alt_m": h,
-        "uav_attitude_deg": [math.degrees(a) for a in (yaw, pitch, roll)],
-        "target_lat_deg": math.degrees(lt), "target_lon_deg": math.degrees(lot), "target_alt_m": ht,
-    }
+    return {"target_lat_deg": math.degrees(lt), "target_lon_deg": math.degrees(lot), "target_alt_m": ht}
 
 
-def judge(msg, duration_s):
-    """Where the target point lands for a received GIMBAL_MANAGER_SET_PITCHYAW, by this
-    script's forward model at the hover state: the angle between the commanded optical
-    axis and the line of sight from the pod centre, and the pixel it is seen at."""
-    uav_local, _, (yaw, pitch, roll) = uav_state(duration_s)
-    tgt_local, _ = target_state(duration_s)
+def judge(msg, t, duration_s):
+    """Where the parked target lands for a GIMBAL_MANAGER_SET_PITCHYAW acted on at
+    simulation time t, by this script's forward model: the angle between the commanded
+    optical axis and the line of sight from the pod centre, and the pixel it is seen at."""
+    uav_local, _, (yaw, pitch, roll) = uav_state(t)
+    tgt_local, _ = target_state(min(t, duration_s))
     body_from_ned = euler(yaw, pitch, roll)
     l_body = mv(body_from_ned, line_of_sight_ned(uav_local, tgt_local))
     l_body = [l_body[i] - LEVER_ARM_BODY_M[i] for i in range(3)]
@@ -419,7 +413,7 @@ def truth(counts, seed, t0_s=T0_S, duration_s=DURATION_S):
         "seed": seed,
         "t0_utc_s": t0_s,
         "duration_s": duration_s,
-        "hover": hover_truth(duration_s),
+        "linger": linger_truth(duration_s),
         "uav": {"system_id": UAV, "vehicle": "uav-1"},
         "target": {"system_id": TARGET, "vehicle": "ugv-1"},
         "gimbals": {"joint_angles": GIMBAL_JOINT, "earth_frame": GIMBAL_EARTH,
@@ -439,11 +433,13 @@ def truth(counts, seed, t0_s=T0_S, duration_s=DURATION_S):
 class Receiver:
     """Decodes what the bridge sends back and writes it to a JSON-lines file."""
 
-    def __init__(self, path, duration_s):
+    def __init__(self, path, duration_s, speed):
         self.out = open(path, "w") if path else None
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
         self.duration_s = duration_s
+        self.speed = speed
+        self.first_command = {}  # gimbal device id → the first command it received
         self.lock = threading.Lock()
         # Set once the clocks have started: then TIMESYNC requests are answered.
         self.t0 = None
@@ -483,8 +479,13 @@ class Receiver:
                       for k, v in m.to_dict().items() if k != "mavpackettype"}
             rec = {"type": m.get_type(), "system": m.get_srcSystem(), "component": m.get_srcComponent(),
                    "fields": fields}
-            if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW":
-                rec["judged"] = judge(m, self.duration_s)
+            if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW" and self.t0 is not None:
+                t = (rx_s - self.t0) * self.speed
+                rec["judged"] = judge(m, t, self.duration_s)
+                first = self.first_command.setdefault(m.gimbal_device_id, m)
+                # Had the gimbal kept its first command, this is where the target would be.
+                rec["judged"]["first_command_off_axis_deg"] = \
+                    judge(first, t, self.duration_s).get("off_axis_deg")
             if m.get_type() == "TIMESYNC":
                 judged = self.timesync(m, rx_s)
                 if judged is not None:
@@ -515,7 +516,7 @@ def main():
     ap.add_argument("--serial-pty", action="store_true", help="fly live over a pseudo-terminal (serial line)")
     ap.add_argument("--speed", type=float, default=1.0, help="live: motion runs this much faster than the clocks")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="live: seconds of the pass (simulation time)")
-    ap.add_argument("--linger", type=float, default=0.0, help="live: seconds to hover after the pass")
+    ap.add_argument("--linger", type=float, default=0.0, help="live: seconds to fly on after the pass, the target parked")
     ap.add_argument("--received", help="live: write decoded messages from the bridge here (JSON lines)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-faults", action="store_true", help="no corrupt frames or bad fields")
@@ -536,7 +537,7 @@ def main():
             # Port 0: the system picks one; the caller reads it here.
             print(f"listening on tcp 127.0.0.1:{server.getsockname()[1]}", file=sys.stderr, flush=True)
             conn, _ = server.accept()
-        receiver = Receiver(args.received, args.duration)
+        receiver = Receiver(args.received, args.duration, args.speed)
         pty_master = None
         if args.serial_pty:
             pty_master, pty_slave = os.openpty()
