@@ -530,7 +530,8 @@ impl Bridge {
         let Some(stamp_ns) = self.stamp(sys, comp, d.time_boot_ms, receipt_ns) else {
             return;
         };
-        let Some(alt_m) = self.ellipsoidal(sys, f64::from(d.alt) / 1000.0) else {
+        let (lat_deg, lon_deg) = (f64::from(d.lat) * 1e-7, f64::from(d.lon) * 1e-7);
+        let Some(alt_m) = self.ellipsoidal(sys, lat_deg, lon_deg, f64::from(d.alt) / 1000.0) else {
             return;
         };
         let (h_acc_m, v_acc_m) = self
@@ -591,11 +592,12 @@ impl Bridge {
         )
     }
 
-    fn ellipsoidal(&mut self, sys: u8, alt_msl_m: f64) -> Option<f64> {
-        match self.datum.ellipsoidal_m(sys, alt_msl_m) {
+    fn ellipsoidal(&mut self, sys: u8, lat_deg: f64, lon_deg: f64, alt_msl_m: f64) -> Option<f64> {
+        match self.datum.ellipsoidal_m(sys, lat_deg, lon_deg, alt_msl_m) {
             Ok((h, source)) => {
                 let key = match source {
                     DatumSource::Own => "own",
+                    DatumSource::Model => "egm96",
                     DatumSource::Shared => "shared",
                     DatumSource::Configured => "configured",
                     DatumSource::AssumedZero => "assumed_zero",
@@ -789,7 +791,8 @@ impl Bridge {
             _ => Some(receipt_ns),
         };
         let Some(stamp_ns) = stamp else { return };
-        let Some(alt_m) = self.ellipsoidal(sys, f64::from(d.alt)) else {
+        let (lat_deg, lon_deg) = (f64::from(d.lat) * 1e-7, f64::from(d.lon) * 1e-7);
+        let Some(alt_m) = self.ellipsoidal(sys, lat_deg, lon_deg, f64::from(d.alt)) else {
             return;
         };
         let has_velocity = d.est_capabilities & 2 != 0;

@@ -179,6 +179,13 @@ pub struct DatumConfig {
     /// measured (default true): the geoid changes by centimetres over kilometres, while
     /// mixing datums between the vehicle and its target costs tens of metres.
     pub share_undulation: bool,
+    /// The geoid model for systems without an undulation of their own (default
+    /// `egm96`). It comes before `share_undulation` and the fallback, which only apply
+    /// with `none`.
+    pub geoid_model: GeoidModel,
+    /// A system's model undulation is recomputed when its fix has moved this far,
+    /// metres (default 500: EGM96 slopes are ≲ 10 cm/km, so ≤ 5 cm).
+    pub model_recompute_m: f64,
     /// Undulation to use when none was measured, metres (default none).
     pub fallback_undulation_m: Option<f64>,
     /// What to do when no undulation is known at all (default `treat_msl_as_ellipsoid`).
@@ -192,11 +199,25 @@ impl Default for DatumConfig {
         Self {
             use_gps_raw_int: true,
             share_undulation: true,
+            geoid_model: GeoidModel::Egm96,
+            model_recompute_m: 500.0,
             fallback_undulation_m: None,
             when_unknown: UnknownDatum::TreatMslAsEllipsoid,
             max_undulation_m: 120.0,
         }
     }
+}
+
+/// A geoid model evaluated at the fix.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeoidModel {
+    /// EGM96 to degree and order 360 (the `egm96` crate's spherical-harmonic series;
+    /// NGA's test values to 3 mm). What most GNSS receivers report MSL against.
+    #[default]
+    Egm96,
+    /// No model: the shared undulation, the fallback, then `when_unknown`.
+    None,
 }
 
 /// Policy when no geoid undulation is known.

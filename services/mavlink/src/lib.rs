@@ -24,8 +24,8 @@ pub mod tlog;
 
 pub use bridge::{Bridge, BridgeStats, bridge_records};
 pub use config::{
-    AttitudeSource, BridgeConfig, CameraConfig, ConfigError, DatumConfig, GimbalConfig, GimbalKind,
-    SystemConfig, TimeConfig, TrackerConfig, UnknownDatum, YawFrame,
+    AttitudeSource, BridgeConfig, CameraConfig, ConfigError, DatumConfig, GeoidModel, GimbalConfig,
+    GimbalKind, SystemConfig, TimeConfig, TrackerConfig, UnknownDatum, YawFrame,
 };
 pub use frame::{Frame, FrameError, decode_frame, encode_frame_v2};
 /// The `mavlink` crate this library is built against (use its `common::MavMessage`).

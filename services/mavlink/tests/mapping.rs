@@ -1,6 +1,7 @@
 //! Each MAVLink message's mapping against values computed by hand from MODEL.md and the
 //! message definitions.
 
+use boresight_mavlink::datum::egm96_undulation_m;
 use boresight_mavlink::mavlink::dialects::common::{
     ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, CAMERA_TRACKING_IMAGE_STATUS_DATA,
     CameraTrackingStatusFlags, FOLLOW_TARGET_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
@@ -21,6 +22,8 @@ attitude_source = "auto"
 [datum]
 use_gps_raw_int = true
 share_undulation = true
+geoid_model = "egm96"
+model_recompute_m = 500.0
 when_unknown = "treat_msl_as_ellipsoid"
 max_undulation_m = 120.0
 
@@ -346,7 +349,8 @@ fn positions_use_the_gps_undulation_and_peers_become_targets() {
     ));
     assert!(close((pod.lon_deg - g.lon_deg) * m_per_deg_lon, 0.6, 0.003));
     assert!(close(pod.alt_m - g.alt_m, -0.35, 1e-4));
-    // A peer with no GPS_RAW_INT of its own takes the shared undulation.
+    // A peer with no GPS_RAW_INT of its own gets EGM96 at its fix (the model's own
+    // accuracy is tested against NGA's values in `datum`).
     let peer = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
         time_boot_ms: 5_000,
         lat: 314_610_000,
@@ -359,7 +363,14 @@ fn positions_use_the_gps_undulation_and_peers_become_targets() {
         panic!("{out:?}")
     };
     assert_eq!(p.vehicle, id("mav-7"));
-    assert!(close(p.alt_m, 469.0, 1e-9));
+    let n = egm96_undulation_m(31.461, 104.681);
+    assert!(
+        close(p.alt_m, 500.0 + n, 1e-9),
+        "{} vs {}",
+        p.alt_m,
+        500.0 + n
+    );
+    assert_eq!(b.stats().datum.get("egm96"), Some(&1));
     assert_eq!(
         p.stamp_ns,
         T0_NS + 250_000_000,
@@ -381,7 +392,11 @@ fn positions_use_the_gps_undulation_and_peers_become_targets() {
         panic!("{out:?}")
     };
     assert_eq!(f.vehicle, id("ugv-1"));
-    assert!(close(f.alt_m, 449.0, 1e-9));
+    assert!(close(
+        f.alt_m,
+        480.0 + egm96_undulation_m(31.462, 104.682),
+        1e-9
+    ));
     assert_eq!(
         (f.vel_ned_mps, f.h_acc_m),
         (Some([1.0, 2.0, 0.0]), Some(0.5))

@@ -12,7 +12,9 @@
 //! of sight turns at up to ~5°/s in the weaving figure-eight, i.e. ≤ 0.02° per frame and
 //! mostly averaging out; the target's clock has no SYSTEM_TIME, so it is stamped at its
 //! fastest delivery (5 ms link minimum: 1.6 cm of its 3.2 m/s motion, < 0.001°); the
-//! geoid differs by ≤ 4 cm between the two (< 0.002°). f32/degE7 quantisation is below
+//! target sends no GPS_RAW_INT, so its MSL altitude is turned back into ellipsoidal height
+//! with the bridge's EGM96, which differs from the peer's local geoid by a few cm
+//! (< 0.002°; an 11 m datum error was 0.1°). f32/degE7 quantisation is below
 //! 0.0001°. 0.03° is 1.5× the worst per-frame timing term: loose enough for the link
 //! model, ten times tighter than any frame or sign error would produce (≥ 0.3°).
 

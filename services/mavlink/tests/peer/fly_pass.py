@@ -49,8 +49,11 @@ UAV_BOOT_BEFORE_S = 200.0  # the UAV autopilot booted this long before T0
 TARGET_BOOT_BEFORE_S = 1000.0  # the target's autopilot, on its own clock
 LAT0_DEG, LON0_DEG = 31.46, 104.68  # the target's start
 TARGET_H_M = 480.0  # ellipsoidal height of the target antenna
-GEOID_N0_M = -31.0  # geoid undulation at the start (≈ EGM96 there)
-GEOID_SLOPE_PER_M = 1e-5  # 1 cm per km northwards: the geoid is smooth
+# The receivers' geoid (what their MSL altitudes are against): EGM96 near the start,
+# −42.03 m, rising 2 cm per km northwards. A bridge that adds back a different geoid to a
+# system without GPS_RAW_INT puts that system's height off by the difference.
+GEOID_N0_M = -42.03
+GEOID_SLOPE_PER_M = 2e-5
 MOUNT_ERROR_DEG = (2.0, -1.5, 0.8)  # R_pod_body yaw, pitch, roll (the unknown)
 EARTH_REF_ERROR_DEG = (1.2, 0.4, -0.3)  # earth-frame gimbal: its reference error
 VEHICLE_REF_ERROR_DEG = (-0.9, 0.25, 0.35)  # vehicle-frame gimbal: its reference error
