@@ -335,3 +335,51 @@ fn bad_schedules_name_their_field() {
     .expect_err("self-tracking accepted");
     assert!(err.to_string().contains("itself"), "{err}");
 }
+
+/// What `boresight serve` does with the demo, without its transport: messages in stamp
+/// order into the online calibrator, one solve per second of flight (serve solves at
+/// 2 Hz and the e2e test replays at twice real time). Frames between solves are gated
+/// against an estimate up to a second old; early in uav-6's flight that estimate is
+/// observable yet uncertain by ~0.9° about one axis, and its first turn must not cost it
+/// frames the offline pipeline keeps (it lost 3% before the gate counted the estimate's
+/// own σ, and the e2e test failed on it under load).
+#[test]
+fn the_online_gate_keeps_the_frames_the_offline_one_keeps() {
+    use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
+
+    let scenario = Scenario::from_toml(DEMO_SCENARIO).expect("the demo scenario is valid");
+    let out = simulate(&scenario, SEED).expect("simulates");
+    for v in scenario.vehicles.iter().filter(|v| v.pod.is_some()) {
+        let uav = VehicleId::new(v.id.clone()).unwrap();
+        let offline = calibrate_messages(
+            &out.messages,
+            &uav,
+            &CalibrationConfig::default(),
+            &Prior::default(),
+        )
+        .unwrap();
+        let mut online =
+            OnlineCalibrator::new(uav.clone(), OnlineConfig::default(), Prior::default());
+        let mut next_solve_ns = 0;
+        for m in &out.messages {
+            online.push(m);
+            if m.stamp_ns() >= next_solve_ns {
+                online.process();
+                online.solve();
+                next_solve_ns = m.stamp_ns() + 1_000_000_000;
+            }
+        }
+        online.flush();
+        let live = online.solve().expect("a calibration");
+        // The two gate differently (all at once vs warm-up then one by one), so a few
+        // borderline frames may go either way: 0.5% of ~4200 is 21 frames, a sixth of
+        // what the blind gate threw away.
+        let used = offline.used() as f64;
+        assert!(
+            (live.observations_used as f64 - used).abs() <= 0.005 * used,
+            "{uav}: live {} offline {used}; live rejected {:?}",
+            live.observations_used,
+            online.rejected()
+        );
+    }
+}

@@ -213,10 +213,16 @@ fn a_simulated_swarm_calibrates_itself_over_zenoh_and_iceoryx2() {
                 );
             }
             let used = offline[uav]["observations"]["used"].as_u64().unwrap();
+            let rejected = statuses
+                .lock()
+                .unwrap()
+                .get(uav)
+                .map(|st| st.rejected.clone());
             assert!(
                 c.observations_used as f64 > 0.97 * used as f64,
-                "{uav}: {} of {used}",
-                c.observations_used
+                "{uav}: {} of {used}; live rejected {rejected:?}, offline {}",
+                c.observations_used,
+                offline[uav]["observations"]
             );
         }
     }

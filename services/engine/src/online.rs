@@ -5,7 +5,7 @@
 //! the same [`Aligner`], [`build_observation`], [`WahbaAccumulator`] and σ layers as
 //! `calibrate`. Outliers: the first `warmup_observations` are gated together, like the
 //! offline pipeline does; later frames are gated one by one against the current
-//! estimate. The jackknife uses time blocks that merge pairwise as the mission grows.
+//! estimate, with its own σ along the ray added to the frame's. The jackknife uses time blocks that merge pairwise as the mission grows.
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -14,7 +14,7 @@ use boresight_schemas::{Calibration, Message, TargetCount, Track, VehicleId};
 use crate::align::{Aligner, RejectReason};
 use crate::calibrate::CalibrationConfig;
 use crate::observation::{Observation, build_observation};
-use crate::residual::residual_angle_rad;
+use crate::residual::{prediction_sigma_rad, residual_angle_rad};
 use crate::statistical::StatisticalAccumulator;
 use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 
@@ -166,9 +166,12 @@ impl Gated {
         }
         let cal = &config.calibration;
         let angle = residual_angle_rad(&obs, &solution.pod_from_body.to_rotation_matrix());
-        // The unit-weight σ (per axis) is the scale the offline gate estimates robustly.
-        let gate = cal.outlier_gate_sigma * solution.unit_weight_sigma.max(1e-12);
-        if angle * obs.weight.sqrt() > gate && angle > cal.outlier_floor_rad {
+        // The innovation's σ: the frame's own (scaled by the unit-weight σ, the scale the
+        // offline gate estimates robustly) and the estimate's along this ray.
+        let own = solution.unit_weight_sigma.max(1e-12) / obs.weight.sqrt();
+        let predicted = prediction_sigma_rad(&obs.l_body, &solution.covariance_body_rad2);
+        let gate = cal.outlier_gate_sigma * own.hypot(predicted);
+        if angle > gate && angle > cal.outlier_floor_rad {
             return Offer::Outlier;
         }
         self.segment.add(&obs, &target, block_ns(config));

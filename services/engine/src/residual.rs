@@ -1,6 +1,6 @@
 //! The paper's accuracy figure and the per-observation residual used to gate outliers.
 
-use nalgebra::Rotation3;
+use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::observation::Observation;
 use crate::rotation::{azimuth_elevation, wrap_pi};
@@ -40,4 +40,37 @@ pub fn residual_angle_rad(obs: &Observation, pod_from_body: &Rotation3<f64>) -> 
         .cross(&obs.p_pod)
         .norm()
         .atan2(predicted.dot(&obs.p_pod))
+}
+
+/// Per-axis 1σ that the estimate's own uncertainty puts on the predicted line of sight
+/// `R̂·l_body`, radians. A small rotation error δ (body frame, covariance `C`) moves the
+/// ray by `δ × l`, whose mean squared length is `tr C − lᵀ C l`, shared by the two axes
+/// across the ray. A streaming gate must add this to the observation's own σ: early on,
+/// with one geometry, an "observable" estimate can still be uncertain by far more than
+/// one frame's noise along some directions, and good frames from a new geometry would
+/// otherwise be thrown away as outliers exactly when they are most informative.
+pub fn prediction_sigma_rad(l_body: &Vector3<f64>, covariance_body_rad2: &Matrix3<f64>) -> f64 {
+    let along = (l_body.transpose() * covariance_body_rad2 * l_body)[0];
+    ((covariance_body_rad2.trace() - along) / 2.0)
+        .max(0.0)
+        .sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prediction_sigma_counts_only_rotations_that_move_the_ray() {
+        let c = Matrix3::from_diagonal(&Vector3::new(4e-6, 9e-6, 16e-6));
+        // Along x: the x-rotation spins the ray in place; y and z move it.
+        let sx = prediction_sigma_rad(&Vector3::x(), &c);
+        assert!((sx - ((9e-6 + 16e-6) / 2.0f64).sqrt()).abs() < 1e-15);
+        let sz = prediction_sigma_rad(&Vector3::z(), &c);
+        assert!((sz - ((4e-6 + 9e-6) / 2.0f64).sqrt()).abs() < 1e-15);
+        // An isotropic σ² per axis gives σ per axis across any ray.
+        let iso = Matrix3::identity() * 1e-6;
+        let l = Vector3::new(1.0, -2.0, 0.5).normalize();
+        assert!((prediction_sigma_rad(&l, &iso) - 1e-3).abs() < 1e-15);
+    }
 }
