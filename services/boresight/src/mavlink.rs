@@ -314,88 +314,27 @@ impl Conn {
                 address,
                 stream,
                 retry_at,
-            } => {
-                if stream.is_none() {
-                    if Instant::now() < *retry_at {
-                        std::thread::sleep(READ_TIMEOUT);
-                        return Vec::new();
-                    }
-                    *retry_at = Instant::now() + RECONNECT_PERIOD;
-                    match connect_tcp(address) {
-                        Ok(s) => {
-                            tracing::info!(%address, "TCP connected");
-                            *stream = Some(s);
-                        }
-                        Err(e) => {
-                            tracing::warn!(%address, "TCP connect failed, retrying in 1 s: {e:#}");
-                            return Vec::new();
-                        }
-                    }
-                }
-                let Some(s) = stream.as_mut() else {
-                    return Vec::new();
-                };
-                match s.read(buf) {
-                    Ok(0) => {
-                        tracing::warn!(%address, "TCP connection closed, reconnecting");
-                        *stream = None;
-                        Vec::new()
-                    }
-                    Ok(n) => decoder.push_stream(&buf[..n]),
-                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                        Vec::new()
-                    }
-                    Err(e) => {
-                        tracing::warn!(%address, "TCP read failed, reconnecting: {e}");
-                        *stream = None;
-                        Vec::new()
-                    }
-                }
-            }
+            } => receive_stream(
+                stream,
+                retry_at,
+                address,
+                || connect_tcp(address),
+                decoder,
+                buf,
+            ),
             Self::Serial {
                 path,
                 baud,
                 port,
                 retry_at,
-            } => {
-                if port.is_none() {
-                    if Instant::now() < *retry_at {
-                        std::thread::sleep(READ_TIMEOUT);
-                        return Vec::new();
-                    }
-                    *retry_at = Instant::now() + RECONNECT_PERIOD;
-                    match open_serial(path, *baud) {
-                        Ok(p) => {
-                            tracing::info!(%path, baud, "serial port reopened");
-                            *port = Some(p);
-                        }
-                        Err(e) => {
-                            tracing::warn!("{e:#}; retrying in 1 s");
-                            return Vec::new();
-                        }
-                    }
-                }
-                let Some(p) = port.as_mut() else {
-                    return Vec::new();
-                };
-                match p.read(buf) {
-                    Ok(0) => {
-                        // A tty reads 0 only at a hangup: the device is gone.
-                        tracing::warn!(%path, "serial port hung up, reopening");
-                        *port = None;
-                        Vec::new()
-                    }
-                    Ok(n) => decoder.push_stream(&buf[..n]),
-                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                        Vec::new()
-                    }
-                    Err(e) => {
-                        tracing::warn!(%path, "serial read failed, reopening: {e}");
-                        *port = None;
-                        Vec::new()
-                    }
-                }
-            }
+            } => receive_stream(
+                port,
+                retry_at,
+                path,
+                || open_serial(path, *baud),
+                decoder,
+                buf,
+            ),
         }
     }
 
@@ -417,13 +356,62 @@ impl Conn {
     }
 }
 
+/// Reads a byte-stream link (TCP, serial) and reopens it when it has failed, at most once
+/// per [`RECONNECT_PERIOD`]: a missing device or a refused connection costs one attempt a
+/// second, and a USB adapter plugged back in or an autopilot rebooted is picked up again.
+fn receive_stream<R: Read>(
+    link: &mut Option<R>,
+    retry_at: &mut Instant,
+    name: &str,
+    open: impl FnOnce() -> anyhow::Result<R>,
+    decoder: &mut StreamDecoder,
+    buf: &mut [u8],
+) -> Vec<Frame> {
+    if link.is_none() {
+        if Instant::now() < *retry_at {
+            std::thread::sleep(READ_TIMEOUT);
+            return Vec::new();
+        }
+        *retry_at = Instant::now() + RECONNECT_PERIOD;
+        match open() {
+            Ok(r) => {
+                tracing::info!(link = name, "link open");
+                *link = Some(r);
+            }
+            Err(e) => {
+                tracing::warn!(link = name, "{e:#}; retrying in 1 s");
+                return Vec::new();
+            }
+        }
+    }
+    let Some(r) = link.as_mut() else {
+        return Vec::new();
+    };
+    match r.read(buf) {
+        // TCP: the other end closed. A tty reads 0 only at a hangup: the device is gone.
+        Ok(0) => {
+            tracing::warn!(link = name, "link closed, reopening");
+            *link = None;
+            Vec::new()
+        }
+        Ok(n) => decoder.push_stream(&buf[..n]),
+        Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Vec::new(),
+        Err(e) => {
+            tracing::warn!(link = name, "read failed, reopening: {e}");
+            *link = None;
+            Vec::new()
+        }
+    }
+}
+
 fn connect_tcp(address: &str) -> anyhow::Result<TcpStream> {
     let addr = address
         .to_socket_addrs()
         .with_context(|| format!("cannot resolve {address}"))?
         .next()
         .with_context(|| format!("{address} resolves to nothing"))?;
-    let s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).context("connect")?;
+    let s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))
+        .with_context(|| format!("TCP connect to {address}"))?;
     s.set_read_timeout(Some(READ_TIMEOUT))
         .context("TCP socket")?;
     s.set_nodelay(true).context("TCP socket")?;
@@ -1169,5 +1157,54 @@ mod tests {
             text.contains("/nonexistent/ttyUSB9") && text.contains("57600"),
             "{text}"
         );
+    }
+
+    /// Receives until `done` says so, for at most `limit`.
+    fn receive_until(conn: &mut Conn, limit: Duration, mut done: impl FnMut(&Conn, usize) -> bool) {
+        let (mut decoder, mut buf, mut counters) =
+            (StreamDecoder::new(), vec![0u8; 4096], Counters::default());
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            let frames = conn.receive(&mut decoder, &mut buf, &mut counters).len();
+            if done(conn, frames) {
+                return;
+            }
+        }
+        panic!("not within {limit:?}");
+    }
+
+    #[test]
+    fn a_tcp_link_that_drops_is_reconnected() {
+        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let url = format!("tcp:{}", server.local_addr().unwrap());
+        let mut conn = Conn::open(&url.parse().unwrap()).unwrap();
+        let heartbeat = encode_frame_v2(1, 1, 0, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+        let connected = |conn: &Conn| {
+            matches!(
+                conn,
+                Conn::Tcp {
+                    stream: Some(_),
+                    ..
+                }
+            )
+        };
+
+        // Connected at the first receive; the frame the autopilot sends arrives.
+        receive_until(&mut conn, Duration::from_secs(5), |c, _| connected(c));
+        let (mut first, _) = server.accept().unwrap();
+        first.write_all(&heartbeat).unwrap();
+        receive_until(&mut conn, Duration::from_secs(5), |_, n| n == 1);
+
+        // The autopilot end closes (a reboot): the link notices and lets go.
+        drop(first);
+        receive_until(&mut conn, Duration::from_secs(5), |c, _| !connected(c));
+
+        // Reconnected within one RECONNECT_PERIOD, and frames flow again.
+        let dropped = Instant::now();
+        receive_until(&mut conn, Duration::from_secs(5), |c, _| connected(c));
+        assert!(dropped.elapsed() <= RECONNECT_PERIOD + Duration::from_millis(500));
+        let (mut second, _) = server.accept().unwrap();
+        second.write_all(&heartbeat).unwrap();
+        receive_until(&mut conn, Duration::from_secs(5), |_, n| n == 1);
     }
 }

@@ -26,13 +26,10 @@ const CONFIG: &str = r#"
 [[systems]]
 system_id = 1
 vehicle = "uav-1"
-lever_arm_body_m = [0.6, 0.1, 0.35]
-camera = { focal_length_m = 0.025, pixel_pitch_m = [2.9e-6, 2.9e-6], resolution_px = [1920, 1080] }
-tracker = { component_id = 100, target = "ugv-1", latency_s = 0.05 }
-
-[[systems.gimbals]]
-component_id = 154
-kind = { type = "joint_angles" }
+lever_arm_body_m = [0.5, 0.0, 0.3]
+camera = { focal_length_m = 0.035, pixel_pitch_m = [3.45e-6, 3.45e-6], resolution_px = [1440, 1080] }
+tracker = { component_id = 100, target = "ugv-1", latency_s = 0.04 }
+gimbals = [{ component_id = 154, kind = { type = "joint_angles" } }]
 
 [[systems]]
 system_id = 2

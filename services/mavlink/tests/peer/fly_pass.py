@@ -570,6 +570,21 @@ def main():
         if args.truth:
             with open(args.truth, "w") as f:
                 json.dump(truth(counts, args.seed, t0, args.duration), f, indent=1)
+        def pump(read, until_closed):
+            """Feeds what the link gives to the receiver. A pty or UDP socket errs until
+            the bridge is there (retry); a TCP connection that errs or ends is over."""
+            while True:
+                try:
+                    data = read()
+                except OSError:  # pty: EIO while nobody holds the line open
+                    if until_closed:
+                        return
+                    time.sleep(0.05)
+                    continue
+                if until_closed and not data:
+                    return
+                receiver.feed(data)
+
         if pty_master is not None:
             def transmit(frame):
                 try:
@@ -580,13 +595,7 @@ def main():
                     return False
 
             def receive():
-                while True:
-                    try:
-                        data = os.read(pty_master, 65536)
-                    except OSError:  # EIO: nobody holds the line open
-                        time.sleep(0.05)
-                        continue
-                    receiver.feed(data)
+                pump(lambda: os.read(pty_master, 65536), until_closed=False)
         elif server is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
@@ -595,13 +604,7 @@ def main():
                 return True
 
             def receive():
-                while True:
-                    try:
-                        data, _ = sock.recvfrom(65536)
-                    except OSError:
-                        time.sleep(0.05)  # nothing sent yet, or the bridge is not up
-                        continue
-                    receiver.feed(data)
+                pump(lambda: sock.recvfrom(65536)[0], until_closed=False)
         else:
             def transmit(frame):
                 try:
@@ -611,14 +614,7 @@ def main():
                     return False
 
             def receive():
-                while True:
-                    try:
-                        data = conn.recv(65536)
-                    except OSError:
-                        return
-                    if not data:
-                        return
-                    receiver.feed(data)
+                pump(lambda: conn.recv(65536), until_closed=True)
         # The receiver answers TIMESYNC from its own thread: one frame at a time on the link.
         link_lock = threading.Lock()
         unlocked = transmit
