@@ -8,7 +8,8 @@
 //!   judged by the peer's own forward model and the GIMBAL_MANAGER_SET_PITCHYAW it got.
 //!
 //! Needs the git-ignored venv at the workspace root (`python3 -m venv .venv &&
-//! .venv/bin/pip install pymavlink`); without it each test prints SKIPPED and passes.
+//! .venv/bin/pip install pymavlink`); without it each test prints SKIPPED and passes,
+//! unless `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails.
 
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
@@ -41,13 +42,17 @@ const CALIBRATIONS: [(&str, &str); 3] = [
 
 fn python() -> Option<PathBuf> {
     let python = workspace().join(".venv/bin/python");
-    if !python.exists() {
-        return None;
-    }
-    let ok = Command::new(&python)
-        .args(["-c", "import pymavlink"])
-        .status()
-        .is_ok_and(|s| s.success());
+    let ok = python.exists()
+        && Command::new(&python)
+            .args(["-c", "import pymavlink"])
+            .status()
+            .is_ok_and(|s| s.success());
+    // `.ci/run` sets this: there a missing peer fails the test instead of skipping it.
+    assert!(
+        ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
+        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pymavlink",
+        workspace().display()
+    );
     ok.then_some(python)
 }
 

@@ -38,13 +38,17 @@ fn workspace() -> PathBuf {
 
 fn python() -> Option<PathBuf> {
     let python = workspace().join(".venv/bin/python");
-    if !python.exists() {
-        return None;
-    }
-    let ok = Command::new(&python)
-        .args(["-c", "import pymavlink"])
-        .status()
-        .is_ok_and(|s| s.success());
+    let ok = python.exists()
+        && Command::new(&python)
+            .args(["-c", "import pymavlink"])
+            .status()
+            .is_ok_and(|s| s.success());
+    // `.ci/run` sets this: there a missing peer fails the test instead of skipping it.
+    assert!(
+        ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
+        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pymavlink",
+        workspace().display()
+    );
     ok.then_some(python)
 }
 
