@@ -11,6 +11,9 @@
 //! .venv/bin/pip install pymavlink`); without it each test prints SKIPPED and passes,
 //! unless `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails.
 
+#[path = "../../services/mavlink/tests/peer/venv.rs"]
+mod venv;
+
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -41,19 +44,7 @@ const CALIBRATIONS: [(&str, &str); 3] = [
 ];
 
 fn python() -> Option<PathBuf> {
-    let python = workspace().join(".venv/bin/python");
-    let ok = python.exists()
-        && Command::new(&python)
-            .args(["-c", "import pymavlink"])
-            .status()
-            .is_ok_and(|s| s.success());
-    // `.ci/run` sets this: there a missing peer fails the test instead of skipping it.
-    assert!(
-        ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
-        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pymavlink",
-        workspace().display()
-    );
-    ok.then_some(python)
+    venv::python(&workspace())
 }
 
 fn skip_reason() -> String {

@@ -5,7 +5,8 @@
 //! the same [`Aligner`], [`build_observation`], [`WahbaAccumulator`] and σ layers as
 //! `calibrate`. Outliers: the first `warmup_observations` are gated together, like the
 //! offline pipeline does; later frames are gated one by one against the current
-//! estimate, with its own σ along the ray added to the frame's. The jackknife uses time blocks that merge pairwise as the mission grows.
+//! estimate, with its own σ along the ray added to the frame's. The jackknife uses time
+//! blocks that merge pairwise as the mission grows.
 
 use std::collections::{BTreeMap, VecDeque};
 

@@ -18,6 +18,9 @@
 //! 0.0001°. 0.03° is 1.5× the worst per-frame timing term: loose enough for the link
 //! model, ten times tighter than any frame or sign error would produce (≥ 0.3°).
 
+#[path = "peer/venv.rs"]
+mod venv;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -37,19 +40,7 @@ fn workspace() -> PathBuf {
 }
 
 fn python() -> Option<PathBuf> {
-    let python = workspace().join(".venv/bin/python");
-    let ok = python.exists()
-        && Command::new(&python)
-            .args(["-c", "import pymavlink"])
-            .status()
-            .is_ok_and(|s| s.success());
-    // `.ci/run` sets this: there a missing peer fails the test instead of skipping it.
-    assert!(
-        ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
-        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pymavlink",
-        workspace().display()
-    );
-    ok.then_some(python)
+    venv::python(&workspace())
 }
 
 fn id(s: &str) -> VehicleId {
