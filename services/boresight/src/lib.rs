@@ -10,5 +10,6 @@ pub mod input;
 pub mod mavlink;
 pub mod persist;
 pub mod replay;
+pub mod router;
 pub mod serve;
 pub mod status;
