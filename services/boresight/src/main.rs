@@ -152,6 +152,9 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Run a site's zenoh router: the site's calibrators connect to it as clients, the
+    /// routers of other sites link to it (docs/TRANSPORT.md).
+    Router(boresight::router::Args),
     /// Print the latest calibration of one or all vehicles, asked over zenoh.
     Status {
         /// Only this vehicle.
@@ -395,6 +398,10 @@ fn main() -> ExitCode {
                 "some calibrators published nothing"
             );
             Ok(())
+        })(),
+        Command::Router(args) => (|| {
+            init_logging();
+            runtime()?.block_on(boresight::router::execute(args))
         })(),
         Command::Status {
             vehicle,
