@@ -44,6 +44,11 @@ pub struct OnlineConfig {
     pub change_gate_sigma: f64,
     /// Fresh observations needed before judging a change (default 300).
     pub change_min_observations: u64,
+    /// The estimate frames are gated against is refreshed every this long, s of stream
+    /// time (default 0.5). Stream time, not the caller's clock, so that when and how
+    /// often a service calls [`OnlineCalibrator::solve`] never changes the estimate: the
+    /// same messages give the same calibration in one process or in a host of a thousand.
+    pub gate_refresh_s: f64,
 }
 
 impl Default for OnlineConfig {
@@ -57,6 +62,7 @@ impl Default for OnlineConfig {
             block_s: 5.0,
             change_gate_sigma: 3.0,
             change_min_observations: 300,
+            gate_refresh_s: 0.5,
         }
     }
 }
@@ -134,6 +140,8 @@ struct Gated {
     segment: Segment,
     latest: Option<Solution>,
     warmup: Vec<(Observation, VehicleId)>,
+    /// Stream time at which `latest` is next refreshed.
+    refresh_at_ns: u64,
 }
 
 /// What a gate did with an observation.
@@ -150,10 +158,23 @@ impl Gated {
             segment,
             latest,
             warmup: Vec::new(),
+            refresh_at_ns: 0,
         }
     }
 
-    fn offer(&mut self, obs: Observation, target: VehicleId, config: &OnlineConfig) -> Offer {
+    fn offer(
+        &mut self,
+        obs: Observation,
+        target: VehicleId,
+        config: &OnlineConfig,
+        prior: &Prior,
+    ) -> Offer {
+        if self.latest.is_some() && obs.stamp_ns >= self.refresh_at_ns {
+            if let Some(fresh) = self.segment.solve(&config.calibration, prior) {
+                self.latest = Some(fresh);
+            }
+            self.refresh_at_ns = obs.stamp_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
+        }
         let Some(solution) = &self.latest else {
             self.warmup.push((obs, target));
             return Offer::Buffered;
@@ -187,10 +208,13 @@ impl Gated {
         match crate::calibrate::solve_with_gating(tagged, &config.calibration, prior, &mut rejected)
         {
             Ok((solution, kept)) => {
+                let newest_ns = kept.iter().map(|(o, _)| o.stamp_ns).max().unwrap_or(0);
                 for (obs, target) in kept {
                     self.segment.add(&obs, target, block_ns(config));
                 }
                 self.latest = Some(solution);
+                self.refresh_at_ns =
+                    newest_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
             }
             // Too degenerate to gate yet (e.g. all frames at one instant): keep them.
             Err(_) => {
@@ -202,14 +226,16 @@ impl Gated {
         rejected
     }
 
-    fn solve(&mut self, config: &OnlineConfig, prior: &Prior) -> Option<Solution> {
+    /// The estimate now, changing nothing: before the warm-up set is gated for good, a
+    /// copy of it is gated and solved (a provisional estimate from the first frames).
+    fn solve(&self, config: &OnlineConfig, prior: &Prior) -> Option<Solution> {
         if self.latest.is_none() && self.warmup.len() >= config.calibration.min_observations.max(2)
         {
-            self.flush_warmup(config, prior);
+            let mut provisional = self.clone();
+            provisional.flush_warmup(config, prior);
+            return provisional.segment.solve(&config.calibration, prior);
         }
-        let solution = self.segment.solve(&config.calibration, prior)?;
-        self.latest = Some(solution);
-        Some(solution)
+        self.segment.solve(&config.calibration, prior)
     }
 }
 
@@ -266,6 +292,8 @@ pub struct OnlineCalibrator {
     persisted: Option<Calibration>,
     rejected: BTreeMap<String, u64>,
     change_detected: bool,
+    /// Stream time of the next change check (on the gate's schedule, not the caller's).
+    change_check_at_ns: u64,
     current_target: Option<VehicleId>,
 }
 
@@ -283,6 +311,7 @@ impl OnlineCalibrator {
             persisted: None,
             rejected: BTreeMap::new(),
             change_detected: false,
+            change_check_at_ns: 0,
             current_target: None,
         }
     }
@@ -382,15 +411,20 @@ impl OnlineCalibrator {
     }
 
     fn accept(&mut self, obs: Observation, target: VehicleId) {
+        if self.fresh.is_some() && obs.stamp_ns >= self.change_check_at_ns {
+            self.detect_change();
+            self.change_check_at_ns =
+                obs.stamp_ns + (self.config.gate_refresh_s.max(0.0) * 1e9) as u64;
+        }
         if let Some(fresh) = &mut self.fresh {
             // Its own outliers are counted through the total's gate below.
-            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config)
+            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config, &self.prior)
                 && fresh.warmup.len() >= self.config.warmup_observations
             {
                 fresh.flush_warmup(&self.config, &self.prior);
             }
         }
-        match self.total.offer(obs, target, &self.config) {
+        match self.total.offer(obs, target, &self.config, &self.prior) {
             Offer::Added => {}
             Offer::Outlier => self.reject(RejectReason::Outlier),
             Offer::Buffered => {
@@ -407,14 +441,9 @@ impl OnlineCalibrator {
         }
     }
 
-    /// Solves now: the estimate, its σ, convergence and change detection.
-    pub fn solve(&mut self) -> Option<Calibration> {
-        if self.total.latest.is_none()
-            && self.total.warmup.len() >= self.config.calibration.min_observations.max(2)
-        {
-            self.flush_total_warmup();
-        }
-        self.detect_change();
+    /// The estimate now: the calibration, its σ, convergence and change detection. It
+    /// changes nothing, so a service may call it as often as it publishes.
+    pub fn solve(&self) -> Option<Calibration> {
         let solution = self.total.solve(&self.config, &self.prior)?;
         Some(self.calibration_of(&solution))
     }
@@ -518,5 +547,6 @@ impl OnlineCalibrator {
         {
             fresh.flush_warmup(&self.config, &self.prior);
         }
+        self.detect_change();
     }
 }
