@@ -13,12 +13,14 @@
 
 pub mod camera;
 pub mod experiments;
+pub mod generate;
 pub mod geodesy;
 pub mod gimbal;
 pub mod kinematics;
 pub mod output;
 pub mod rotation;
 pub mod scenario;
+mod scenario_toml;
 pub mod sim;
 pub mod trajectory;
 
@@ -50,4 +52,7 @@ pub enum SimError {
     /// A message could not be serialised.
     #[error("cannot serialise: {0}")]
     Serialise(#[from] serde_json::Error),
+    /// A scenario could not be written as TOML.
+    #[error("cannot write the scenario as TOML: {0}")]
+    Toml(String),
 }

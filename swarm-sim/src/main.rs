@@ -29,6 +29,28 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Generate a swarm scenario of any size (TOML on stdout, or to --out).
+    Generate {
+        /// Number of UAVs (>= 1).
+        #[arg(long)]
+        uavs: usize,
+        /// Number of ground units (at most 4 per cell of 6 UAVs).
+        #[arg(long, default_value_t = 2)]
+        ground: usize,
+        /// Simulated duration, s (> 0).
+        #[arg(
+            long = "duration-s",
+            default_value_t = 75.0,
+            allow_negative_numbers = true
+        )]
+        duration_s: f64,
+        /// Seed of every random draw; the same options give byte-identical TOML.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output file (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Reproduce the paper's experiments or run the emergency protocols.
     Experiment {
         #[command(subcommand)]
@@ -88,6 +110,35 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             tracing::info!(messages = output.messages.len(), out = %out.display(), "wrote log.jsonl and truth.json");
+        }
+        Command::Generate {
+            uavs,
+            ground,
+            duration_s,
+            seed,
+            out,
+        } => {
+            let options = swarm_sim::generate::GenerateOptions {
+                uavs,
+                ground,
+                duration_s,
+                seed,
+            };
+            let text = swarm_sim::generate::generate_toml(&options)?;
+            match out {
+                Some(path) => {
+                    std::fs::write(&path, text)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    tracing::info!(uavs, ground, cells = options.cells(), out = %path.display(), "wrote scenario");
+                }
+                None => {
+                    use std::io::Write as _;
+                    std::io::stdout()
+                        .lock()
+                        .write_all(text.as_bytes())
+                        .context("cannot write to stdout")?;
+                }
+            }
         }
         Command::Experiment {
             which: Experiment::Paper { out, runs },

@@ -91,7 +91,7 @@ pub struct SimOutput {
 
 /// A ChaCha stream dedicated to one (vehicle, purpose), so adding a sensor to one vehicle
 /// never changes another vehicle's noise.
-fn rng_for(seed: u64, vehicle: &str, purpose: &str) -> ChaCha20Rng {
+pub(crate) fn rng_for(seed: u64, vehicle: &str, purpose: &str) -> ChaCha20Rng {
     let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
     for b in vehicle.bytes().chain([b'/']).chain(purpose.bytes()) {
         hash ^= u64::from(b);
