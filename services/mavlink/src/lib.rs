@@ -9,8 +9,14 @@
 //!   [`boresight_schemas::Message`]s out, every one validated.
 //! * [`config`]: what MAVLink cannot say (which system is which vehicle, what a gimbal's
 //!   quaternion means, the camera model, the vertical datum, clock policy).
+//! * [`link`]: the live links (`udpin`, `udpout`, `tcp`, `serial`) behind one trait,
+//!   [`link::MavLink`]; TCP and serial reopen themselves.
+//! * [`pointing`]: the pure rule that turns a calibration, a pose and a geocoordinate
+//!   into GIMBAL_MANAGER_SET_PITCHYAW for each kind of gimbal.
 //!
-//! The physics of each mapping is in `docs/MAVLINK.md`.
+//! The physics of each mapping is in `docs/MAVLINK.md`. Nothing here runs an async
+//! runtime or touches middleware: the links are `std::net` and `serialport`, read by the
+//! caller's thread.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod angles;
@@ -19,6 +25,8 @@ pub mod clock;
 pub mod config;
 pub mod datum;
 pub mod frame;
+pub mod link;
+pub mod pointing;
 pub mod stream;
 pub mod tlog;
 
