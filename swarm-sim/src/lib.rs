@@ -18,10 +18,13 @@ pub mod geodesy;
 pub mod gimbal;
 pub mod kinematics;
 pub mod output;
+mod pod;
 pub mod rotation;
 pub mod scenario;
 mod scenario_toml;
+mod sensors;
 pub mod sim;
+pub mod stream;
 pub mod trajectory;
 
 pub use scenario::Scenario;
