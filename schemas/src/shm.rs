@@ -24,6 +24,9 @@ pub enum SampleError {
     /// The target id length field exceeds the buffer.
     #[error("target id length {0} exceeds 32")]
     TargetLength(u8),
+    /// The vehicle id length field of a fleet sample exceeds the buffer.
+    #[error("vehicle id length {0} exceeds 32")]
+    VehicleLength(u8),
     /// The sample decodes but is physically unusable.
     #[error(transparent)]
     Invalid(#[from] ValidationError),
@@ -376,5 +379,81 @@ mod tests {
             geo.to_message(&v),
             Err(SampleError::Invalid(ValidationError::LatitudeOutOfRange(_)))
         ));
+    }
+}
+
+/// A vehicle id in a fixed-size slot: what fleet samples carry instead of a service name.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("boresight.v1.IdSlot")]
+#[repr(C)]
+pub struct IdSlot {
+    /// The id, UTF-8, `len` bytes used.
+    pub bytes: [u8; 32],
+    /// Bytes of `bytes` in use.
+    pub len: u8,
+}
+
+impl IdSlot {
+    /// The slot of `vehicle` (a [`VehicleId`] is at most 32 ASCII bytes: it always fits).
+    pub fn new(vehicle: &VehicleId) -> Self {
+        let id = vehicle.as_str().as_bytes();
+        let mut bytes = [0u8; 32];
+        bytes[..id.len()].copy_from_slice(id);
+        Self {
+            bytes,
+            len: id.len() as u8,
+        }
+    }
+
+    /// The id, checked like any other input.
+    pub fn to_id(&self) -> Result<VehicleId, SampleError> {
+        let bytes = self
+            .bytes
+            .get(..usize::from(self.len))
+            .ok_or(SampleError::VehicleLength(self.len))?;
+        Ok(VehicleId::new(String::from_utf8_lossy(bytes).into_owned())?)
+    }
+}
+
+/// One sample of one vehicle's own stream on a fleet service: many vehicles share one
+/// service per stream (see the transport crate's `shm` module for why).
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FleetSample<T: ZeroCopySend> {
+    /// Whose sample it is.
+    pub vehicle: IdSlot,
+    /// The sample, as on the vehicle's own service.
+    pub sample: T,
+}
+
+/// Converts a fixed-size sample to the validated message of a vehicle.
+pub trait ToMessage {
+    /// The validated message of `vehicle`.
+    fn to_message(&self, vehicle: &VehicleId) -> Result<Message, SampleError>;
+}
+
+macro_rules! to_message {
+    ($($t:ty),*) => {$(
+        impl ToMessage for $t {
+            fn to_message(&self, vehicle: &VehicleId) -> Result<Message, SampleError> {
+                <$t>::to_message(self, vehicle)
+            }
+        }
+    )*};
+}
+to_message!(
+    AttitudeSample,
+    GimbalSample,
+    GeoSample,
+    TrackSample,
+    CameraSample,
+    MountSample
+);
+
+impl<T: ZeroCopySend + ToMessage> FleetSample<T> {
+    /// The vehicle and its validated message.
+    pub fn to_message(&self) -> Result<Message, SampleError> {
+        let vehicle = self.vehicle.to_id()?;
+        self.sample.to_message(&vehicle)
     }
 }

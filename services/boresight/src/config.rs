@@ -1,7 +1,7 @@
 //! The configuration file: serde structs whose defaults are documented in
 //! `services/boresight/boresight.toml` (a test keeps that file and these defaults in step).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 use boresight_engine::calibrate::CalibrationConfig;
@@ -9,7 +9,8 @@ use boresight_engine::online::OnlineConfig;
 use boresight_engine::predict::PredictLimits;
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
-use boresight_transport::names::{DEFAULT_ROOT, Names};
+pub use boresight_calibrator::{HostConfig, InputShape, ServeConfig};
+use boresight_transport::names::Names;
 use boresight_transport::zconfig::ZenohSettings;
 
 /// Everything `boresight` reads from its TOML file.
@@ -89,44 +90,6 @@ impl PriorConfig {
     }
 }
 
-/// The calibrator daemon's settings.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ServeConfig {
-    /// Root of every zenoh key and iceoryx2 service name (default `boresight/v1`).
-    pub root: String,
-    /// Where the calibration is persisted, one file per vehicle (default
-    /// `boresight-state` in the working directory).
-    pub state_dir: PathBuf,
-    /// Solves (and publishes the calibration and status) per second (default 2; at
-    /// least 1 so that the calibration is published at ≥ 1 Hz).
-    pub solve_hz: f64,
-    /// How often the iceoryx2 streams are polled, ms (default 2).
-    pub poll_ms: u64,
-    /// A target's geo subscription is dropped when no frame named it for this long, s
-    /// (default 30).
-    pub target_idle_s: f64,
-    /// A subscribed target whose geo has been silent this long (or whose liveliness
-    /// token went away) is reported lost, s (default 5).
-    pub target_silence_s: f64,
-    /// Republish the vehicle's own GNSS on zenoh for its peers (default true).
-    pub share_own_geo: bool,
-}
-
-impl Default for ServeConfig {
-    fn default() -> Self {
-        Self {
-            root: DEFAULT_ROOT.into(),
-            state_dir: PathBuf::from("boresight-state"),
-            solve_hz: 2.0,
-            poll_ms: 2,
-            target_idle_s: 30.0,
-            target_silence_s: 5.0,
-            share_own_geo: true,
-        }
-    }
-}
-
 impl Config {
     /// Reads a TOML file; unknown keys are errors so a typo cannot silently do nothing.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
@@ -150,7 +113,17 @@ impl Config {
 
     /// The namespace of keys and services.
     pub fn names(&self) -> Names {
-        Names::new(self.serve.root.clone())
+        self.serve.names()
+    }
+
+    /// What a calibrator host needs.
+    pub fn host(&self) -> HostConfig {
+        HostConfig {
+            serve: self.serve.clone(),
+            online: self.online(),
+            prior: self.prior.to_prior(),
+            zenoh: self.zenoh.clone(),
+        }
     }
 }
 

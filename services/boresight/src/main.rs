@@ -9,7 +9,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use boresight::config::Config;
-use boresight::{calibrate, convert, demo, input, mavlink, replay, serve, status};
+#[cfg(feature = "demo")]
+use boresight::demo;
+use boresight::{calibrate, convert, input, mavlink, replay, serve, status};
 use boresight_schemas::VehicleId;
 use clap::{Parser, Subcommand};
 
@@ -113,15 +115,9 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Run the calibrator of one vehicle: own streams over iceoryx2, peers over zenoh.
-    Serve {
-        /// The vehicle this calibrator runs on.
-        #[arg(long)]
-        vehicle: String,
-        /// TOML configuration.
-        #[arg(long)]
-        config: Option<PathBuf>,
-    },
+    /// Calibrate one or many vehicles live: own streams over iceoryx2, targets and
+    /// results over zenoh; one process hosts any number of calibrators.
+    Serve(serve::Args),
     /// Publish a recorded log live through iceoryx2 and zenoh.
     Replay {
         /// The log file.
@@ -139,19 +135,10 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Fly an embedded simulated swarm (6 UAVs, 2 ground units) that calibrates itself
-    /// over real zenoh and iceoryx2, with a live table and a summary.
-    Demo {
-        /// Print the summary as a JSON array on stdout (the live table goes to stderr).
-        #[arg(long)]
-        json: bool,
-        /// Replay speed of the 75 s flight.
-        #[arg(long, default_value_t = 1.5)]
-        speed: f64,
-        /// Simulation seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-    },
+    /// A simulated swarm calibrating itself over real zenoh and iceoryx2 (the 6-UAV demo,
+    /// or a generated swarm of any size with --uavs).
+    #[cfg(feature = "demo")]
+    Demo(demo::Args),
     /// Run a site's zenoh router: the site's calibrators connect to it as clients, the
     /// routers of other sites link to it (docs/TRANSPORT.md).
     Router(boresight::router::Args),
@@ -172,50 +159,11 @@ enum Command {
     },
 }
 
-fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    use std::io::IsTerminal;
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .init();
-}
-
 fn vehicle_id(s: &str) -> anyhow::Result<VehicleId> {
     VehicleId::new(s).with_context(|| format!("--vehicle {s:?}"))
 }
 
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    // zenoh needs the multi-threaded runtime.
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("tokio runtime")
-}
-
-/// Resolves when SIGINT or SIGTERM arrives.
-async fn terminated() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        let mut term =
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(s) => s,
-                Err(_) => {
-                    let _ = ctrl_c.await;
-                    return;
-                }
-            };
-        tokio::select! {
-            _ = ctrl_c => {}
-            _ = term.recv() => {}
-        }
-    }
-    #[cfg(not(unix))]
-    let _ = ctrl_c.await;
-}
+use boresight::{init_logging, runtime, terminated};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -335,19 +283,10 @@ fn main() -> ExitCode {
             }
             Ok(())
         })(),
-        Command::Serve { vehicle, config } => (|| {
+        Command::Serve(args) => {
             init_logging();
-            let vehicle = vehicle_id(&vehicle)?;
-            let config = Config::load_or_default(config.as_deref())?;
-            runtime()?.block_on(async {
-                let (tx, rx) = tokio::sync::watch::channel(false);
-                tokio::spawn(async move {
-                    terminated().await;
-                    let _ = tx.send(true);
-                });
-                serve::run(vehicle, config, rx).await
-            })
-        })(),
+            serve::execute(args)
+        }
         Command::Replay {
             log,
             speed,
@@ -385,20 +324,11 @@ fn main() -> ExitCode {
             );
             Ok(())
         })(),
-        Command::Demo { json, speed, seed } => (|| {
+        #[cfg(feature = "demo")]
+        Command::Demo(args) => {
             init_logging();
-            let summary = demo::run(&demo::DemoOptions { json, speed, seed })?;
-            if json {
-                println!("{}", serde_json::to_string(&summary)?);
-            } else {
-                demo::print_summary(&summary);
-            }
-            anyhow::ensure!(
-                summary.iter().all(|s| s.error_deg.is_finite()),
-                "some calibrators published nothing"
-            );
-            Ok(())
-        })(),
+            demo::execute(args)
+        }
         Command::Router(args) => (|| {
             init_logging();
             runtime()?.block_on(boresight::router::execute(args))

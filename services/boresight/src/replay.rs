@@ -126,8 +126,7 @@ pub fn run(
         .unwrap_or(0);
     let start = Instant::now();
     let mut stats = ReplayStats::default();
-    let mut announcements: BTreeMap<(VehicleId, &'static str), Message> = BTreeMap::new();
-    let mut last_announce = Instant::now();
+    let mut last_history = Instant::now();
     for message in messages {
         if stop.load(Ordering::Relaxed) {
             break;
@@ -144,22 +143,18 @@ pub fn run(
         }
         let vehicle = message.vehicle();
         if let Some(publisher) = publishers.get(vehicle) {
+            // Late subscribers get camera and mount from the publishers' history.
             publisher.publish(message).context("iceoryx2 publish")?;
             stats.shm_messages += 1;
-            if matches!(message, Message::Camera(_) | Message::Mount(_)) {
-                // Late subscribers get intrinsics and lever arm from the re-announcement.
-                announcements.insert((vehicle.clone(), message.kind().as_str()), message.clone());
-            }
         } else if let (Message::Geo(_), Some(publisher)) = (message, geo_pubs.get(vehicle)) {
             publisher.put(encode(message)?).wait().zctx("zenoh put")?;
             stats.zenoh_fixes += 1;
         }
-        if last_announce.elapsed() > Duration::from_secs(1) {
-            last_announce = Instant::now();
-            for ((v, _), m) in &announcements {
-                if let Some(publisher) = publishers.get(v) {
-                    publisher.publish(m).context("iceoryx2 publish")?;
-                }
+        if last_history.elapsed() > Duration::from_secs(1) {
+            // Hands camera and mount history to calibrators that started late.
+            last_history = Instant::now();
+            for publisher in publishers.values() {
+                publisher.notify().context("iceoryx2 notify")?;
             }
         }
     }

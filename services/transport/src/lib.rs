@@ -6,6 +6,7 @@
 //! * [`shm`]: a vehicle's own streams over iceoryx2 publish-subscribe (zero-copy).
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod bus;
 pub mod names;
 pub mod shm;
 pub mod zconfig;

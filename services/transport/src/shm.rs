@@ -1,23 +1,74 @@
-//! A vehicle's own streams over iceoryx2 publish-subscribe: one service per stream,
-//! fixed-size `#[repr(C)]` payloads from `boresight_schemas::shm`, copied into shared
-//! memory once and read in place by every subscriber on the vehicle.
+//! Own streams over iceoryx2: what a vehicle's producers (MAVLink bridge, replay,
+//! simulator) hand its calibrator through shared memory, and how the calibrator wakes.
+//!
+//! Two shapes, the same samples (`boresight_schemas::shm`):
+//!
+//! - **Per vehicle** (the contract for a real UAV, `docs/TRANSPORT.md`): one
+//!   publish-subscribe service per stream, `<root>/<vehicle>/{attitude,…,mount}`, plus an
+//!   event service `<root>/<vehicle>/wake` that producers notify after publishing.
+//!   Camera and mount keep their last sample as publisher history, so a calibrator that
+//!   starts late still gets them.
+//! - **Fleet** (a host of many simulated or downlinked vehicles): one slice service per
+//!   stream for all of them, `<root>/@fleet/<stream>`, each sample tagged with its
+//!   vehicle ([`FleetSample`]), plus `<root>/@fleet/wake`. Seven services in all instead
+//!   of seven per vehicle: each iceoryx2 service costs shared-memory segments and file
+//!   descriptors, and a thousand vehicles would need seven thousand of each; a producer
+//!   also sends one slice per stream per batch instead of a sample per message.
+//!
+//! [`receive`] runs the receiving side on the caller's thread: a `WaitSet` sleeps until a
+//! producer notifies (or a slow fallback interval passes, for producers that publish
+//! without notifying), then drains what waits. An idle calibrator costs nothing but that
+//! fallback.
 //!
 //! iceoryx2 `ipc::Service` ports are not `Send`: create them on the thread that uses them.
+//!
+//! # Examples
+//!
+//! ```
+//! use boresight_schemas::{Attitude, Message, VehicleId};
+//! use boresight_transport::names::Names;
+//! use boresight_transport::shm::{OwnPublisher, OwnSubscriber, node};
+//!
+//! let names = Names::new(format!("doc/shm/{}", std::process::id()));
+//! let uav = VehicleId::new("uav-1").unwrap();
+//! let node = node("doc-example").unwrap();
+//! let subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
+//! let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
+//! let attitude = Message::Attitude(Attitude {
+//!     vehicle: uav.clone(),
+//!     stamp_ns: 1_700_000_000_000_000_000,
+//!     yaw_rad: 0.1,
+//!     pitch_rad: 0.0,
+//!     roll_rad: 0.0,
+//! });
+//! assert!(publisher.publish(&attitude).unwrap());
+//! let mut got = Vec::new();
+//! subscriber.drain(|m| got.push(m.unwrap())).unwrap();
+//! assert_eq!(got, vec![attitude]);
+//! ```
 
+use std::collections::BTreeSet;
+use std::error::Error as StdError;
 use std::fmt::Debug;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use boresight_schemas::shm::{
-    AttitudeSample, CameraSample, GeoSample, GimbalSample, MountSample, SampleError, TrackSample,
+    AttitudeSample, CameraSample, FleetSample, GeoSample, GimbalSample, IdSlot, MountSample,
+    SampleError, ToMessage, TrackSample,
 };
 use boresight_schemas::{Message, VehicleId};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 use crate::names::{Names, OwnStream};
 
-/// Settings every opener of a stream service must agree on (iceoryx2 refuses to open a
-/// service with stricter settings than it was created with).
+/// Settings every opener of a service must agree on (iceoryx2 refuses to open a service
+/// with stricter settings than it was created with).
 mod settings {
     /// Producers: a bridge, a replay, a simulator, and one restarting.
     pub const MAX_PUBLISHERS: usize = 4;
@@ -26,37 +77,75 @@ mod settings {
     /// Samples a subscriber may fall behind before the oldest is overwritten: 2.5 s of
     /// 100 Hz gimbal at 2× replay speed.
     pub const BUFFER: usize = 512;
+    /// Camera and mount: the newest sample waits for late subscribers.
+    pub const STATIC_HISTORY: usize = 1;
+    /// Notifiers and listeners of a wake service.
+    pub const MAX_NOTIFIERS: usize = 8;
+    /// Listeners of a wake service.
+    pub const MAX_LISTENERS: usize = 8;
+    /// Fleet: slices a subscriber may fall behind (a producer sends one per stream per
+    /// batch, ~100 batches a second).
+    pub const FLEET_BUFFER: usize = 256;
+    /// Fleet: subscribers per stream (a host, a recorder, a tool).
+    pub const FLEET_MAX_SUBSCRIBERS: usize = 4;
+    /// Fleet: camera and mount slices kept for late hosts (a producer announces all its
+    /// vehicles in one slice).
+    pub const FLEET_STATIC_HISTORY: usize = 16;
+    /// Fleet: the first slice's room, in samples; slices grow by powers of two.
+    pub const FLEET_INITIAL_SLICE: usize = 1024;
 }
 
-/// Why an iceoryx2 operation failed.
+type Source = Box<dyn StdError + Send + Sync + 'static>;
+
+fn boxed<E: StdError + Send + Sync + 'static>(e: E) -> Source {
+    Box::new(e)
+}
+
+/// Why an iceoryx2 operation failed; iceoryx2's own error is kept as the source.
 #[derive(Debug, thiserror::Error)]
 pub enum ShmError {
     /// The node could not be created.
-    #[error("iceoryx2 node: {0}")]
-    Node(String),
+    #[error("iceoryx2 node {name}")]
+    Node {
+        /// The node name.
+        name: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Source,
+    },
     /// A service name is invalid or the service could not be opened or created.
-    #[error("iceoryx2 service {name}: {message}")]
+    #[error("iceoryx2 service {name}")]
     Service {
         /// The service name.
         name: String,
-        /// iceoryx2's message.
-        message: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Source,
     },
-    /// A publisher or subscriber port could not be created.
-    #[error("iceoryx2 port on {name}: {message}")]
+    /// A port (publisher, subscriber, notifier, listener) could not be created.
+    #[error("iceoryx2 port on {name}")]
     Port {
         /// The service name.
         name: String,
-        /// iceoryx2's message.
-        message: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Source,
     },
-    /// Sending or receiving failed.
-    #[error("iceoryx2 transfer on {name}: {message}")]
+    /// Sending, receiving or notifying failed.
+    #[error("iceoryx2 transfer on {name}")]
     Transfer {
         /// The service name.
         name: String,
-        /// iceoryx2's message.
-        message: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Source,
+    },
+    /// The wait set could not be built or waited on.
+    #[error("iceoryx2 wait set")]
+    WaitSet {
+        /// iceoryx2's error.
+        #[source]
+        source: Source,
     },
 }
 
@@ -64,12 +153,16 @@ pub enum ShmError {
 /// ours decide shutdown, not iceoryx2's).
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
     quiet();
-    let node_name = NodeName::new(name).map_err(|e| ShmError::Node(format!("{e:?}")))?;
+    let err = |source| ShmError::Node {
+        name: name.into(),
+        source,
+    };
+    let node_name = NodeName::new(name).map_err(|e| err(boxed(e)))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| ShmError::Node(format!("{e:?}")))
+        .map_err(|e| err(boxed(e)))
 }
 
 /// iceoryx2 warns on every start that it found no config file; its defaults are ours.
@@ -87,6 +180,9 @@ pub fn cleanup_dead_nodes() -> usize {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
                 Ok(()) => cleaned += 1,
+                // Another process of ours (a producer starting with its calibrator) is
+                // cleaning the same node: nothing left to do.
+                Err(iceoryx2::node::NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode) => {}
                 Err(e) => tracing::warn!("cannot clean a dead iceoryx2 node: {e:?}"),
             }
         }
@@ -98,27 +194,118 @@ pub fn cleanup_dead_nodes() -> usize {
     cleaned
 }
 
+fn service_name(name: &str) -> Result<ServiceName, ShmError> {
+    ServiceName::new(name).map_err(|e| ShmError::Service {
+        name: name.into(),
+        source: boxed(e),
+    })
+}
+
+fn service_err<E: StdError + Send + Sync + 'static>(name: &str) -> impl FnOnce(E) -> ShmError {
+    let name = name.to_owned();
+    move |e| ShmError::Service {
+        name,
+        source: boxed(e),
+    }
+}
+
+fn port_err<E: StdError + Send + Sync + 'static>(name: &str) -> impl FnOnce(E) -> ShmError {
+    let name = name.to_owned();
+    move |e| ShmError::Port {
+        name,
+        source: boxed(e),
+    }
+}
+
+fn transfer_err<E: StdError + Send + Sync + 'static>(name: &str) -> impl FnOnce(E) -> ShmError {
+    let name = name.to_owned();
+    move |e| ShmError::Transfer {
+        name,
+        source: boxed(e),
+    }
+}
+
 type Factory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn open<T: Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
+    history: usize,
 ) -> Result<Factory<T>, ShmError> {
-    let err = |e: String| ShmError::Service {
-        name: name.into(),
-        message: e,
-    };
-    let service_name = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
-    node.service_builder(&service_name)
+    node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
         .max_publishers(settings::MAX_PUBLISHERS)
         .max_subscribers(settings::MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(settings::BUFFER)
-        .history_size(0)
+        .history_size(history)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| err(format!("{e:?}")))
+        .map_err(service_err(name))
+}
+
+fn open_wake(node: &Node<ipc::Service>, name: &str) -> Result<EventFactory, ShmError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(settings::MAX_NOTIFIERS)
+        .max_listeners(settings::MAX_LISTENERS)
+        .open_or_create()
+        .map_err(service_err(name))
+}
+
+struct Wake {
+    name: String,
+    _factory: EventFactory,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl Wake {
+    fn new(node: &Node<ipc::Service>, name: String) -> Result<Self, ShmError> {
+        let factory = open_wake(node, &name)?;
+        let notifier = factory
+            .notifier_builder()
+            .create()
+            .map_err(port_err(&name))?;
+        Ok(Self {
+            name,
+            _factory: factory,
+            notifier,
+        })
+    }
+
+    fn notify(&self) -> Result<(), ShmError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(transfer_err(&self.name))
+    }
+}
+
+/// The listening end of a wake service.
+struct WakeListener {
+    _factory: EventFactory,
+    listener: Listener<ipc::Service>,
+}
+
+impl WakeListener {
+    fn new(node: &Node<ipc::Service>, name: &str) -> Result<Self, ShmError> {
+        let factory = open_wake(node, name)?;
+        let listener = factory
+            .listener_builder()
+            .create()
+            .map_err(port_err(name))?;
+        Ok(Self {
+            _factory: factory,
+            listener,
+        })
+    }
+
+    /// Consumes pending wake-ups without blocking.
+    fn clear(&self) {
+        // A failed read only means we drain once more than needed.
+        self.listener.try_wait(|_| {}).ok();
+    }
 }
 
 struct Out<T: Debug + ZeroCopySend + 'static> {
@@ -128,15 +315,12 @@ struct Out<T: Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
-    fn new(node: &Node<ipc::Service>, name: String) -> Result<Self, ShmError> {
-        let factory = open::<T>(node, &name)?;
+    fn new(node: &Node<ipc::Service>, name: String, history: usize) -> Result<Self, ShmError> {
+        let factory = open::<T>(node, &name, history)?;
         let port = factory
             .publisher_builder()
             .create()
-            .map_err(|e| ShmError::Port {
-                name: name.clone(),
-                message: format!("{e:?}"),
-            })?;
+            .map_err(port_err(&name))?;
         Ok(Self {
             name,
             _factory: factory,
@@ -148,10 +332,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
         self.port
             .send_copy(value)
             .map(|_| ())
-            .map_err(|e| ShmError::Transfer {
-                name: self.name.clone(),
-                message: format!("{e:?}"),
-            })
+            .map_err(transfer_err(&self.name))
+    }
+
+    /// Hands history to subscribers that connected since the last send.
+    fn update_connections(&self) {
+        // Failing here only delays a late subscriber's history to the next send.
+        self.port.update_connections().ok();
     }
 }
 
@@ -162,15 +349,12 @@ struct In<T: Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
-    fn new(node: &Node<ipc::Service>, name: String) -> Result<Self, ShmError> {
-        let factory = open::<T>(node, &name)?;
+    fn new(node: &Node<ipc::Service>, name: String, history: usize) -> Result<Self, ShmError> {
+        let factory = open::<T>(node, &name, history)?;
         let port = factory
             .subscriber_builder()
             .create()
-            .map_err(|e| ShmError::Port {
-                name: name.clone(),
-                message: format!("{e:?}"),
-            })?;
+            .map_err(port_err(&name))?;
         Ok(Self {
             name,
             _factory: factory,
@@ -181,10 +365,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
     fn drain(&self, mut each: impl FnMut(T)) -> Result<usize, ShmError> {
         let mut n = 0;
         loop {
-            let received = self.port.receive().map_err(|e| ShmError::Transfer {
-                name: self.name.clone(),
-                message: format!("{e:?}"),
-            })?;
+            let received = self.port.receive().map_err(transfer_err(&self.name))?;
             let Some(sample) = received else { return Ok(n) };
             each(*sample.payload());
             n += 1;
@@ -192,7 +373,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
     }
 }
 
-/// Publishes one vehicle's own streams.
+/// Publishes one vehicle's own streams and wakes its calibrator.
 pub struct OwnPublisher {
     vehicle: VehicleId,
     attitude: Out<AttitudeSample>,
@@ -201,30 +382,43 @@ pub struct OwnPublisher {
     track: Out<TrackSample>,
     camera: Out<CameraSample>,
     mount: Out<MountSample>,
+    wake: Wake,
 }
 
 impl OwnPublisher {
-    /// Opens (or creates) the six services of `vehicle` and a publisher on each.
+    /// Opens (or creates) the services of `vehicle` and a publisher (and notifier) on each.
     pub fn new(
         node: &Node<ipc::Service>,
         names: &Names,
         vehicle: &VehicleId,
     ) -> Result<Self, ShmError> {
         let n = |s| names.own_stream(vehicle, s);
+        let h = settings::STATIC_HISTORY;
         Ok(Self {
             vehicle: vehicle.clone(),
-            attitude: Out::new(node, n(OwnStream::Attitude))?,
-            gimbal: Out::new(node, n(OwnStream::Gimbal))?,
-            geo: Out::new(node, n(OwnStream::Geo))?,
-            track: Out::new(node, n(OwnStream::Track))?,
-            camera: Out::new(node, n(OwnStream::Camera))?,
-            mount: Out::new(node, n(OwnStream::Mount))?,
+            attitude: Out::new(node, n(OwnStream::Attitude), 0)?,
+            gimbal: Out::new(node, n(OwnStream::Gimbal), 0)?,
+            geo: Out::new(node, n(OwnStream::Geo), 0)?,
+            track: Out::new(node, n(OwnStream::Track), 0)?,
+            camera: Out::new(node, n(OwnStream::Camera), h)?,
+            mount: Out::new(node, n(OwnStream::Mount), h)?,
+            wake: Wake::new(node, names.own_wake(vehicle))?,
         })
     }
 
-    /// Publishes a message of this vehicle on its stream. Returns false (and sends
-    /// nothing) for another vehicle's message.
+    /// Publishes a message of this vehicle on its stream and wakes the subscribers.
+    /// Returns false (and sends nothing) for another vehicle's message.
     pub fn publish(&self, message: &Message) -> Result<bool, ShmError> {
+        let sent = self.publish_quiet(message)?;
+        if sent {
+            self.wake.notify()?;
+        }
+        Ok(sent)
+    }
+
+    /// Publishes without waking anyone: for producers that send a batch and then call
+    /// [`OwnPublisher::notify`] once.
+    pub fn publish_quiet(&self, message: &Message) -> Result<bool, ShmError> {
         if message.vehicle() != &self.vehicle {
             return Ok(false);
         }
@@ -237,6 +431,14 @@ impl OwnPublisher {
             Message::Mount(m) => self.mount.send(m.into())?,
         }
         Ok(true)
+    }
+
+    /// Wakes the subscribers, and hands camera and mount history to any that connected
+    /// since the last call.
+    pub fn notify(&self) -> Result<(), ShmError> {
+        self.camera.update_connections();
+        self.mount.update_connections();
+        self.wake.notify()
     }
 }
 
@@ -259,15 +461,21 @@ impl OwnSubscriber {
         vehicle: &VehicleId,
     ) -> Result<Self, ShmError> {
         let n = |s| names.own_stream(vehicle, s);
+        let h = settings::STATIC_HISTORY;
         Ok(Self {
             vehicle: vehicle.clone(),
-            attitude: In::new(node, n(OwnStream::Attitude))?,
-            gimbal: In::new(node, n(OwnStream::Gimbal))?,
-            geo: In::new(node, n(OwnStream::Geo))?,
-            track: In::new(node, n(OwnStream::Track))?,
-            camera: In::new(node, n(OwnStream::Camera))?,
-            mount: In::new(node, n(OwnStream::Mount))?,
+            attitude: In::new(node, n(OwnStream::Attitude), 0)?,
+            gimbal: In::new(node, n(OwnStream::Gimbal), 0)?,
+            geo: In::new(node, n(OwnStream::Geo), 0)?,
+            track: In::new(node, n(OwnStream::Track), 0)?,
+            camera: In::new(node, n(OwnStream::Camera), h)?,
+            mount: In::new(node, n(OwnStream::Mount), h)?,
         })
+    }
+
+    /// The vehicle.
+    pub fn vehicle(&self) -> &VehicleId {
+        &self.vehicle
     }
 
     /// Hands every waiting sample of one stream, converted and validated, to `each`.
@@ -293,13 +501,345 @@ impl OwnSubscriber {
         &self,
         mut each: impl FnMut(Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
-        let v = &self.vehicle;
-        let mut n = self.camera.drain(|s| each(s.to_message(v)))?;
-        n += self.mount.drain(|s| each(s.to_message(v)))?;
-        n += self.attitude.drain(|s| each(s.to_message(v)))?;
-        n += self.gimbal.drain(|s| each(s.to_message(v)))?;
-        n += self.geo.drain(|s| each(s.to_message(v)))?;
-        n += self.track.drain(|s| each(s.to_message(v)))?;
+        let mut n = 0;
+        for stream in DRAIN_ORDER {
+            n += self.drain_stream(stream, &mut each)?;
+        }
         Ok(n)
     }
+}
+
+/// Camera and mount first, so that frames find their intrinsics and lever arm.
+const DRAIN_ORDER: [OwnStream; 6] = [
+    OwnStream::Camera,
+    OwnStream::Mount,
+    OwnStream::Attitude,
+    OwnStream::Gimbal,
+    OwnStream::Geo,
+    OwnStream::Track,
+];
+
+fn open_fleet<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    history: usize,
+) -> Result<Factory<[FleetSample<T>]>, ShmError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[FleetSample<T>]>()
+        .max_publishers(settings::MAX_PUBLISHERS)
+        .max_subscribers(settings::FLEET_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(settings::FLEET_BUFFER)
+        .history_size(history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(service_err(name))
+}
+
+struct SliceOut<T: Debug + ZeroCopySend + 'static> {
+    name: String,
+    _factory: Factory<[FleetSample<T>]>,
+    port: Publisher<ipc::Service, [FleetSample<T>], ()>,
+    pending: Vec<FleetSample<T>>,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
+    fn new(node: &Node<ipc::Service>, name: String, history: usize) -> Result<Self, ShmError> {
+        let factory = open_fleet::<T>(node, &name, history)?;
+        let port = factory
+            .publisher_builder()
+            .initial_max_slice_len(settings::FLEET_INITIAL_SLICE)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(port_err(&name))?;
+        Ok(Self {
+            name,
+            _factory: factory,
+            port,
+            pending: Vec::new(),
+        })
+    }
+
+    fn push(&mut self, vehicle: IdSlot, sample: T) {
+        self.pending.push(FleetSample { vehicle, sample });
+    }
+
+    /// Sends what is pending as one slice; returns how many samples.
+    fn flush(&mut self) -> Result<usize, ShmError> {
+        self.port.update_connections().ok();
+        let n = self.pending.len();
+        if n == 0 {
+            return Ok(0);
+        }
+        let loan = self
+            .port
+            .loan_slice_uninit(n)
+            .map_err(transfer_err(&self.name))?;
+        let sample = loan.write_from_slice(&self.pending);
+        sample.send().map_err(transfer_err(&self.name))?;
+        self.pending.clear();
+        Ok(n)
+    }
+}
+
+struct SliceIn<T: Debug + ZeroCopySend + 'static> {
+    name: String,
+    _factory: Factory<[FleetSample<T>]>,
+    port: Subscriber<ipc::Service, [FleetSample<T>], ()>,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
+    fn new(node: &Node<ipc::Service>, name: String, history: usize) -> Result<Self, ShmError> {
+        let factory = open_fleet::<T>(node, &name, history)?;
+        let port = factory
+            .subscriber_builder()
+            .create()
+            .map_err(port_err(&name))?;
+        Ok(Self {
+            name,
+            _factory: factory,
+            port,
+        })
+    }
+
+    fn drain(
+        &self,
+        each: &mut impl FnMut(&IdSlot, Result<Message, SampleError>),
+    ) -> Result<usize, ShmError> {
+        let mut n = 0;
+        loop {
+            let received = self.port.receive().map_err(transfer_err(&self.name))?;
+            let Some(slice) = received else { return Ok(n) };
+            for s in slice.payload() {
+                each(&s.vehicle, s.to_message());
+                n += 1;
+            }
+        }
+    }
+}
+
+/// Publishes the own streams of many vehicles on the fleet services: messages are
+/// buffered per stream and sent as one slice each by [`FleetPublisher::flush`].
+pub struct FleetPublisher {
+    attitude: SliceOut<AttitudeSample>,
+    gimbal: SliceOut<GimbalSample>,
+    geo: SliceOut<GeoSample>,
+    track: SliceOut<TrackSample>,
+    camera: SliceOut<CameraSample>,
+    mount: SliceOut<MountSample>,
+    wake: Wake,
+}
+
+impl FleetPublisher {
+    /// Opens (or creates) the fleet services and a publisher (and notifier) on each.
+    pub fn new(node: &Node<ipc::Service>, names: &Names) -> Result<Self, ShmError> {
+        let n = |s| names.fleet_stream(s);
+        let h = settings::FLEET_STATIC_HISTORY;
+        Ok(Self {
+            attitude: SliceOut::new(node, n(OwnStream::Attitude), 0)?,
+            gimbal: SliceOut::new(node, n(OwnStream::Gimbal), 0)?,
+            geo: SliceOut::new(node, n(OwnStream::Geo), 0)?,
+            track: SliceOut::new(node, n(OwnStream::Track), 0)?,
+            camera: SliceOut::new(node, n(OwnStream::Camera), h)?,
+            mount: SliceOut::new(node, n(OwnStream::Mount), h)?,
+            wake: Wake::new(node, names.fleet_wake())?,
+        })
+    }
+
+    /// Queues one message (of any vehicle) for the next flush.
+    pub fn push(&mut self, message: &Message) {
+        let id = IdSlot::new(message.vehicle());
+        match message {
+            Message::Attitude(m) => self.attitude.push(id, m.into()),
+            Message::Gimbal(m) => self.gimbal.push(id, m.into()),
+            Message::Geo(m) => self.geo.push(id, m.into()),
+            Message::Track(m) => self.track.push(id, m.into()),
+            Message::Camera(m) => self.camera.push(id, m.into()),
+            Message::Mount(m) => self.mount.push(id, m.into()),
+        }
+    }
+
+    /// Sends every queued message (one slice per stream, camera and mount first) and
+    /// wakes the subscribers once; returns how many messages went out.
+    pub fn flush(&mut self) -> Result<usize, ShmError> {
+        let mut n = self.camera.flush()?;
+        n += self.mount.flush()?;
+        n += self.attitude.flush()?;
+        n += self.gimbal.flush()?;
+        n += self.geo.flush()?;
+        n += self.track.flush()?;
+        if n > 0 {
+            self.wake.notify()?;
+        }
+        Ok(n)
+    }
+}
+
+/// Receives the fleet services.
+pub struct FleetSubscriber {
+    attitude: SliceIn<AttitudeSample>,
+    gimbal: SliceIn<GimbalSample>,
+    geo: SliceIn<GeoSample>,
+    track: SliceIn<TrackSample>,
+    camera: SliceIn<CameraSample>,
+    mount: SliceIn<MountSample>,
+}
+
+impl FleetSubscriber {
+    /// Opens (or creates) the fleet services and a subscriber on each.
+    pub fn new(node: &Node<ipc::Service>, names: &Names) -> Result<Self, ShmError> {
+        let n = |s| names.fleet_stream(s);
+        let h = settings::FLEET_STATIC_HISTORY;
+        Ok(Self {
+            attitude: SliceIn::new(node, n(OwnStream::Attitude), 0)?,
+            gimbal: SliceIn::new(node, n(OwnStream::Gimbal), 0)?,
+            geo: SliceIn::new(node, n(OwnStream::Geo), 0)?,
+            track: SliceIn::new(node, n(OwnStream::Track), 0)?,
+            camera: SliceIn::new(node, n(OwnStream::Camera), h)?,
+            mount: SliceIn::new(node, n(OwnStream::Mount), h)?,
+        })
+    }
+
+    /// Hands every waiting sample — its vehicle slot and the converted, validated
+    /// message — to `each`, camera and mount first; returns how many.
+    pub fn drain(
+        &self,
+        mut each: impl FnMut(&IdSlot, Result<Message, SampleError>),
+    ) -> Result<usize, ShmError> {
+        let mut n = self.camera.drain(&mut each)?;
+        n += self.mount.drain(&mut each)?;
+        n += self.attitude.drain(&mut each)?;
+        n += self.gimbal.drain(&mut each)?;
+        n += self.geo.drain(&mut each)?;
+        n += self.track.drain(&mut each)?;
+        Ok(n)
+    }
+}
+
+/// Where a receiver takes its vehicles' own streams from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Inputs {
+    /// The per-vehicle services of these vehicles (the real-UAV contract).
+    Vehicles(Vec<VehicleId>),
+    /// The fleet services; only these vehicles' samples, or every vehicle's.
+    Fleet {
+        /// `None`: every vehicle that appears.
+        only: Option<BTreeSet<VehicleId>>,
+    },
+}
+
+/// One received sample: whose it is, and the message or why it is unusable. The vehicle
+/// is `None` when a fleet sample's own id slot is unreadable.
+pub type Received = (Option<VehicleId>, Result<Message, SampleError>);
+
+/// How [`receive`] behaves.
+#[derive(Clone, Debug)]
+pub struct ReceiveOptions {
+    /// Node name (unique per process: it names the process in iceoryx2's listings).
+    pub node_name: String,
+    /// Drain even without a wake-up this often: for producers that publish without
+    /// notifying, and to notice `stop`.
+    pub fallback: Duration,
+}
+
+/// Receives own streams until `stop` turns true or `on_batch` returns false: sleeps on
+/// a `WaitSet` until a producer notifies (or `fallback` passes), drains what waits and
+/// hands it over as one batch. Runs on the caller's thread (iceoryx2 ports are not
+/// `Send`). `on_ready` is called once every port exists, before the first wait.
+pub fn receive(
+    names: &Names,
+    inputs: &Inputs,
+    options: &ReceiveOptions,
+    stop: &AtomicBool,
+    on_ready: impl FnOnce(),
+    mut on_batch: impl FnMut(Vec<Received>) -> bool,
+) -> Result<(), ShmError> {
+    let node = node(&options.node_name)?;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
+    let tick = waitset
+        .attach_interval(options.fallback)
+        .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
+    match inputs {
+        Inputs::Vehicles(vehicles) => {
+            let mut ports = Vec::with_capacity(vehicles.len());
+            for v in vehicles {
+                let listener = WakeListener::new(&node, &names.own_wake(v))?;
+                ports.push((OwnSubscriber::new(&node, names, v)?, listener));
+            }
+            let mut guards = Vec::with_capacity(ports.len());
+            for (_, wake) in &ports {
+                guards.push(
+                    waitset
+                        .attach_notification(&wake.listener)
+                        .map_err(|e| ShmError::WaitSet { source: boxed(e) })?,
+                );
+            }
+            on_ready();
+            let mut woken = vec![false; ports.len()];
+            while !stop.load(Ordering::Relaxed) {
+                let mut all = false;
+                waitset
+                    .wait_and_process_once(|id| {
+                        if id.has_event_from(&tick) {
+                            all = true;
+                        }
+                        for (k, g) in guards.iter().enumerate() {
+                            if id.has_event_from(g) {
+                                woken[k] = true;
+                            }
+                        }
+                        CallbackProgression::Continue
+                    })
+                    .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
+                let mut batch = Vec::new();
+                for (k, (subscriber, wake)) in ports.iter().enumerate() {
+                    if !(all || woken[k]) {
+                        continue;
+                    }
+                    woken[k] = false;
+                    wake.clear();
+                    let v = subscriber.vehicle().clone();
+                    subscriber.drain(|m| batch.push((Some(v.clone()), m)))?;
+                }
+                if !batch.is_empty() && !on_batch(batch) {
+                    break;
+                }
+            }
+        }
+        Inputs::Fleet { only } => {
+            let subscriber = FleetSubscriber::new(&node, names)?;
+            let wake = WakeListener::new(&node, &names.fleet_wake())?;
+            let _guard = waitset
+                .attach_notification(&wake.listener)
+                .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
+            on_ready();
+            while !stop.load(Ordering::Relaxed) {
+                waitset
+                    .wait_and_process_once(|_| CallbackProgression::Continue)
+                    .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
+                wake.clear();
+                let mut batch = Vec::new();
+                subscriber.drain(|slot, m| {
+                    let vehicle = match &m {
+                        Ok(message) => Some(message.vehicle().clone()),
+                        Err(_) => slot.to_id().ok(),
+                    };
+                    let wanted = match (&vehicle, only) {
+                        (_, None) => true,
+                        (Some(v), Some(only)) => only.contains(v),
+                        (None, Some(_)) => false,
+                    };
+                    if wanted {
+                        batch.push((vehicle, m));
+                    }
+                })?;
+                if !batch.is_empty() && !on_batch(batch) {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(())
 }

@@ -1,0 +1,447 @@
+//! A calibrator host: the calibrators of many vehicles in one process, sharing one zenoh
+//! session, one iceoryx2 node (on one receiving thread) and one tokio runtime. Each
+//! hosted vehicle keeps everything a lone calibrator has — its own state file, liveliness
+//! token, queryable, publishers, target following, lost-target and change detection —
+//! and gives the same calibration from the same messages (the engine's result does not
+//! depend on when it is solved).
+//!
+//! ```text
+//! iceoryx2 thread (WaitSet: wake on data) ──Own(batch)──┐
+//! zenoh geo subscriptions, one per followed target ─────┼─▶ event loop ─▶ VehicleCalibrator × N
+//! zenoh liveliness (one subscriber) ──Presence(..)──────┘        │ solve tick (solve_hz)
+//!                                                                ├─▶ zenoh put calibration / status, queryables
+//!                                                                └─▶ persistence thread (state files)
+//! ```
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use boresight_schemas::{Calibration, Message, Status, VehicleId};
+use boresight_transport::bus::{
+    Answering, Bus, BusError, Latest, PayloadError, Presence, Subscription, TypedPublisher,
+};
+use boresight_transport::shm::{self, Inputs, ReceiveOptions, Received, ShmError};
+use tokio::sync::{mpsc, watch};
+
+use crate::persist::Persister;
+use crate::settings::{HostConfig, InputShape};
+use crate::vehicle::VehicleCalibrator;
+
+/// Why a host could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum HostError {
+    /// zenoh failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// iceoryx2 failed.
+    #[error("the own-stream services")]
+    Shm(#[from] ShmError),
+    /// Nothing to calibrate.
+    #[error(
+        "no vehicle to calibrate: name one with --vehicle or [serve] vehicles (or take the fleet services, inputs = \"fleet\", to calibrate every vehicle that appears)"
+    )]
+    NoVehicles,
+    /// The receiving thread did not come up.
+    #[error("the iceoryx2 thread did not start within {0:?}")]
+    ShmTimeout(Duration),
+    /// A thread could not be started.
+    #[error("cannot start a thread")]
+    Thread(#[source] Box<dyn std::error::Error + Send + Sync>),
+}
+
+/// What a host did, when it stops.
+#[derive(Clone, Debug, Default)]
+pub struct HostReport {
+    /// Vehicles calibrated.
+    pub vehicles: usize,
+    /// Own-stream samples received.
+    pub own_messages: u64,
+    /// Events lost because the event loop was behind.
+    pub dropped_events: u64,
+    /// State files that could not be written.
+    pub persist_failures: u64,
+}
+
+enum Event {
+    Own(Vec<Received>),
+    Target {
+        target: VehicleId,
+        fix: Result<Message, PayloadError>,
+    },
+    Presence(VehicleId, bool),
+}
+
+struct Slot {
+    calibrator: VehicleCalibrator,
+    calibration_pub: TypedPublisher<Calibration>,
+    status_pub: TypedPublisher<Status>,
+    geo_pub: TypedPublisher<Message>,
+    latest: Latest,
+    _answering: Answering,
+    _presence: Presence,
+    touched: bool,
+}
+
+struct Followed {
+    _subscription: Subscription,
+    followers: BTreeSet<usize>,
+}
+
+/// Longest the receiving thread may take to open its ports.
+const SHM_START: Duration = Duration::from_secs(20);
+/// Events queued between the transports' callbacks and the event loop.
+const QUEUE: usize = 65_536;
+
+struct Loop {
+    config: HostConfig,
+    bus: Bus,
+    tx: mpsc::Sender<Event>,
+    dropped: Arc<AtomicU64>,
+    slots: Vec<Slot>,
+    index: HashMap<VehicleId, usize>,
+    followed: BTreeMap<VehicleId, Followed>,
+    adopt: bool,
+    persister: Persister,
+    own_messages: u64,
+}
+
+/// Runs the calibrators of `vehicles` (plus `[serve] vehicles`; with fleet inputs and
+/// none named, of every vehicle that appears) until `shutdown` turns true.
+pub async fn run(
+    config: HostConfig,
+    vehicles: Vec<VehicleId>,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<HostReport, HostError> {
+    let mut wanted: Vec<VehicleId> = vehicles;
+    wanted.extend(config.serve.vehicles.iter().cloned());
+    wanted.sort();
+    wanted.dedup();
+    let adopt = config.serve.inputs == InputShape::Fleet && wanted.is_empty();
+    if wanted.is_empty() && !adopt {
+        return Err(HostError::NoVehicles);
+    }
+    let names = config.serve.names();
+    let bus = Bus::open(&config.zenoh, names.clone()).await?;
+    let (tx, mut rx) = mpsc::channel::<Event>(QUEUE);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let persister = Persister::start().map_err(|e| HostError::Thread(e.into()))?;
+    let mut host = Loop {
+        config: config.clone(),
+        bus: bus.clone(),
+        tx: tx.clone(),
+        dropped: dropped.clone(),
+        slots: Vec::new(),
+        index: HashMap::new(),
+        followed: BTreeMap::new(),
+        adopt,
+        persister,
+        own_messages: 0,
+    };
+    for v in &wanted {
+        host.add(v.clone()).await?;
+    }
+    let _presence = {
+        let tx = tx.clone();
+        let dropped = dropped.clone();
+        bus.watch_presence(move |v, alive| {
+            if tx.try_send(Event::Presence(v, alive)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await?
+    };
+
+    let inputs = match config.serve.inputs {
+        InputShape::Vehicle => Inputs::Vehicles(wanted.clone()),
+        InputShape::Fleet => Inputs::Fleet {
+            only: (!adopt).then(|| wanted.iter().cloned().collect()),
+        },
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let shm_thread = spawn_receiver(&config, inputs, tx.clone(), stop.clone())?;
+    drop(tx);
+
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(
+        1.0 / config.serve.solve_hz.max(1.0),
+    ));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    tracing::info!(
+        root = names.root(),
+        vehicles = host.slots.len(),
+        adopt,
+        "calibrator host running"
+    );
+
+    let result = loop {
+        tokio::select! {
+            changed = shutdown.changed() => {
+                if changed.is_err() || *shutdown.borrow() {
+                    break Ok(());
+                }
+            }
+            event = rx.recv() => {
+                let Some(event) = event else { break Ok(()) };
+                if let Err(e) = host.handle(event).await {
+                    break Err(e);
+                }
+                let mut more = 0;
+                while let Ok(event) = rx.try_recv() {
+                    if let Err(e) = host.handle(event).await {
+                        return Err(e);
+                    }
+                    more += 1;
+                    if more >= 4096 {
+                        break;
+                    }
+                }
+                host.process_touched();
+            }
+            _ = tick.tick() => {
+                if let Err(e) = host.tick().await {
+                    break Err(e);
+                }
+            }
+        }
+    };
+
+    stop.store(true, Ordering::Relaxed);
+    let finished = host.finish().await;
+    if shm_thread.join().is_err() {
+        tracing::warn!("the iceoryx2 thread panicked");
+    }
+    let report = HostReport {
+        vehicles: host.slots.len(),
+        own_messages: host.own_messages,
+        dropped_events: dropped.load(Ordering::Relaxed),
+        persist_failures: host.persister.finish(),
+    };
+    host.followed.clear();
+    drop(host.slots);
+    bus.close().await?;
+    result.and(finished)?;
+    tracing::info!(vehicles = report.vehicles, "calibrator host stopped");
+    Ok(report)
+}
+
+impl Loop {
+    async fn add(&mut self, vehicle: VehicleId) -> Result<usize, HostError> {
+        let calibrator = VehicleCalibrator::start(vehicle.clone(), &self.config, Instant::now());
+        let latest: Latest = Arc::new(Mutex::new(None));
+        let slot = Slot {
+            calibration_pub: self.bus.publisher(&vehicle).await?,
+            status_pub: self.bus.publisher(&vehicle).await?,
+            geo_pub: self.bus.publisher(&vehicle).await?,
+            _answering: self
+                .bus
+                .answer_calibration(&vehicle, latest.clone())
+                .await?,
+            _presence: self.bus.announce(&vehicle).await?,
+            latest,
+            calibrator,
+            touched: false,
+        };
+        let k = self.slots.len();
+        self.slots.push(slot);
+        self.index.insert(vehicle, k);
+        Ok(k)
+    }
+
+    async fn handle(&mut self, event: Event) -> Result<(), HostError> {
+        let now = Instant::now();
+        match event {
+            Event::Own(batch) => {
+                for (vehicle, message) in batch {
+                    let Some(vehicle) = vehicle else {
+                        // A fleet sample whose own id slot is unreadable belongs to nobody.
+                        continue;
+                    };
+                    let k = match self.index.get(&vehicle) {
+                        Some(k) => *k,
+                        None if self.adopt => {
+                            tracing::info!(%vehicle, "a new vehicle on the fleet services: calibrating it");
+                            self.add(vehicle.clone()).await?
+                        }
+                        None => continue,
+                    };
+                    match message {
+                        Ok(message) => self.own(k, &message, now).await?,
+                        Err(e) => self.slots[k].calibrator.on_own_bad(&e),
+                    }
+                }
+            }
+            Event::Target { target, fix } => {
+                let followers: Vec<usize> = self
+                    .followed
+                    .get(&target)
+                    .map(|f| f.followers.iter().copied().collect())
+                    .unwrap_or_default();
+                for k in followers {
+                    let slot = &mut self.slots[k];
+                    match &fix {
+                        Ok(message) => slot.calibrator.on_target_geo(message, now),
+                        Err(e) => slot.calibrator.on_bad_payload(e),
+                    }
+                    slot.touched = true;
+                }
+            }
+            Event::Presence(vehicle, alive) => {
+                if let Some(f) = self.followed.get(&vehicle) {
+                    for k in &f.followers {
+                        self.slots[*k].calibrator.on_presence(&vehicle, alive);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    async fn own(&mut self, k: usize, message: &Message, now: Instant) -> Result<(), HostError> {
+        self.own_messages += 1;
+        if self.config.serve.share_own_geo
+            && let Message::Geo(_) = message
+        {
+            self.slots[k].geo_pub.put(message).await?;
+        }
+        let slot = &mut self.slots[k];
+        slot.touched = true;
+        if let Some(target) = slot.calibrator.on_own(message, now) {
+            self.follow(k, target).await?;
+        }
+        Ok(())
+    }
+
+    async fn follow(&mut self, k: usize, target: VehicleId) -> Result<(), HostError> {
+        if let Some(f) = self.followed.get_mut(&target) {
+            f.followers.insert(k);
+            return Ok(());
+        }
+        let tx = self.tx.clone();
+        let dropped = self.dropped.clone();
+        let name = target.clone();
+        let subscription = self
+            .bus
+            .subscribe::<Message>(Some(&target), move |fix| {
+                let event = Event::Target {
+                    target: name.clone(),
+                    fix,
+                };
+                if tx.try_send(event).is_err() {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await?;
+        self.followed.insert(
+            target,
+            Followed {
+                _subscription: subscription,
+                followers: BTreeSet::from([k]),
+            },
+        );
+        Ok(())
+    }
+
+    fn unfollow(&mut self, k: usize, target: &VehicleId) {
+        if let Some(f) = self.followed.get_mut(target) {
+            f.followers.remove(&k);
+            if f.followers.is_empty() {
+                self.followed.remove(target);
+            }
+        }
+    }
+
+    fn process_touched(&mut self) {
+        for slot in &mut self.slots {
+            if slot.touched {
+                slot.touched = false;
+                slot.calibrator.process();
+            }
+        }
+    }
+
+    async fn tick(&mut self) -> Result<(), HostError> {
+        let now = Instant::now();
+        let dropped = self.dropped.load(Ordering::Relaxed);
+        for k in 0..self.slots.len() {
+            let tick = self.slots[k].calibrator.tick(now, dropped);
+            let slot = &self.slots[k];
+            if let Some(cal) = &tick.calibration {
+                publish_calibration(slot, cal).await?;
+            }
+            slot.status_pub.put(&tick.status).await?;
+            self.persister
+                .save(slot.calibrator.state_path().to_path_buf(), tick.snapshot);
+            for target in &tick.dropped_targets {
+                self.unfollow(k, target);
+            }
+        }
+        Ok(())
+    }
+
+    async fn finish(&mut self) -> Result<(), HostError> {
+        for slot in &mut self.slots {
+            let (calibration, snapshot) = slot.calibrator.finish();
+            if let Some(cal) = &calibration {
+                publish_calibration(slot, cal).await?;
+            }
+            self.persister
+                .save(slot.calibrator.state_path().to_path_buf(), snapshot);
+        }
+        Ok(())
+    }
+}
+
+async fn publish_calibration(slot: &Slot, cal: &Calibration) -> Result<(), HostError> {
+    let bytes = slot.calibration_pub.put(cal).await?;
+    if let Ok(mut l) = slot.latest.lock() {
+        *l = Some(bytes);
+    }
+    Ok(())
+}
+
+/// The iceoryx2 side lives on its own thread: its ports are not `Send`.
+fn spawn_receiver(
+    config: &HostConfig,
+    inputs: Inputs,
+    tx: mpsc::Sender<Event>,
+    stop: Arc<AtomicBool>,
+) -> Result<std::thread::JoinHandle<()>, HostError> {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), ShmError>>();
+    let names = config.serve.names();
+    let options = ReceiveOptions {
+        node_name: format!("boresight-serve-{}", std::process::id()),
+        fallback: Duration::from_millis(config.serve.fallback_poll_ms.max(1)),
+    };
+    let handle = std::thread::Builder::new()
+        .name("shm".into())
+        .spawn(move || {
+            let cleaned = shm::cleanup_dead_nodes();
+            if cleaned > 0 {
+                tracing::info!(cleaned, "removed resources of dead iceoryx2 nodes");
+            }
+            let ready = ready_tx.clone();
+            let received = shm::receive(
+                &names,
+                &inputs,
+                &options,
+                &stop,
+                move || {
+                    ready.send(Ok(())).ok();
+                },
+                // Blocking here is back-pressure on our own reader, never on a producer:
+                // iceoryx2's safe overflow keeps publishers wait-free.
+                |batch| tx.blocking_send(Event::Own(batch)).is_ok(),
+            );
+            if let Err(e) = received {
+                tracing::warn!("iceoryx2 receiving stopped: {e}");
+                ready_tx.send(Err(e)).ok();
+            }
+        })
+        .map_err(|e| HostError::Thread(Box::new(e)))?;
+    match ready_rx.recv_timeout(SHM_START) {
+        Ok(Ok(())) => Ok(handle),
+        Ok(Err(e)) => Err(HostError::Shm(e)),
+        Err(_) => Err(HostError::ShmTimeout(SHM_START)),
+    }
+}

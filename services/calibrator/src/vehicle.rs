@@ -1,0 +1,264 @@
+//! One vehicle's calibrator, without transports: what `serve` used to do around the
+//! engine's [`OnlineCalibrator`] — follow the targets its tracker names, notice lost
+//! targets, count what it got, detect a moved pod, decide what to persist — as a type a
+//! host drives with messages and clock ticks. It does no I/O; the host turns what it
+//! returns into zenoh declarations, puts and state files.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use boresight_engine::online::{OnlineCalibrator, PersistedState};
+use boresight_schemas::{Calibration, Message, Status, VehicleId};
+
+use crate::persist;
+use crate::settings::HostConfig;
+
+/// A target the tracker named.
+#[derive(Clone, Debug)]
+struct Target {
+    last_named: Instant,
+    last_fix: Option<Instant>,
+    alive: Option<bool>,
+}
+
+/// What the status reports beyond the engine's own counts.
+#[derive(Clone, Copy, Debug, Default)]
+struct Counters {
+    own_messages: u64,
+    peer_fixes: u64,
+    bad_payloads: u64,
+}
+
+/// What one tick produced.
+#[derive(Debug)]
+pub struct Tick {
+    /// The calibration now, once there is one.
+    pub calibration: Option<Calibration>,
+    /// The status report.
+    pub status: Status,
+    /// What to persist.
+    pub snapshot: PersistedState,
+    /// Targets no frame named for `target_idle_s`: their geo subscription can go.
+    pub dropped_targets: Vec<VehicleId>,
+}
+
+/// One vehicle's calibrator.
+pub struct VehicleCalibrator {
+    vehicle: VehicleId,
+    calibrator: OnlineCalibrator,
+    state_path: PathBuf,
+    targets: BTreeMap<VehicleId, Target>,
+    lost: BTreeSet<VehicleId>,
+    counters: Counters,
+    last_own: Instant,
+    was_converged: bool,
+    was_changed: bool,
+    idle: Duration,
+    silence: Duration,
+    frame_wait: Duration,
+    change_gate_sigma: f64,
+}
+
+impl VehicleCalibrator {
+    /// The calibrator of `vehicle`, resumed from its state file when there is one.
+    pub fn start(vehicle: VehicleId, config: &HostConfig, now: Instant) -> Self {
+        let state_path = persist::state_path(&config.serve.state_dir, &vehicle);
+        let calibrator = match persist::load(&state_path, &vehicle) {
+            Ok(Some(state)) => {
+                let used = state.segment_used();
+                tracing::info!(%vehicle, path = %state_path.display(), used, "resuming from the persisted calibration");
+                OnlineCalibrator::resume(state, config.online, config.prior)
+            }
+            Ok(None) => OnlineCalibrator::new(vehicle.clone(), config.online, config.prior),
+            Err(e) => {
+                tracing::warn!(%vehicle, "ignoring the persisted state: {e:#}");
+                OnlineCalibrator::new(vehicle.clone(), config.online, config.prior)
+            }
+        };
+        let secs = |s: f64| Duration::from_secs_f64(s.max(0.0));
+        Self {
+            vehicle,
+            calibrator,
+            state_path,
+            targets: BTreeMap::new(),
+            lost: BTreeSet::new(),
+            counters: Counters::default(),
+            last_own: now,
+            was_converged: false,
+            was_changed: false,
+            idle: secs(config.serve.target_idle_s),
+            silence: secs(config.serve.target_silence_s),
+            frame_wait: secs(config.online.frame_wait_s),
+            change_gate_sigma: config.online.change_gate_sigma,
+        }
+    }
+
+    /// The vehicle.
+    pub fn vehicle(&self) -> &VehicleId {
+        &self.vehicle
+    }
+
+    /// Its state file.
+    pub fn state_path(&self) -> &std::path::Path {
+        &self.state_path
+    }
+
+    /// Takes one message of the vehicle's own streams; returns a target its tracker
+    /// names for the first time (the host subscribes to that target's geo).
+    pub fn on_own(&mut self, message: &Message, now: Instant) -> Option<VehicleId> {
+        self.counters.own_messages += 1;
+        self.last_own = now;
+        let mut new_target = None;
+        if let Message::Track(t) = message {
+            match self.targets.get_mut(&t.target) {
+                Some(target) => target.last_named = now,
+                None => {
+                    tracing::info!(vehicle = %self.vehicle, target = %t.target, "following a new target");
+                    self.targets.insert(
+                        t.target.clone(),
+                        Target {
+                            last_named: now,
+                            last_fix: None,
+                            alive: None,
+                        },
+                    );
+                    new_target = Some(t.target.clone());
+                }
+            }
+        }
+        self.calibrator.push(message);
+        new_target
+    }
+
+    /// Counts a sample of the own streams that did not convert or validate.
+    pub fn on_own_bad(&mut self, reason: &dyn std::fmt::Display) {
+        self.counters.bad_payloads += 1;
+        tracing::debug!(vehicle = %self.vehicle, "bad own-stream sample: {reason}");
+    }
+
+    /// Takes a followed target's fix (already checked against its key).
+    pub fn on_target_geo(&mut self, message: &Message, now: Instant) {
+        self.counters.peer_fixes += 1;
+        if let Some(t) = self.targets.get_mut(message.vehicle()) {
+            t.last_fix = Some(now);
+        }
+        self.calibrator.push(message);
+    }
+
+    /// Counts a payload on a followed key that was not believed.
+    pub fn on_bad_payload(&mut self, reason: &dyn std::fmt::Display) {
+        self.counters.bad_payloads += 1;
+        tracing::debug!(vehicle = %self.vehicle, "bad payload: {reason}");
+    }
+
+    /// A liveliness token appeared or went away.
+    pub fn on_presence(&mut self, vehicle: &VehicleId, alive: bool) {
+        if let Some(t) = self.targets.get_mut(vehicle) {
+            t.alive = Some(alive);
+        }
+    }
+
+    /// Aligns and accumulates the frames that are ready.
+    pub fn process(&mut self) {
+        self.calibrator.process();
+    }
+
+    /// The periodic work: align what waits, solve, judge targets, report. `dropped`
+    /// counts events the host could not deliver.
+    pub fn tick(&mut self, now: Instant, dropped: u64) -> Tick {
+        self.calibrator.process();
+        if now.duration_since(self.last_own) > self.frame_wait && self.calibrator.pending() > 0 {
+            // The streams stopped (end of a flight or a replay): what is queued will get
+            // no later samples; align it now.
+            self.calibrator.flush();
+        }
+        let calibration = self.calibrator.solve();
+        if let Some(cal) = &calibration {
+            if cal.converged && !self.was_converged {
+                tracing::info!(vehicle = %self.vehicle, yaw_deg = cal.yaw_rad.to_degrees(), pitch_deg = cal.pitch_rad.to_degrees(),
+                    roll_deg = cal.roll_rad.to_degrees(), used = cal.observations_used, "converged: calibration usable");
+            }
+            if cal.change_detected && !self.was_changed {
+                tracing::warn!(vehicle = %self.vehicle, "fresh data disagree with the persisted calibration by more than {}σ: the pod moved; recalibrating from fresh data", self.change_gate_sigma);
+            }
+            self.was_converged = cal.converged;
+            self.was_changed = cal.change_detected;
+        }
+        let dropped_targets = self.update_targets(now);
+        Tick {
+            snapshot: self.calibrator.snapshot(calibration.clone()),
+            status: self.status(dropped),
+            calibration,
+            dropped_targets,
+        }
+    }
+
+    /// Forces every queued frame through (shutdown) and returns the final calibration
+    /// and state.
+    pub fn finish(&mut self) -> (Option<Calibration>, PersistedState) {
+        self.calibrator.flush();
+        let calibration = self.calibrator.solve();
+        let snapshot = self.calibrator.snapshot(calibration.clone());
+        (calibration, snapshot)
+    }
+
+    fn update_targets(&mut self, now: Instant) -> Vec<VehicleId> {
+        let mut dropped = Vec::new();
+        let vehicle = &self.vehicle;
+        let idle = self.idle;
+        self.targets.retain(|target, t| {
+            let keep = now.duration_since(t.last_named) < idle;
+            if !keep {
+                tracing::info!(%vehicle, %target, "no longer tracked: geo subscription dropped");
+                dropped.push(target.clone());
+            }
+            keep
+        });
+        for (target, t) in &self.targets {
+            let silent = t
+                .last_fix
+                .is_none_or(|f| now.duration_since(f) > self.silence)
+                && now.duration_since(t.last_named) > self.silence;
+            let is_lost = t.alive == Some(false) || silent;
+            if is_lost && self.lost.insert(target.clone()) {
+                tracing::warn!(%vehicle, %target, "target lost (liveliness gone or geo silent); keeping the estimate");
+            } else if !is_lost && self.lost.remove(target) {
+                tracing::info!(%vehicle, %target, "target back");
+            }
+        }
+        let targets = &self.targets;
+        self.lost.retain(|t| targets.contains_key(t));
+        dropped
+    }
+
+    fn status(&self, dropped: u64) -> Status {
+        let mut rejected: Vec<(String, u64)> = self
+            .calibrator
+            .rejected()
+            .iter()
+            .map(|(k, v)| (k.clone(), *v))
+            .collect();
+        if dropped > 0 {
+            rejected.push(("dropped_events".into(), dropped));
+        }
+        Status {
+            vehicle: self.vehicle.clone(),
+            stamp_ns: wall_ns(),
+            current_target: self.calibrator.current_target().cloned(),
+            subscribed_targets: self.targets.keys().cloned().collect(),
+            lost_targets: self.lost.iter().cloned().collect(),
+            own_messages: self.counters.own_messages,
+            peer_fixes: self.counters.peer_fixes,
+            bad_payloads: self.counters.bad_payloads,
+            rejected,
+        }
+    }
+}
+
+/// Wall-clock time, ns since the Unix epoch.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
