@@ -41,6 +41,17 @@ pub struct VehicleState {
     pub body_from_ned: Matrix3<f64>,
 }
 
+/// Position and attitude at one instant (a [`VehicleState`] without the velocity).
+#[derive(Clone, Copy, Debug)]
+pub struct VehiclePose {
+    /// Position of the GNSS antenna.
+    pub geodetic: Geodetic,
+    /// The same, ECEF, m.
+    pub ecef_m: Vector3<f64>,
+    /// `R_body_ned` at the vehicle.
+    pub body_from_ned: Matrix3<f64>,
+}
+
 /// Everything needed to evaluate one vehicle's truth.
 #[derive(Clone, Debug)]
 pub struct VehicleModel {
@@ -69,24 +80,43 @@ impl VehicleModel {
 
     /// Full state at `t_s`.
     pub fn state(&self, t_s: f64) -> VehicleState {
+        let (pose, ned_from_ecef_here) = self.pose_and_ned(t_s);
+        let before = self.geodetic(t_s - DIFF_STEP_S).to_ecef() - pose.ecef_m;
+        let after = self.geodetic(t_s + DIFF_STEP_S).to_ecef() - pose.ecef_m;
+        let vel_ned_mps = ned_from_ecef_here * (after - before) / (2.0 * DIFF_STEP_S);
+        VehicleState {
+            geodetic: pose.geodetic,
+            ecef_m: pose.ecef_m,
+            vel_ned_mps,
+            body_from_ned: pose.body_from_ned,
+        }
+    }
+
+    /// Position and attitude at `t_s`, without the velocity: what a camera frame or an
+    /// attitude sample needs, for three positions evaluated instead of five. Exactly
+    /// [`VehicleModel::state`]'s values.
+    pub fn pose(&self, t_s: f64) -> VehiclePose {
+        self.pose_and_ned(t_s).0
+    }
+
+    fn pose_and_ned(&self, t_s: f64) -> (VehiclePose, Matrix3<f64>) {
         let geodetic = self.geodetic(t_s);
         let ecef_m = geodetic.to_ecef();
-        let before = self.geodetic(t_s - DIFF_STEP_S).to_ecef() - ecef_m;
-        let after = self.geodetic(t_s + DIFF_STEP_S).to_ecef() - ecef_m;
         let ned_from_ecef_here = ned_from_ecef(geodetic.lat_rad, geodetic.lon_rad);
-        let vel_ned_mps = ned_from_ecef_here * (after - before) / (2.0 * DIFF_STEP_S);
         let h = ATTITUDE_HALF_WINDOW_S;
         let before = self.geodetic(t_s - h).to_ecef() - ecef_m;
         let after = self.geodetic(t_s + h).to_ecef() - ecef_m;
         let smooth_vel = ned_from_ecef_here * (after - before) / (2.0 * h);
         let smooth_acc = ned_from_ecef_here * (after + before) / (h * h);
         let body_from_ned = self.attitude(t_s, &smooth_vel, &smooth_acc);
-        VehicleState {
-            geodetic,
-            ecef_m,
-            vel_ned_mps,
-            body_from_ned,
-        }
+        (
+            VehiclePose {
+                geodetic,
+                ecef_m,
+                body_from_ned,
+            },
+            ned_from_ecef_here,
+        )
     }
 
     fn attitude(&self, t_s: f64, vel: &Vector3<f64>, acc: &Vector3<f64>) -> Matrix3<f64> {
@@ -154,13 +184,11 @@ mod tests {
     use crate::scenario::{TrajectorySpec, TurnDirection};
 
     fn frame() -> LocalFrame {
-        LocalFrame {
-            origin: Geodetic {
-                lat_rad: 31.46f64.to_radians(),
-                lon_rad: 104.68f64.to_radians(),
-                height_m: 500.0,
-            },
-        }
+        LocalFrame::new(Geodetic {
+            lat_rad: 31.46f64.to_radians(),
+            lon_rad: 104.68f64.to_radians(),
+            height_m: 500.0,
+        })
     }
 
     #[test]

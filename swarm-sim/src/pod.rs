@@ -243,7 +243,7 @@ impl PodRun {
         segment: usize,
         t_s: f64,
     ) -> (Vector3<f64>, f64) {
-        let own = models[self.vehicle].state(t_s);
+        let own = models[self.vehicle].pose(t_s);
         let target = models[self.segments[segment].target].geodetic(t_s);
         let los = los_body_m(
             &own.geodetic,

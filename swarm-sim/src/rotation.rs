@@ -32,11 +32,20 @@ pub fn azimuth_elevation(v: &Vector3<f64>) -> (f64, f64) {
 /// Wraps an angle to (−π, π].
 pub fn wrap_pi(angle_rad: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;
-    let mut a = angle_rad.rem_euclid(two_pi);
+    let mut a = rem_euclid_tau(angle_rad);
     if a > std::f64::consts::PI {
         a -= two_pi;
     }
     a
+}
+
+/// `x.rem_euclid(TAU)`, bit for bit, without the `fmod` call in the common case: the
+/// servo wraps five angles per 1 ms tick, almost all already within one turn, where
+/// `fmod(x, TAU)` is exactly `x` (C99 §7.12.10.1; NaN and ±∞ still go through `%`).
+fn rem_euclid_tau(x: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let r = if x.abs() < two_pi { x } else { x % two_pi };
+    if r < 0.0 { r + two_pi } else { r }
 }
 
 /// Angle of the rotation `a · bᵀ`, radians: the distance between two rotations.
@@ -48,6 +57,30 @@ pub fn rotation_distance_rad(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_rem_euclid_is_bit_for_bit_std() {
+        let tau = std::f64::consts::TAU;
+        let mut cases = vec![0.0, -0.0, tau, -tau, 1e300, -1e300, f64::NAN, f64::INFINITY];
+        cases.extend([
+            tau.next_down(),
+            (-tau).next_up(),
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ]);
+        let mut x = 0.5f64;
+        for k in 0..10_000 {
+            x = (x * 3.987_654_321 + 0.317).fract();
+            cases.push((x - 0.5) * f64::from(k % 40));
+        }
+        for c in cases {
+            assert_eq!(
+                rem_euclid_tau(c).to_bits(),
+                c.rem_euclid(tau).to_bits(),
+                "{c}"
+            );
+        }
+    }
 
     #[test]
     fn euler_round_trip_and_positive_yaw_turns_right() {

@@ -203,10 +203,19 @@ impl AttitudeSource {
     ) {
         let bias = self.bias_rad;
         while let Some(offset) = self.sampler.next_before(until_ns) {
-            let state = model.state(secs(offset));
-            let [mut yaw, pitch, roll] = to_euler_321(&state.body_from_ned);
-            if self.yaw_source == YawSource::Course && state.vel_ned_mps.xy().norm() > 1.0 {
-                yaw = state.vel_ned_mps.y.atan2(state.vel_ned_mps.x);
+            let t = secs(offset);
+            // The velocity costs two more positions: only a course-reporting autopilot
+            // needs it.
+            let (body_from_ned, vel_ned_mps) = match self.yaw_source {
+                YawSource::Heading => (model.pose(t).body_from_ned, None),
+                YawSource::Course => {
+                    let state = model.state(t);
+                    (state.body_from_ned, Some(state.vel_ned_mps))
+                }
+            };
+            let [mut yaw, pitch, roll] = to_euler_321(&body_from_ned);
+            if let Some(v) = vel_ned_mps.filter(|v| v.xy().norm() > 1.0) {
+                yaw = v.y.atan2(v.x);
             }
             let mut angles = [yaw + bias[0], pitch + bias[1], roll + bias[2]];
             if self.noise_rad > 0.0 {

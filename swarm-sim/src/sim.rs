@@ -103,13 +103,11 @@ pub(crate) fn gauss(rng: &mut ChaCha20Rng) -> f64 {
 
 /// Builds the truth model of every vehicle (followers after their leaders).
 pub fn build_models(scenario: &Scenario) -> BTreeMap<String, VehicleModel> {
-    let frame = LocalFrame {
-        origin: Geodetic {
-            lat_rad: scenario.origin.lat_deg.to_radians(),
-            lon_rad: scenario.origin.lon_deg.to_radians(),
-            height_m: scenario.origin.alt_m,
-        },
-    };
+    let frame = LocalFrame::new(Geodetic {
+        lat_rad: scenario.origin.lat_deg.to_radians(),
+        lon_rad: scenario.origin.lon_deg.to_radians(),
+        height_m: scenario.origin.alt_m,
+    });
     let wind = Vector3::from(scenario.wind_ned_mps);
     let mut trajectories: BTreeMap<String, Trajectory> = BTreeMap::new();
     for v in &scenario.vehicles {
