@@ -5,22 +5,28 @@
 //! and gives the same calibration from the same messages (the engine's result does not
 //! depend on when it is solved).
 //!
+//! Every vehicle's geo is received (one wildcard subscription) and its last few seconds
+//! kept: when a tracker names a new target, the fixes from just before its first frame
+//! are already here. Subscribing only then would lose the fix that brackets the first
+//! frames, and how many frames depended on how fast the subscription came up — the same
+//! flight would then calibrate differently in two runs.
+//!
 //! ```text
 //! iceoryx2 thread (WaitSet: wake on data) ──Own(batch)──┐
-//! zenoh geo subscriptions, one per followed target ─────┼─▶ event loop ─▶ VehicleCalibrator × N
+//! zenoh <root>/*/geo (one subscriber, recent fixes kept) ┼─▶ event loop ─▶ VehicleCalibrator × N
 //! zenoh liveliness (one subscriber) ──Presence(..)──────┘        │ solve tick (solve_hz)
 //!                                                                ├─▶ zenoh put calibration / status, queryables
 //!                                                                └─▶ persistence thread (state files)
 //! ```
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_schemas::{Calibration, Message, Status, VehicleId};
 use boresight_transport::bus::{
-    Answering, Bus, BusError, Latest, PayloadError, Presence, Subscription, TypedPublisher,
+    Answering, Bus, BusError, Latest, PayloadError, Presence, TypedPublisher,
 };
 use boresight_transport::shm::{self, Inputs, ReceiveOptions, Received, ShmError};
 use tokio::sync::{mpsc, watch};
@@ -66,10 +72,7 @@ pub struct HostReport {
 
 enum Event {
     Own(Vec<Received>),
-    Target {
-        target: VehicleId,
-        fix: Result<Message, PayloadError>,
-    },
+    Geo(Result<Message, PayloadError>),
     Presence(VehicleId, bool),
 }
 
@@ -84,10 +87,18 @@ struct Slot {
     touched: bool,
 }
 
-struct Followed {
-    _subscription: Subscription,
+/// Recent fixes of one vehicle, and who follows it.
+#[derive(Default)]
+struct Known {
+    recent: VecDeque<(Instant, Message)>,
     followers: BTreeSet<usize>,
 }
+
+/// Fixes are kept this long for calibrators that start following a target: longer than
+/// the largest gap a target fix may bracket (`max_target_geo_gap_s`, 2.5 s).
+const RECENT: Duration = Duration::from_secs(4);
+/// At most this many fixes per vehicle (10 Hz for 4 s, and then some).
+const RECENT_MAX: usize = 64;
 
 /// Longest the receiving thread may take to open its ports.
 const SHM_START: Duration = Duration::from_secs(20);
@@ -97,11 +108,10 @@ const QUEUE: usize = 65_536;
 struct Loop {
     config: HostConfig,
     bus: Bus,
-    tx: mpsc::Sender<Event>,
     dropped: Arc<AtomicU64>,
     slots: Vec<Slot>,
     index: HashMap<VehicleId, usize>,
-    followed: BTreeMap<VehicleId, Followed>,
+    known: HashMap<VehicleId, Known>,
     adopt: bool,
     persister: Persister,
     own_messages: u64,
@@ -130,11 +140,10 @@ pub async fn run(
     let mut host = Loop {
         config: config.clone(),
         bus: bus.clone(),
-        tx: tx.clone(),
         dropped: dropped.clone(),
         slots: Vec::new(),
         index: HashMap::new(),
-        followed: BTreeMap::new(),
+        known: HashMap::new(),
         adopt,
         persister,
         own_messages: 0,
@@ -142,6 +151,16 @@ pub async fn run(
     for v in &wanted {
         host.add(v.clone()).await?;
     }
+    let _geo = {
+        let tx = tx.clone();
+        let dropped = dropped.clone();
+        bus.subscribe::<Message>(None, move |fix| {
+            if tx.try_send(Event::Geo(fix)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await?
+    };
     let _presence = {
         let tx = tx.clone();
         let dropped = dropped.clone();
@@ -217,7 +236,7 @@ pub async fn run(
         dropped_events: dropped.load(Ordering::Relaxed),
         persist_failures: host.persister.finish(),
     };
-    host.followed.clear();
+    host.known.clear();
     drop(host.slots);
     bus.close().await?;
     result.and(finished)?;
@@ -271,23 +290,9 @@ impl Loop {
                     }
                 }
             }
-            Event::Target { target, fix } => {
-                let followers: Vec<usize> = self
-                    .followed
-                    .get(&target)
-                    .map(|f| f.followers.iter().copied().collect())
-                    .unwrap_or_default();
-                for k in followers {
-                    let slot = &mut self.slots[k];
-                    match &fix {
-                        Ok(message) => slot.calibrator.on_target_geo(message, now),
-                        Err(e) => slot.calibrator.on_bad_payload(e),
-                    }
-                    slot.touched = true;
-                }
-            }
+            Event::Geo(fix) => self.geo(fix, now),
             Event::Presence(vehicle, alive) => {
-                if let Some(f) = self.followed.get(&vehicle) {
+                if let Some(f) = self.known.get(&vehicle) {
                     for k in &f.followers {
                         self.slots[*k].calibrator.on_presence(&vehicle, alive);
                     }
@@ -312,42 +317,49 @@ impl Loop {
         Ok(())
     }
 
-    async fn follow(&mut self, k: usize, target: VehicleId) -> Result<(), HostError> {
-        if let Some(f) = self.followed.get_mut(&target) {
-            f.followers.insert(k);
-            return Ok(());
+    fn geo(&mut self, fix: Result<Message, PayloadError>, now: Instant) {
+        let vehicle = match &fix {
+            Ok(m) => Some(m.vehicle().clone()),
+            Err(e) => self.bus.names().vehicle_of(e.key()),
+        };
+        let Some(vehicle) = vehicle else { return };
+        let known = self.known.entry(vehicle).or_default();
+        for k in &known.followers {
+            let slot = &mut self.slots[*k];
+            match &fix {
+                Ok(message) => slot.calibrator.on_target_geo(message, now),
+                Err(e) => slot.calibrator.on_bad_payload(e),
+            }
+            slot.touched = true;
         }
-        let tx = self.tx.clone();
-        let dropped = self.dropped.clone();
-        let name = target.clone();
-        let subscription = self
-            .bus
-            .subscribe::<Message>(Some(&target), move |fix| {
-                let event = Event::Target {
-                    target: name.clone(),
-                    fix,
-                };
-                if tx.try_send(event).is_err() {
-                    dropped.fetch_add(1, Ordering::Relaxed);
-                }
-            })
-            .await?;
-        self.followed.insert(
-            target,
-            Followed {
-                _subscription: subscription,
-                followers: BTreeSet::from([k]),
-            },
-        );
+        if let Ok(message) = fix {
+            while known
+                .recent
+                .front()
+                .is_some_and(|(at, _)| now.duration_since(*at) > RECENT)
+                || known.recent.len() >= RECENT_MAX
+            {
+                known.recent.pop_front();
+            }
+            known.recent.push_back((now, message));
+        }
+    }
+
+    async fn follow(&mut self, k: usize, target: VehicleId) -> Result<(), HostError> {
+        let known = self.known.entry(target).or_default();
+        if known.followers.insert(k) {
+            // The fixes from just before the first frame that named this target.
+            let slot = &mut self.slots[k];
+            for (at, fix) in &known.recent {
+                slot.calibrator.on_target_geo(fix, *at);
+            }
+        }
         Ok(())
     }
 
     fn unfollow(&mut self, k: usize, target: &VehicleId) {
-        if let Some(f) = self.followed.get_mut(target) {
+        if let Some(f) = self.known.get_mut(target) {
             f.followers.remove(&k);
-            if f.followers.is_empty() {
-                self.followed.remove(target);
-            }
         }
     }
 

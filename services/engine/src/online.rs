@@ -213,8 +213,7 @@ impl Gated {
                     self.segment.add(&obs, target, block_ns(config));
                 }
                 self.latest = Some(solution);
-                self.refresh_at_ns =
-                    newest_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
+                self.refresh_at_ns = newest_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
             }
             // Too degenerate to gate yet (e.g. all frames at one instant): keep them.
             Err(_) => {

@@ -133,6 +133,19 @@ pub enum PayloadError {
     },
 }
 
+impl PayloadError {
+    /// The key the payload came on.
+    pub fn key(&self) -> &str {
+        match self {
+            Self::Key { key }
+            | Self::Decode { key, .. }
+            | Self::Kind { key, .. }
+            | Self::Vehicle { key, .. }
+            | Self::Invalid { key, .. } => key,
+        }
+    }
+}
+
 /// A payload that can travel on a vehicle's topic and be checked against its key.
 pub trait Payload: Serialize + Sized {
     /// The topic it travels on.
