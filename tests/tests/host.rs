@@ -9,7 +9,9 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use boresight_e2e::{Child, bin, seed_session, simulate, unique_root, wait_for, workspace, write_config};
+use boresight_e2e::{
+    Child, bin, seed_session, simulate, unique_root, wait_for, workspace, write_config,
+};
 use boresight_transport::names::Names;
 use serde_json::Value;
 use zenoh::Wait;
@@ -146,7 +148,15 @@ fn a_host_of_six_equals_six_lone_calibrators_and_resumes_all_after_sigkill() {
         .iter()
         .map(|u| serve(&config, &[u], &dir.path().join(format!("lone-{u}.log"))))
         .collect();
-    fly(&session, &names, &config, &log, dir.path(), "lone", &mut lone);
+    fly(
+        &session,
+        &names,
+        &config,
+        &log,
+        dir.path(),
+        "lone",
+        &mut lone,
+    );
     let lone_cal = persisted(&lone_state);
 
     // One host of six.
@@ -156,20 +166,34 @@ fn a_host_of_six_equals_six_lone_calibrators_and_resumes_all_after_sigkill() {
     let host_state = dir.path().join("host-state");
     write_config(&config, &root, &host_state, &seed);
     let mut host = vec![serve(&config, &UAVS, &dir.path().join("host.log"))];
-    fly(&session, &names, &config, &log, dir.path(), "host", &mut host);
+    fly(
+        &session,
+        &names,
+        &config,
+        &log,
+        dir.path(),
+        "host",
+        &mut host,
+    );
     let host_cal = persisted(&host_state);
 
     for u in UAVS {
         let (a, ca) = &lone_cal[u];
         let (b, cb) = &host_cal[u];
         let d = angle_deg(a, b);
-        assert!(d <= 1e-9, "{u}: host and lone differ by {d:e}°\nlone {ca}\nhost {cb}");
+        assert!(
+            d <= 1e-9,
+            "{u}: host and lone differ by {d:e}°\nlone {ca}\nhost {cb}"
+        );
         assert_eq!(ca["observations_used"], cb["observations_used"], "{u}");
         let m = &truth["vehicles"][u]["mount_deg"];
         let truth_deg = [0, 1, 2].map(|i| m[i].as_f64().unwrap());
         let err = truth_angle_deg(b, truth_deg);
         // The demo's σ per axis is 0.01–0.05°: 0.12° is > 2.5σ of the total angle.
-        assert!(err < 0.12 && cb["converged"] == true, "{u}: {err:.3}° from truth: {cb}");
+        assert!(
+            err < 0.12 && cb["converged"] == true,
+            "{u}: {err:.3}° from truth: {cb}"
+        );
     }
 
     // SIGKILL of the host mid-flight: a restarted host resumes every vehicle.
@@ -182,16 +206,20 @@ fn a_host_of_six_equals_six_lone_calibrators_and_resumes_all_after_sigkill() {
     wait_alive(&session, &names);
     let mut r = replay(&config, &log, &dir.path().join("replay-kill.log"));
     // Until every vehicle has persisted a calibration, then kill.
-    wait_for("every vehicle's persisted calibration", Duration::from_secs(90), || {
-        UAVS.iter()
-            .all(|u| {
-                std::fs::read_to_string(kill_state.join(format!("{u}.calibration.json")))
-                    .ok()
-                    .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-                    .is_some_and(|v| v["segment"]["used"].as_u64().unwrap_or(0) > 500)
-            })
-            .then_some(())
-    });
+    wait_for(
+        "every vehicle's persisted calibration",
+        Duration::from_secs(90),
+        || {
+            UAVS.iter()
+                .all(|u| {
+                    std::fs::read_to_string(kill_state.join(format!("{u}.calibration.json")))
+                        .ok()
+                        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+                        .is_some_and(|v| v["segment"]["used"].as_u64().unwrap_or(0) > 500)
+                })
+                .then_some(())
+        },
+    );
     first.kill_hard();
     let before = persisted(&kill_state);
     let mut second = serve(&config, &UAVS, &dir.path().join("kill-second.log"));
@@ -200,19 +228,27 @@ fn a_host_of_six_equals_six_lone_calibrators_and_resumes_all_after_sigkill() {
     });
     assert!(status.success(), "replay failed:\n{}", r.log_text());
     std::thread::sleep(Duration::from_secs(4));
-    assert!(second.terminate(Duration::from_secs(15)), "{}", second.log_text());
+    assert!(
+        second.terminate(Duration::from_secs(15)),
+        "{}",
+        second.log_text()
+    );
     let restarted = second.log_text();
     let after = persisted(&kill_state);
     for u in UAVS {
         assert!(
             restarted
                 .lines()
-                .any(|l| l.contains("resuming from the persisted calibration") && l.contains(&format!("vehicle={u}"))),
+                .any(|l| l.contains("resuming from the persisted calibration")
+                    && l.contains(&format!("vehicle={u}"))),
             "{u} did not resume:\n{restarted}"
         );
         let used_before = before[u].1["observations_used"].as_u64().unwrap();
         let used_after = after[u].1["observations_used"].as_u64().unwrap();
-        assert!(used_after > used_before, "{u}: no progress after the restart ({used_before} → {used_after})");
+        assert!(
+            used_after > used_before,
+            "{u}: no progress after the restart ({used_before} → {used_after})"
+        );
         let m = &truth["vehicles"][u]["mount_deg"];
         let truth_deg = [0, 1, 2].map(|i| m[i].as_f64().unwrap());
         let err = truth_angle_deg(&after[u].0, truth_deg);

@@ -4,12 +4,12 @@
 use std::path::Path;
 
 use anyhow::Context;
+pub use boresight_calibrator::{HostConfig, InputShape, ServeConfig};
 use boresight_engine::calibrate::CalibrationConfig;
 use boresight_engine::online::OnlineConfig;
 use boresight_engine::predict::PredictLimits;
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
-pub use boresight_calibrator::{HostConfig, InputShape, ServeConfig};
 use boresight_transport::names::Names;
 use boresight_transport::zconfig::ZenohSettings;
 

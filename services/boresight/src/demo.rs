@@ -151,8 +151,8 @@ pub fn run(args: &Args) -> anyhow::Result<(Vec<Summary>, RunFigures)> {
         "--speed must be positive"
     );
     let scenario = scenario_of(args)?;
-    let stream = FlightStream::new(&scenario, args.seed)
-        .map_err(|e| anyhow::anyhow!("simulation: {e}"))?;
+    let stream =
+        FlightStream::new(&scenario, args.seed).map_err(|e| anyhow::anyhow!("simulation: {e}"))?;
     let truth: BTreeMap<VehicleId, [f64; 3]> = stream
         .truth()
         .vehicles
@@ -217,8 +217,12 @@ async fn fly(
     let stop = Arc::new(AtomicBool::new(false));
     let flight_s = stream.duration_ns() as f64 * 1e-9;
     let flyer = {
-        let (config, uavs, progress, stop) =
-            (config.clone(), uavs.to_vec(), progress.clone(), stop.clone());
+        let (config, uavs, progress, stop) = (
+            config.clone(),
+            uavs.to_vec(),
+            progress.clone(),
+            stop.clone(),
+        );
         let speed = args.speed;
         std::thread::Builder::new()
             .name("flyer".into())
@@ -232,7 +236,14 @@ async fn fly(
         let view = if uavs.len() <= TABLE_ROWS {
             render_table(&live, uavs, truth, started.elapsed())
         } else {
-            render_aggregate(&live, uavs, truth, &progress, started.elapsed(), cpu_at_start)
+            render_aggregate(
+                &live,
+                uavs,
+                truth,
+                &progress,
+                started.elapsed(),
+                cpu_at_start,
+            )
         };
         if args.json {
             eprint!("{view}");
@@ -246,7 +257,11 @@ async fn fly(
         .map_err(|_| anyhow::anyhow!("the flyer thread panicked"))?;
     stop.store(true, Ordering::Relaxed);
     let flown = flown?;
-    tracing::info!(messages = flown.messages, wall_s = flown.wall_s, "flight finished");
+    tracing::info!(
+        messages = flown.messages,
+        wall_s = flown.wall_s,
+        "flight finished"
+    );
     // The calibrators align their last frames once the streams have been quiet for
     // frame_wait_s, then publish on their next solve.
     tokio::time::sleep(Duration::from_secs_f64(config.online.frame_wait_s + 1.5)).await;
@@ -381,7 +396,10 @@ fn wait_for(bus: &Bus, uavs: &[VehicleId], timeout: Duration) {
     let deadline = Instant::now() + timeout;
     loop {
         let seen = bus.present_wait(Duration::from_millis(500));
-        let missing = uavs.iter().filter(|v| seen.binary_search(v).is_err()).count();
+        let missing = uavs
+            .iter()
+            .filter(|v| seen.binary_search(v).is_err())
+            .count();
         if missing == 0 {
             return;
         }
@@ -524,7 +542,10 @@ fn render_aggregate(
             Some(c) => {
                 *states.entry(state_of(c)).or_default() += 1;
                 if c.converged {
-                    errors.push(error_deg(c, truth.get(uav).copied().unwrap_or([f64::NAN; 3])));
+                    errors.push(error_deg(
+                        c,
+                        truth.get(uav).copied().unwrap_or([f64::NAN; 3]),
+                    ));
                 }
             }
             None => *states.entry("waiting").or_default() += 1,
@@ -608,7 +629,11 @@ fn print_summary_rows<'a>(rows: impl Iterator<Item = &'a Summary>) {
             s.estimate_deg[1],
             s.estimate_deg[2],
             s.error_deg,
-            if s.converged { "converged" } else { "not converged" }
+            if s.converged {
+                "converged"
+            } else {
+                "not converged"
+            }
         );
     }
 }

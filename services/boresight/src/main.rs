@@ -342,25 +342,20 @@ fn main() -> ExitCode {
             let config = Config::load_or_default(config.as_deref())?;
             let vehicle = vehicle.as_deref().map(vehicle_id).transpose()?;
             runtime()?.block_on(async {
-                let session = zenoh::open(config.zenoh.to_zenoh()?)
-                    .await
-                    .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
-                let (calibrations, bad) = status::query(
-                    &session,
-                    &config,
-                    vehicle.as_ref(),
-                    Duration::from_secs_f64(timeout_s),
-                )
-                .await?;
-                let _ = session.close().await;
+                let bus =
+                    boresight_transport::bus::Bus::open(&config.zenoh, config.names()).await?;
+                let (calibrations, bad) = bus
+                    .query_calibrations(vehicle.as_ref(), Duration::from_secs_f64(timeout_s))
+                    .await?;
+                bus.close().await.ok();
                 if json {
                     let array: Vec<_> = calibrations.iter().map(status::to_json).collect();
                     println!("{}", serde_json::to_string(&array)?);
                 } else {
                     status::print_table(&calibrations);
                 }
-                if bad > 0 {
-                    eprintln!("{bad} replies did not decode");
+                for b in &bad {
+                    eprintln!("ignored a reply: {b}");
                 }
                 anyhow::ensure!(
                     !calibrations.is_empty(),

@@ -67,7 +67,10 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
         });
         let report = boresight_calibrator::host::run(config.host(), vehicles, rx).await?;
         if report.persist_failures > 0 {
-            tracing::warn!(failures = report.persist_failures, "some state files could not be written");
+            tracing::warn!(
+                failures = report.persist_failures,
+                "some state files could not be written"
+            );
         }
         Ok(())
     })

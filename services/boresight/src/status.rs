@@ -1,61 +1,6 @@
 //! `boresight status [--vehicle ID] [--json]`: the latest calibrations, asked over zenoh.
 
-use std::time::Duration;
-
-use boresight_schemas::wire::decode;
-use boresight_schemas::{Calibration, VehicleId};
-use zenoh::query::ConsolidationMode;
-
-use crate::config::Config;
-use crate::serve::ZenohContext;
-
-/// Queries the calibration of `vehicle` (or of every vehicle) and returns those that
-/// answered within `timeout`, in vehicle order. Replies that do not decode are skipped
-/// and counted in the second value.
-pub async fn query(
-    session: &zenoh::Session,
-    config: &Config,
-    vehicle: Option<&VehicleId>,
-    timeout: Duration,
-) -> anyhow::Result<(Vec<Calibration>, usize)> {
-    let names = config.names();
-    let key = vehicle.map_or_else(|| names.all_calibrations(), |v| names.calibration(v));
-    // Every calibrator answers on its own key; don't let zenoh collapse the replies.
-    let querier = session
-        .declare_querier(key)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .await
-        .zctx("calibration querier")?;
-    // A query sent before a fresh session has learnt of the calibrators' queryables
-    // reaches nobody: wait (bounded) until one matches.
-    let deadline = std::time::Instant::now() + timeout;
-    while !querier
-        .matching_status()
-        .await
-        .zctx("calibration querier")?
-        .matching()
-        && std::time::Instant::now() < deadline
-    {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    let replies = querier.get().await.zctx("calibration query")?;
-    let mut out: Vec<Calibration> = Vec::new();
-    let mut bad = 0;
-    while let Ok(reply) = replies.recv_async().await {
-        let Ok(sample) = reply.result() else {
-            bad += 1;
-            continue;
-        };
-        match decode::<Calibration>(&sample.payload().to_bytes()) {
-            Ok(c) if c.validate().is_ok() => out.push(c),
-            _ => bad += 1,
-        }
-    }
-    out.sort_by(|a, b| a.vehicle.cmp(&b.vehicle));
-    out.dedup_by(|a, b| a.vehicle == b.vehicle);
-    Ok((out, bad))
-}
+use boresight_schemas::Calibration;
 
 /// One calibration as JSON (degrees: an edge).
 pub fn to_json(c: &Calibration) -> serde_json::Value {
