@@ -6,12 +6,21 @@
 //! scenario and seed always give the same bytes: all randomness comes from ChaCha streams
 //! keyed by (seed, vehicle, purpose), and nothing is iterated in hash order.
 //!
+//! [`stream::FlightStream`] is the same flight yielded incrementally in stamp order, with
+//! memory bounded by the number of vehicles (live flights; `simulate` collects it), and
+//! [`generate`] makes swarm scenarios of any size.
+//!
+//! Features: `experiments` (default) adds the paper's experiments (the `experiments` module, with
+//! plotters and the engine); without it the crate is scenario, simulate, stream and
+//! generate only.
+//!
 //! The forward model (target → pixel through `R_cam_pod · R_pod_body · R_body_ned`, lever
 //! arm, pinhole camera) is written here from MODEL.md, independently of the engine it is
 //! used to judge.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod camera;
+#[cfg(feature = "experiments")]
 pub mod experiments;
 pub mod generate;
 pub mod geodesy;

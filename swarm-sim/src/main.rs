@@ -1,4 +1,5 @@
-//! `swarm-sim`: run a scenario to a log, or run the paper's experiments.
+//! `swarm-sim`: run a scenario to a log, stream it, generate a swarm, or run the paper's
+//! experiments (with the default `experiments` feature).
 
 use std::path::PathBuf;
 
@@ -67,12 +68,14 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Reproduce the paper's experiments or run the emergency protocols.
+    #[cfg(feature = "experiments")]
     Experiment {
         #[command(subcommand)]
         which: Experiment,
     },
 }
 
+#[cfg(feature = "experiments")]
 #[derive(Subcommand)]
 enum Experiment {
     /// The paper's Section 5: Tables 1-3, Fig 9, Figs 10-13 (tables on stdout, SVGs in OUT).
@@ -217,6 +220,7 @@ fn main() -> anyhow::Result<()> {
                 }
             }
         }
+        #[cfg(feature = "experiments")]
         Command::Experiment {
             which: Experiment::Paper { out, runs },
         } => {
@@ -226,6 +230,7 @@ fn main() -> anyhow::Result<()> {
                 tracing::info!(out = %dir.display(), "wrote paper.md and SVG plots");
             }
         }
+        #[cfg(feature = "experiments")]
         Command::Experiment {
             which: Experiment::Protocols { runs },
         } => {
