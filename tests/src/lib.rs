@@ -25,6 +25,8 @@ pub fn bin(name: &str) -> PathBuf {
                 "boresight",
                 "-p",
                 "swarm-sim",
+                "--features",
+                "boresight/demo",
             ])
             .current_dir(workspace())
             .status()
@@ -195,4 +197,149 @@ pub fn seed_session() -> (zenoh::Session, Vec<String>) {
         "{seed:?}"
     );
     (session, seed)
+}
+
+/// A boresight config file for a calibrator (or `status`, or `replay`) that reaches the
+/// swarm through a zenoh router: client mode, connecting to `router` only, multicast
+/// scouting off; namespace `root`, state in `state_dir`.
+pub fn write_client_config(path: &Path, root: &str, state_dir: &Path, router: &str) {
+    let text = format!(
+        "[serve]\nroot = {root:?}\nstate_dir = {:?}\n\n[zenoh]\nmode = \"client\"\nconnect = [{router:?}]\nmulticast_scouting = false\n",
+        state_dir.display().to_string(),
+    );
+    std::fs::write(path, text).expect("config written");
+}
+
+/// Network namespaces made for one test, deleted (with every veth inside them) when
+/// dropped, even on panic. Names are `<prefix>-<tag>`, the prefix holding this process's
+/// id, so that concurrent runs never share one and a later run can tell which leftovers
+/// of a SIGKILLed run are dead.
+pub struct Netns {
+    prefix: String,
+    created: Vec<String>,
+}
+
+/// Why this machine cannot run network-namespace tests (not root, no `ip`, no
+/// CAP_SYS_ADMIN in a container), or Ok.
+pub fn netns_support() -> Result<(), String> {
+    let probe = format!("bsprobe-{}", std::process::id());
+    let ip = |args: &[&str]| {
+        Command::new("ip")
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|e| format!("`ip` cannot run ({e}): install iproute2"))
+    };
+    let out = ip(&["netns", "add", &probe])?;
+    if !out.status.success() {
+        return Err(format!(
+            "`ip netns add` failed (root and CAP_SYS_ADMIN are needed): {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+    }
+    let exec = ip(&["netns", "exec", &probe, "true"]);
+    let _ = ip(&["netns", "del", &probe]);
+    match exec {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(format!(
+            "`ip netns exec` failed: {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Err(e),
+    }
+}
+
+/// Runs `ip ARGS`, panicking with its stderr if it fails.
+pub fn ip(args: &[&str]) {
+    let out = Command::new("ip")
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("ip runs");
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+}
+
+impl Netns {
+    /// A new set, first deleting the namespaces that SIGKILLed runs of the test `family`
+    /// left behind (their pid is gone), after killing what still runs in them.
+    pub fn new(family: &str) -> Self {
+        let stale_prefix = format!("{family}-");
+        let listed = Command::new("ip")
+            .args(["netns", "list"])
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+            .unwrap_or_default();
+        for name in listed.lines().filter_map(|l| l.split_whitespace().next()) {
+            let Some(pid) = name
+                .strip_prefix(&stale_prefix)
+                .and_then(|rest| rest.split('-').next())
+                .and_then(|p| p.parse::<u32>().ok())
+            else {
+                continue;
+            };
+            if Path::new(&format!("/proc/{pid}")).exists() {
+                continue;
+            }
+            kill_netns_processes(name);
+            let _ = Command::new("ip").args(["netns", "del", name]).status();
+        }
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        Self {
+            prefix: format!("{family}-{}-{}", std::process::id(), nanos % 100_000),
+            created: Vec::new(),
+        }
+    }
+
+    /// Creates namespace `tag` with its loopback up; returns its full name.
+    pub fn add(&mut self, tag: &str) -> String {
+        let name = format!("{}-{tag}", self.prefix);
+        ip(&["netns", "add", &name]);
+        self.created.push(name.clone());
+        ip(&["-n", &name, "link", "set", "dev", "lo", "up"]);
+        name
+    }
+
+    /// A command that runs `program` inside namespace `ns` (`ip netns exec` execs it, so
+    /// the child's pid is the program's own).
+    pub fn exec(ns: &str, program: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns]).arg(program);
+        c
+    }
+}
+
+/// SIGKILLs every process inside namespace `name` (by pid, as `ip netns pids` lists them).
+fn kill_netns_processes(name: &str) {
+    let pids = Command::new("ip")
+        .args(["netns", "pids", name])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+        .unwrap_or_default();
+    for pid in pids.split_whitespace().filter(|p| p.parse::<u32>().is_ok()) {
+        let _ = Command::new("kill").args(["-KILL", pid]).status();
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for name in self.created.iter().rev() {
+            // Children are killed by their own guards; this catches anything else that a
+            // test started inside (so that the namespace really goes away).
+            kill_netns_processes(name);
+            let ok = Command::new("ip")
+                .args(["netns", "del", name])
+                .status()
+                .is_ok_and(|s| s.success());
+            if !ok {
+                eprintln!("could not delete network namespace {name}");
+            }
+        }
+    }
 }

@@ -83,9 +83,19 @@ fn persisted(state: &Path) -> BTreeMap<String, (Vec<f64>, Value)> {
         .collect()
 }
 
+/// Angle between two rotations given as unit quaternions, degrees: 4·asin(|a ∓ b|/2),
+/// which stays exact for nearly equal rotations (acos of their dot product does not:
+/// it turns one rounding error of 1e-16 into 1e-6°).
 fn angle_deg(a: &[f64], b: &[f64]) -> f64 {
     let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    (2.0 * dot.abs().min(1.0).acos()).to_degrees()
+    let sign = if dot < 0.0 { -1.0 } else { 1.0 };
+    let chord = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - sign * y).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    (4.0 * (chord / 2.0).min(1.0).asin()).to_degrees()
 }
 
 fn truth_angle_deg(q: &[f64], truth_deg: [f64; 3]) -> f64 {
