@@ -7,25 +7,36 @@
 //! zenoh <root>/<vehicle>/point (query) ───────────────────────────────┴▶ GIMBAL_MANAGER_SET_PITCHYAW ─▶ link
 //! ```
 //!
+//! Wiring only: the links are `boresight_mavlink::link`, the mapping `boresight_mavlink::Bridge`,
+//! the pointing rule `boresight_mavlink::pointing`, the prediction, alignment and
+//! geolocation the engine's. The pieces here:
+//!
+//! - [`VehicleLink`]: the link with our MAVLink identity (sequence numbers, counted sends,
+//!   HEARTBEAT and TIMESYNC);
+//! - [`Locator`]: tracks waiting until the own streams pass their exposure, then located;
+//! - [`Pointer`]: the gimbals, their holds, the predicted pose and the calibrations;
+//! - [`Service`]: routes each bridged message (iceoryx2, zenoh) and serves the queries;
+//! - [`run`]: opens everything and turns the loop.
+//!
 //! One thread does everything (iceoryx2 ports are not `Send`); the link is read with a
 //! short timeout so that shutdown, queries and the periodic work are never held up.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::io::{ErrorKind, Read, Write};
-use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::error::Error as StdError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, bail};
 use boresight_engine::align::Aligner;
-use boresight_engine::compensate::{VehiclePose, geolocate, pointing_angles};
+use boresight_engine::compensate::{VehiclePose, geolocate};
 use boresight_engine::geodesy::{GeodesyModel, Geodetic};
 use boresight_engine::predict::PosePredictor;
 use boresight_engine::rotation::from_euler_321;
+use boresight_mavlink::link::{self, LinkSendError, MavLink, Received};
 use boresight_mavlink::mavlink::dialects::common::{
-    GIMBAL_MANAGER_SET_PITCHYAW_DATA, GimbalManagerFlags, HEARTBEAT_DATA, MavAutopilot, MavMessage,
-    MavModeFlag, MavState, MavType,
+    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
 };
+use boresight_mavlink::pointing::{GimbalFrame, pitch_yaw};
 use boresight_mavlink::{Bridge, BridgeConfig, Frame, GimbalKind, StreamDecoder, encode_frame_v2};
 use boresight_schemas::wire::{decode, encode};
 use boresight_schemas::{Calibration, Geo, Message, VehicleId};
@@ -34,66 +45,13 @@ use boresight_transport::shm::{self, OwnPublisher};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
 
 use crate::config::{Config, PointConfig};
 
-/// Where the autopilot is.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum LinkUrl {
-    /// Listen on a UDP address; replies go to the last sender (`udpin:127.0.0.1:14550`).
-    UdpIn(SocketAddr),
-    /// Send to a UDP address and listen on an ephemeral port (`udpout:HOST:PORT`).
-    UdpOut(String),
-    /// Connect to a TCP server (`tcp:HOST:PORT`), reconnecting when it drops.
-    Tcp(String),
-    /// A serial port (`serial:/dev/ttyUSB0:57600`, 8N1, no flow control), reopened when
-    /// it fails (a USB adapter unplugged and plugged back in).
-    Serial {
-        /// Device path.
-        path: String,
-        /// Baud rate.
-        baud: u32,
-    },
-}
-
-impl std::str::FromStr for LinkUrl {
-    type Err = anyhow::Error;
-
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        let (scheme, rest) = s.split_once(':').with_context(|| {
-            format!("{s:?}: expected SCHEME:ADDRESS (udpin, udpout, tcp, serial)")
-        })?;
-        match scheme {
-            "udpin" => Ok(Self::UdpIn(
-                rest.parse()
-                    .with_context(|| format!("{s:?}: udpin needs IP:PORT"))?,
-            )),
-            "udpout" | "udp" => Ok(Self::UdpOut(host_port(s, rest)?)),
-            "tcp" | "tcpout" => Ok(Self::Tcp(host_port(s, rest)?)),
-            "serial" => {
-                let (path, baud) = rest
-                    .rsplit_once(':')
-                    .with_context(|| format!("{s:?}: serial needs PATH:BAUD"))?;
-                let baud = baud
-                    .parse()
-                    .with_context(|| format!("{s:?}: bad baud rate"))?;
-                Ok(Self::Serial {
-                    path: path.into(),
-                    baud,
-                })
-            }
-            other => bail!("{s:?}: unknown link scheme {other:?} (udpin, udpout, tcp, serial)"),
-        }
-    }
-}
-
-fn host_port(url: &str, rest: &str) -> anyhow::Result<String> {
-    let ok = rest
-        .rsplit_once(':')
-        .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok());
-    anyhow::ensure!(ok, "{url:?}: expected HOST:PORT");
-    Ok(rest.to_string())
-}
+/// Where the autopilot is (`udpin:IP:PORT`, `udpout:HOST:PORT`, `tcp:HOST:PORT`,
+/// `serial:PATH:BAUD`); see [`boresight_mavlink::link`].
+pub use boresight_mavlink::link::LinkUrl;
 
 /// Options of the command.
 pub struct Options {
@@ -127,6 +85,32 @@ pub struct PointRequest {
     pub hold_s: f64,
 }
 
+impl PointRequest {
+    /// The target, if the coordinates and the hold are in range.
+    fn target(&self, max_hold_s: f64) -> Result<Geodetic, String> {
+        if !(self.lat_deg.is_finite()
+            && self.lat_deg.abs() <= 90.0
+            && self.lon_deg.is_finite()
+            && self.lon_deg.abs() <= 180.0
+            && self.alt_m.is_finite()
+            && self.alt_m.abs() < 1.0e5)
+        {
+            return Err("the target coordinates are out of range".into());
+        }
+        if !(self.hold_s.is_finite() && (0.0..=max_hold_s).contains(&self.hold_s)) {
+            return Err(format!(
+                "hold_s must be between 0 and {max_hold_s} s (got {})",
+                self.hold_s
+            ));
+        }
+        Ok(Geodetic::from_degrees(
+            self.lat_deg,
+            self.lon_deg,
+            self.alt_m,
+        ))
+    }
+}
+
 /// The reply: the angles sent in GIMBAL_MANAGER_SET_PITCHYAW.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PointReply {
@@ -153,28 +137,6 @@ pub struct PointReply {
     pub hold_s: f64,
 }
 
-/// Tracks of the geolocated vehicle waiting until its own streams pass their exposure
-/// time: the pose and gimbal angles are interpolated there, not taken at arrival (at a
-/// 5°/s line-of-sight rate the tracker's 50 ms would be 0.25°, 30 m on the ground).
-struct Locator {
-    aligner: Aligner,
-    /// (exposure ns, pixel), oldest first.
-    pending: VecDeque<(u64, [f64; 2])>,
-    last_prune: Instant,
-}
-
-/// A track waits at most this long for the streams to pass it, ns.
-const LOCATE_WAIT_NS: u64 = 500_000_000;
-/// Tracks waiting at most (a stalled attitude stream must not grow the queue), 10 s at 50 Hz.
-const LOCATE_MAX_PENDING: usize = 500;
-
-/// A geocoordinate kept in the image centre of one gimbal.
-struct Hold {
-    target: Geodetic,
-    until: Instant,
-    next: Instant,
-}
-
 #[derive(Default)]
 struct Counters {
     datagrams: u64,
@@ -192,236 +154,22 @@ struct Counters {
     send_errors: u64,
 }
 
-enum Conn {
-    Udp {
-        socket: UdpSocket,
-        peer: Option<SocketAddr>,
-    },
-    Tcp {
-        address: String,
-        stream: Option<TcpStream>,
-        retry_at: Instant,
-    },
-    Serial {
-        path: String,
-        baud: u32,
-        port: Option<serialport::TTYPort>,
-        retry_at: Instant,
-    },
-}
-
-/// How long a lost TCP or serial link waits before the next attempt.
-const RECONNECT_PERIOD: Duration = Duration::from_secs(1);
-
-fn open_serial(path: &str, baud: u32) -> anyhow::Result<serialport::TTYPort> {
-    // 8N1 without flow control: what autopilot telemetry ports and radios use.
-    serialport::new(path, baud)
-        .data_bits(serialport::DataBits::Eight)
-        .parity(serialport::Parity::None)
-        .stop_bits(serialport::StopBits::One)
-        .flow_control(serialport::FlowControl::None)
-        .timeout(READ_TIMEOUT)
-        .open_native()
-        .with_context(|| format!("cannot open serial port {path} at {baud} Bd"))
-}
-
-const READ_TIMEOUT: Duration = Duration::from_millis(10);
-
-impl Conn {
-    fn open(link: &LinkUrl) -> anyhow::Result<Self> {
-        match link {
-            LinkUrl::UdpIn(addr) => {
-                let socket =
-                    UdpSocket::bind(addr).with_context(|| format!("cannot bind UDP {addr}"))?;
-                if let Ok(local) = socket.local_addr() {
-                    tracing::info!(%local, "UDP listening");
-                }
-                socket
-                    .set_read_timeout(Some(READ_TIMEOUT))
-                    .context("UDP socket")?;
-                Ok(Self::Udp { socket, peer: None })
-            }
-            LinkUrl::UdpOut(address) => {
-                let peer = address
-                    .to_socket_addrs()
-                    .with_context(|| format!("cannot resolve {address}"))?
-                    .next()
-                    .with_context(|| format!("{address} resolves to nothing"))?;
-                let local: SocketAddr = if peer.is_ipv4() {
-                    "0.0.0.0:0"
-                } else {
-                    "[::]:0"
-                }
-                .parse()
-                .context("local address")?;
-                let socket = UdpSocket::bind(local).context("cannot bind a UDP socket")?;
-                socket
-                    .set_read_timeout(Some(READ_TIMEOUT))
-                    .context("UDP socket")?;
-                Ok(Self::Udp {
-                    socket,
-                    peer: Some(peer),
-                })
-            }
-            LinkUrl::Tcp(address) => Ok(Self::Tcp {
-                address: address.clone(),
-                stream: None,
-                retry_at: Instant::now(),
-            }),
-            LinkUrl::Serial { path, baud } => {
-                // Opened now so that a wrong path or a missing permission (the dialout
-                // group) stops the command at once instead of retrying forever.
-                let port = open_serial(path, *baud)?;
-                tracing::info!(%path, baud, "serial port open");
-                Ok(Self::Serial {
-                    path: path.clone(),
-                    baud: *baud,
-                    port: Some(port),
-                    retry_at: Instant::now(),
-                })
-            }
-        }
-    }
-
-    /// Reads what is there (waiting at most [`READ_TIMEOUT`]) and decodes it.
-    fn receive(
-        &mut self,
-        decoder: &mut StreamDecoder,
-        buf: &mut [u8],
-        counters: &mut Counters,
-    ) -> Vec<Frame> {
-        match self {
-            Self::Udp { socket, peer } => match socket.recv_from(buf) {
-                Ok((n, from)) => {
-                    counters.datagrams += 1;
-                    if peer.is_none_or(|p| p != from) {
-                        tracing::info!(%from, "MAVLink peer");
-                        *peer = Some(from);
-                    }
-                    decoder.push_datagram(&buf[..n])
-                }
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    Vec::new()
-                }
-                Err(e) => {
-                    // ICMP port unreachable from an earlier send, and the like: not fatal.
-                    tracing::debug!("UDP receive: {e}");
-                    std::thread::sleep(READ_TIMEOUT);
-                    Vec::new()
-                }
-            },
-            Self::Tcp {
-                address,
-                stream,
-                retry_at,
-            } => receive_stream(
-                stream,
-                retry_at,
-                address,
-                || connect_tcp(address),
-                decoder,
-                buf,
-            ),
-            Self::Serial {
-                path,
-                baud,
-                port,
-                retry_at,
-            } => receive_stream(
-                port,
-                retry_at,
-                path,
-                || open_serial(path, *baud),
-                decoder,
-                buf,
-            ),
-        }
-    }
-
-    /// Sends one frame; false if there is nobody to send to yet.
-    fn send(&mut self, bytes: &[u8]) -> std::io::Result<bool> {
-        match self {
-            Self::Udp {
-                socket,
-                peer: Some(peer),
-            } => socket.send_to(bytes, *peer).map(|_| true),
-            Self::Udp { peer: None, .. } => Ok(false),
-            Self::Tcp {
-                stream: Some(s), ..
-            } => s.write_all(bytes).map(|()| true),
-            Self::Tcp { stream: None, .. } => Ok(false),
-            Self::Serial { port: Some(p), .. } => p.write_all(bytes).map(|()| true),
-            Self::Serial { port: None, .. } => Ok(false),
-        }
-    }
-}
-
-/// Reads a byte-stream link (TCP, serial) and reopens it when it has failed, at most once
-/// per [`RECONNECT_PERIOD`]: a missing device or a refused connection costs one attempt a
-/// second, and a USB adapter plugged back in or an autopilot rebooted is picked up again.
-fn receive_stream<R: Read>(
-    link: &mut Option<R>,
-    retry_at: &mut Instant,
-    name: &str,
-    open: impl FnOnce() -> anyhow::Result<R>,
-    decoder: &mut StreamDecoder,
-    buf: &mut [u8],
-) -> Vec<Frame> {
-    if link.is_none() {
-        if Instant::now() < *retry_at {
-            std::thread::sleep(READ_TIMEOUT);
-            return Vec::new();
-        }
-        *retry_at = Instant::now() + RECONNECT_PERIOD;
-        match open() {
-            Ok(r) => {
-                tracing::info!(link = name, "link open");
-                *link = Some(r);
-            }
-            Err(e) => {
-                tracing::warn!(link = name, "{e:#}; retrying in 1 s");
-                return Vec::new();
-            }
-        }
-    }
-    let Some(r) = link.as_mut() else {
-        return Vec::new();
-    };
-    match r.read(buf) {
-        // TCP: the other end closed. A tty reads 0 only at a hangup: the device is gone.
-        Ok(0) => {
-            tracing::warn!(link = name, "link closed, reopening");
-            *link = None;
-            Vec::new()
-        }
-        Ok(n) => decoder.push_stream(&buf[..n]),
-        Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Vec::new(),
-        Err(e) => {
-            tracing::warn!(link = name, "read failed, reopening: {e}");
-            *link = None;
-            Vec::new()
-        }
-    }
-}
-
-fn connect_tcp(address: &str) -> anyhow::Result<TcpStream> {
-    let addr = address
-        .to_socket_addrs()
-        .with_context(|| format!("cannot resolve {address}"))?
-        .next()
-        .with_context(|| format!("{address} resolves to nothing"))?;
-    let s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))
-        .with_context(|| format!("TCP connect to {address}"))?;
-    s.set_read_timeout(Some(READ_TIMEOUT))
-        .context("TCP socket")?;
-    s.set_nodelay(true).context("TCP socket")?;
-    Ok(s)
-}
-
 fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// An error and its causes on one line (the link's errors keep theirs as sources).
+fn chain(e: &dyn StdError) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        source = s.source();
+    }
+    text
 }
 
 fn rotation_of(c: &Calibration) -> Rotation3<f64> {
@@ -429,34 +177,700 @@ fn rotation_of(c: &Calibration) -> Rotation3<f64> {
     UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)).to_rotation_matrix()
 }
 
-/// How one gimbal is aimed: whose calibration and pose apply, and the command's flags.
-struct GimbalAim {
-    component: u8,
-    calibration_vehicle: VehicleId,
-    /// A horizon-stabilised gimbal: the flags depend on its reference frame's yaw.
-    horizon: bool,
-}
-
-struct Service {
-    vehicle: VehicleId,
+/// The link, seen from our end: we are `component_id` on the vehicle's system.
+struct VehicleLink {
+    link: Box<dyn MavLink>,
+    decoder: StreamDecoder,
+    buf: Vec<u8>,
     system_id: u8,
     component_id: u8,
+    sequence: u8,
+}
+
+impl VehicleLink {
+    fn new(link: Box<dyn MavLink>, system_id: u8, component_id: u8) -> Self {
+        Self {
+            link,
+            decoder: StreamDecoder::new(),
+            // Any UDP datagram fits.
+            buf: vec![0u8; 65536],
+            system_id,
+            component_id,
+            sequence: 0,
+        }
+    }
+
+    /// The frames that arrived within the link's read timeout. Link errors are logged,
+    /// never fatal: the link reopens itself.
+    fn receive(&mut self, counters: &mut Counters) -> Vec<Frame> {
+        match self.link.receive(&mut self.buf) {
+            Ok(received) => {
+                if let Received::Datagram(_) = received {
+                    counters.datagrams += 1;
+                }
+                received.decode(&self.buf, &mut self.decoder)
+            }
+            Err(e) if e.link_down() => {
+                tracing::warn!("{}", chain(&e));
+                Vec::new()
+            }
+            // ICMP port unreachable from an earlier send, and the like: not worth a warning.
+            Err(e) => {
+                tracing::debug!("{}", chain(&e));
+                Vec::new()
+            }
+        }
+    }
+
+    /// Sends one message to the vehicle (counted; failures logged, never fatal); false
+    /// if it did not go out.
+    fn send(&mut self, message: &MavMessage, counters: &mut Counters) -> bool {
+        let bytes = encode_frame_v2(self.system_id, self.component_id, self.sequence, message);
+        self.sequence = self.sequence.wrapping_add(1);
+        match self.link.send(&bytes) {
+            Ok(()) => {
+                counters.sent += 1;
+                true
+            }
+            Err(LinkSendError::NoPeer { .. }) => false,
+            Err(e) => {
+                counters.send_errors += 1;
+                tracing::debug!("MAVLink send: {}", chain(&e));
+                false
+            }
+        }
+    }
+
+    /// Answers a TIMESYNC request addressed to us with our clock, as an onboard computer
+    /// must: autopilots stamp what we send them with it.
+    fn answer_timesync(&mut self, frame: &Frame, receipt_ns: u64, counters: &mut Counters) {
+        if let MavMessage::TIMESYNC(request) = &frame.message
+            && let Some(answer) = Bridge::timesync_answer(
+                request,
+                (frame.system_id, frame.component_id),
+                (self.system_id, self.component_id),
+                receipt_ns,
+            )
+            && self.send(&answer, counters)
+        {
+            counters.timesync_answered += 1;
+        }
+    }
+
+    /// The once-a-second messages: HEARTBEAT, and a TIMESYNC request (the answers map
+    /// the vehicles' clocks).
+    fn every_second(&mut self, bridge: &mut Bridge, counters: &mut Counters) {
+        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        self.send(&heartbeat, counters);
+        let timesync = bridge.timesync_request(now_ns());
+        self.send(&timesync, counters);
+    }
+}
+
+/// A track waits at most this long for the streams to pass it, ns.
+const LOCATE_WAIT_NS: u64 = 500_000_000;
+/// Tracks waiting at most (a stalled attitude stream must not grow the queue), 10 s at 50 Hz.
+const LOCATE_MAX_PENDING: usize = 500;
+
+/// Tracks of the geolocated vehicle waiting until its own streams pass their exposure
+/// time: the pose and gimbal angles are interpolated there, not taken at arrival (at a
+/// 5°/s line-of-sight rate the tracker's 50 ms would be 0.25°, 30 m on the ground).
+struct Locator {
+    /// The streams of the first gimbal's frame (the vehicle, or its reference vehicle).
+    aligner: Aligner,
+    /// (exposure ns, pixel), oldest first.
+    pending: VecDeque<(u64, [f64; 2])>,
+    last_prune: Instant,
+    /// The tracked object and its ellipsoidal height, metres.
+    target: VehicleId,
+    target_alt_m: f64,
+}
+
+impl Locator {
+    /// Takes one message of the located frame; false if it was a track and the queue is
+    /// full (counted as a failed geolocation).
+    fn push(&mut self, message: &Message) -> bool {
+        match message {
+            Message::Track(t) if self.pending.len() < LOCATE_MAX_PENDING => {
+                self.pending.push_back((t.stamp_ns, t.pixel));
+                true
+            }
+            Message::Track(_) => false,
+            other => {
+                self.aligner.push(other);
+                true
+            }
+        }
+    }
+
+    /// Locates the tracks whose exposure the streams have passed (or that waited
+    /// [`LOCATE_WAIT_NS`]) with `calibration` of the located frame: the fixes to publish
+    /// and how many tracks could not be located. Without a calibration, tracks are let go.
+    fn locate(&mut self, now_ns: u64, calibration: Option<&Calibration>) -> (Vec<Geo>, u64) {
+        let (mut fixes, mut failed) = (Vec::new(), 0);
+        let rotation = calibration.map(rotation_of);
+        while let Some(&(stamp_ns, pixel)) = self.pending.front() {
+            if !self.aligner.own_ready(stamp_ns) && now_ns.saturating_sub(stamp_ns) < LOCATE_WAIT_NS
+            {
+                break;
+            }
+            self.pending.pop_front();
+            let Some(rotation) = rotation.as_ref() else {
+                continue;
+            };
+            match self.locate_one(rotation, stamp_ns, pixel) {
+                Some(geo) if Message::Geo(geo.clone()).validate().is_ok() => fixes.push(geo),
+                Some(_) => {}
+                None => failed += 1,
+            }
+        }
+        if self.last_prune.elapsed() >= Duration::from_secs(1) {
+            self.last_prune = Instant::now();
+            // Two seconds behind the oldest waiting track: brackets for all of them.
+            let oldest = self.pending.front().map_or(now_ns, |(t, _)| *t);
+            self.aligner
+                .prune_before(oldest.saturating_sub(2_000_000_000));
+        }
+        (fixes, failed)
+    }
+
+    fn locate_one(
+        &mut self,
+        pod_from_body: &Rotation3<f64>,
+        stamp_ns: u64,
+        pixel: [f64; 2],
+    ) -> Option<Geo> {
+        let own = self.aligner.own_at(stamp_ns).ok()?;
+        let pose = VehiclePose {
+            antenna: own.own,
+            body_from_ned: own.body_from_ned,
+            lever_arm_body_m: own.lever_arm_body_m,
+        };
+        let p = geolocate(
+            pod_from_body,
+            &pose,
+            &own.cam_from_pod,
+            &own.camera,
+            pixel,
+            self.target_alt_m,
+        )
+        .ok()?;
+        Some(Geo {
+            vehicle: self.target.clone(),
+            stamp_ns,
+            lat_deg: p.lat_rad.to_degrees(),
+            lon_deg: p.lon_rad.to_degrees(),
+            alt_m: p.alt_m,
+            vel_ned_mps: None,
+            h_acc_m: None,
+            v_acc_m: None,
+        })
+    }
+}
+
+/// One configured gimbal: its kind, and whose calibration applies to it.
+struct GimbalAim {
+    component: u8,
+    kind: GimbalKind,
+    /// The vehicle (joint angles) or the gimbal's reference vehicle (horizon-stabilised).
+    calibration_vehicle: VehicleId,
+}
+
+/// A geocoordinate kept in the image centre of one gimbal.
+struct Hold {
+    target: Geodetic,
+    until: Instant,
+    next: Instant,
+}
+
+/// Everything a gimbal command needs: the gimbals, the vehicle's pose (predicted to when
+/// the command acts), the latest calibrations, and the holds.
+struct Pointer {
+    vehicle: VehicleId,
+    aims: Vec<GimbalAim>,
+    /// The vehicle's own attitude, position and lever arm; the pointing rule derives a
+    /// horizon-stabilised gimbal's frame from them.
+    pose: PosePredictor,
+    calibrations: BTreeMap<VehicleId, Calibration>,
+    holds: BTreeMap<u8, Hold>,
+    config: PointConfig,
+}
+
+impl Pointer {
+    /// Keeps what the pose needs of one of the vehicle's own messages.
+    fn observe(&mut self, message: &Message) {
+        match message {
+            Message::Attitude(a) => self.pose.push_attitude(
+                a.stamp_ns,
+                UnitQuaternion::from_rotation_matrix(&from_euler_321(
+                    a.yaw_rad,
+                    a.pitch_rad,
+                    a.roll_rad,
+                )),
+            ),
+            Message::Geo(g) => self.pose.push_position(
+                g.stamp_ns,
+                Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m),
+                g.vel_ned_mps.map(Vector3::from),
+            ),
+            Message::Mount(m) => self.pose.lever_arm_body_m = Vector3::from(m.lever_arm_m),
+            Message::Camera(_) | Message::Gimbal(_) | Message::Track(_) => {}
+        }
+    }
+
+    /// The gimbal a request means (default the first configured).
+    fn aim_index(&self, component: Option<u8>) -> Result<usize, String> {
+        match component {
+            Some(c) => self
+                .aims
+                .iter()
+                .position(|a| a.component == c)
+                .ok_or_else(|| {
+                    format!(
+                        "gimbal component {c} is not configured for {}",
+                        self.vehicle
+                    )
+                }),
+            None if self.aims.is_empty() => {
+                Err(format!("no gimbal is configured for {}", self.vehicle))
+            }
+            None => Ok(0),
+        }
+    }
+
+    fn hold_period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.config.rate_hz.clamp(0.1, 100.0))
+    }
+
+    /// Aims gimbal `index` at `target` now and starts, replaces or ends its hold.
+    fn start(
+        &mut self,
+        index: usize,
+        target: Geodetic,
+        hold_s: f64,
+        bridge: &Bridge,
+        link: &mut VehicleLink,
+        counters: &mut Counters,
+    ) -> Result<PointReply, String> {
+        let component = self.aims[index].component;
+        // A new request replaces the gimbal's hold, whether or not this one can be sent.
+        self.holds.remove(&component);
+        let mut reply = self.aim_once(index, &target, bridge, link, counters)?;
+        tracing::info!(
+            gimbal = component,
+            yaw_deg = reply.yaw_deg,
+            pitch_deg = reply.pitch_deg,
+            hold_s,
+            "GIMBAL_MANAGER_SET_PITCHYAW sent"
+        );
+        if hold_s > 0.0 {
+            let now = Instant::now();
+            self.holds.insert(
+                component,
+                Hold {
+                    target,
+                    until: now + Duration::from_secs_f64(hold_s),
+                    next: now + self.hold_period(),
+                },
+            );
+            reply.hold_s = hold_s;
+        }
+        Ok(reply)
+    }
+
+    /// Re-sends the commands of the holds that are due, from the newest pose.
+    fn run_holds(&mut self, bridge: &Bridge, link: &mut VehicleLink, counters: &mut Counters) {
+        if self.holds.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        self.holds.retain(|_, h| h.until > now);
+        let due: Vec<(u8, Geodetic)> = self
+            .holds
+            .iter()
+            .filter(|(_, h)| h.next <= now)
+            .map(|(c, h)| (*c, h.target))
+            .collect();
+        let period = self.hold_period();
+        for (component, target) in due {
+            if let Some(h) = self.holds.get_mut(&component) {
+                // From now, not from the missed slot: a stall must not cause a burst.
+                h.next = now + period;
+            }
+            let Some(index) = self.aims.iter().position(|a| a.component == component) else {
+                continue;
+            };
+            match self.aim_once(index, &target, bridge, link, counters) {
+                Ok(_) => counters.hold_commands += 1,
+                Err(e) => {
+                    counters.hold_skipped += 1;
+                    tracing::debug!(gimbal = component, "hold command skipped: {e}");
+                }
+            }
+        }
+    }
+
+    /// Computes the compensated angles of one gimbal for `target` from the pose predicted
+    /// to when the gimbal acts, and sends GIMBAL_MANAGER_SET_PITCHYAW.
+    fn aim_once(
+        &self,
+        index: usize,
+        target: &Geodetic,
+        bridge: &Bridge,
+        link: &mut VehicleLink,
+        counters: &mut Counters,
+    ) -> Result<PointReply, String> {
+        let aim = &self.aims[index];
+        let calibration = self
+            .calibrations
+            .get(&aim.calibration_vehicle)
+            .ok_or_else(|| format!("no calibration of {} is available", aim.calibration_vehicle))?;
+        let lead_ns = (self.config.lead_s.clamp(0.0, 10.0) * 1e9) as u64;
+        let predicted = self
+            .pose
+            .predict(now_ns() + lead_ns, &self.config.predict)
+            .map_err(|e| e.to_string())?;
+        let frame = GimbalFrame::of(
+            &aim.kind,
+            bridge.reference_yaw_is_earth(&aim.calibration_vehicle),
+        )
+        .ok_or("the gimbal has not said its yaw frame yet")?;
+        let command = pitch_yaw(
+            frame,
+            &rotation_of(calibration),
+            &predicted.pose,
+            target,
+            GeodesyModel::Wgs84,
+        );
+        if !link.send(&command.message(link.system_id, aim.component), counters) {
+            return Err("the link has no peer to send to yet".into());
+        }
+        let (angles, raw) = (command.angles, command.uncompensated);
+        tracing::debug!(
+            gimbal = aim.component,
+            yaw_deg = angles.yaw_rad.to_degrees(),
+            pitch_deg = angles.pitch_rad.to_degrees(),
+            "GIMBAL_MANAGER_SET_PITCHYAW sent"
+        );
+        Ok(PointReply {
+            vehicle: self.vehicle.to_string(),
+            gimbal_component: aim.component,
+            calibration_vehicle: aim.calibration_vehicle.to_string(),
+            calibration_converged: calibration.converged,
+            yaw_deg: angles.yaw_rad.to_degrees(),
+            pitch_deg: angles.pitch_rad.to_degrees(),
+            uncompensated_deg: [raw.yaw_rad.to_degrees(), raw.pitch_rad.to_degrees()],
+            flags: command.flags().bits(),
+            pose_age_s: predicted.attitude_age_s,
+            hold_s: 0.0,
+        })
+    }
+}
+
+type SampleChannel = FifoChannelHandler<zenoh::sample::Sample>;
+type QueryChannel = FifoChannelHandler<zenoh::query::Query>;
+
+/// The bridge's zenoh side: the session, what it subscribes and serves.
+struct Zenoh {
+    session: zenoh::Session,
+    /// `<root>/<v>/calibration` of the vehicle and each reference vehicle.
+    calibrations: Vec<zenoh::pubsub::Subscriber<SampleChannel>>,
+    point: zenoh::query::Queryable<QueryChannel>,
+    target_fix: zenoh::pubsub::Publisher<'static>,
+}
+
+impl Zenoh {
+    fn open(
+        config: &Config,
+        names: &Names,
+        vehicle: &VehicleId,
+        own: &[VehicleId],
+    ) -> anyhow::Result<Self> {
+        let session = zenoh::open(config.zenoh.to_zenoh()?)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+        let calibrations = own
+            .iter()
+            .map(|v| {
+                session
+                    .declare_subscriber(names.calibration(v))
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("calibration subscriber: {e}"))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let point = session
+            .declare_queryable(names.point_request(vehicle))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("point queryable: {e}"))?;
+        let target_fix = session
+            .declare_publisher(names.target_fix(vehicle))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("target fix publisher: {e}"))?;
+        Ok(Self {
+            session,
+            calibrations,
+            point,
+            target_fix,
+        })
+    }
+
+    fn close(self) {
+        drop(self.point);
+        let _ = self.session.close().wait();
+    }
+}
+
+/// The bridge of one vehicle: everything the loop turns.
+struct Service {
     names: Names,
     bridge: Bridge,
-    conn: Conn,
+    link: VehicleLink,
+    /// iceoryx2 own streams of the vehicle and of its gimbals' reference vehicles.
     publishers: BTreeMap<VehicleId, OwnPublisher>,
-    poses: BTreeMap<VehicleId, PosePredictor>,
-    locator: Option<Locator>,
-    calibrations: BTreeMap<VehicleId, Calibration>,
     /// Camera and mount of the own vehicles: iceoryx2 keeps no history, so they are
     /// repeated every second for calibrators that start later.
     statics: Vec<Message>,
-    aims: Vec<GimbalAim>,
-    holds: BTreeMap<u8, Hold>,
-    point_config: PointConfig,
-    target: Option<(VehicleId, f64)>,
+    locator: Option<Locator>,
+    pointer: Pointer,
     counters: Counters,
-    sequence: u8,
+}
+
+impl Service {
+    /// Reads the link once and pushes every frame through the bridge (answering
+    /// TIMESYNC requests on the way), routing what comes out.
+    fn receive(&mut self, zenoh: &Zenoh) {
+        let frames = self.link.receive(&mut self.counters);
+        let receipt_ns = now_ns();
+        for frame in &frames {
+            self.counters.frames += 1;
+            self.link
+                .answer_timesync(frame, receipt_ns, &mut self.counters);
+            let out = self.bridge.push(
+                receipt_ns,
+                frame.system_id,
+                frame.component_id,
+                &frame.message,
+            );
+            for message in out {
+                self.route(&message, &zenoh.session);
+            }
+        }
+    }
+
+    /// Publishes one bridged message where it belongs, and keeps what pointing and
+    /// geolocation need of it.
+    fn route(&mut self, message: &Message, session: &zenoh::Session) {
+        let vehicle = message.vehicle();
+        let Some(publisher) = self.publishers.get(vehicle) else {
+            // Another system: only its position is of use (a peer, a cooperative target).
+            if let Message::Geo(_) = message {
+                match encode(message) {
+                    Ok(bytes) => match session.put(self.names.geo(vehicle), bytes).wait() {
+                        Ok(()) => self.counters.zenoh_geo += 1,
+                        Err(e) => tracing::warn!("geo put: {e}"),
+                    },
+                    Err(e) => tracing::warn!("geo encoding: {e}"),
+                }
+            }
+            return;
+        };
+        match publisher.publish(message) {
+            Ok(_) => self.counters.shm += 1,
+            Err(e) => tracing::warn!("iceoryx2 publish: {e}"),
+        }
+        if let Some(locator) = self.locator.as_mut()
+            && locator.aligner.vehicle() == vehicle
+            && !locator.push(message)
+        {
+            self.counters.geolocation_failed += 1;
+        }
+        if vehicle == &self.pointer.vehicle {
+            self.pointer.observe(message);
+        }
+        if let Message::Mount(_) | Message::Camera(_) = message {
+            self.statics.push(message.clone());
+        }
+    }
+
+    /// Locates the tracks that are ready and puts their fixes on zenoh.
+    fn publish_fixes(&mut self, zenoh: &Zenoh) {
+        let Some(locator) = self.locator.as_mut() else {
+            return;
+        };
+        let calibration = self.pointer.calibrations.get(locator.aligner.vehicle());
+        let (fixes, failed) = locator.locate(now_ns(), calibration);
+        self.counters.geolocation_failed += failed;
+        for fix in fixes {
+            match encode(&Message::Geo(fix)) {
+                Ok(bytes) => match zenoh.target_fix.put(bytes).wait() {
+                    Ok(()) => self.counters.target_fixes += 1,
+                    Err(e) => tracing::warn!("target fix put: {e}"),
+                },
+                Err(e) => tracing::warn!("target fix encoding: {e}"),
+            }
+        }
+    }
+
+    /// Keeps the calibrations published since the last call.
+    fn take_calibrations(&mut self, zenoh: &Zenoh) {
+        for sub in &zenoh.calibrations {
+            while let Ok(Some(sample)) = sub.try_recv() {
+                match decode::<Calibration>(&sample.payload().to_bytes()) {
+                    Ok(c) if c.validate().is_ok() => {
+                        self.pointer.calibrations.insert(c.vehicle.clone(), c);
+                    }
+                    _ => tracing::debug!("undecodable calibration on {}", sample.key_expr()),
+                }
+            }
+        }
+    }
+
+    /// Answers the point queries that are waiting.
+    fn answer_point_queries(&mut self, zenoh: &Zenoh) {
+        while let Ok(Some(query)) = zenoh.point.try_recv() {
+            self.counters.point_requests += 1;
+            let reply = self.point(
+                query.payload().map(|p| p.to_bytes().into_owned()),
+                &zenoh.session,
+            );
+            let key = query.key_expr().clone();
+            let result = match reply {
+                Ok(r) => serde_json::to_vec(&r)
+                    .map_err(|e| e.to_string())
+                    .and_then(|bytes| query.reply(key, bytes).wait().map_err(|e| e.to_string())),
+                Err(message) => {
+                    self.counters.point_refused += 1;
+                    tracing::warn!("point request refused: {message}");
+                    query.reply_err(message).wait().map_err(|e| e.to_string())
+                }
+            };
+            if let Err(e) = result {
+                tracing::warn!("point reply: {e}");
+            }
+        }
+    }
+
+    /// Serves one point request: computes the compensated angles, sends them, replies;
+    /// starts, replaces or ends the gimbal's hold.
+    fn point(
+        &mut self,
+        payload: Option<Vec<u8>>,
+        session: &zenoh::Session,
+    ) -> Result<PointReply, String> {
+        let payload = payload.ok_or("a point request needs a JSON payload")?;
+        let request: PointRequest =
+            serde_json::from_slice(&payload).map_err(|e| format!("bad point request: {e}"))?;
+        let target = request.target(self.pointer.config.max_hold_s)?;
+        let index = self.pointer.aim_index(request.gimbal_component)?;
+        let calibration_vehicle = self.pointer.aims[index].calibration_vehicle.clone();
+        if !self.pointer.calibrations.contains_key(&calibration_vehicle)
+            && let Some(c) = fetch_calibration(session, &self.names, &calibration_vehicle)
+        {
+            self.pointer.calibrations.insert(calibration_vehicle, c);
+        }
+        self.pointer.start(
+            index,
+            target,
+            request.hold_s,
+            &self.bridge,
+            &mut self.link,
+            &mut self.counters,
+        )
+    }
+
+    fn run_holds(&mut self) {
+        self.pointer
+            .run_holds(&self.bridge, &mut self.link, &mut self.counters);
+    }
+
+    fn every_second(&mut self) {
+        self.link.every_second(&mut self.bridge, &mut self.counters);
+        for message in &self.statics {
+            if let Some(p) = self.publishers.get(message.vehicle())
+                && let Err(e) = p.publish(message)
+            {
+                tracing::warn!("iceoryx2 publish: {e}");
+            }
+        }
+    }
+
+    fn log_counters(&self) {
+        let c = &self.counters;
+        let stats = self.bridge.stats();
+        tracing::info!(
+            datagrams = c.datagrams,
+            frames = c.frames,
+            refused = ?self.link.decoder.stats().refused,
+            emitted = ?stats.emitted,
+            dropped = ?stats.dropped,
+            stamped = ?stats.stamped,
+            timesync_answered = c.timesync_answered,
+            shm = c.shm,
+            zenoh_geo = c.zenoh_geo,
+            target_fixes = c.target_fixes,
+            geolocation_failed = c.geolocation_failed,
+            point_requests = c.point_requests,
+            point_refused = c.point_refused,
+            hold_commands = c.hold_commands,
+            hold_skipped = c.hold_skipped,
+            sent = c.sent,
+            send_errors = c.send_errors,
+            "MAVLink counters"
+        );
+    }
+}
+
+/// A calibration not published since we started: asks the calibrator (bounded).
+fn fetch_calibration(
+    session: &zenoh::Session,
+    names: &Names,
+    vehicle: &VehicleId,
+) -> Option<Calibration> {
+    let replies = session
+        .get(names.calibration(vehicle))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let mut found = None;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result()
+            && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
+            && c.validate().is_ok()
+            && &c.vehicle == vehicle
+        {
+            found = Some(c);
+        }
+    }
+    found
+}
+
+/// The gimbals of the vehicle (with whose calibration each is aimed) and every vehicle
+/// whose streams this bridge publishes: the vehicle, then its gimbals' reference vehicles.
+fn gimbals(
+    system: &boresight_mavlink::SystemConfig,
+) -> anyhow::Result<(Vec<GimbalAim>, Vec<VehicleId>)> {
+    let mut own = vec![system.vehicle.clone()];
+    let mut aims = Vec::new();
+    for gimbal in &system.gimbals {
+        let reference = gimbal
+            .reference_vehicle(&system.vehicle)
+            .context("gimbal reference vehicle")?;
+        let calibration_vehicle = reference.clone().unwrap_or_else(|| system.vehicle.clone());
+        own.extend(reference);
+        aims.push(GimbalAim {
+            component: gimbal.component_id,
+            kind: gimbal.kind.clone(),
+            calibration_vehicle,
+        });
+    }
+    Ok((aims, own))
 }
 
 /// Runs the bridge until `stop` is set.
@@ -479,26 +893,9 @@ pub fn run(
         .clone();
     let bridge = Bridge::new(bridge_config).context("invalid MAVLink config")?;
     let names = config.names();
+    let (aims, own) = gimbals(&system)?;
 
-    let mut own = vec![options.vehicle.clone()];
-    let mut aims = Vec::new();
-    for gimbal in &system.gimbals {
-        let reference = gimbal
-            .reference_vehicle(&system.vehicle)
-            .context("gimbal reference vehicle")?;
-        let horizon = matches!(gimbal.kind, GimbalKind::HorizonStabilised { .. });
-        let calibration_vehicle = reference.clone().unwrap_or_else(|| system.vehicle.clone());
-        if let Some(r) = reference {
-            own.push(r);
-        }
-        aims.push(GimbalAim {
-            component: gimbal.component_id,
-            calibration_vehicle,
-            horizon,
-        });
-    }
-
-    let conn = Conn::open(&options.link)?;
+    let link = link::open(&options.link)?;
     let cleaned = shm::cleanup_dead_nodes();
     if cleaned > 0 {
         tracing::info!(cleaned, "removed iceoryx2 resources of dead processes");
@@ -506,64 +903,45 @@ pub fn run(
     let node =
         shm::node(&format!("boresight-mavlink-{}", options.vehicle)).context("iceoryx2 node")?;
     let mut publishers = BTreeMap::new();
-    let mut poses = BTreeMap::new();
     for v in &own {
         publishers.insert(
             v.clone(),
             OwnPublisher::new(&node, &names, v).context("iceoryx2 publisher")?,
         );
-        poses.insert(v.clone(), PosePredictor::default());
     }
+    let zenoh = Zenoh::open(config, &names, &options.vehicle, &own)?;
 
-    let session = zenoh::open(config.zenoh.to_zenoh()?)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
-    let calibration_subs = own
-        .iter()
-        .map(|v| {
-            session
-                .declare_subscriber(names.calibration(v))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("calibration subscriber: {e}"))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let point_queryable = session
-        .declare_queryable(names.point_request(&options.vehicle))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("point queryable: {e}"))?;
-    let fix_publisher = session
-        .declare_publisher(names.target_fix(&options.vehicle))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("target fix publisher: {e}"))?;
-
-    let target = system
+    // Tracks are located in the first gimbal's frame (the one `point` aims by default),
+    // when the config gives the target's height.
+    let locator = system
         .tracker
         .as_ref()
-        .and_then(|t| t.target_alt_m.map(|h| (t.target.clone(), h)));
-    let mut service = Service {
-        vehicle: options.vehicle.clone(),
-        system_id: system.system_id,
-        component_id: options.component_id,
-        names,
-        bridge,
-        conn,
-        publishers,
-        poses,
-        locator: target.as_ref().and_then(|_| {
+        .and_then(|t| Some((t.target.clone(), t.target_alt_m?)))
+        .and_then(|(target, target_alt_m)| {
             aims.first().map(|aim| Locator {
                 aligner: Aligner::new(aim.calibration_vehicle.clone(), config.calibration.sync),
                 pending: VecDeque::new(),
                 last_prune: Instant::now(),
+                target,
+                target_alt_m,
             })
-        }),
-        calibrations: BTreeMap::new(),
+        });
+    let mut service = Service {
+        names,
+        bridge,
+        link: VehicleLink::new(link, system.system_id, options.component_id),
+        publishers,
         statics: Vec::new(),
-        aims,
-        holds: BTreeMap::new(),
-        point_config: config.point.clone(),
-        target,
+        locator,
+        pointer: Pointer {
+            vehicle: options.vehicle.clone(),
+            aims,
+            pose: PosePredictor::default(),
+            calibrations: BTreeMap::new(),
+            holds: BTreeMap::new(),
+            config: config.point.clone(),
+        },
         counters: Counters::default(),
-        sequence: 0,
     };
     tracing::info!(
         vehicle = %options.vehicle,
@@ -572,75 +950,13 @@ pub fn run(
         "MAVLink bridge up"
     );
 
-    let mut decoder = StreamDecoder::new();
-    let mut buf = vec![0u8; 65536];
     let mut last_second = Instant::now() - Duration::from_secs(2);
     let mut last_stats = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let frames = service
-            .conn
-            .receive(&mut decoder, &mut buf, &mut service.counters);
-        let receipt_ns = now_ns();
-        for frame in &frames {
-            service.counters.frames += 1;
-            if let MavMessage::TIMESYNC(request) = &frame.message
-                && let Some(answer) = Bridge::timesync_answer(
-                    request,
-                    (frame.system_id, frame.component_id),
-                    (service.system_id, service.component_id),
-                    receipt_ns,
-                )
-                && service.send(&answer)
-            {
-                service.counters.timesync_answered += 1;
-            }
-            let out = service.bridge.push(
-                receipt_ns,
-                frame.system_id,
-                frame.component_id,
-                &frame.message,
-            );
-            for message in out {
-                service.route(&message, &session);
-            }
-        }
-        for fix in service.locate_pending() {
-            match encode(&Message::Geo(fix)) {
-                Ok(bytes) => match fix_publisher.put(bytes).wait() {
-                    Ok(()) => service.counters.target_fixes += 1,
-                    Err(e) => tracing::warn!("target fix put: {e}"),
-                },
-                Err(e) => tracing::warn!("target fix encoding: {e}"),
-            }
-        }
-        for sub in &calibration_subs {
-            while let Ok(Some(sample)) = sub.try_recv() {
-                match decode::<Calibration>(&sample.payload().to_bytes()) {
-                    Ok(c) if c.validate().is_ok() => {
-                        service.calibrations.insert(c.vehicle.clone(), c);
-                    }
-                    _ => tracing::debug!("undecodable calibration on {}", sample.key_expr()),
-                }
-            }
-        }
-        while let Ok(Some(query)) = point_queryable.try_recv() {
-            service.counters.point_requests += 1;
-            let reply = service.point(query.payload().map(|p| p.to_bytes().into_owned()), &session);
-            let key = query.key_expr().clone();
-            let result = match reply {
-                Ok(r) => serde_json::to_vec(&r)
-                    .map_err(|e| e.to_string())
-                    .and_then(|bytes| query.reply(key, bytes).wait().map_err(|e| e.to_string())),
-                Err(message) => {
-                    service.counters.point_refused += 1;
-                    tracing::warn!("point request refused: {message}");
-                    query.reply_err(message).wait().map_err(|e| e.to_string())
-                }
-            };
-            if let Err(e) = result {
-                tracing::warn!("point reply: {e}");
-            }
-        }
+        service.receive(&zenoh);
+        service.publish_fixes(&zenoh);
+        service.take_calibrations(&zenoh);
+        service.answer_point_queries(&zenoh);
         service.run_holds();
         if last_second.elapsed() >= Duration::from_secs(1) {
             last_second = Instant::now();
@@ -648,415 +964,13 @@ pub fn run(
         }
         if last_stats.elapsed() >= options.stats_period {
             last_stats = Instant::now();
-            service.log_counters(&decoder);
+            service.log_counters();
         }
     }
-    service.log_counters(&decoder);
-    drop(point_queryable);
-    let _ = session.close().wait();
+    service.log_counters();
+    zenoh.close();
     tracing::info!("MAVLink bridge stopped");
     Ok(())
-}
-
-impl Service {
-    /// Sends one message to the vehicle (counted; failures logged, never fatal).
-    fn send(&mut self, message: &MavMessage) -> bool {
-        let bytes = encode_frame_v2(self.system_id, self.component_id, self.sequence, message);
-        self.sequence = self.sequence.wrapping_add(1);
-        match self.conn.send(&bytes) {
-            Ok(true) => {
-                self.counters.sent += 1;
-                true
-            }
-            Ok(false) => false,
-            Err(e) => {
-                self.counters.send_errors += 1;
-                tracing::debug!("MAVLink send: {e}");
-                false
-            }
-        }
-    }
-
-    fn every_second(&mut self) {
-        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        });
-        self.send(&heartbeat);
-        let timesync = self.bridge.timesync_request(now_ns());
-        self.send(&timesync);
-        for message in &self.statics {
-            if let Some(p) = self.publishers.get(message.vehicle())
-                && let Err(e) = p.publish(message)
-            {
-                tracing::warn!("iceoryx2 publish: {e}");
-            }
-        }
-    }
-
-    fn log_counters(&self, decoder: &StreamDecoder) {
-        let c = &self.counters;
-        let stats = self.bridge.stats();
-        tracing::info!(
-            datagrams = c.datagrams,
-            frames = c.frames,
-            refused = ?decoder.stats().refused,
-            emitted = ?stats.emitted,
-            dropped = ?stats.dropped,
-            stamped = ?stats.stamped,
-            timesync_answered = c.timesync_answered,
-            shm = c.shm,
-            zenoh_geo = c.zenoh_geo,
-            target_fixes = c.target_fixes,
-            geolocation_failed = c.geolocation_failed,
-            point_requests = c.point_requests,
-            point_refused = c.point_refused,
-            hold_commands = c.hold_commands,
-            hold_skipped = c.hold_skipped,
-            sent = c.sent,
-            send_errors = c.send_errors,
-            "MAVLink counters"
-        );
-    }
-
-    /// Publishes one bridged message where it belongs, and keeps what pointing and
-    /// geolocation need of it.
-    fn route(&mut self, message: &Message, session: &zenoh::Session) {
-        let vehicle = message.vehicle().clone();
-        let Some(publisher) = self.publishers.get(&vehicle) else {
-            // Another system: only its position is of use (a peer, a cooperative target).
-            if let Message::Geo(_) = message {
-                match encode(message) {
-                    Ok(bytes) => match session.put(self.names.geo(&vehicle), bytes).wait() {
-                        Ok(()) => self.counters.zenoh_geo += 1,
-                        Err(e) => tracing::warn!("geo put: {e}"),
-                    },
-                    Err(e) => tracing::warn!("geo encoding: {e}"),
-                }
-            }
-            return;
-        };
-        match publisher.publish(message) {
-            Ok(_) => self.counters.shm += 1,
-            Err(e) => tracing::warn!("iceoryx2 publish: {e}"),
-        }
-        if let Some(locator) = self.locator.as_mut()
-            && locator.aligner.vehicle() == &vehicle
-        {
-            match message {
-                Message::Track(t) if locator.pending.len() < LOCATE_MAX_PENDING => {
-                    locator.pending.push_back((t.stamp_ns, t.pixel));
-                }
-                Message::Track(_) => self.counters.geolocation_failed += 1,
-                other => {
-                    locator.aligner.push(other);
-                }
-            }
-        }
-        let pose = self.poses.entry(vehicle.clone()).or_default();
-        match message {
-            Message::Attitude(a) => pose.push_attitude(
-                a.stamp_ns,
-                UnitQuaternion::from_rotation_matrix(&from_euler_321(
-                    a.yaw_rad,
-                    a.pitch_rad,
-                    a.roll_rad,
-                )),
-            ),
-            Message::Geo(g) => pose.push_position(
-                g.stamp_ns,
-                Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.alt_m),
-                g.vel_ned_mps.map(Vector3::from),
-            ),
-            Message::Mount(m) => {
-                pose.lever_arm_body_m = Vector3::from(m.lever_arm_m);
-                self.statics.push(message.clone());
-            }
-            Message::Camera(_) => self.statics.push(message.clone()),
-            Message::Gimbal(_) | Message::Track(_) => {}
-        }
-    }
-
-    /// Locates the tracks whose exposure the own streams have passed (or that waited
-    /// [`LOCATE_WAIT_NS`]), with the calibration of the first gimbal's frame (the one
-    /// `point` aims by default): the target fixes to publish.
-    fn locate_pending(&mut self) -> Vec<Geo> {
-        let Self {
-            locator: Some(locator),
-            target: Some((target, alt_m)),
-            calibrations,
-            counters,
-            ..
-        } = self
-        else {
-            return Vec::new();
-        };
-        let now = now_ns();
-        let mut fixes = Vec::new();
-        while let Some(&(stamp_ns, pixel)) = locator.pending.front() {
-            if !locator.aligner.own_ready(stamp_ns) && now.saturating_sub(stamp_ns) < LOCATE_WAIT_NS
-            {
-                break;
-            }
-            locator.pending.pop_front();
-            let Some(calibration) = calibrations.get(locator.aligner.vehicle()) else {
-                continue;
-            };
-            let located = locator.aligner.own_at(stamp_ns).ok().and_then(|own| {
-                let pose = VehiclePose {
-                    antenna: own.own,
-                    body_from_ned: own.body_from_ned,
-                    lever_arm_body_m: own.lever_arm_body_m,
-                };
-                geolocate(
-                    &rotation_of(calibration),
-                    &pose,
-                    &own.cam_from_pod,
-                    &own.camera,
-                    pixel,
-                    *alt_m,
-                )
-                .ok()
-            });
-            let Some(p) = located else {
-                counters.geolocation_failed += 1;
-                continue;
-            };
-            let geo = Geo {
-                vehicle: target.clone(),
-                stamp_ns,
-                lat_deg: p.lat_rad.to_degrees(),
-                lon_deg: p.lon_rad.to_degrees(),
-                alt_m: p.alt_m,
-                vel_ned_mps: None,
-                h_acc_m: None,
-                v_acc_m: None,
-            };
-            if Message::Geo(geo.clone()).validate().is_ok() {
-                fixes.push(geo);
-            }
-        }
-        if locator.last_prune.elapsed() >= Duration::from_secs(1) {
-            locator.last_prune = Instant::now();
-            // Two seconds behind the oldest waiting track: brackets for all of them.
-            let oldest = locator.pending.front().map_or(now, |(t, _)| *t);
-            locator
-                .aligner
-                .prune_before(oldest.saturating_sub(2_000_000_000));
-        }
-        fixes
-    }
-
-    /// Answers a point request: computes the compensated angles, sends them, replies;
-    /// starts, replaces or ends the gimbal's hold.
-    fn point(
-        &mut self,
-        payload: Option<Vec<u8>>,
-        session: &zenoh::Session,
-    ) -> Result<PointReply, String> {
-        let payload = payload.ok_or("a point request needs a JSON payload")?;
-        let request: PointRequest =
-            serde_json::from_slice(&payload).map_err(|e| format!("bad point request: {e}"))?;
-        if !(request.lat_deg.is_finite()
-            && request.lat_deg.abs() <= 90.0
-            && request.lon_deg.is_finite()
-            && request.lon_deg.abs() <= 180.0
-            && request.alt_m.is_finite()
-            && request.alt_m.abs() < 1.0e5)
-        {
-            return Err("the target coordinates are out of range".into());
-        }
-        let max_hold_s = self.point_config.max_hold_s;
-        if !(request.hold_s.is_finite() && (0.0..=max_hold_s).contains(&request.hold_s)) {
-            return Err(format!(
-                "hold_s must be between 0 and {max_hold_s} s (got {})",
-                request.hold_s
-            ));
-        }
-        let index = match request.gimbal_component {
-            Some(c) => self
-                .aims
-                .iter()
-                .position(|a| a.component == c)
-                .ok_or_else(|| {
-                    format!(
-                        "gimbal component {c} is not configured for {}",
-                        self.vehicle
-                    )
-                })?,
-            None if self.aims.is_empty() => {
-                return Err(format!("no gimbal is configured for {}", self.vehicle));
-            }
-            None => 0,
-        };
-        let calibration_vehicle = self.aims[index].calibration_vehicle.clone();
-        if !self.calibrations.contains_key(&calibration_vehicle) {
-            self.fetch_calibration(&calibration_vehicle, session);
-        }
-        let target = Geodetic::from_degrees(request.lat_deg, request.lon_deg, request.alt_m);
-        let component = self.aims[index].component;
-        // A new request replaces the gimbal's hold, whether or not this one can be sent.
-        self.holds.remove(&component);
-        let mut reply = self.aim_once(index, &target)?;
-        tracing::info!(
-            gimbal = component,
-            yaw_deg = reply.yaw_deg,
-            pitch_deg = reply.pitch_deg,
-            hold_s = request.hold_s,
-            "GIMBAL_MANAGER_SET_PITCHYAW sent"
-        );
-        if request.hold_s > 0.0 {
-            let now = Instant::now();
-            self.holds.insert(
-                component,
-                Hold {
-                    target,
-                    until: now + Duration::from_secs_f64(request.hold_s),
-                    next: now + self.hold_period(),
-                },
-            );
-            reply.hold_s = request.hold_s;
-        }
-        Ok(reply)
-    }
-
-    fn hold_period(&self) -> Duration {
-        Duration::from_secs_f64(1.0 / self.point_config.rate_hz.clamp(0.1, 100.0))
-    }
-
-    /// Not published since we started: asks the calibrator (bounded).
-    fn fetch_calibration(&mut self, vehicle: &VehicleId, session: &zenoh::Session) {
-        let Ok(replies) = session
-            .get(self.names.calibration(vehicle))
-            .timeout(Duration::from_secs(2))
-            .wait()
-        else {
-            return;
-        };
-        while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result()
-                && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
-                && c.validate().is_ok()
-                && &c.vehicle == vehicle
-            {
-                self.calibrations.insert(c.vehicle.clone(), c);
-            }
-        }
-    }
-
-    /// Re-sends the commands of the holds that are due, from the newest pose.
-    fn run_holds(&mut self) {
-        if self.holds.is_empty() {
-            return;
-        }
-        let now = Instant::now();
-        self.holds.retain(|_, h| h.until > now);
-        let due: Vec<(u8, Geodetic)> = self
-            .holds
-            .iter()
-            .filter(|(_, h)| h.next <= now)
-            .map(|(c, h)| (*c, h.target))
-            .collect();
-        let period = self.hold_period();
-        for (component, target) in due {
-            if let Some(h) = self.holds.get_mut(&component) {
-                // From now, not from the missed slot: a stall must not cause a burst.
-                h.next = now + period;
-            }
-            let Some(index) = self.aims.iter().position(|a| a.component == component) else {
-                continue;
-            };
-            match self.aim_once(index, &target) {
-                Ok(_) => self.counters.hold_commands += 1,
-                Err(e) => {
-                    self.counters.hold_skipped += 1;
-                    tracing::debug!(gimbal = component, "hold command skipped: {e}");
-                }
-            }
-        }
-    }
-
-    /// Computes the compensated angles of one gimbal for `target` from the pose predicted
-    /// to when the gimbal acts, and sends GIMBAL_MANAGER_SET_PITCHYAW.
-    fn aim_once(&mut self, index: usize, target: &Geodetic) -> Result<PointReply, String> {
-        let aim = &self.aims[index];
-        let (component, calibration_vehicle, horizon) =
-            (aim.component, aim.calibration_vehicle.clone(), aim.horizon);
-        let calibration = self
-            .calibrations
-            .get(&calibration_vehicle)
-            .ok_or_else(|| format!("no calibration of {calibration_vehicle} is available"))?
-            .clone();
-        let pose = self.poses.get(&calibration_vehicle).ok_or("no pose")?;
-        let lead_ns = (self.point_config.lead_s.clamp(0.0, 10.0) * 1e9) as u64;
-        let predicted = pose
-            .predict(now_ns() + lead_ns, &self.point_config.predict)
-            .map_err(|e| e.to_string())?;
-        let angles = pointing_angles(
-            &rotation_of(&calibration),
-            &predicted.pose,
-            target,
-            GeodesyModel::Wgs84,
-        );
-        let raw = pointing_angles(
-            &Rotation3::identity(),
-            &predicted.pose,
-            target,
-            GeodesyModel::Wgs84,
-        );
-        let flags = if horizon {
-            let earth = self
-                .bridge
-                .reference_yaw_is_earth(&calibration_vehicle)
-                .ok_or("the gimbal has not said its yaw frame yet")?;
-            GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
-                | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK
-                | if earth {
-                    GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_LOCK
-                        | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_EARTH_FRAME
-                } else {
-                    GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
-                }
-        } else {
-            // Joint angles of a pod: relative to its base, i.e. to the vehicle.
-            GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
-        };
-        let command = MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(GIMBAL_MANAGER_SET_PITCHYAW_DATA {
-            flags,
-            pitch: angles.pitch_rad as f32,
-            yaw: angles.yaw_rad as f32,
-            pitch_rate: f32::NAN,
-            yaw_rate: f32::NAN,
-            target_system: self.system_id,
-            target_component: 1, // MAV_COMP_ID_AUTOPILOT1: the usual gimbal manager
-            gimbal_device_id: component,
-        });
-        if !self.send(&command) {
-            return Err("the link has no peer to send to yet".into());
-        }
-        tracing::debug!(
-            gimbal = component,
-            yaw_deg = angles.yaw_rad.to_degrees(),
-            pitch_deg = angles.pitch_rad.to_degrees(),
-            "GIMBAL_MANAGER_SET_PITCHYAW sent"
-        );
-        Ok(PointReply {
-            vehicle: self.vehicle.to_string(),
-            gimbal_component: component,
-            calibration_vehicle: calibration_vehicle.to_string(),
-            calibration_converged: calibration.converged,
-            yaw_deg: angles.yaw_rad.to_degrees(),
-            pitch_deg: angles.pitch_rad.to_degrees(),
-            uncompensated_deg: [raw.yaw_rad.to_degrees(), raw.pitch_rad.to_degrees()],
-            flags: flags.bits(),
-            pose_age_s: predicted.attitude_age_s,
-            hold_s: 0.0,
-        })
-    }
 }
 
 /// `boresight point`: asks the vehicle's `boresight mavlink` to aim, returns its reply.
@@ -1117,94 +1031,56 @@ pub fn request_point(
 mod tests {
     use super::*;
 
+    fn request(lat_deg: f64, lon_deg: f64, alt_m: f64, hold_s: f64) -> PointRequest {
+        PointRequest {
+            lat_deg,
+            lon_deg,
+            alt_m,
+            gimbal_component: None,
+            hold_s,
+        }
+    }
+
     #[test]
-    fn urls_parse_or_say_why_not() {
-        assert_eq!(
-            "udpin:127.0.0.1:14550".parse::<LinkUrl>().unwrap(),
-            LinkUrl::UdpIn("127.0.0.1:14550".parse().unwrap())
-        );
-        assert_eq!(
-            "udpout:localhost:14550".parse::<LinkUrl>().unwrap(),
-            LinkUrl::UdpOut("localhost:14550".into())
-        );
-        assert_eq!(
-            "tcp:127.0.0.1:5760".parse::<LinkUrl>().unwrap(),
-            LinkUrl::Tcp("127.0.0.1:5760".into())
-        );
-        assert_eq!(
-            "serial:/dev/ttyUSB0:57600".parse::<LinkUrl>().unwrap(),
-            LinkUrl::Serial {
-                path: "/dev/ttyUSB0".into(),
-                baud: 57600
-            }
-        );
+    fn point_requests_out_of_range_are_refused_with_the_reason() {
+        let ok = request(47.5, -8.25, 612.0, 4.0).target(3600.0).unwrap();
+        assert_eq!(ok, Geodetic::from_degrees(47.5, -8.25, 612.0));
         for bad in [
-            "",
-            "udpin:nope",
-            "tcp:5760",
-            "serial:/dev/ttyS0",
-            "http://x",
-            "udpin:1.2.3.4:99999",
+            request(f64::NAN, 0.0, 0.0, 0.0),
+            request(90.5, 0.0, 0.0, 0.0),
+            request(0.0, -180.5, 0.0, 0.0),
+            request(0.0, 0.0, f64::INFINITY, 0.0),
+            request(0.0, 0.0, 2.0e5, 0.0),
         ] {
-            assert!(bad.parse::<LinkUrl>().is_err(), "{bad:?} parsed");
+            assert_eq!(
+                bad.target(3600.0).unwrap_err(),
+                "the target coordinates are out of range"
+            );
         }
-        // A port that is not there stops the command with its name.
-        let e = Conn::open(&"serial:/nonexistent/ttyUSB9:57600".parse().unwrap())
-            .err()
-            .unwrap();
-        let text = format!("{e:#}");
-        assert!(
-            text.contains("/nonexistent/ttyUSB9") && text.contains("57600"),
-            "{text}"
-        );
-    }
-
-    /// Receives until `done` says so, for at most `limit`.
-    fn receive_until(conn: &mut Conn, limit: Duration, mut done: impl FnMut(&Conn, usize) -> bool) {
-        let (mut decoder, mut buf, mut counters) =
-            (StreamDecoder::new(), vec![0u8; 4096], Counters::default());
-        let deadline = Instant::now() + limit;
-        while Instant::now() < deadline {
-            let frames = conn.receive(&mut decoder, &mut buf, &mut counters).len();
-            if done(conn, frames) {
-                return;
-            }
+        for hold_s in [-1.0, 3600.5, f64::NAN] {
+            let e = request(0.0, 0.0, 0.0, hold_s).target(3600.0).unwrap_err();
+            assert!(e.starts_with("hold_s must be between 0 and 3600 s"), "{e}");
         }
-        panic!("not within {limit:?}");
     }
 
     #[test]
-    fn a_tcp_link_that_drops_is_reconnected() {
-        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-        let url = format!("tcp:{}", server.local_addr().unwrap());
-        let mut conn = Conn::open(&url.parse().unwrap()).unwrap();
-        let heartbeat = encode_frame_v2(1, 1, 0, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
-        let connected = |conn: &Conn| {
-            matches!(
-                conn,
-                Conn::Tcp {
-                    stream: Some(_),
-                    ..
-                }
+    fn a_point_request_is_the_json_point_sends() {
+        // The wire form `boresight point` and other clients send (docs/MAVLINK.md).
+        let r: PointRequest = serde_json::from_str(
+            r#"{"lat_deg":31.5,"lon_deg":104.7,"alt_m":480.0,"gimbal_component":155,"hold_s":4}"#,
+        )
+        .unwrap();
+        assert_eq!(r.gimbal_component, Some(155));
+        assert_eq!(r.hold_s, 4.0);
+        let r: PointRequest =
+            serde_json::from_str(r#"{"lat_deg":31.5,"lon_deg":104.7,"alt_m":480.0}"#).unwrap();
+        assert_eq!((r.gimbal_component, r.hold_s), (None, 0.0));
+        assert!(
+            serde_json::from_str::<PointRequest>(
+                r#"{"lat_deg":1,"lon_deg":2,"alt_m":3,"speed":9}"#
             )
-        };
-
-        // Connected at the first receive; the frame the autopilot sends arrives.
-        receive_until(&mut conn, Duration::from_secs(5), |c, _| connected(c));
-        let (mut first, _) = server.accept().unwrap();
-        first.write_all(&heartbeat).unwrap();
-        receive_until(&mut conn, Duration::from_secs(5), |_, n| n == 1);
-
-        // The autopilot end closes (a reboot): the link notices and lets go.
-        drop(first);
-        receive_until(&mut conn, Duration::from_secs(5), |c, _| !connected(c));
-
-        // Reconnected within one RECONNECT_PERIOD, and frames flow again.
-        let dropped = Instant::now();
-        receive_until(&mut conn, Duration::from_secs(5), |c, _| connected(c));
-        assert!(dropped.elapsed() <= RECONNECT_PERIOD + Duration::from_millis(500));
-        let (mut second, _) = server.accept().unwrap();
-        second.write_all(&heartbeat).unwrap();
-        receive_until(&mut conn, Duration::from_secs(5), |_, n| n == 1);
+            .is_err(),
+            "unknown keys are refused"
+        );
     }
 }
