@@ -1,0 +1,683 @@
+//! Three sites and a ground station on zenoh routers, each in a network namespace of its
+//! own, as separate processes: per site one `boresight router`, two `boresight serve`
+//! (zenoh clients of the site's router) and one `boresight replay` flying that site's
+//! part of a simulated flight (tests/scenarios/three-sites.toml). The routers link over a
+//! bridge in a fifth namespace (the "WAN"); the ground station asks its own router with
+//! `boresight status`. Mid-flight one site's router is SIGKILLed and restarted, and another
+//! site's WAN link is cut for 20 s. The calibrators are never restarted; at the end the
+//! ground station must see every vehicle converged, near truth and equal to offline
+//! `calibrate` of the same log.
+//!
+//! Needs root (network namespaces). Without it the test skips, saying why, unless
+//! `BORESIGHT_REQUIRE_NETNS` is set (CI sets it), in which case it fails.
+
+use std::collections::BTreeMap;
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use boresight_e2e::{
+    Child, Netns, bin, boresight, ip, netns_support, run, simulate, unique_root, wait_for,
+    workspace, write_client_config,
+};
+use serde_json::Value;
+
+/// One site: its namespace tag, vehicles and WAN address.
+struct Site {
+    tag: &'static str,
+    uavs: [&'static str; 2],
+    ugv: &'static str,
+    wan_addr: &'static str,
+}
+
+const SITES: [Site; 3] = [
+    Site {
+        tag: "a",
+        uavs: ["uav-a1", "uav-a2"],
+        ugv: "ugv-a",
+        wan_addr: "10.77.0.1",
+    },
+    Site {
+        tag: "b",
+        uavs: ["uav-b1", "uav-b2"],
+        ugv: "ugv-b",
+        wan_addr: "10.77.0.2",
+    },
+    Site {
+        tag: "c",
+        uavs: ["uav-c1", "uav-c2"],
+        ugv: "ugv-c",
+        wan_addr: "10.77.0.3",
+    },
+];
+const GROUND_ADDR: &str = "10.77.0.4";
+/// Every router listens on this port in its own namespace (namespaces do not share ports,
+/// so a fixed one is safe, and a restarted router comes back where its clients redial).
+const ROUTER_PORT: u16 = 7447;
+/// The site whose router is SIGKILLed and restarted.
+const ROUTER_KILLED: usize = 0;
+/// The site whose WAN link is cut.
+const CUT: usize = 1;
+/// How long the killed router stays down: a supervisor's restart delay.
+const ROUTER_DOWN_S: f64 = 3.0;
+/// How long the WAN link stays down: longer than zenoh's 10 s lease, so that every
+/// session across it really closes and must be re-established.
+const CUT_S: f64 = 20.0;
+/// The scenario's flight, s, and the replay speed.
+const FLIGHT_S: f64 = 75.0;
+const SPEED: f64 = 1.0;
+
+/// The calibrators' `[online]` settings. A zenoh router that prunes a silently dead link
+/// at lease expiry can stall all its forwarding for about 10 s, local clients included
+/// (zenoh issue 2718, seen here now and then when the cut link's sessions expire): the
+/// site's target fixes then arrive late, not never. Letting a frame wait up to 15 s of
+/// stream time for its target's fixes (default 1.5 s) turns such a stall into latency
+/// instead of lost frames; a frame whose fixes do come is used as soon as they do.
+const CALIBRATOR_ONLINE: &str = "\n[online]\nframe_wait_s = 15.0\n";
+
+fn append(path: &Path, text: &str) {
+    let mut all = std::fs::read_to_string(path).expect("config written");
+    all.push_str(text);
+    std::fs::write(path, all).expect("config appended");
+}
+
+fn skip_or_fail_without_netns() -> bool {
+    match netns_support() {
+        Ok(()) => false,
+        Err(why) => {
+            assert!(
+                std::env::var_os("BORESIGHT_REQUIRE_NETNS").is_none(),
+                "BORESIGHT_REQUIRE_NETNS is set but network namespaces are unavailable: {why}"
+            );
+            eprintln!(
+                "SKIPPED multisite: {why} (run as root with iproute2; set BORESIGHT_REQUIRE_NETNS=1 to make this a failure)"
+            );
+            true
+        }
+    }
+}
+
+/// The lines of `log` whose vehicle is one of `vehicles`: what that site flies.
+fn split_log(log: &Path, vehicles: &[&str], out: &Path) {
+    let text = std::fs::read_to_string(log).expect("simulated log");
+    let mut kept = String::new();
+    for line in text.lines() {
+        let v: Value = serde_json::from_str(line).expect("simulated log lines are JSON");
+        if v["vehicle"]
+            .as_str()
+            .is_some_and(|id| vehicles.contains(&id))
+        {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    std::fs::write(out, kept).expect("site log written");
+}
+
+/// The angle between a calibration (`quaternion_wxyz` of `status --json`) and the truth's
+/// yaw/pitch/roll, degrees.
+fn truth_angle_deg(c: &Value, truth_deg: [f64; 3]) -> f64 {
+    let q: Vec<f64> = c["quaternion_wxyz"]
+        .as_array()
+        .expect("quaternion_wxyz")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect();
+    let est = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        q[0], q[1], q[2], q[3],
+    ));
+    let [ty, tp, tr] = truth_deg.map(f64::to_radians);
+    // MODEL.md: R_pod_body = Rx(roll)·Ry(pitch)·Rz(yaw), nalgebra's active Rz·Ry·Rx inverted.
+    let truth = nalgebra::UnitQuaternion::from_euler_angles(tr, tp, ty).inverse();
+    est.angle_to(&truth).to_degrees()
+}
+
+fn used(c: &Value) -> u64 {
+    c["observations"]["used"].as_u64().unwrap_or(0)
+}
+
+/// Everything the test started, and where it writes.
+struct Lab {
+    dir: PathBuf,
+    ground_ns: String,
+    ground_config: PathBuf,
+}
+
+impl Lab {
+    /// `boresight status --json` in the ground station's namespace, through its router:
+    /// the calibrations that answered within `timeout_s`, by vehicle (empty if none did).
+    fn ground_status(&self, vehicle: Option<&str>, timeout_s: f64) -> BTreeMap<String, Value> {
+        let mut c = Netns::exec(&self.ground_ns, &bin("boresight"));
+        c.args(["status", "--json", "--timeout-s", &timeout_s.to_string()])
+            .arg("--config")
+            .arg(&self.ground_config);
+        if let Some(v) = vehicle {
+            c.args(["--vehicle", v]);
+        }
+        // Start-up and query are bounded by --timeout-s; the rest is process start.
+        let out = run(c, Duration::from_secs_f64(timeout_s + 30.0));
+        if !out.status.success() {
+            return BTreeMap::new();
+        }
+        let list: Value = serde_json::from_slice(&out.stdout).expect("status --json is JSON");
+        list.as_array()
+            .expect("status --json is an array")
+            .iter()
+            .map(|c| (c["vehicle"].as_str().unwrap_or("?").to_string(), c.clone()))
+            .collect()
+    }
+
+    fn state_dir(&self, site: &Site) -> PathBuf {
+        self.dir.join(format!("state-{}", site.tag))
+    }
+
+    /// A calibrator's persisted state (written at each solve): frames used and rejected
+    /// by reason, read without zenoh.
+    fn persisted(&self, site: &Site, uav: &str) -> Option<(u64, BTreeMap<String, u64>)> {
+        let text =
+            std::fs::read_to_string(self.state_dir(site).join(format!("{uav}.calibration.json")))
+                .ok()?;
+        let v: Value = serde_json::from_str(&text).ok()?;
+        let used = v["segment"]["used"].as_u64()?;
+        let rejected = v["rejected"]
+            .as_object()
+            .map(|m| {
+                m.iter()
+                    .map(|(k, n)| (k.clone(), n.as_u64().unwrap_or(0)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Some((used, rejected))
+    }
+}
+
+fn router(netns: &str, lab: &Lab, index: usize, connect: &[&str], log: &str) -> Child {
+    let mut c = Netns::exec(netns, &bin("boresight"));
+    c.args(["router", "--config"])
+        .arg(lab.dir.join("router.toml"))
+        .args(["--listen", &format!("tcp/0.0.0.0:{ROUTER_PORT}")]);
+    for addr in connect {
+        c.args(["--connect", &format!("tcp/{addr}:{ROUTER_PORT}")]);
+    }
+    c.env("RUST_LOG", "info,zenoh=warn");
+    let child = Child::spawn(c, lab.dir.join(log));
+    wait_for(
+        &format!("router {index} ({netns}) to listen"),
+        Duration::from_secs(30),
+        || child.log_text().contains("router listening").then_some(()),
+    );
+    child
+}
+
+fn dump_logs(dir: &Path) -> String {
+    let mut out = String::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "log"))
+        .collect();
+    paths.sort();
+    for p in paths {
+        let text = std::fs::read_to_string(&p).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(15).collect();
+        out.push_str(&format!("--- {} (last lines)\n", p.display()));
+        for l in tail.into_iter().rev() {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+#[test]
+fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_and_a_link_cut() {
+    if skip_or_fail_without_netns() {
+        return;
+    }
+    let test_start = Instant::now();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
+    if std::env::var_os("BORESIGHT_KEEP_TEST_DIR").is_some() {
+        // Keep the logs and state files of a run to look at.
+        eprintln!("keeping {}", tmp.keep().display());
+    }
+
+    // The flight, split by site: each site's replay publishes only its own vehicles, on
+    // iceoryx2 (the UAVs; /dev/shm is shared by all namespaces, but the service names
+    // differ by vehicle) and over zenoh from inside the site (the ground unit's GNSS).
+    let log = simulate(
+        &workspace().join("tests/scenarios/three-sites.toml"),
+        1,
+        &dir.join("sim"),
+    );
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sim/truth.json")).unwrap())
+            .unwrap();
+    let site_logs: Vec<PathBuf> = SITES
+        .iter()
+        .map(|s| {
+            let path = dir.join(format!("site-{}.jsonl", s.tag));
+            split_log(&log, &[s.uavs[0], s.uavs[1], s.ugv], &path);
+            path
+        })
+        .collect();
+
+    // Offline references: the same site log through `calibrate`.
+    let mut offline: BTreeMap<&str, Value> = BTreeMap::new();
+    for (site, site_log) in SITES.iter().zip(&site_logs) {
+        for uav in site.uavs {
+            let out = boresight(&[
+                OsStr::new("calibrate"),
+                site_log.as_os_str(),
+                OsStr::new("--vehicle"),
+                OsStr::new(uav),
+                OsStr::new("--json"),
+            ]);
+            assert!(
+                out.status.success(),
+                "offline calibrate {uav}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            offline.insert(uav, serde_json::from_slice(&out.stdout).unwrap());
+        }
+    }
+    eprintln!(
+        "simulated and calibrated offline in {:.1} s",
+        test_start.elapsed().as_secs_f64()
+    );
+
+    // The network: a bridge in a "wan" namespace, one veth from it into each site and the
+    // ground station. Declared before any process, so dropped (deleted) after them all.
+    let mut netns = Netns::new("bsms");
+    let wan = netns.add("wan");
+    ip(&["-n", &wan, "link", "add", "br0", "type", "bridge"]);
+    ip(&["-n", &wan, "link", "set", "dev", "br0", "up"]);
+    let mut site_ns = Vec::new();
+    for (tag, addr) in SITES
+        .iter()
+        .map(|s| (s.tag, s.wan_addr))
+        .chain([("g", GROUND_ADDR)])
+    {
+        let ns = netns.add(tag);
+        // The WAN end of the veth is named after its site; `dev` keeps `ip` from reading
+        // a short name as a keyword.
+        let port = format!("site-{tag}");
+        ip(&[
+            "-n", &ns, "link", "add", "wan0", "type", "veth", "peer", "name", &port, "netns", &wan,
+        ]);
+        ip(&[
+            "-n",
+            &ns,
+            "addr",
+            "add",
+            &format!("{addr}/24"),
+            "dev",
+            "wan0",
+        ]);
+        ip(&["-n", &ns, "link", "set", "dev", "wan0", "up"]);
+        ip(&[
+            "-n", &wan, "link", "set", "dev", &port, "master", "br0", "up",
+        ]);
+        site_ns.push(ns);
+    }
+    let ground_ns = site_ns.pop().expect("ground namespace");
+
+    let root = unique_root("multisite");
+    std::fs::write(
+        dir.join("router.toml"),
+        // Routers link only where told to: no multicast, no gossip.
+        "[zenoh]\nmulticast_scouting = false\ngossip_scouting = false\n",
+    )
+    .unwrap();
+    let local_router = format!("tcp/127.0.0.1:{ROUTER_PORT}");
+    let ground_config = dir.join("ground.toml");
+    write_client_config(&ground_config, &root, &dir.join("state-g"), &local_router);
+    let lab = Lab {
+        dir: dir.clone(),
+        ground_ns: ground_ns.clone(),
+        ground_config,
+    };
+
+    // Routers: each dials the ones started before it (ground, then sites in order), so
+    // every pair has one link and the side that dialled redials it.
+    let mut routers: Vec<Child> = Vec::new();
+    routers.push(router(&ground_ns, &lab, 0, &[], "router-g.log"));
+    let mut dialled = vec![GROUND_ADDR];
+    for (i, site) in SITES.iter().enumerate() {
+        routers.push(router(
+            &site_ns[i],
+            &lab,
+            i + 1,
+            &dialled,
+            &format!("router-{}.log", site.tag),
+        ));
+        dialled.push(site.wan_addr);
+    }
+
+    // Calibrators: zenoh clients of their site's router.
+    let mut calibrators: BTreeMap<&str, Child> = BTreeMap::new();
+    let mut site_configs = Vec::new();
+    for (i, site) in SITES.iter().enumerate() {
+        let config = dir.join(format!("site-{}.toml", site.tag));
+        write_client_config(&config, &root, &lab.state_dir(site), &local_router);
+        append(&config, CALIBRATOR_ONLINE);
+        for uav in site.uavs {
+            let mut c = Netns::exec(&site_ns[i], &bin("boresight"));
+            c.args(["serve", "--vehicle", uav, "--config"]).arg(&config);
+            c.env("RUST_LOG", "info,zenoh=warn");
+            calibrators.insert(uav, Child::spawn(c, dir.join(format!("serve-{uav}.log"))));
+        }
+        site_configs.push(config);
+    }
+
+    let mut replays: Vec<Child> = Vec::new();
+    for (i, site) in SITES.iter().enumerate() {
+        let mut c = Netns::exec(&site_ns[i], &bin("boresight"));
+        c.arg("replay")
+            .arg(&site_logs[i])
+            .args(["--speed", &SPEED.to_string(), "--wait-s", "30"])
+            .args(["--vehicle", site.uavs[0], "--vehicle", site.uavs[1]])
+            .arg("--config")
+            .arg(&site_configs[i]);
+        c.env("RUST_LOG", "info,zenoh=warn");
+        replays.push(Child::spawn(
+            c,
+            dir.join(format!("replay-{}.log", site.tag)),
+        ));
+    }
+    let flight_start = Instant::now();
+    let all_uavs: Vec<&str> = SITES.iter().flat_map(|s| s.uavs).collect();
+    let fail = |what: &str| -> ! { panic!("{what}\n{}", dump_logs(&dir)) };
+
+    // Baseline: the ground station sees every site through the routers.
+    let baseline = wait_for(
+        "the ground station to see all six calibrators",
+        Duration::from_secs(45),
+        || {
+            let seen = lab.ground_status(None, 2.0);
+            all_uavs
+                .iter()
+                .all(|u| seen.contains_key(*u))
+                .then_some(seen)
+        },
+    );
+    eprintln!(
+        "ground sees all {} at {:.1} s of flight",
+        baseline.len(),
+        flight_start.elapsed().as_secs_f64()
+    );
+
+    // Fault 1: SIGKILL site A's router, restart it after ROUTER_DOWN_S.
+    let killed = &SITES[ROUTER_KILLED];
+    std::thread::sleep(Duration::from_secs_f64(
+        (8.0 - flight_start.elapsed().as_secs_f64()).max(0.0),
+    ));
+    routers[ROUTER_KILLED + 1].kill_hard();
+    let killed_at = Instant::now();
+    let before_kill: Vec<u64> = killed
+        .uavs
+        .iter()
+        .map(|u| lab.persisted(killed, u).map_or(0, |p| p.0))
+        .collect();
+    std::thread::sleep(Duration::from_secs_f64(ROUTER_DOWN_S));
+    routers[ROUTER_KILLED + 1] = router(
+        &site_ns[ROUTER_KILLED],
+        &lab,
+        ROUTER_KILLED + 1,
+        &dialled[..=ROUTER_KILLED],
+        &format!("router-{}-restarted.log", killed.tag),
+    );
+    let restarted_at = Instant::now();
+    let back = wait_for(
+        "site A's calibrators to reach the ground station again after the router restart",
+        Duration::from_secs(40),
+        || {
+            let seen = lab.ground_status(None, 2.0);
+            killed
+                .uavs
+                .iter()
+                .zip(&before_kill)
+                .all(|(u, n)| seen.get(*u).is_some_and(|c| used(c) > *n))
+                .then_some(seen)
+        },
+    );
+    let back_at = Instant::now();
+    eprintln!(
+        "router of site {} killed at {:.1} s of flight, restarted after {ROUTER_DOWN_S} s; its calibrators were back at the ground station {:.1} s after the restart (used {:?})",
+        killed.tag,
+        (killed_at - flight_start).as_secs_f64(),
+        restarted_at.elapsed().as_secs_f64(),
+        killed.uavs.map(|u| used(&back[u]))
+    );
+
+    // Fault 2: cut site B's WAN link for CUT_S. Site C, identical in schedule and
+    // geometry and never cut, is the control for how much B should calibrate meanwhile
+    // (on a loaded machine the calibrators run behind the flight: compare, don't predict).
+    let cut = &SITES[CUT];
+    let control = &SITES[3 - ROUTER_KILLED - CUT];
+    let progress = |site: &Site| -> Vec<u64> {
+        site.uavs
+            .iter()
+            .map(|u| {
+                lab.persisted(site, u)
+                    .unwrap_or_else(|| fail(&format!("{u} has no state file")))
+                    .0
+            })
+            .collect()
+    };
+    let cut_used = progress(cut);
+    let control_used = progress(control);
+    let rejections = |when: &str| {
+        for site in [cut, control] {
+            for u in site.uavs {
+                eprintln!("{when}: {u} {:?}", lab.persisted(site, u));
+            }
+        }
+    };
+    rejections("cut start");
+    ip(&["-n", &site_ns[CUT], "link", "set", "dev", "wan0", "down"]);
+    let cut_at = Instant::now();
+    eprintln!(
+        "site {} cut off at {:.1} s of flight",
+        cut.tag,
+        (cut_at - flight_start).as_secs_f64()
+    );
+    // Past zenoh's lease the ground station must have lost that site, and only that one:
+    // the cut is real and the other sites route around it.
+    std::thread::sleep(Duration::from_secs(12));
+    rejections("cut +12 s");
+    let during = lab.ground_status(None, 2.0);
+    let seen_during: Vec<&String> = during.keys().collect();
+    assert!(
+        cut.uavs.iter().all(|u| !during.contains_key(*u)),
+        "the ground station still sees site {} through a cut link: {seen_during:?}",
+        cut.tag
+    );
+    for other in SITES.iter().enumerate().filter(|(i, _)| *i != CUT) {
+        for u in other.1.uavs {
+            assert!(
+                during.contains_key(u),
+                "with site {} cut, the ground station lost {u} too: {seen_during:?}\n{}",
+                cut.tag,
+                dump_logs(&dir)
+            );
+        }
+    }
+    std::thread::sleep(Duration::from_secs_f64(
+        (CUT_S - cut_at.elapsed().as_secs_f64()).max(0.0),
+    ));
+    // The cut site kept calibrating from its own streams (its state files say so, without
+    // any network). Not necessarily as fast as the control site: a router stall (above)
+    // holds frames back until their target fixes arrive; that they are not lost is
+    // checked at the end.
+    rejections("cut end");
+    let cut_gain: Vec<u64> = progress(cut)
+        .iter()
+        .zip(&cut_used)
+        .map(|(n1, n0)| n1.saturating_sub(*n0))
+        .collect();
+    let control_gain: Vec<u64> = progress(control)
+        .iter()
+        .zip(&control_used)
+        .map(|(n1, n0)| n1.saturating_sub(*n0))
+        .collect();
+    eprintln!(
+        "frames calibrated during the cut: site {} {cut_gain:?}, control site {} {control_gain:?}",
+        cut.tag, control.tag
+    );
+    for k in 0..2 {
+        if cut_gain[k] < 100 || (cut_gain[k] as f64) < 0.3 * control_gain[k] as f64 {
+            fail(&format!(
+                "{} calibrated {} frames during the {CUT_S} s cut, its control {} {}",
+                cut.uavs[k], cut_gain[k], control.uavs[k], control_gain[k]
+            ));
+        }
+    }
+    ip(&["-n", &site_ns[CUT], "link", "set", "dev", "wan0", "up"]);
+    let restored_at = Instant::now();
+    let after_cut = wait_for(
+        "a status reply from the cut site at the ground station after the link is restored",
+        Duration::from_secs(45),
+        || {
+            let seen = lab.ground_status(None, 2.0);
+            cut.uavs
+                .iter()
+                .zip(&cut_used)
+                .all(|(u, n)| seen.get(*u).is_some_and(|c| used(c) > *n))
+                .then_some(seen)
+        },
+    );
+    eprintln!(
+        "site {} restored at {:.1} s of flight; the ground station saw it again {:.1} s later (used {:?})",
+        cut.tag,
+        (restored_at - flight_start).as_secs_f64(),
+        restored_at.elapsed().as_secs_f64(),
+        cut.uavs.map(|u| used(&after_cut[u]))
+    );
+
+    // The end of the flight.
+    for (site, replay) in SITES.iter().zip(replays.iter_mut()) {
+        let status = wait_for(
+            &format!("site {}'s replay to finish", site.tag),
+            Duration::from_secs_f64(FLIGHT_S / SPEED + 60.0),
+            || replay.process.try_wait().ok().flatten(),
+        );
+        if !status.success() {
+            fail(&format!("site {}'s replay failed", site.tag));
+        }
+    }
+    eprintln!(
+        "replays done at {:.1} s",
+        flight_start.elapsed().as_secs_f64()
+    );
+    // The calibrators align their last frames once the streams go quiet, then publish.
+    std::thread::sleep(Duration::from_secs(5));
+    let live = lab.ground_status(None, 5.0);
+
+    // No calibrator was restarted: every one still runs, the first process of its name.
+    for (uav, child) in calibrators.iter_mut() {
+        if let Ok(Some(status)) = child.process.try_wait() {
+            fail(&format!("calibrator {uav} exited mid-test: {status}"));
+        }
+    }
+    let frames_per_s = |u: &str| used(&offline[u]) as f64 / FLIGHT_S;
+    for (i, site) in SITES.iter().enumerate() {
+        for uav in site.uavs {
+            let c = live.get(uav).unwrap_or_else(|| {
+                fail(&format!(
+                    "the ground station has no final calibration of {uav}"
+                ))
+            });
+            assert!(
+                c["converged"].as_bool() == Some(true) && c["observable"].as_bool() == Some(true),
+                "{uav} not converged/observable at the end: {c}"
+            );
+            // Truth: within 3σ of the total angle, with the calibration's own σ (the
+            // scenario's σ per axis is 0.01-0.04°, so this is 0.06-0.15°).
+            let m = &truth["vehicles"][uav]["mount_deg"];
+            let truth_deg = [0, 1, 2].map(|k| m[k].as_f64().expect("truth mount_deg"));
+            let sigma_deg: Vec<f64> = c["sigma_deg"]
+                .as_array()
+                .expect("sigma_deg")
+                .iter()
+                .map(|s| s.as_f64().unwrap_or(f64::NAN))
+                .collect();
+            let sigma_total_deg = sigma_deg.iter().map(|s| s * s).sum::<f64>().sqrt();
+            let err = truth_angle_deg(c, truth_deg);
+            assert!(
+                err < 3.0 * sigma_total_deg,
+                "{uav}: {err:.3}° from truth, more than 3σ ({sigma_total_deg:.3}°): {c}"
+            );
+            // Offline `calibrate` of the same log: the same frames through the same
+            // engine, only the order of outlier gating differs: ≤ 0.02° per axis.
+            let off = &offline[uav]["optimal"];
+            for axis in ["yaw_deg", "pitch_deg", "roll_deg"] {
+                let (l, o) = (
+                    c[axis].as_f64().expect("live angle"),
+                    off[axis].as_f64().expect("offline angle"),
+                );
+                assert!(
+                    (l - o).abs() <= 0.02,
+                    "{uav} {axis}: live {l:.4} vs offline {o:.4}"
+                );
+            }
+            // Nothing lost: every frame offline used was used live, except (site A) the
+            // frames whose target fixes could not cross the dead router, which the
+            // calibrator counts as rejected for a target GNSS gap, and whose number the
+            // outage bounds.
+            let off_used = used(&offline[uav]);
+            let (_, rejected) = lab
+                .persisted(site, uav)
+                .unwrap_or_else(|| fail(&format!("{uav} has no state file")));
+            // A frame whose target fixes stop past it waits `frame_wait_s` and is then
+            // "not bracketed"; one whose fixes resume after more than
+            // `max_target_geo_gap_s` is a "gap": both are the outage's.
+            let gap = rejected.get("target_geo_gap").copied().unwrap_or(0)
+                + rejected
+                    .get("target_geo_not_bracketed")
+                    .copied()
+                    .unwrap_or(0);
+            if i == ROUTER_KILLED {
+                // From the kill until the ground station saw the site again bounds the
+                // gap in the target fixes; +1 s for the fixes' own spacing.
+                let outage_s = (back_at - killed_at).as_secs_f64() + 1.0;
+                assert!(
+                    (gap as f64) < frames_per_s(uav) * outage_s * SPEED,
+                    "{uav}: {gap} frames lost to the router outage, more than {outage_s:.0} s of frames"
+                );
+            } else {
+                assert_eq!(
+                    gap, 0,
+                    "{uav} lost frames to target GNSS gaps: {rejected:?}"
+                );
+            }
+            assert!(
+                (used(c) + gap) as f64 >= 0.97 * off_used as f64,
+                "{uav}: live used {} (+{gap} lost to gaps) of {off_used} offline; rejected {rejected:?}",
+                used(c)
+            );
+            eprintln!(
+                "{uav}: used {} of {off_used} offline ({gap} lost to target GNSS gaps), {err:.3}° from truth, σ {sigma_deg:.3?}",
+                used(c)
+            );
+        }
+    }
+
+    // Clean shutdown on SIGTERM: calibrators, then routers.
+    for (uav, child) in calibrators.iter_mut() {
+        if !child.terminate(Duration::from_secs(10)) {
+            fail(&format!("calibrator {uav} did not exit cleanly"));
+        }
+    }
+    for (i, r) in routers.iter_mut().enumerate() {
+        if !r.terminate(Duration::from_secs(10)) {
+            fail(&format!("router {i} did not exit cleanly"));
+        }
+    }
+    eprintln!(
+        "multisite test took {:.1} s",
+        test_start.elapsed().as_secs_f64()
+    );
+}
