@@ -393,7 +393,9 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
         .filter(|&&k| k != i)
         .map(|k| format!("uav-{}", k + 1))
         .collect();
-    let attitude_hz = if fixed_wing { 50.0 } else { 100.0 };
+    // 50 Hz for every kind: a common autopilot rate, and each sample costs a full truth
+    // evaluation (a fleet of 1000 is simulated in real time).
+    let attitude_hz = 50.0;
     let frame_rate_hz = if rng.random::<bool>() { 30.0 } else { 60.0 };
     let mount_deg = [
         round_to(uniform(&mut rng, -3.0, 3.0), 0.01),

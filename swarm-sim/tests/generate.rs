@@ -252,3 +252,79 @@ fn bad_options_name_the_option() {
     .expect("one UAV, one ground unit");
     assert_eq!(one.vehicles.len(), 2);
 }
+
+/// A fleet-sized check, too slow for a debug build: `cargo test --release -p swarm-sim
+/// --test generate -- --ignored` (SWARM_UAVS, SWARM_SEEDS, SWARM_DURATION_S override
+/// 100 UAVs, seeds 1-3, 75 s).
+#[test]
+#[ignore = "minutes in a debug build; run with --release -- --ignored"]
+fn fleets_over_several_seeds_converge() {
+    let env = |name: &str, default: f64| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let uavs = env("SWARM_UAVS", 100.0) as usize;
+    let seeds = env("SWARM_SEEDS", 3.0) as u64;
+    let duration_s = env("SWARM_DURATION_S", 75.0);
+    let mut failures = Vec::new();
+    let mut worst = (0.0f64, String::new());
+    for seed in 1..=seeds {
+        let options = GenerateOptions {
+            uavs,
+            ground: uavs.div_ceil(3),
+            duration_s,
+            seed,
+        };
+        let scenario = generate(&options).expect("generates");
+        let out = simulate(&scenario, seed).expect("simulates");
+        // Each UAV needs its own streams and its targets' geo: group once.
+        let mut by_vehicle: BTreeMap<&str, Vec<&boresight_schemas::Message>> = BTreeMap::new();
+        for m in &out.messages {
+            by_vehicle.entry(m.vehicle().as_str()).or_default().push(m);
+        }
+        for v in scenario.vehicles.iter().filter(|v| v.pod.is_some()) {
+            let pod = v.pod.as_ref().expect("pod");
+            let mut mine: Vec<&boresight_schemas::Message> = by_vehicle[v.id.as_str()].clone();
+            for t in pod.tracker.targets() {
+                mine.extend(by_vehicle[t.as_str()].iter().copied());
+            }
+            let report = calibrate_messages(
+                mine,
+                &VehicleId::new(v.id.as_str()).expect("id"),
+                &CalibrationConfig::default(),
+                &Prior::default(),
+            );
+            let Ok(report) = report else {
+                failures.push(format!("seed {seed} {}: {:?}", v.id, report.err()));
+                continue;
+            };
+            let o = &report.optimal;
+            let sigma = o.sigma_rad.map(f64::to_degrees);
+            let truth = out.truth.vehicles[v.id.as_str()].mount_deg;
+            let estimate = [o.euler.yaw_rad, o.euler.pitch_rad, o.euler.roll_rad];
+            let error = rotation_deg(estimate)
+                .angle_to(&rotation_deg(truth.map(f64::to_radians)))
+                .to_degrees();
+            if error > worst.0 {
+                worst = (error, format!("seed {seed} {}", v.id));
+            }
+            if !o.observable
+                || sigma[0] > SIGMA_LIMIT_DEG
+                || sigma[1] > SIGMA_LIMIT_DEG
+                || error > ERROR_LIMIT_DEG
+            {
+                failures.push(format!(
+                    "seed {seed} {}: observable {} σ {sigma:.4?} error {error:.4}°",
+                    v.id, o.observable
+                ));
+            }
+        }
+    }
+    eprintln!(
+        "{uavs} UAVs × {seeds} seeds, {duration_s} s: worst {:.4}° ({})",
+        worst.0, worst.1
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+}
