@@ -193,7 +193,7 @@ pub async fn run(
         "calibrator host running"
     );
 
-    let result = loop {
+    let result = 'run: loop {
         tokio::select! {
             changed = shutdown.changed() => {
                 if changed.is_err() || *shutdown.borrow() {
@@ -208,7 +208,7 @@ pub async fn run(
                 let mut more = 0;
                 while let Ok(event) = rx.try_recv() {
                     if let Err(e) = host.handle(event).await {
-                        return Err(e);
+                        break 'run Err(e);
                     }
                     more += 1;
                     if more >= 4096 {

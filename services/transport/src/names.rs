@@ -237,7 +237,7 @@ mod tests {
             n.own_stream(&v, OwnStream::Track),
             "boresight/v1/uav-1/track"
         );
-        assert_eq!(n.vehicle_of("boresight/v1/uav-1/geo"), Some(v));
+        assert_eq!(n.vehicle_of("boresight/v1/uav-1/geo"), Some(v.clone()));
         assert_eq!(n.vehicle_of("other/uav-1/geo"), None);
         assert_eq!(n.vehicle_of("boresight/v1/UAV/geo"), None);
         assert_eq!(
