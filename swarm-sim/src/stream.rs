@@ -76,6 +76,9 @@ pub struct FlightStream {
     end_ns: u64,
     /// Offsets before this have been yielded.
     yielded_to_ns: u64,
+    /// Scratch of `advance_to`'s sort, kept to reuse their allocations.
+    sort_keys: Vec<(u64, usize)>,
+    sort_slots: Vec<Option<Message>>,
 }
 
 impl FlightStream {
@@ -198,6 +201,8 @@ impl FlightStream {
             end_offset_ns,
             end_ns: start_ns + end_offset_ns + max_latency_ns + 1,
             yielded_to_ns: 0,
+            sort_keys: Vec::new(),
+            sort_slots: Vec::new(),
         })
     }
 
@@ -255,8 +260,31 @@ impl FlightStream {
                 drain_before(&mut p.encoders, until_stamp, out);
             }
         }
-        // Stable: equal stamps keep generation order (see the module doc).
-        out[first..].sort_by_key(Message::stamp_ns);
+        self.sort_batch(out, first);
+    }
+
+    /// Sorts `out[first..]` by stamp, equal stamps in generation order (see the module
+    /// doc). A batch of a large fleet has thousands of ~100-byte messages from thousands
+    /// of sources, nearly random in stamp: sorting (stamp, index) keys and moving each
+    /// message twice is ~3× cheaper than sorting the messages themselves. The index
+    /// makes every key unique, so an unstable sort gives the stable order.
+    fn sort_batch(&mut self, out: &mut Vec<Message>, first: usize) {
+        let keys = &mut self.sort_keys;
+        keys.clear();
+        keys.extend(
+            out[first..]
+                .iter()
+                .enumerate()
+                .map(|(i, m)| (m.stamp_ns(), i)),
+        );
+        if keys.windows(2).all(|w| w[0].0 <= w[1].0) {
+            return;
+        }
+        keys.sort_unstable();
+        let slots = &mut self.sort_slots;
+        slots.clear();
+        slots.extend(out.drain(first..).map(Some));
+        out.extend(keys.iter().filter_map(|&(_, i)| slots[i].take()));
     }
 
     /// Messages produced but not yet yielded (held until their stamp is reached: tracks

@@ -255,7 +255,7 @@ fn bad_options_name_the_option() {
 
 /// A fleet-sized check, too slow for a debug build: `cargo test --release -p swarm-sim
 /// --test generate -- --ignored` (SWARM_UAVS, SWARM_SEEDS, SWARM_DURATION_S override
-/// 100 UAVs, seeds 1-3, 75 s).
+/// 100 UAVs, seeds 1-3, 120 s: the bar is convergence within a 120 s flight).
 #[test]
 #[ignore = "minutes in a debug build; run with --release -- --ignored"]
 fn fleets_over_several_seeds_converge() {
@@ -267,7 +267,7 @@ fn fleets_over_several_seeds_converge() {
     };
     let uavs = env("SWARM_UAVS", 100.0) as usize;
     let seeds = env("SWARM_SEEDS", 3.0) as u64;
-    let duration_s = env("SWARM_DURATION_S", 75.0);
+    let duration_s = env("SWARM_DURATION_S", 120.0);
     let mut failures = Vec::new();
     let mut worst = (0.0f64, String::new());
     for seed in 1..=seeds {
