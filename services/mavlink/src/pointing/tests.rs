@@ -432,8 +432,8 @@ fn frame() -> impl Strategy<Value = GimbalFrame> {
 // Tolerances. The forward model and the rule compute the same geometry by different
 // routes (textbook ECEF and an iterated inverse here; map_3d's closed forms, the engine's
 // Euler code and quaternions there): their rounding differs by ~1e-16 relative at
-// 6.4e6 m, i.e. nanometres, ≲ 1e-11 rad at the 50 m minimum range (measured: ≤ 2e-12 rad
-// over the cases). 1e-9 rad (6e-8°) leaves that margin and is still a million times
+// 6.4e6 m, i.e. nanometres, ≲ 1e-11 rad at the 50 m minimum range (measured: below 4e-12 rad
+// in runs of 512 cases). 1e-9 rad (6e-8°) leaves that margin and is still a million times
 // below any frame or sign error (the errors drawn are up to 6°, ~0.1 rad).
 const FORWARD_RAD: f64 = 1e-9;
 // The message carries f32 angles: each is off by at most half an ulp at π, 1.2e-7 rad.
