@@ -82,6 +82,7 @@ struct Slot {
     status_pub: TypedPublisher<Status>,
     geo_pub: TypedPublisher<Message>,
     latest: Latest,
+    persisted_at: Option<Instant>,
     _answering: Answering,
     _presence: Presence,
     touched: bool,
@@ -258,6 +259,7 @@ impl Loop {
                 .await?,
             _presence: self.bus.announce(&vehicle).await?,
             latest,
+            persisted_at: None,
             calibrator,
             touched: false,
         };
@@ -375,6 +377,7 @@ impl Loop {
     async fn tick(&mut self) -> Result<(), HostError> {
         let now = Instant::now();
         let dropped = self.dropped.load(Ordering::Relaxed);
+        let persist_period = Duration::from_secs_f64(self.config.serve.persist_period_s.max(0.0));
         for k in 0..self.slots.len() {
             let tick = self.slots[k].calibrator.tick(now, dropped);
             let slot = &self.slots[k];
@@ -382,8 +385,14 @@ impl Loop {
                 publish_calibration(slot, cal).await?;
             }
             slot.status_pub.put(&tick.status).await?;
-            self.persister
-                .save(slot.calibrator.state_path().to_path_buf(), tick.snapshot);
+            if slot
+                .persisted_at
+                .is_none_or(|at| now.duration_since(at) >= persist_period)
+            {
+                self.persister
+                    .save(slot.calibrator.state_path().to_path_buf(), tick.snapshot);
+                self.slots[k].persisted_at = Some(now);
+            }
             for target in &tick.dropped_targets {
                 self.unfollow(k, target);
             }

@@ -229,6 +229,10 @@ pub fn parse_payload<P: Payload>(
     }
 }
 
+/// Replies a query may have waiting before they are read: one per vehicle of a large
+/// swarm, with room to spare.
+const REPLY_CAPACITY: usize = 1 << 16;
+
 /// One zenoh session and the namespace its keys live in.
 #[derive(Clone)]
 pub struct Bus {
@@ -336,15 +340,24 @@ impl Bus {
         vehicle: &VehicleId,
     ) -> Result<TypedPublisher<P>, BusError> {
         let key = self.names.key(vehicle, P::TOPIC);
+        let declare = |source| BusError::Declare {
+            what: "publisher",
+            key: key.clone(),
+            source,
+        };
+        // A declared key expression lets zenoh route every put by its id from a cached
+        // route; an undeclared one is matched against every subscription of the session
+        // on each put, which grows with the number of hosted vehicles.
+        let declared = self
+            .session
+            .declare_keyexpr(key.clone())
+            .await
+            .map_err(declare)?;
         let publisher = self
             .session
-            .declare_publisher(key.clone())
+            .declare_publisher(declared)
             .await
-            .map_err(|source| BusError::Declare {
-                what: "publisher",
-                key: key.clone(),
-                source,
-            })?;
+            .map_err(declare)?;
         Ok(TypedPublisher {
             key,
             publisher,
@@ -509,6 +522,9 @@ impl Bus {
             .liveliness()
             .get(self.names.all_alive())
             .timeout(timeout)
+            // Replies are only read once the get returns, and a host answers for every
+            // vehicle it runs: zenoh's default 256-reply channel would fill and stall.
+            .with(zenoh::handlers::FifoChannel::new(REPLY_CAPACITY))
             .wait()
         {
             while let Ok(reply) = replies.recv() {
@@ -557,10 +573,14 @@ impl Bus {
         {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        let replies = querier.get().await.map_err(|source| BusError::Query {
-            key: key.clone(),
-            source,
-        })?;
+        let replies = querier
+            .get()
+            .with(zenoh::handlers::FifoChannel::new(REPLY_CAPACITY))
+            .await
+            .map_err(|source| BusError::Query {
+                key: key.clone(),
+                source,
+            })?;
         let mut out: Vec<Calibration> = Vec::new();
         let mut bad = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
