@@ -1,8 +1,9 @@
 //! The README's main command, `boresight demo --json`, as a user runs it: a real process
 //! that must end with every simulated UAV calibrated close to its truth.
 
-use std::process::Command;
-use std::time::Duration;
+use std::fs::File;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 use boresight_e2e::{bin, run};
 use serde_json::Value;
@@ -38,11 +39,14 @@ fn demo_calibrates_every_uav_of_the_swarm() {
 
 /// A generated swarm of 100 UAVs (17 cells of mixed fixed-wing and rotary UAVs, ground
 /// units and peers as targets, switching mid-flight) flown live through the fleet
-/// services into one host: every UAV converges within 0.2° of its truth. Half speed
-/// keeps a debug build of simulator, transports and 100 calibrators inside real time on
-/// CI's two cores; the estimate depends on the data, not on the speed.
+/// services into one host: every UAV converges within 0.2° of its truth in the issue's
+/// 120 s flight (at 75 s one UAV in a hundred is still a hair above σ 0.05° in pitch).
+/// Three-quarter speed keeps a debug build of simulator, transports and 100 calibrators
+/// inside real time on CI's two cores; the estimate depends on the data, not the speed.
 #[test]
 fn a_generated_hundred_uav_swarm_converges() {
+    let dir = tempfile::tempdir().unwrap();
+    let (stdout_path, stderr_path) = (dir.path().join("stdout"), dir.path().join("stderr"));
     let mut c = Command::new(bin("boresight"));
     c.args([
         "demo",
@@ -50,14 +54,34 @@ fn a_generated_hundred_uav_swarm_converges() {
         "--uavs",
         "100",
         "--duration-s",
-        "75",
+        "120",
         "--speed",
-        "0.5",
+        "0.75",
     ]);
-    let out = run(c, Duration::from_secs(600));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "demo failed:\n{stderr}");
-    let summary: Value = serde_json::from_slice(&out.stdout).expect("one JSON array on stdout");
+    // A hundred calibrators log more than a pipe holds: into files, read at the end.
+    c.stdin(Stdio::null())
+        .stdout(File::create(&stdout_path).unwrap())
+        .stderr(File::create(&stderr_path).unwrap());
+    let mut child = c.spawn().expect("demo starts");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            break status;
+        }
+        if started.elapsed() > Duration::from_secs(600) {
+            child.kill().ok();
+            child.wait().ok();
+            panic!(
+                "timed out after 600 s:\n{}",
+                std::fs::read_to_string(&stderr_path).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let stderr = std::fs::read_to_string(&stderr_path).unwrap();
+    assert!(status.success(), "demo failed:\n{stderr}");
+    let out_bytes = std::fs::read(&stdout_path).unwrap();
+    let summary: Value = serde_json::from_slice(&out_bytes).expect("one JSON array on stdout");
     let rows = summary.as_array().expect("array");
     assert_eq!(rows.len(), 100, "{summary}");
     let bad: Vec<&Value> = rows
