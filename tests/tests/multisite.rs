@@ -655,8 +655,10 @@ fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_an
                     .unwrap_or(0);
             if i == ROUTER_KILLED {
                 // From the kill until the ground station saw the site again bounds the
-                // gap in the target fixes; +1 s for the fixes' own spacing.
-                let outage_s = (back_at - killed_at).as_secs_f64() + 1.0;
+                // gap in the target fixes; +1 s for the fixes' own spacing and +2 s for
+                // the site's clients, which redial the restarted router on their own
+                // schedule (CI saw 414 frames against a 7 s bound of 396 with +1 s alone).
+                let outage_s = (back_at - killed_at).as_secs_f64() + 3.0;
                 assert!(
                     (gap as f64) < frames_per_s(uav) * outage_s * SPEED,
                     "{uav}: {gap} frames lost to the router outage, more than {outage_s:.0} s of frames"
