@@ -177,6 +177,32 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
     }
 }
 
+/// Waits (bounded by `timeout`) until at least `count` liveliness tokens are up under
+/// `names`: every calibrator of a test has declared itself.
+pub fn wait_for_tokens(
+    session: &zenoh::Session,
+    names: &boresight_transport::names::Names,
+    count: usize,
+    timeout: Duration,
+) {
+    use zenoh::Wait;
+    wait_for("every calibrator's liveliness token", timeout, || {
+        let replies = session
+            .liveliness()
+            .get(names.all_alive())
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .ok()?;
+        let mut seen = 0;
+        while let Ok(r) = replies.recv() {
+            if r.result().is_ok() {
+                seen += 1;
+            }
+        }
+        (seen >= count).then_some(())
+    });
+}
+
 /// The test's own zenoh session on 127.0.0.1 (multicast off) and the locators it listens
 /// on: the seed every process of the test connects to.
 pub fn seed_session() -> (zenoh::Session, Vec<String>) {

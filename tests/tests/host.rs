@@ -10,7 +10,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use boresight_e2e::{
-    Child, bin, seed_session, simulate, unique_root, wait_for, workspace, write_config,
+    Child, bin, seed_session, simulate, unique_root, wait_for, wait_for_tokens, workspace,
+    write_config,
 };
 use boresight_transport::names::Names;
 use serde_json::Value;
@@ -42,25 +43,7 @@ fn replay(config: &Path, log: &Path, out: &Path) -> Child {
 }
 
 fn wait_alive(session: &zenoh::Session, names: &Names) {
-    wait_for(
-        "every calibrator's liveliness token",
-        Duration::from_secs(60),
-        || {
-            let replies = session
-                .liveliness()
-                .get(names.all_alive())
-                .timeout(Duration::from_secs(1))
-                .wait()
-                .ok()?;
-            let mut seen = 0;
-            while let Ok(r) = replies.recv() {
-                if r.result().is_ok() {
-                    seen += 1;
-                }
-            }
-            (seen >= UAVS.len()).then_some(())
-        },
-    );
+    wait_for_tokens(session, names, UAVS.len(), Duration::from_secs(60));
 }
 
 /// The final calibration each calibrator persisted at shutdown: quaternion w, x, y, z.

@@ -12,7 +12,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, seed_session, simulate, unique_root, wait_for, workspace, write_config,
+    Child, bin, boresight, seed_session, simulate, unique_root, wait_for, wait_for_tokens,
+    workspace, write_config,
 };
 use boresight_schemas::wire::decode;
 use boresight_schemas::{Calibration, Status, VehicleId};
@@ -115,25 +116,7 @@ fn a_simulated_swarm_calibrates_itself_over_zenoh_and_iceoryx2() {
         .iter()
         .map(|u| (*u, serve(&config, u, &dir.path().join(format!("{u}.log")))))
         .collect();
-    wait_for(
-        "every calibrator's liveliness token",
-        Duration::from_secs(30),
-        || {
-            let replies = session
-                .liveliness()
-                .get(names.all_alive())
-                .timeout(Duration::from_secs(1))
-                .wait()
-                .ok()?;
-            let mut seen = 0;
-            while let Ok(r) = replies.recv() {
-                if r.result().is_ok() {
-                    seen += 1;
-                }
-            }
-            (seen >= UAVS.len()).then_some(())
-        },
-    );
+    wait_for_tokens(&session, &names, UAVS.len(), Duration::from_secs(30));
 
     let mut replay_cmd = Command::new(bin("boresight"));
     replay_cmd
