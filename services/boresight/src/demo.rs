@@ -185,26 +185,31 @@ async fn fly(
     config.zenoh = ZenohSettings::loopback(monitor.locators().await);
 
     let live = Arc::new(Mutex::new(Live::default()));
-    let _calibrations = {
+    // Every UAV pinned to keys of its own: puts routed by id, not matched as strings.
+    let mut calibrations = {
         let live = live.clone();
         monitor
-            .subscribe::<Calibration>(None, move |c| {
+            .subscribe_every::<Calibration>(move |c| {
                 if let (Ok(c), Ok(mut l)) = (c, live.lock()) {
                     l.calibrations.insert(c.vehicle.clone(), c);
                 }
             })
             .await?
     };
-    let _statuses = {
+    let mut statuses = {
         let live = live.clone();
         monitor
-            .subscribe::<Status>(None, move |s| {
+            .subscribe_every::<Status>(move |s| {
                 if let (Ok(s), Ok(mut l)) = (s, live.lock()) {
                     l.statuses.insert(s.vehicle.clone(), s);
                 }
             })
             .await?
     };
+    for uav in uavs {
+        calibrations.pin(uav).await?;
+        statuses.pin(uav).await?;
+    }
 
     let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
     let host = tokio::spawn(boresight_calibrator::host::run(

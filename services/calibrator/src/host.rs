@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use boresight_schemas::{Calibration, Message, Status, VehicleId};
 use boresight_transport::bus::{
-    Answering, Bus, BusError, Latest, PayloadError, Presence, TypedPublisher,
+    Answering, Bus, BusError, Every, Latest, PayloadError, Presence, TypedPublisher,
 };
 use boresight_transport::shm::{self, Inputs, ReceiveOptions, Received, ShmError};
 use tokio::sync::{mpsc, watch};
@@ -101,6 +101,9 @@ const RECENT: Duration = Duration::from_secs(4);
 /// At most this many fixes per vehicle (10 Hz for 4 s, and then some).
 const RECENT_MAX: usize = 64;
 
+/// A fix equal to the one before it, this soon after, is the same put twice.
+const REPEAT: Duration = Duration::from_millis(100);
+
 /// Longest the receiving thread may take to open its ports.
 const SHM_START: Duration = Duration::from_secs(20);
 /// Events queued between the transports' callbacks and the event loop.
@@ -116,6 +119,10 @@ struct Loop {
     adopt: bool,
     persister: Persister,
     own_messages: u64,
+    /// Slots with new messages since the last `process_touched`, each once.
+    touched: Vec<usize>,
+    /// Every vehicle's geo (`None` only while starting).
+    geo_in: Option<Every<Message>>,
 }
 
 /// Runs the calibrators of `vehicles` (plus `[serve] vehicles`; with fleet inputs and
@@ -148,20 +155,25 @@ pub async fn run(
         adopt,
         persister,
         own_messages: 0,
+        touched: Vec::new(),
+        geo_in: None,
     };
     for v in &wanted {
         host.add(v.clone()).await?;
     }
-    let _geo = {
+    host.geo_in = Some({
         let tx = tx.clone();
         let dropped = dropped.clone();
-        bus.subscribe::<Message>(None, move |fix| {
+        bus.subscribe_every::<Message>(move |fix| {
             if tx.try_send(Event::Geo(fix)).is_err() {
                 dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
         .await?
-    };
+    });
+    for v in &wanted {
+        host.pin(v).await?;
+    }
     let _presence = {
         let tx = tx.clone();
         let dropped = dropped.clone();
@@ -265,6 +277,7 @@ impl Loop {
         };
         let k = self.slots.len();
         self.slots.push(slot);
+        self.pin(&vehicle).await?;
         self.index.insert(vehicle, k);
         Ok(k)
     }
@@ -292,7 +305,7 @@ impl Loop {
                     }
                 }
             }
-            Event::Geo(fix) => self.geo(fix, now),
+            Event::Geo(fix) => self.geo(fix, now).await?,
             Event::Presence(vehicle, alive) => {
                 if let Some(f) = self.known.get(&vehicle) {
                     for k in &f.followers {
@@ -311,28 +324,47 @@ impl Loop {
         {
             self.slots[k].geo_pub.put(message).await?;
         }
-        let slot = &mut self.slots[k];
-        slot.touched = true;
-        if let Some(target) = slot.calibrator.on_own(message, now) {
+        self.touch(k);
+        if let Some(target) = self.slots[k].calibrator.on_own(message, now) {
             self.follow(k, target).await?;
         }
         Ok(())
     }
 
-    fn geo(&mut self, fix: Result<Message, PayloadError>, now: Instant) {
+    async fn geo(
+        &mut self,
+        fix: Result<Message, PayloadError>,
+        now: Instant,
+    ) -> Result<(), HostError> {
         let vehicle = match &fix {
             Ok(m) => Some(m.vehicle().clone()),
             Err(e) => self.bus.names().vehicle_of(e.key()),
         };
-        let Some(vehicle) = vehicle else { return };
+        let Some(vehicle) = vehicle else {
+            return Ok(());
+        };
+        // A vehicle first heard on the wildcard goes on its own key from now on.
+        self.pin(&vehicle).await?;
         let known = self.known.entry(vehicle).or_default();
+        if let Ok(message) = &fix
+            && known
+                .recent
+                .back()
+                .is_some_and(|(at, last)| now.duration_since(*at) < REPEAT && last == message)
+        {
+            // The same put through the wildcard and a pin being declared.
+            return Ok(());
+        }
         for k in &known.followers {
             let slot = &mut self.slots[*k];
             match &fix {
                 Ok(message) => slot.calibrator.on_target_geo(message, now),
                 Err(e) => slot.calibrator.on_bad_payload(e),
             }
-            slot.touched = true;
+            if !slot.touched {
+                slot.touched = true;
+                self.touched.push(*k);
+            }
         }
         if let Ok(message) = fix {
             while known
@@ -345,6 +377,14 @@ impl Loop {
             }
             known.recent.push_back((now, message));
         }
+        Ok(())
+    }
+
+    async fn pin(&mut self, vehicle: &VehicleId) -> Result<(), HostError> {
+        if let Some(geo_in) = &mut self.geo_in {
+            geo_in.pin(vehicle).await?;
+        }
+        Ok(())
     }
 
     async fn follow(&mut self, k: usize, target: VehicleId) -> Result<(), HostError> {
@@ -365,12 +405,19 @@ impl Loop {
         }
     }
 
+    fn touch(&mut self, k: usize) {
+        let slot = &mut self.slots[k];
+        if !slot.touched {
+            slot.touched = true;
+            self.touched.push(k);
+        }
+    }
+
     fn process_touched(&mut self) {
-        for slot in &mut self.slots {
-            if slot.touched {
-                slot.touched = false;
-                slot.calibrator.process();
-            }
+        for k in self.touched.drain(..) {
+            let slot = &mut self.slots[k];
+            slot.touched = false;
+            slot.calibrator.process();
         }
     }
 
@@ -389,8 +436,9 @@ impl Loop {
                 .persisted_at
                 .is_none_or(|at| now.duration_since(at) >= persist_period)
             {
+                let snapshot = slot.calibrator.snapshot(tick.calibration);
                 self.persister
-                    .save(slot.calibrator.state_path().to_path_buf(), tick.snapshot);
+                    .save(slot.calibrator.state_path().to_path_buf(), snapshot);
                 self.slots[k].persisted_at = Some(now);
             }
             for target in &tick.dropped_targets {

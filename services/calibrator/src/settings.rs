@@ -37,9 +37,10 @@ pub struct ServeConfig {
     /// Solves (and publishes the calibration and status) per second (default 2; at
     /// least 1 so that the calibration is published at ≥ 1 Hz).
     pub solve_hz: f64,
-    /// Each vehicle's state file is rewritten at most this often, s (default 2): a crash
-    /// loses at most this much of the estimate, and every write costs two flushes to
-    /// disk (the largest single cost of a host of hundreds).
+    /// Each vehicle's state file is rewritten at most this often, s (default 5): a crash
+    /// loses at most this much of the estimate (a few seconds of a calibration that
+    /// takes minutes), and every write costs two flushes to disk (at 2 s, a seventh of
+    /// the CPU of a host of hundreds).
     pub persist_period_s: f64,
     /// The own streams are drained on every producer's wake-up; this is how often they
     /// are drained anyway, for producers that publish without notifying, ms (default 100).
@@ -62,7 +63,7 @@ impl Default for ServeConfig {
             vehicles: Vec::new(),
             inputs: InputShape::Vehicle,
             solve_hz: 2.0,
-            persist_period_s: 2.0,
+            persist_period_s: 5.0,
             fallback_poll_ms: 100,
             target_idle_s: 30.0,
             target_silence_s: 5.0,

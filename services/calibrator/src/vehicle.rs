@@ -37,8 +37,6 @@ pub struct Tick {
     pub calibration: Option<Calibration>,
     /// The status report.
     pub status: Status,
-    /// What to persist.
-    pub snapshot: PersistedState,
     /// Targets no frame named for `target_idle_s`: their geo subscription can go.
     pub dropped_targets: Vec<VehicleId>,
 }
@@ -187,11 +185,16 @@ impl VehicleCalibrator {
         }
         let dropped_targets = self.update_targets(now);
         Tick {
-            snapshot: self.calibrator.snapshot(calibration.clone()),
             status: self.status(dropped),
             calibration,
             dropped_targets,
         }
+    }
+
+    /// What to persist, with `calibration` (the last tick's) as the estimate to show
+    /// on resume. Taken only when a state file is due: it copies the whole state.
+    pub fn snapshot(&self, calibration: Option<Calibration>) -> PersistedState {
+        self.calibrator.snapshot(calibration)
     }
 
     /// Forces every queued frame through (shutdown) and returns the final calibration

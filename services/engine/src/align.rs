@@ -6,7 +6,7 @@
 //! holds. A frame that its streams do not bracket, or bracket with too long a gap, is
 //! rejected with a [`RejectReason`] so the caller can count it.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 use boresight_schemas::{Geo, Message, Track, VehicleId};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
@@ -117,16 +117,18 @@ impl RejectReason {
 type Sample<'a, T> = Option<&'a (u64, T)>;
 
 /// Samples of one stream, kept sorted by stamp (sorted lazily: logs may be in any order).
+/// A deque: online use drops the oldest samples after nearly every frame, and a vector
+/// would move the whole history each time.
 #[derive(Clone, Debug)]
 struct TimeSeries<T> {
-    samples: Vec<(u64, T)>,
+    samples: VecDeque<(u64, T)>,
     sorted: bool,
 }
 
 impl<T> Default for TimeSeries<T> {
     fn default() -> Self {
         Self {
-            samples: Vec::new(),
+            samples: VecDeque::new(),
             sorted: true,
         }
     }
@@ -134,15 +136,15 @@ impl<T> Default for TimeSeries<T> {
 
 impl<T> TimeSeries<T> {
     fn push(&mut self, stamp_ns: u64, value: T) {
-        if self.samples.last().is_some_and(|(t, _)| *t > stamp_ns) {
+        if self.samples.back().is_some_and(|(t, _)| *t > stamp_ns) {
             self.sorted = false;
         }
-        self.samples.push((stamp_ns, value));
+        self.samples.push_back((stamp_ns, value));
     }
 
     fn sort(&mut self) {
         if !self.sorted {
-            self.samples.sort_by_key(|(t, _)| *t);
+            self.samples.make_contiguous().sort_by_key(|(t, _)| *t);
             self.sorted = true;
         }
     }
@@ -247,7 +249,7 @@ struct GeoStream {
 
 impl GeoStream {
     fn push(&mut self, stamp_ns: u64, sample: GeoSample) {
-        self.is_static = match self.series.samples.first() {
+        self.is_static = match self.series.samples.front() {
             None => true,
             Some((_, first)) => self.is_static && same_point(&first.position, &sample.position),
         };
@@ -502,7 +504,7 @@ fn target_at(
     t: u64,
     cfg: &SyncConfig,
 ) -> Result<(Geodetic, Option<f64>), RejectReason> {
-    if let (true, Some((_, s))) = (stream.is_static, stream.series.samples.first()) {
+    if let (true, Some((_, s))) = (stream.is_static, stream.series.samples.front()) {
         return Ok((s.position, s.sigma_m));
     }
     let interpolated = stream.series.bracket(

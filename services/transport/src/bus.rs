@@ -36,6 +36,9 @@ use zenoh::sample::SampleKind;
 use crate::names::{Names, Topic};
 use crate::zconfig::{ZenohConfigError, ZenohSettings};
 
+mod every;
+pub use every::Every;
+
 /// Why a zenoh operation failed; zenoh's own error is kept as the source.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -371,15 +374,23 @@ impl Bus {
         vehicle: &VehicleId,
     ) -> Result<TypedPublisher<P>, BusError> {
         let key = self.names.key(vehicle, P::TOPIC);
+        let declare = |source| BusError::Declare {
+            what: "publisher",
+            key: key.clone(),
+            source,
+        };
+        // Declared, as in `publisher`: a simulator's or bridge's puts of many vehicles
+        // reach every peer by id, not as strings matched there on each put.
+        let declared = self
+            .session
+            .declare_keyexpr(key.clone())
+            .wait()
+            .map_err(declare)?;
         let publisher = self
             .session
-            .declare_publisher(key.clone())
+            .declare_publisher(declared)
             .wait()
-            .map_err(|source| BusError::Declare {
-                what: "publisher",
-                key: key.clone(),
-                source,
-            })?;
+            .map_err(declare)?;
         Ok(TypedPublisher {
             key,
             publisher,
@@ -394,6 +405,25 @@ impl Bus {
         vehicle: Option<&VehicleId>,
         each: impl Fn(Result<P, PayloadError>) + Send + Sync + 'static,
     ) -> Result<Subscription, BusError> {
+        self.subscribe_keyed(vehicle, move |_, payload| each(payload))
+            .await
+    }
+
+    /// Every vehicle's `P`, each vehicle [pinned](Every::pin) to a subscription of its
+    /// own once it is known (zenoh then routes its puts by id): for many vehicles.
+    pub async fn subscribe_every<P: Payload + 'static>(
+        &self,
+        each: impl Fn(Result<P, PayloadError>) + Send + Sync + 'static,
+    ) -> Result<Every<P>, BusError> {
+        Every::declare(self, each).await
+    }
+
+    /// Like [`Bus::subscribe`]; `each` also gets the key the payload came on.
+    async fn subscribe_keyed<P: Payload + 'static>(
+        &self,
+        vehicle: Option<&VehicleId>,
+        each: impl Fn(&str, Result<P, PayloadError>) + Send + Sync + 'static,
+    ) -> Result<Subscription, BusError> {
         let key = match vehicle {
             Some(v) => self.names.key(v, P::TOPIC),
             None => self.names.all(P::TOPIC),
@@ -404,11 +434,8 @@ impl Bus {
             .declare_subscriber(key.clone())
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                each(parse_payload::<P>(
-                    &names,
-                    sample.key_expr().as_str(),
-                    &bytes,
-                ));
+                let key = sample.key_expr().as_str();
+                each(key, parse_payload::<P>(&names, key, &bytes));
             })
             .await
             .map_err(|source| BusError::Declare {
