@@ -481,6 +481,8 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
                 wrong_lock_rate_hz: round_to(uniform(&mut rng, 0.01, 0.02), 0.005),
                 wrong_lock_duration_s: 0.5,
                 wrong_lock_offset_px: [60.0, 35.0],
+                decoy_offset_m: None,
+                wrong_lock_windows_s: Vec::new(),
             },
         }),
         id,

@@ -254,6 +254,30 @@ impl PodRun {
         (self.pod_from_body * los, los.norm())
     }
 
+    /// True pod-frame line of sight (unit) to a decoy at `offset_m` (local north, east,
+    /// up) from the target of `segment` at `t_s`.
+    fn decoy_direction(
+        &self,
+        models: &[VehicleModel],
+        segment: usize,
+        t_s: f64,
+        offset_m: &[f64; 3],
+    ) -> Vector3<f64> {
+        let own = models[self.vehicle].pose(t_s);
+        let target = models[self.segments[segment].target].geodetic(t_s);
+        let ned = Vector3::new(offset_m[0], offset_m[1], -offset_m[2]);
+        let ecef = target.to_ecef()
+            + crate::geodesy::ned_from_ecef(target.lat_rad, target.lon_rad).transpose() * ned;
+        let decoy = crate::geodesy::Geodetic::from_ecef(&ecef);
+        let los = los_body_m(
+            &own.geodetic,
+            &own.body_from_ned,
+            &self.lever_arm_body_m,
+            &decoy,
+        );
+        (self.pod_from_body * los).normalize()
+    }
+
     /// Whether nothing more will be produced (queues may still hold messages).
     pub(crate) fn is_exhausted(&self) -> bool {
         self.finished || (self.frames.peek().is_none() && self.encoder.peek().is_none())
@@ -363,11 +387,27 @@ impl PodRun {
         if te >= self.wrong_until_s && self.rng.random::<f64>() < self.p_wrong {
             self.wrong_until_s = te + tracker.wrong_lock_duration_s;
         }
-        let wrong = te < self.wrong_until_s;
+        let wrong = te < self.wrong_until_s
+            || tracker
+                .wrong_lock_windows_s
+                .iter()
+                .any(|w| te >= w[0] && te <= w[1]);
         let mut pixel = true_pixel;
         if wrong {
-            pixel[0] += tracker.wrong_lock_offset_px[0];
-            pixel[1] += tracker.wrong_lock_offset_px[1];
+            match tracker.decoy_offset_m {
+                Some(offset) => {
+                    let decoy = self.decoy_direction(models, segment, te, &offset);
+                    let Some(decoy_pixel) = cam.project(&(cam_from_pod * decoy)) else {
+                        self.stats.out_of_view += 1;
+                        return;
+                    };
+                    pixel = decoy_pixel;
+                }
+                None => {
+                    pixel[0] += tracker.wrong_lock_offset_px[0];
+                    pixel[1] += tracker.wrong_lock_offset_px[1];
+                }
+            }
         }
         if tracker.pixel_noise_px > 0.0 {
             pixel[0] += tracker.pixel_noise_px * gauss(&mut self.rng);

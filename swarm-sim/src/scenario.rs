@@ -459,6 +459,17 @@ pub struct TrackerSpec {
     /// Image offset of the wrong object from the true target, px.
     #[serde(default = "default_wrong_offset")]
     pub wrong_lock_offset_px: [f64; 2],
+    /// A decoy: during wrong locks the tracker follows a real object at this offset from
+    /// the tracked target, local `[north, east, up]`, m (projected through the pod like
+    /// the target, so its image offset changes with range and geometry), instead of
+    /// `wrong_lock_offset_px`. Absent = the image offset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decoy_offset_m: Option<[f64; 3]>,
+    /// Stretches `[start, end]`, s from the start, during which the tracker is locked on
+    /// the wrong object (the decoy, or the image offset), besides the random episodes of
+    /// `wrong_lock_rate_hz`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub wrong_lock_windows_s: Vec<[f64; 2]>,
 }
 
 /// One entry of a tracker's target schedule.
@@ -674,6 +685,17 @@ impl Scenario {
                     &format!("{q}.tracker.wrong_lock_offset_px[1]"),
                     t.wrong_lock_offset_px[1],
                 )?;
+                if let Some(d) = &t.decoy_offset_m {
+                    finite3(&format!("{q}.tracker.decoy_offset_m"), d)?;
+                }
+                for (k, w) in t.wrong_lock_windows_s.iter().enumerate() {
+                    let f = format!("{q}.tracker.wrong_lock_windows_s[{k}]");
+                    finite(&f, w[0])?;
+                    finite(&f, w[1])?;
+                    if w[0] < 0.0 || w[1] <= w[0] {
+                        return Err(bad(&f, "must be [start, end] with 0 <= start < end"));
+                    }
+                }
             }
         }
         Ok(())

@@ -37,6 +37,37 @@ pub struct CalibrationConfig {
     /// Add the covariance of a GNSS bias that stays constant over the data, from each
     /// fix's reported accuracy (default true). See [`BiasSensitivity`].
     pub consider_gnss_bias: bool,
+    /// How the GNSS consider term models the error's persistence (default: the worst of a
+    /// constant bias and Gauss–Markov drifts, see [`BiasSensitivity`]).
+    pub gnss_error_persistence: GnssErrorPersistence,
+}
+
+/// What the GNSS consider covariance assumes about how long a position error persists.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GnssErrorPersistence {
+    /// Constant over the whole log (the model before issue 10; too optimistic when the
+    /// error drifts over the flight: it partly cancels, a drift does not).
+    Constant,
+    /// The worst of a constant bias and first-order Gauss–Markov errors of each correlation
+    /// time in [`crate::wahba::GNSS_CORRELATION_TIMES_S`].
+    #[default]
+    WorstCorrelationTime,
+}
+
+impl GnssErrorPersistence {
+    /// The consider covariance of `sensitivity` under this assumption.
+    pub fn covariance(
+        self,
+        sensitivity: &BiasSensitivity,
+        information: &nalgebra::Matrix3<f64>,
+        held_axis: Option<&nalgebra::Vector3<f64>>,
+    ) -> nalgebra::Matrix3<f64> {
+        match self {
+            Self::Constant => sensitivity.covariance_for(0, information, held_axis),
+            Self::WorstCorrelationTime => sensitivity.covariance(information, held_axis),
+        }
+    }
 }
 
 impl Default for CalibrationConfig {
@@ -51,6 +82,7 @@ impl Default for CalibrationConfig {
             outlier_floor_rad: 0.01f64.to_radians(),
             jackknife_blocks: 10,
             consider_gnss_bias: true,
+            gnss_error_persistence: GnssErrorPersistence::default(),
         }
     }
 }
@@ -176,8 +208,11 @@ pub fn calibrate_messages<'a>(
             information.add(obs);
             sensitivity.add(obs);
         }
-        let consider =
-            sensitivity.covariance(&information.information(), solution.held_axis_body.as_ref());
+        let consider = config.gnss_error_persistence.covariance(
+            &sensitivity,
+            &information.information(),
+            solution.held_axis_body.as_ref(),
+        );
         solution.add_covariance(&consider);
     }
 
@@ -208,50 +243,86 @@ pub fn calibrate_messages<'a>(
 pub(crate) type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
 
 /// Solves, rejects residuals beyond the robust gate, and solves again until stable.
+///
+/// The first solve is on the frames of the largest consensus ([`crate::robust`]), not on
+/// all of them: wrong frames that agree with each other (a decoy followed for seconds)
+/// would otherwise drag it between the two and hide themselves in the residuals' scale.
+/// Each round then re-judges every frame against the latest solution, so a good frame left
+/// out of the consensus (a block that straddles a wrong-lock stretch) comes back.
 pub(crate) fn solve_with_gating<'t>(
-    mut kept: Tagged<'t>,
+    candidates: Tagged<'t>,
     config: &CalibrationConfig,
     prior: &Prior,
     rejected: &mut BTreeMap<String, usize>,
 ) -> Result<(Solution, Tagged<'t>), CalibrateError> {
     // Median of a 2-D Gaussian residual's magnitude is σ·√(2 ln 2).
     const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_6;
-    const MAX_ROUNDS: usize = 5;
-    let accumulate = |obs: &[(Observation, &VehicleId)]| {
+    const MAX_ROUNDS: usize = 8;
+    let accumulate = |members: &[bool]| {
         let mut acc = WahbaAccumulator::default();
-        for (o, _) in obs {
+        for ((o, _), _) in candidates.iter().zip(members).filter(|(_, m)| **m) {
             acc.add(o);
         }
         acc
     };
-    let mut solution = accumulate(&kept).solve(&config.solve, prior)?;
+    let observations: Vec<Observation> = candidates.iter().map(|(o, _)| *o).collect();
+    let mut members =
+        match crate::robust::consensus(&observations, &prior.pod_from_body.to_rotation_matrix()) {
+            Some((_, m)) if m.iter().filter(|x| **x).count() >= 2 => m,
+            _ => vec![true; candidates.len()],
+        };
+    let mut acc = accumulate(&members);
+    let mut solution = acc.solve(&config.solve, prior)?;
     for _ in 0..MAX_ROUNDS {
-        let rotation = solution.pod_from_body.to_rotation_matrix();
-        let normalised: Vec<f64> = kept
+        // Residuals against the data's best fit, not against a solution with an axis held
+        // at the prior: the frames that make a weak axis observable (the first turn) would
+        // disagree with the held angle and be thrown away.
+        let rotation = if solution.observable {
+            solution.pod_from_body.to_rotation_matrix()
+        } else {
+            acc.best_fit()
+        };
+        let normalised: Vec<f64> = observations
             .iter()
-            .map(|(o, _)| residual_angle_rad(o, &rotation) * o.weight.sqrt())
+            .map(|o| residual_angle_rad(o, &rotation) * o.weight.sqrt())
             .collect();
-        let mut sorted = normalised.clone();
+        let mut sorted: Vec<f64> = normalised
+            .iter()
+            .zip(&members)
+            .filter(|(_, m)| **m)
+            .map(|(z, _)| *z)
+            .collect();
         sorted.sort_by(f64::total_cmp);
-        let robust_sigma = sorted[sorted.len() / 2] / RAYLEIGH_MEDIAN;
+        // Never tighter than the weights' own σ (unit weight 1), which counts the GNSS
+        // error seen from the frame's range: within one geometry the fit absorbs most of
+        // that error, so the residuals' median can be well below it (0.56 in the demo's
+        // uav-6 before its first turn), and the frames of a new geometry, which see the
+        // same GNSS error from another direction, would fall outside a gate set by it.
+        let robust_sigma =
+            (sorted.get(sorted.len() / 2).copied().unwrap_or(0.0) / RAYLEIGH_MEDIAN).max(1.0);
         let gate = config.outlier_gate_sigma * robust_sigma;
-        let before = kept.len();
-        let mut index = 0;
-        kept.retain(|(o, _)| {
-            let z = normalised[index];
-            index += 1;
-            let angle = z / o.weight.sqrt();
-            !(z > gate && angle > config.outlier_floor_rad)
-        });
-        let dropped = before - kept.len();
-        if dropped == 0 {
+        let next: Vec<bool> = observations
+            .iter()
+            .zip(&normalised)
+            .map(|(o, z)| !(*z > gate && z / o.weight.sqrt() > config.outlier_floor_rad))
+            .collect();
+        if next == members || next.iter().filter(|m| **m).count() < 2 {
             break;
         }
+        members = next;
+        acc = accumulate(&members);
+        solution = acc.solve(&config.solve, prior)?;
+    }
+    let before = candidates.len();
+    let kept: Tagged<'t> = candidates
+        .into_iter()
+        .zip(&members)
+        .filter(|(_, m)| **m)
+        .map(|(c, _)| c)
+        .collect();
+    let dropped = before - kept.len();
+    if dropped > 0 {
         *rejected.entry(RejectReason::Outlier.key()).or_default() += dropped;
-        if kept.len() < 2 {
-            break;
-        }
-        solution = accumulate(&kept).solve(&config.solve, prior)?;
     }
     Ok((solution, kept))
 }

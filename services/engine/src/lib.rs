@@ -10,7 +10,8 @@
 //! * [`rotation`], [`geodesy`], [`camera`]: conventions and models.
 //! * [`align`]: streams at their own rates → inputs at a frame's exposure time.
 //! * [`observation`]: inputs → one weighted pair of unit vectors.
-//! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE.
+//! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE;
+//!   [`robust`]: the consensus that outlier gating starts from.
 //! * [`calibrate`]: the offline pipeline; [`online`]: the same, one message at a time;
 //!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
@@ -24,6 +25,7 @@ pub mod observation;
 pub mod online;
 pub mod predict;
 pub mod residual;
+pub mod robust;
 pub mod rotation;
 pub mod statistical;
 pub mod wahba;

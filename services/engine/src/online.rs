@@ -35,9 +35,21 @@ pub struct OnlineConfig {
     pub frame_wait_s: f64,
     /// Stream history kept for alignment, s (default 10).
     pub history_s: f64,
-    /// Observations gated together before streaming gating starts (default 200).
+    /// Fewest observations gated together before streaming gating starts (default 200).
+    /// The warm-up set keeps growing (and is gated together again) until the estimate is
+    /// observable and its own σ along the newest ray is at most that frame's σ
+    /// ([`WARMUP_SETTLED_RATIO`] times it), or until `warmup_max_observations`: gating one
+    /// frame at a time against an estimate that is itself uncertain by more than a frame's
+    /// noise opens the gate so wide that wrong locks pass (with the honest σ of issue 10,
+    /// the demo's uav-1 took in every one of its early wrong-lock frames).
     pub warmup_observations: usize,
-    /// Duration of a jackknife block, s (default 5); blocks merge pairwise beyond 20.
+    /// Most observations held in the warm-up set (default 1800: 30 s of 60 Hz frames,
+    /// ~200 kB).
+    pub warmup_max_observations: usize,
+    /// Initial duration of a jackknife block, s (default 0.25). Beyond 20 blocks,
+    /// neighbours merge pairwise (each twice as long), so a flight of any length has 10–20
+    /// blocks: a young flight gets a jackknife too (with 5 s blocks the first 25 s had
+    /// fewer than the 5 a jackknife needs, and σ was the white-noise one).
     pub block_s: f64,
     /// Fresh data that disagree with the persisted calibration by more than this many
     /// combined σ on any axis mean the pod moved (default 3).
@@ -59,7 +71,8 @@ impl Default for OnlineConfig {
             frame_wait_s: 1.5,
             history_s: 10.0,
             warmup_observations: 200,
-            block_s: 5.0,
+            warmup_max_observations: 1800,
+            block_s: 0.25,
             change_gate_sigma: 3.0,
             change_min_observations: 300,
             gate_refresh_s: 0.5,
@@ -68,6 +81,17 @@ impl Default for OnlineConfig {
 }
 
 const MAX_BLOCKS: usize = 20;
+
+/// The warm-up set is settled when the estimate's σ along the newest ray is at most this
+/// many times that frame's own σ (see [`OnlineConfig::warmup_observations`]).
+pub const WARMUP_SETTLED_RATIO: f64 = 3.0;
+
+/// The warm-up set's provisional estimate is refreshed at most this often, s of stream
+/// time (each refresh gates the whole set together).
+pub const WARMUP_REFRESH_S: f64 = 1.0;
+
+/// …and when gating the warm-up set together rejects at most this share of it.
+pub const WARMUP_MAX_OUTLIER_SHARE: f64 = 0.1;
 
 /// Everything one estimate is made of: constant size.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -120,13 +144,29 @@ impl Segment {
     }
 
     fn solve(&self, config: &CalibrationConfig, prior: &Prior) -> Option<Solution> {
+        self.solve_layers(config, prior, true)
+    }
+
+    /// The solution with its σ layers; without the jackknife's inflation (`jackknife =
+    /// false`) for gating: the jackknife grows when wrong frames get in, and a gate that
+    /// widened with it would let in more of them.
+    fn solve_layers(
+        &self,
+        config: &CalibrationConfig,
+        prior: &Prior,
+        jackknife: bool,
+    ) -> Option<Solution> {
         let mut solution = self.acc.solve(&config.solve, prior).ok()?;
-        let kappa = crate::calibrate::jackknife_kappa(&self.blocks, &solution, config, prior);
-        solution.inflate(kappa, prior);
+        if jackknife {
+            let kappa = crate::calibrate::jackknife_kappa(&self.blocks, &solution, config, prior);
+            solution.inflate(kappa, prior);
+        }
         if config.consider_gnss_bias {
-            let consider = self
-                .sensitivity
-                .covariance(&self.acc.information(), solution.held_axis_body.as_ref());
+            let consider = config.gnss_error_persistence.covariance(
+                &self.sensitivity,
+                &self.acc.information(),
+                solution.held_axis_body.as_ref(),
+            );
             solution.add_covariance(&consider);
         }
         Some(solution)
@@ -140,8 +180,16 @@ struct Gated {
     segment: Segment,
     latest: Option<Solution>,
     warmup: Vec<(Observation, VehicleId)>,
-    /// Stream time at which `latest` is next refreshed.
+    /// Stream time at which `latest` (or, during the warm-up, `provisional`) is next
+    /// refreshed.
     refresh_at_ns: u64,
+    /// During the warm-up: the estimate of the warm-up set gated together, refreshed on
+    /// the gate's schedule.
+    provisional: Option<Solution>,
+    /// The warm-up set's estimate is good enough to gate frames one by one.
+    settled: bool,
+    /// Size of the warm-up set at the last refresh of `provisional`.
+    refreshed_len: usize,
 }
 
 /// What a gate did with an observation.
@@ -159,44 +207,95 @@ impl Gated {
             latest,
             warmup: Vec::new(),
             refresh_at_ns: 0,
+            provisional: None,
+            settled: false,
+            refreshed_len: 0,
         }
+    }
+
+    /// Whether the warm-up set should now be gated together for good.
+    fn warmup_done(&self, config: &OnlineConfig) -> bool {
+        let n = self.warmup.len();
+        n >= config.warmup_observations
+            && (self.settled
+                || n >= config
+                    .warmup_max_observations
+                    .max(config.warmup_observations))
+    }
+
+    /// Re-gates the warm-up set (without consuming it) and judges whether it is settled.
+    fn refresh_provisional(&mut self, config: &OnlineConfig, prior: &Prior) {
+        if self.warmup.len() < config.calibration.min_observations.max(2) {
+            return;
+        }
+        let mut trial = Gated {
+            segment: self.segment.clone(),
+            warmup: self.warmup.clone(),
+            ..Gated::default()
+        };
+        let rejected: usize = trial.flush_warmup(config, prior).values().sum();
+        let solution = trial.segment.solve(&config.calibration, prior);
+        // Many outliers mean wrong frames that agree with each other (a decoy followed for
+        // seconds) may be competing with the right ones: keep gating them together until
+        // the geometry has changed enough to tell them apart (or the cap).
+        let contested = rejected as f64 > WARMUP_MAX_OUTLIER_SHARE * self.warmup.len() as f64;
+        self.settled = match (&solution, self.warmup.last()) {
+            (Some(s), Some((newest, _))) if s.observable && !contested => {
+                let own = s.unit_weight_sigma.max(1e-12) / newest.weight.sqrt();
+                prediction_sigma_rad(&newest.l_body, &s.covariance_body_rad2)
+                    <= WARMUP_SETTLED_RATIO * own
+            }
+            _ => false,
+        };
+        self.provisional = solution;
     }
 
     fn offer(
         &mut self,
         obs: Observation,
-        target: VehicleId,
+        target: &VehicleId,
         config: &OnlineConfig,
         prior: &Prior,
     ) -> Offer {
         if self.latest.is_some() && obs.stamp_ns >= self.refresh_at_ns {
-            if let Some(fresh) = self.segment.solve(&config.calibration, prior) {
+            if let Some(fresh) = self.segment.solve_layers(&config.calibration, prior, false) {
                 self.latest = Some(fresh);
             }
             self.refresh_at_ns = obs.stamp_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
         }
         let Some(solution) = &self.latest else {
-            self.warmup.push((obs, target));
+            let stamp_ns = obs.stamp_ns;
+            self.warmup.push((obs, target.clone()));
+            // Each refresh re-gates the whole warm-up set: at most once a second, and only
+            // once the set has grown by a quarter (a handful of refreshes in all, so the
+            // warm-up costs O(n log n), not O(n²)).
+            let grown = self.warmup.len() >= self.refreshed_len + (self.refreshed_len / 4).max(1);
+            if stamp_ns >= self.refresh_at_ns && grown {
+                self.refresh_provisional(config, prior);
+                self.refreshed_len = self.warmup.len();
+                self.refresh_at_ns =
+                    stamp_ns + (config.gate_refresh_s.max(WARMUP_REFRESH_S) * 1e9) as u64;
+            }
             return Offer::Buffered;
         };
         if !solution.observable {
             // An axis is held at the prior, not known: frames from a new geometry (a
             // new target, a turn) would look like outliers and be thrown away exactly
             // when they make the axis observable.
-            self.segment.add(&obs, &target, block_ns(config));
+            self.segment.add(&obs, target, block_ns(config));
             return Offer::Added;
         }
         let cal = &config.calibration;
         let angle = residual_angle_rad(&obs, &solution.pod_from_body.to_rotation_matrix());
         // The innovation's σ: the frame's own (scaled by the unit-weight σ, the scale the
-        // offline gate estimates robustly) and the estimate's along this ray.
-        let own = solution.unit_weight_sigma.max(1e-12) / obs.weight.sqrt();
+        // offline gate estimates robustly, and never below the weights' own, as there).
+        let own = solution.unit_weight_sigma.max(1.0) / obs.weight.sqrt();
         let predicted = prediction_sigma_rad(&obs.l_body, &solution.covariance_body_rad2);
         let gate = cal.outlier_gate_sigma * own.hypot(predicted);
         if angle > gate && angle > cal.outlier_floor_rad {
             return Offer::Outlier;
         }
-        self.segment.add(&obs, &target, block_ns(config));
+        self.segment.add(&obs, target, block_ns(config));
         Offer::Added
     }
 
@@ -214,6 +313,7 @@ impl Gated {
                 }
                 self.latest = Some(solution);
                 self.refresh_at_ns = newest_ns + (config.gate_refresh_s.max(0.0) * 1e9) as u64;
+                self.provisional = None;
             }
             // Too degenerate to gate yet (e.g. all frames at one instant): keep them.
             Err(_) => {
@@ -225,14 +325,12 @@ impl Gated {
         rejected
     }
 
-    /// The estimate now, changing nothing: before the warm-up set is gated for good, a
-    /// copy of it is gated and solved (a provisional estimate from the first frames).
+    /// The estimate now, changing nothing: before the warm-up set is gated for good, the
+    /// provisional estimate of the warm-up set gated together (refreshed on the gate's
+    /// stream-time schedule, so how often a service solves never changes it).
     fn solve(&self, config: &OnlineConfig, prior: &Prior) -> Option<Solution> {
-        if self.latest.is_none() && self.warmup.len() >= config.calibration.min_observations.max(2)
-        {
-            let mut provisional = self.clone();
-            provisional.flush_warmup(config, prior);
-            return provisional.segment.solve(&config.calibration, prior);
+        if self.latest.is_none() && !self.warmup.is_empty() {
+            return self.provisional;
         }
         self.segment.solve(&config.calibration, prior)
     }
@@ -285,6 +383,12 @@ pub struct OnlineCalibrator {
     aligner: Aligner,
     pending: VecDeque<Track>,
     total: Gated,
+    /// The frames `total`'s gate rejects, gated on their own: a rival hypothesis. When
+    /// the first frames are dominated by wrong ones that agree with each other (a decoy
+    /// followed for seconds), `total` can start on the wrong object and reject the right
+    /// one from then on; the rejected right frames agree with each other and outgrow it,
+    /// and the two swap (checked on the gate's stream-time schedule).
+    rival: Gated,
     /// Data since this process started, gated on its own, when resumed from a persisted
     /// state: after a re-mount the old estimate would gate every new frame out.
     fresh: Option<Gated>,
@@ -293,6 +397,10 @@ pub struct OnlineCalibrator {
     change_detected: bool,
     /// Stream time of the next change check (on the gate's schedule, not the caller's).
     change_check_at_ns: u64,
+    /// Stream time of the next comparison of `total` with `rival`.
+    rival_check_at_ns: u64,
+    /// How often `rival` has taken over.
+    rival_swaps: u64,
     current_target: Option<VehicleId>,
 }
 
@@ -306,11 +414,14 @@ impl OnlineCalibrator {
             prior,
             pending: VecDeque::new(),
             total: Gated::default(),
+            rival: Gated::default(),
             fresh: None,
             persisted: None,
             rejected: BTreeMap::new(),
             change_detected: false,
             change_check_at_ns: 0,
+            rival_check_at_ns: 0,
+            rival_swaps: 0,
             current_target: None,
         }
     }
@@ -417,19 +528,36 @@ impl OnlineCalibrator {
         }
         if let Some(fresh) = &mut self.fresh {
             // Its own outliers are counted through the total's gate below.
-            if let Offer::Buffered = fresh.offer(obs, target.clone(), &self.config, &self.prior)
-                && fresh.warmup.len() >= self.config.warmup_observations
+            if let Offer::Buffered = fresh.offer(obs, &target, &self.config, &self.prior)
+                && fresh.warmup_done(&self.config)
             {
                 fresh.flush_warmup(&self.config, &self.prior);
             }
         }
-        match self.total.offer(obs, target, &self.config, &self.prior) {
+        match self.total.offer(obs, &target, &self.config, &self.prior) {
             Offer::Added => {}
-            Offer::Outlier => self.reject(RejectReason::Outlier),
+            Offer::Outlier => {
+                self.reject(RejectReason::Outlier);
+                if let Offer::Buffered = self.rival.offer(obs, &target, &self.config, &self.prior)
+                    && self.rival.warmup_done(&self.config)
+                {
+                    self.rival.flush_warmup(&self.config, &self.prior);
+                }
+            }
             Offer::Buffered => {
-                if self.total.warmup.len() >= self.config.warmup_observations {
+                if self.total.warmup_done(&self.config) {
                     self.flush_total_warmup();
                 }
+            }
+        }
+        if obs.stamp_ns >= self.rival_check_at_ns {
+            self.rival_check_at_ns =
+                obs.stamp_ns + (self.config.gate_refresh_s.max(0.0) * 1e9) as u64;
+            if self.rival.latest.is_some_and(|s| s.observable)
+                && self.rival.segment.used > self.total.segment.used
+            {
+                std::mem::swap(&mut self.total, &mut self.rival);
+                self.rival_swaps += 1;
             }
         }
     }
@@ -509,6 +637,12 @@ impl OnlineCalibrator {
                 })
                 .collect(),
         }
+    }
+
+    /// How often the frames the gate had rejected, agreeing among themselves, outgrew the
+    /// estimate and replaced it (a wrong lock that dominated the start of a flight).
+    pub fn rival_swaps(&self) -> u64 {
+        self.rival_swaps
     }
 
     /// Frames rejected so far, by reason.

@@ -130,46 +130,111 @@ impl Solution {
     }
 }
 
-/// Sensitivity of the estimate to a GNSS position bias that is constant over the data.
+/// Correlation times of GNSS position error the consider covariance is evaluated for,
+/// seconds, besides a bias constant over the whole log. Receivers report an accuracy
+/// (`h_acc_m`), not how long their error persists: multipath decorrelates in seconds,
+/// ionosphere and orbit errors over minutes. The reported covariance is the worst of these.
+pub const GNSS_CORRELATION_TIMES_S: [f64; 4] = [10.0, 30.0, 100.0, 300.0];
+
+/// One Gauss–Markov hypothesis of [`BiasSensitivity`]: `a = Σ_{j≤i} g_j·e^{−(t_i−t_j)/τ}`
+/// (the correlated past, decayed to the newest frame) and `c = Σ_ij g_i g_jᵀ e^{−|t_i−t_j|/τ}`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct DriftTerm {
+    a: Matrix3<f64>,
+    c: Matrix3<f64>,
+}
+
+impl Default for DriftTerm {
+    fn default() -> Self {
+        Self {
+            a: Matrix3::zeros(),
+            c: Matrix3::zeros(),
+        }
+    }
+}
+
+/// Sensitivity of the estimate to GNSS position error that is correlated in time.
 ///
-/// A bias Δb (NED, metres) of the target relative to the vehicle tilts every reference
-/// line of sight by `(I − l lᵀ)·R_body_ned·Δb/ρ`. Through the normal equations the
-/// estimate moves by `δ = F⁻¹·G·Δb` with `G = Σ w/ρ·[l]×ᵀ·R_body_ned`. Noise averages
-/// down with more frames; this does not, which is why the white-noise σ alone is
-/// dishonest for a short flight near a target. Schmidt's "consider" covariance
-/// `F⁻¹·G·Σ_b·Gᵀ·F⁻¹` adds it back. Constant size, like the estimator.
+/// An error Δb_t (NED, metres) of the target relative to the vehicle tilts each reference
+/// line of sight by `(I − l lᵀ)·R_body_ned·Δb_t/ρ`. Through the normal equations the
+/// estimate moves by `δ = F⁻¹·Σ_t g_t·u_t`, with `g_t = w/ρ·σ_t·[l]×ᵀ·R_body_ned` and
+/// `u_t = Δb_t/σ_t` of unit variance per axis. Noise averages down with more frames; a
+/// correlated error does not, which is why the white-noise σ alone is dishonest for a
+/// short flight near a target. Schmidt's "consider" covariance adds it back:
+/// `F⁻¹·(Σ_ij g_i g_jᵀ ρ_ij)·F⁻¹` with `ρ_ij` the error's correlation between frames i
+/// and j.
+///
+/// For a bias constant over the log (`ρ_ij = 1`) that is `F⁻¹·G·Gᵀ·F⁻¹`, `G = Σ g_t`. A
+/// bias that drifts (first-order Gauss–Markov, `ρ_ij = e^{−|t_i−t_j|/τ}`) is often worse:
+/// a constant bias partly cancels between frames seen from different directions (and
+/// partly looks like a rotation the data can tell apart), a drifting one does not. The
+/// double sum has an O(1) recursion in time order, so each τ of
+/// [`GNSS_CORRELATION_TIMES_S`] costs two 3×3 matrices. Constant size, like the estimator.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BiasSensitivity {
     g: Matrix3<f64>,
+    #[serde(default)]
+    drift: [DriftTerm; GNSS_CORRELATION_TIMES_S.len()],
+    #[serde(default)]
+    newest_ns: Option<u64>,
 }
 
 impl Default for BiasSensitivity {
     fn default() -> Self {
         Self {
             g: Matrix3::zeros(),
+            drift: [DriftTerm::default(); GNSS_CORRELATION_TIMES_S.len()],
+            newest_ns: None,
         }
     }
 }
 
 impl BiasSensitivity {
-    /// Adds one observation, its bias scaled by its own relative-position σ.
+    /// Adds one observation, its error scaled by its own relative-position σ. Frames are
+    /// expected in time order (out-of-order frames are decayed by their distance in time,
+    /// an approximation).
     pub fn add(&mut self, obs: &Observation) {
         if !(obs.range_m.is_finite() && obs.range_m > 0.0) {
             return;
         }
         let scale = obs.weight * obs.relative_position_sigma_m / obs.range_m;
-        self.g += obs.l_body.cross_matrix().transpose()
+        let g = obs.l_body.cross_matrix().transpose()
             * obs.body_from_ned.to_rotation_matrix().matrix()
             * scale;
+        if !g.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        self.g += g;
+        let dt_s = self
+            .newest_ns
+            .map_or(0.0, |t| obs.stamp_ns.abs_diff(t) as f64 * 1e-9);
+        self.newest_ns = Some(self.newest_ns.map_or(obs.stamp_ns, |t| t.max(obs.stamp_ns)));
+        for (term, tau_s) in self.drift.iter_mut().zip(GNSS_CORRELATION_TIMES_S) {
+            term.a = term.a * (-dt_s / tau_s).exp() + g;
+            term.c += g * term.a.transpose() + term.a * g.transpose() - g * g.transpose();
+        }
     }
 
-    /// The consider covariance for `information` (the accumulator's `Σ w (I − l lᵀ)`),
-    /// restricted to the axes the data determine (a held axis keeps its prior).
-    pub fn covariance(
+    /// Number of error hypotheses: index 0 is the constant bias, index k ≥ 1 the
+    /// Gauss–Markov error of correlation time `GNSS_CORRELATION_TIMES_S[k − 1]`.
+    pub const HYPOTHESES: usize = 1 + GNSS_CORRELATION_TIMES_S.len();
+
+    /// The consider covariance of hypothesis `index` (see [`Self::HYPOTHESES`]) for
+    /// `information` (the accumulator's `Σ w (I − l lᵀ)`), restricted to the axes the data
+    /// determine (a held axis keeps its prior). Zero for an index out of range.
+    pub fn covariance_for(
         &self,
+        index: usize,
         information: &Matrix3<f64>,
         held_axis: Option<&Vector3<f64>>,
     ) -> Matrix3<f64> {
+        let middle = match index {
+            0 => self.g * self.g.transpose(),
+            k => match self.drift.get(k - 1) {
+                Some(term) => (term.c + term.c.transpose()) / 2.0,
+                None => return Matrix3::zeros(),
+            },
+        };
         let eigen = SymmetricEigen::new(*information);
         let mut inverse = Matrix3::zeros();
         for i in 0..3 {
@@ -179,8 +244,28 @@ impl BiasSensitivity {
             }
             inverse += v * v.transpose() / eigen.eigenvalues[i];
         }
-        let m = inverse * self.g;
-        m * m.transpose()
+        inverse * middle * inverse
+    }
+
+    /// The consider covariance: the worst hypothesis (constant bias, or Gauss–Markov over
+    /// each of [`GNSS_CORRELATION_TIMES_S`]) for the axes calibration is judged on, yaw
+    /// and pitch (≈ body z and y for a mounting error of a few degrees).
+    pub fn covariance(
+        &self,
+        information: &Matrix3<f64>,
+        held_axis: Option<&Vector3<f64>>,
+    ) -> Matrix3<f64> {
+        let mut worst = Matrix3::zeros();
+        let mut worst_score = f64::NEG_INFINITY;
+        for index in 0..Self::HYPOTHESES {
+            let c = self.covariance_for(index, information, held_axis);
+            let score = c[(1, 1)] + c[(2, 2)];
+            if score.is_finite() && score > worst_score {
+                worst = c;
+                worst_score = score;
+            }
+        }
+        worst
     }
 }
 
@@ -272,6 +357,14 @@ impl WahbaAccumulator {
     pub fn weighted_rss(&self, pod_from_body: &Rotation3<f64>) -> f64 {
         let trace = (pod_from_body.matrix().transpose() * self.b).trace();
         (2.0 * (self.sum_w - trace)).max(0.0)
+    }
+
+    /// The rotation that fits the data best, `argmax tr(Rᵀ B)`, whether or not every axis
+    /// is observable (no axis held at the prior). What residuals should be judged against:
+    /// where an axis is held, frames from a new geometry (a turn, a new target) disagree
+    /// with the held angle, not with the data.
+    pub fn best_fit(&self) -> Rotation3<f64> {
+        kabsch(&self.b)
     }
 
     /// Solves for `R_pod_body`, its covariance and observability.

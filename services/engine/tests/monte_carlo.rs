@@ -182,3 +182,90 @@ fn consider_covariance_matches_the_spread_of_a_constant_gnss_bias() {
         );
     }
 }
+
+#[test]
+fn consider_covariance_matches_the_spread_of_a_drifting_gnss_error() {
+    use boresight_engine::wahba::{BiasSensitivity, GNSS_CORRELATION_TIMES_S};
+    use nalgebra::UnitQuaternion;
+    use rand_distr::{Distribution, StandardNormal};
+    // 240 frames over 120 s while the attitude turns slowly, range 300–1200 m, and a GNSS
+    // error that is first-order Gauss–Markov with τ = 30 s (σ = 1.5 m per axis), drawn
+    // afresh per trial: the hypothesis `covariance_for(2)` must predict its spread.
+    let tau_s = 30.0;
+    let index = 1 + GNSS_CORRELATION_TIMES_S
+        .iter()
+        .position(|t| *t == tau_s)
+        .expect("30 s is on the grid");
+    let sigma_b = 1.5;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let dt_s = 0.5;
+    let frames: Vec<(Vector3<f64>, f64, UnitQuaternion<f64>, u64)> = (0..240)
+        .map(|i| {
+            let t = i as f64 * dt_s;
+            let l = pod_like_los(&mut rng, 50.0, (-60.0, -10.0));
+            let q = UnitQuaternion::from_euler_angles(0.05, -0.02, 0.03 * t);
+            (l, 300.0 + 900.0 * (t / 120.0), q, (t * 1e9) as u64)
+        })
+        .collect();
+    let truth = from_euler_321(0.05, -0.1, 0.02);
+    let weight = 1.0 / (1e-4f64 * 1e-4);
+    let make = |(l, range, q, stamp): &(Vector3<f64>, f64, UnitQuaternion<f64>, u64),
+                bias: &Vector3<f64>| {
+        let reference = (l * *range + q * bias).normalize();
+        let mut o = Observation::pair(truth * l, reference, weight);
+        o.range_m = *range;
+        o.body_from_ned = *q;
+        o.relative_position_sigma_m = sigma_b;
+        o.stamp_ns = *stamp;
+        o
+    };
+    let phi = (-dt_s / tau_s).exp();
+    let drive = sigma_b * (1.0 - phi * phi).sqrt();
+    let gauss3 = |rng: &mut ChaCha8Rng| {
+        Vector3::new(
+            StandardNormal.sample(&mut *rng),
+            StandardNormal.sample(&mut *rng),
+            StandardNormal.sample(&mut *rng),
+        )
+    };
+    let mut sum_sq = Vector3::zeros();
+    let trials = 2000;
+    for _ in 0..trials {
+        let mut bias = gauss3(&mut rng) * sigma_b;
+        let mut acc = WahbaAccumulator::default();
+        for f in &frames {
+            acc.add(&make(f, &bias));
+            bias = bias * phi + gauss3(&mut rng) * drive;
+        }
+        let est = acc
+            .solve(&SolveConfig::default(), &Prior::default())
+            .unwrap();
+        let d = (truth.inverse() * est.pod_from_body.to_rotation_matrix()).scaled_axis();
+        sum_sq += d.component_mul(&d);
+    }
+    let mut acc = WahbaAccumulator::default();
+    let mut sens = BiasSensitivity::default();
+    for f in &frames {
+        let o = make(f, &Vector3::zeros());
+        acc.add(&o);
+        sens.add(&o);
+    }
+    let info = acc.information();
+    let predicted = sens.covariance_for(index, &info, None);
+    let constant = sens.covariance_for(0, &info, None);
+    let worst = sens.covariance(&info, None);
+    for k in 0..3 {
+        let emp = (sum_sq[k] / trials as f64).sqrt();
+        let pred = predicted[(k, k)].sqrt();
+        eprintln!(
+            "drift axis {k}: empirical {emp:.3e} predicted {pred:.3e} (constant-bias model {:.3e})",
+            constant[(k, k)].sqrt()
+        );
+        assert!(
+            (pred / emp - 1.0).abs() < 0.25,
+            "axis {k}: predicted {pred:e} vs {emp:e}"
+        );
+    }
+    // The reported term is the worst hypothesis on yaw/pitch (body z/y): at least this one.
+    assert!(worst[(1, 1)] + worst[(2, 2)] >= predicted[(1, 1)] + predicted[(2, 2)]);
+}

@@ -1,7 +1,9 @@
 //! Experiments: the paper's Section 5 ([`paper`]) and the emergency calibration
 //! protocols ([`protocols`]), run on the simulator and judged with the engine.
 
+pub mod breakdown;
 pub mod common;
+pub mod coverage;
 pub mod paper;
 pub mod plot;
 pub mod protocols;

@@ -1,0 +1,67 @@
+//! Issue 10, item 2: a tracker that follows a decoy 47 m from the cooperative target for
+//! contiguous stretches of seconds (`swarm_sim::experiments::breakdown`; the full curve is
+//! `swarm-sim experiment breakdown`, docs/ESTIMATOR.md).
+//!
+//! Tolerances: the clean flight's error is ~0.015° (GNSS-limited); a calibration pulled by
+//! the decoy is off by a good part of the decoy's 1.2–2.2° (47 m at 1.2–2.2 km), so a bar
+//! of 0.1° separates the two by a factor of 10 either way.
+
+use swarm_sim::experiments::breakdown::{self, Run};
+
+const BAR_DEG: f64 = 0.1;
+
+fn worst_deg(p: &swarm_sim::experiments::coverage::SolvePoint) -> f64 {
+    p.error_rad[0].abs().max(p.error_rad[1].abs()).to_degrees()
+}
+
+fn runs(shares: &[f64]) -> Vec<Run> {
+    breakdown::run(shares, 2).expect("the breakdown runs")
+}
+
+#[test]
+fn offline_calibration_survives_a_decoy_on_up_to_70_percent_of_the_frames() {
+    for r in runs(&[0.0, 0.5, 0.7]) {
+        let p = r.offline.expect("calibrates");
+        eprintln!(
+            "share {} seed {}: {p:?} rejected {}",
+            r.share, r.seed, r.offline_rejected
+        );
+        assert!(
+            (r.measured_share - r.share).abs() < 0.03,
+            "decoy share {} asked, {} flown",
+            r.share,
+            r.measured_share
+        );
+        assert!(
+            worst_deg(&p) < BAR_DEG,
+            "share {} seed {}: {:.3}° off ({p:?})",
+            r.share,
+            r.seed,
+            worst_deg(&p)
+        );
+        assert!(p.converged, "share {} seed {}: {p:?}", r.share, r.seed);
+        assert!(p.z()[0] <= 3.0 && p.z()[1] <= 3.0, "{p:?}");
+    }
+}
+
+#[test]
+fn online_calibration_survives_40_percent_and_never_says_converged_when_wrong() {
+    for r in runs(&[0.4, 0.6]) {
+        let last = r.online.last().copied().expect("solves");
+        eprintln!("share {} seed {}: end {last:?}", r.share, r.seed);
+        if r.share <= 0.4 {
+            assert!(last.converged && worst_deg(&last) < BAR_DEG, "{last:?}");
+        }
+        // Whatever the share: a wrong lock that survives shows in σ.
+        for p in r.online.iter().filter(|p| p.converged) {
+            assert!(
+                p.z()[0] <= 3.0 && p.z()[1] <= 3.0,
+                "share {} seed {} at {:.0} s: converged but {:?}σ off",
+                r.share,
+                r.seed,
+                p.t_s,
+                p.z()
+            );
+        }
+    }
+}

@@ -1,0 +1,96 @@
+//! Issue 10, item 1: whenever a calibration says `converged`, its σ can be believed. A
+//! Monte Carlo campaign over varied flights (`swarm_sim::experiments::coverage`; the full
+//! 210-flight version is `swarm-sim experiment coverage`, docs/ESTIMATOR.md) judges every
+//! solve, online and offline, against the simulation's truth.
+//!
+//! Tolerances: an honest Gaussian σ puts 95.4 % of errors within 2σ and 99.73 % within 3σ
+//! per axis. The issue asks for ≥ 90 % and ≥ 99 %. Consecutive solves of one flight are
+//! strongly correlated (they share most of their data), so the campaign's effective sample
+//! is closer to its number of converging flights than to its number of solves; the bars
+//! are the issue's, not tightened to the Gaussian's.
+
+use boresight_engine::calibrate::GnssErrorPersistence;
+use boresight_engine::online::OnlineConfig;
+use swarm_sim::experiments::coverage::{Coverage, FlightResult, campaign, coverage, demo_campaign};
+
+/// Flights in the CI campaign: four of each of the seven geometries (debug build: ~1 min
+/// on 2 cores).
+const FLIGHTS: u64 = 28;
+const SEED: u64 = 1;
+
+fn check(name: &str, c: &Coverage, least_solves: usize) {
+    eprintln!("{name}: {c:?}");
+    assert!(
+        c.converged >= least_solves && c.flights_converging * 4 >= c.flights,
+        "{name}: too few converged solves to judge ({c:?})"
+    );
+    assert!(
+        c.share_within(1) >= 0.99,
+        "{name}: only {:.2} % of converged solves within 3σ on the worse axis ({c:?})",
+        100.0 * c.share_within(1)
+    );
+    assert!(
+        c.share_within(0) >= 0.90,
+        "{name}: only {:.2} % within 2σ on the worse axis ({c:?})",
+        100.0 * c.share_within(0)
+    );
+}
+
+fn run(config: &OnlineConfig, flights: u64, offline_step_s: f64) -> Vec<FlightResult> {
+    campaign(SEED, flights, 2, offline_step_s, config).expect("the campaign runs")
+}
+
+#[test]
+fn sigma_is_honest_at_every_converged_solve_online_and_offline() {
+    let results = run(&OnlineConfig::default(), FLIGHTS, 15.0);
+    // Online solves once a second, offline every 15 s of tracking.
+    check("online", &coverage(&results, |f| &f.online), 300);
+    check("offline", &coverage(&results, |f| &f.offline), 30);
+}
+
+/// The campaign can fail: with the engine's σ as it was before issue 10 (5 s jackknife
+/// blocks, so none in a flight's first 25 s, and a GNSS consider term for a constant bias
+/// only) the same flights miss the bars.
+#[test]
+fn the_campaign_catches_the_overconfident_sigma_of_before() {
+    let mut config = OnlineConfig {
+        block_s: 5.0,
+        ..OnlineConfig::default()
+    };
+    config.calibration.gnss_error_persistence = GnssErrorPersistence::Constant;
+    let results = run(&config, 14, 0.0);
+    let online = coverage(&results, |f| &f.online);
+    eprintln!("before: {online:?}");
+    assert!(
+        online.share_within(0) < 0.90 || online.share_within(1) < 0.99,
+        "the old σ passes: {online:?}"
+    );
+    assert!(online.flights_with_miss_3sigma >= 2, "{online:?}");
+}
+
+/// The README's demo (`boresight demo` flies `scenarios/swarm-demo.toml`): every UAV's
+/// live calibration, solved once a second, over seeds 1–2 (`swarm-sim experiment coverage`
+/// does seeds 1–6 in the docs). Before issue 10, 25 of the 36
+/// UAV-seeds of seeds 1–6 had a converged row beyond 3σ (worst 14σ).
+#[test]
+fn the_demos_live_rows_that_say_converged_are_within_3_sigma() {
+    let results = demo_campaign(1..=2, &OnlineConfig::default()).expect("the demo runs");
+    let flights: Vec<&FlightResult> = results.iter().map(|(_, _, f)| f).collect();
+    let c = coverage(flights.iter().copied(), |f| &f.online);
+    eprintln!("demo: {c:?}");
+    for (seed, vehicle, f) in &results {
+        assert!(
+            f.online.last().is_some_and(|p| p.converged),
+            "seed {seed} {vehicle} does not converge by the end"
+        );
+        for p in f.online.iter().filter(|p| p.converged) {
+            let z = p.z();
+            assert!(
+                z[0] <= 3.0 && z[1] <= 3.0,
+                "seed {seed} {vehicle} at {:.0} s: {z:?} ({p:?})",
+                p.t_s
+            );
+        }
+    }
+    assert!(c.share_within(0) >= 0.90, "{c:?}");
+}
