@@ -71,7 +71,7 @@ fn the_campaign_catches_the_overconfident_sigma_of_before() {
 /// The README's demo (`boresight demo` flies `scenarios/swarm-demo.toml`): every UAV's
 /// live calibration, solved once a second, over seeds 1–2 (`swarm-sim experiment coverage`
 /// does seeds 1–6 in the docs). Before issue 10, 25 of the 36
-/// UAV-seeds of seeds 1–6 had a converged row beyond 3σ (worst 14σ).
+/// UAV-seeds of seeds 1–6 had a converged row beyond 3σ (worst 11.8σ).
 #[test]
 fn the_demos_live_rows_that_say_converged_are_within_3_sigma() {
     let results = demo_campaign(1..=2, &OnlineConfig::default()).expect("the demo runs");
