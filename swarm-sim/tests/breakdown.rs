@@ -65,3 +65,41 @@ fn online_calibration_survives_40_percent_and_never_says_converged_when_wrong() 
         }
     }
 }
+
+/// A decoy that dominates the start (22 of the first 26 s) and then disappears: the online
+/// estimate starts on it, and the frames its gate rejects, agreeing among themselves,
+/// outgrow it and take over (without that rival the estimate stayed 0.6–1.4° off).
+#[test]
+fn online_calibration_recovers_from_a_decoy_that_dominates_the_start() {
+    use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
+    use boresight_engine::wahba::Prior;
+    use boresight_schemas::VehicleId;
+    for seed in [1, 3] {
+        let text =
+            breakdown::scenario_with_windows(&[[0.0, 8.0], [10.0, 18.0], [20.0, 26.0]], seed);
+        let scenario = swarm_sim::Scenario::from_toml(&text).expect("valid");
+        let out = swarm_sim::simulate(&scenario, seed).expect("simulates");
+        let truth = &out.truth.vehicles["uav-1"].mount_deg;
+        let uav = VehicleId::new("uav-1").expect("id");
+        let mut online = OnlineCalibrator::new(uav, OnlineConfig::default(), Prior::default());
+        for m in &out.messages {
+            online.push(m);
+            online.process();
+        }
+        online.flush();
+        let c = online.solve().expect("a calibration");
+        let err = [
+            c.yaw_rad.to_degrees() - truth[0],
+            c.pitch_rad.to_degrees() - truth[1],
+        ];
+        eprintln!(
+            "seed {seed}: swaps {} error {err:?} {c:?}",
+            online.rival_swaps()
+        );
+        assert!(online.rival_swaps() >= 1, "seed {seed}: no take-over");
+        assert!(
+            c.converged && err[0].abs() < BAR_DEG && err[1].abs() < BAR_DEG,
+            "seed {seed}: {err:?}"
+        );
+    }
+}

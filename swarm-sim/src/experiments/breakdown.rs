@@ -38,6 +38,17 @@ pub const SHARES: [f64; 8] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
 
 /// The scenario for one run: decoy `share` of each period, direction from `seed`.
 pub fn scenario(share: f64, seed: u64) -> String {
+    let mut windows = Vec::new();
+    let mut k = 0.0;
+    while share > 0.0 && k * PERIOD_S < DURATION_S {
+        windows.push([k * PERIOD_S, k * PERIOD_S + share * PERIOD_S]);
+        k += 1.0;
+    }
+    scenario_with_windows(&windows, seed)
+}
+
+/// The same flight with the decoy followed during `windows` (`[start, end]`, s).
+pub fn scenario_with_windows(windows: &[[f64; 2]], seed: u64) -> String {
     let mut rng = ChaCha20Rng::seed_from_u64(seed.wrapping_mul(7919));
     let bearing = rng.random::<f64>() * std::f64::consts::TAU;
     let mount = [
@@ -45,16 +56,10 @@ pub fn scenario(share: f64, seed: u64) -> String {
         rng.random_range(-3.0..3.0),
         rng.random_range(-1.5..1.5),
     ];
-    let mut windows = Vec::new();
-    let mut k = 0.0;
-    while share > 0.0 && k * PERIOD_S < DURATION_S {
-        windows.push(format!(
-            "[{:.2}, {:.2}]",
-            k * PERIOD_S,
-            k * PERIOD_S + share * PERIOD_S
-        ));
-        k += 1.0;
-    }
+    let windows: Vec<String> = windows
+        .iter()
+        .map(|w| format!("[{:.2}, {:.2}]", w[0], w[1]))
+        .collect();
     format!(
         r#"
 name = "decoy"
