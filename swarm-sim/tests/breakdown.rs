@@ -45,12 +45,16 @@ fn offline_calibration_survives_a_decoy_on_up_to_70_percent_of_the_frames() {
 }
 
 #[test]
-fn online_calibration_survives_40_percent_and_never_says_converged_when_wrong() {
-    for r in runs(&[0.4, 0.6]) {
+fn online_calibration_survives_60_percent_and_never_says_converged_when_wrong() {
+    for r in runs(&[0.5, 0.6, 0.7]) {
         let last = r.online.last().copied().expect("solves");
         eprintln!("share {} seed {}: end {last:?}", r.share, r.seed);
-        if r.share <= 0.4 {
-            assert!(last.converged && worst_deg(&last) < BAR_DEG, "{last:?}");
+        if r.share <= 0.6 {
+            assert!(
+                last.converged && worst_deg(&last) < BAR_DEG,
+                "share {}: {last:?}",
+                r.share
+            );
         }
         // Whatever the share: a wrong lock that survives shows in σ.
         for p in r.online.iter().filter(|p| p.converged) {

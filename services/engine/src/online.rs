@@ -90,6 +90,9 @@ pub const WARMUP_SETTLED_RATIO: f64 = 3.0;
 /// time (each refresh gates the whole set together).
 pub const WARMUP_REFRESH_S: f64 = 1.0;
 
+/// The rival replaces the estimate when its precision is this many times the estimate's.
+pub const RIVAL_TAKEOVER_RATIO: f64 = 2.0;
+
 /// …and when gating the warm-up set together rejects at most this share of it.
 pub const WARMUP_MAX_OUTLIER_SHARE: f64 = 0.1;
 
@@ -213,6 +216,20 @@ impl Gated {
         }
     }
 
+    /// What the estimate rests on: its frames' weights (accumulated and in the warm-up
+    /// set) over its unit-weight variance (at least 1). 0 without an estimate.
+    fn precision(&self) -> f64 {
+        let Some(uw) = self
+            .latest
+            .or(self.provisional)
+            .map(|s| s.unit_weight_sigma.max(1.0))
+        else {
+            return 0.0;
+        };
+        let waiting: f64 = self.warmup.iter().map(|(o, _)| o.weight).sum();
+        (self.segment.acc.sum_w() + waiting) / (uw * uw)
+    }
+
     /// Whether the warm-up set should now be gated together for good.
     fn warmup_done(&self, config: &OnlineConfig) -> bool {
         let n = self.warmup.len();
@@ -241,7 +258,10 @@ impl Gated {
         let contested = rejected as f64 > WARMUP_MAX_OUTLIER_SHARE * self.warmup.len() as f64;
         self.settled = match (&solution, self.warmup.last()) {
             (Some(s), Some((newest, _))) if s.observable && !contested => {
-                let own = s.unit_weight_sigma.max(1e-12) / newest.weight.sqrt();
+                // The frame's σ from its weight alone, not scaled by the estimate's
+                // unit-weight σ: an estimate that took in a decoy and the target together has
+                // a large one, which would make its own uncertainty look small beside it.
+                let own = 1.0 / newest.weight.sqrt();
                 prediction_sigma_rad(&newest.l_body, &s.covariance_body_rad2)
                     <= WARMUP_SETTLED_RATIO * own
             }
@@ -553,9 +573,21 @@ impl OnlineCalibrator {
         if obs.stamp_ns >= self.rival_check_at_ns {
             self.rival_check_at_ns =
                 obs.stamp_ns + (self.config.gate_refresh_s.max(0.0) * 1e9) as u64;
-            if self.rival.latest.is_some_and(|s| s.observable)
-                && self.rival.segment.used > self.total.segment.used
+            // Support is precision, not a count: the weights over the unit-weight variance.
+            // An estimate that started between a decoy and the target takes in both, its
+            // residuals grow (unit-weight σ 6 → 27 in a run with the decoy on half the
+            // frames) and so does its gate; counting frames, it would always stay ahead.
+            let rival_observable = self
+                .rival
+                .latest
+                .or(self.rival.provisional)
+                .is_some_and(|s| s.observable);
+            if rival_observable
+                && self.rival.precision() > RIVAL_TAKEOVER_RATIO * self.total.precision()
             {
+                if self.rival.latest.is_none() {
+                    self.rival.flush_warmup(&self.config, &self.prior);
+                }
                 std::mem::swap(&mut self.total, &mut self.rival);
                 self.rival_swaps += 1;
             }
