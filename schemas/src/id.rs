@@ -1,4 +1,5 @@
 use std::fmt;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -6,9 +7,12 @@ use serde::{Deserialize, Serialize};
 ///
 /// The same string names the vehicle in logs, in zenoh key expressions and in
 /// iceoryx2 service names, which is why the alphabet is this narrow.
+///
+/// Shared, not owned: every message, key and map entry carries one, and a host of a
+/// thousand vehicles clones them millions of times a second (a count, not a copy).
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
-pub struct VehicleId(String);
+pub struct VehicleId(Arc<str>);
 
 /// Why a string is not a [`VehicleId`].
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -48,7 +52,7 @@ impl VehicleId {
         if id.len() > Self::MAX_LEN {
             return Err(VehicleIdError::TooLong(id));
         }
-        Ok(Self(id))
+        Ok(Self(Arc::from(id)))
     }
 
     /// The identifier as a string slice.
@@ -73,7 +77,7 @@ impl TryFrom<&str> for VehicleId {
 
 impl From<VehicleId> for String {
     fn from(value: VehicleId) -> Self {
-        value.0
+        value.0.as_ref().to_owned()
     }
 }
 

@@ -101,6 +101,11 @@ const RECENT: Duration = Duration::from_secs(4);
 /// At most this many fixes per vehicle (10 Hz for 4 s, and then some).
 const RECENT_MAX: usize = 64;
 
+/// Touched calibrators are processed at most this often: a fleet's producers wake the
+/// host a hundred times a second, and each wake is a frame or two per vehicle. What
+/// waits is processed by the next wake after this, or by the solve tick.
+const PROCESS_EVERY: Duration = Duration::from_millis(20);
+
 /// A fix equal to the one before it, this soon after, is the same put twice.
 const REPEAT: Duration = Duration::from_millis(100);
 
@@ -123,6 +128,7 @@ struct Loop {
     touched: Vec<usize>,
     /// Every vehicle's geo (`None` only while starting).
     geo_in: Option<Every<Message>>,
+    processed_at: Instant,
 }
 
 /// Runs the calibrators of `vehicles` (plus `[serve] vehicles`; with fleet inputs and
@@ -157,6 +163,7 @@ pub async fn run(
         own_messages: 0,
         touched: Vec::new(),
         geo_in: None,
+        processed_at: Instant::now(),
     };
     for v in &wanted {
         host.add(v.clone()).await?;
@@ -228,7 +235,9 @@ pub async fn run(
                         break;
                     }
                 }
-                host.process_touched();
+                if host.processed_at.elapsed() >= PROCESS_EVERY {
+                    host.process_touched();
+                }
             }
             _ = tick.tick() => {
                 if let Err(e) = host.tick().await {
@@ -414,6 +423,7 @@ impl Loop {
     }
 
     fn process_touched(&mut self) {
+        self.processed_at = Instant::now();
         for k in self.touched.drain(..) {
             let slot = &mut self.slots[k];
             slot.touched = false;

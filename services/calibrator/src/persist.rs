@@ -2,6 +2,7 @@
 //! disk, rename it over the old one, flush the directory. A reader sees the old state or
 //! the new one, never half of either.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -31,9 +32,9 @@ pub fn save(path: &Path, state: &PersistedState) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes `state` like [`save`] but leaves the directory's own flush to the caller: a
-/// host persisting many vehicles in one directory flushes it once per round.
-fn save_unsynced_dir(path: &Path, state: &PersistedState) -> anyhow::Result<()> {
+/// Writes `state` to the temporary file beside `path`, not yet flushed: a host flushes
+/// a round of them with one `syncfs` (see [`write_round`]).
+fn write_unsynced(path: &Path, state: &PersistedState) -> anyhow::Result<PathBuf> {
     let dir = path.parent().unwrap_or(Path::new("."));
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let tmp = path.with_extension("json.tmp");
@@ -41,10 +42,23 @@ fn save_unsynced_dir(path: &Path, state: &PersistedState) -> anyhow::Result<()> 
     let mut file = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
     file.write_all(&bytes)
         .with_context(|| format!("cannot write {}", tmp.display()))?;
-    file.sync_all()
-        .with_context(|| format!("cannot flush {}", tmp.display()))?;
-    drop(file);
-    fs::rename(&tmp, path).with_context(|| format!("cannot rename onto {}", path.display()))
+    Ok(tmp)
+}
+
+/// Flushes the written temporary files: the file systems of their directories at once
+/// (`syncfs`: one disk flush for a round of hundreds, where a flush per file was a
+/// tenth of a large host's CPU), or, where that fails, file by file.
+fn flush_written(written: &[(PathBuf, PathBuf)], dirs: &BTreeSet<PathBuf>) -> std::io::Result<()> {
+    let whole = dirs
+        .iter()
+        .try_for_each(|dir| File::open(dir).and_then(|d| Ok(rustix::fs::syncfs(&d)?)));
+    if whole.is_ok() {
+        return Ok(());
+    }
+    for (tmp, _) in written {
+        File::open(tmp)?.sync_all()?;
+    }
+    Ok(())
 }
 
 /// Persists many vehicles' states off the event loop: the loop hands over the newest
@@ -140,33 +154,7 @@ fn write_rounds(shared: &Shared) {
             }
             (std::mem::take(&mut q.pending), q.closing)
         };
-        let mut dirs = std::collections::BTreeSet::new();
-        let mut failed = 0;
-        for (path, state) in &round {
-            match save_unsynced_dir(path, state) {
-                Ok(()) => {
-                    if last_error.remove(path).is_some() {
-                        tracing::info!(path = %path.display(), "persisting works again");
-                    }
-                    dirs.insert(path.parent().unwrap_or(Path::new(".")).to_path_buf());
-                }
-                Err(e) => {
-                    failed += 1;
-                    // Say it once per path and reason, not twice a second.
-                    let text = format!("{e:#}");
-                    if last_error.get(path) != Some(&text) {
-                        tracing::warn!(path = %path.display(), "cannot persist the calibration: {text}");
-                        last_error.insert(path.clone(), text);
-                    }
-                }
-            }
-        }
-        for dir in dirs {
-            // The renames themselves must reach the disk too.
-            if let Err(e) = File::open(&dir).and_then(|d| d.sync_all()) {
-                tracing::warn!(dir = %dir.display(), "cannot flush the state directory: {e}");
-            }
-        }
+        let failed = write_round(&round, &mut last_error);
         if failed > 0
             && let Ok(mut q) = shared.queue.lock()
         {
@@ -179,6 +167,69 @@ fn write_rounds(shared: &Shared) {
             }
         }
     }
+}
+
+/// Writes one round: every file to its temporary, all flushed together, then each
+/// renamed into place and each directory flushed (the renames must reach the disk
+/// too). A crash at any point leaves every state file whole, old or new. Returns the
+/// number of states not persisted.
+fn write_round(
+    round: &BTreeMap<PathBuf, PersistedState>,
+    last_error: &mut BTreeMap<PathBuf, String>,
+) -> u64 {
+    let mut failed = 0;
+    let mut report = |path: &Path, e: anyhow::Error, failed: &mut u64| {
+        *failed += 1;
+        // Say it once per path and reason, not at every round.
+        let text = format!("{e:#}");
+        if last_error.get(path) != Some(&text) {
+            tracing::warn!(path = %path.display(), "cannot persist the calibration: {text}");
+            last_error.insert(path.to_path_buf(), text);
+        }
+    };
+    let mut written = Vec::with_capacity(round.len());
+    let mut dirs = BTreeSet::new();
+    for (path, state) in round {
+        match write_unsynced(path, state) {
+            Ok(tmp) => {
+                dirs.insert(path.parent().unwrap_or(Path::new(".")).to_path_buf());
+                written.push((tmp, path.clone()));
+            }
+            Err(e) => report(path, e, &mut failed),
+        }
+    }
+    if let Err(e) = flush_written(&written, &dirs) {
+        for (_, path) in &written {
+            report(
+                path,
+                anyhow::anyhow!("cannot flush the state files: {e}"),
+                &mut failed,
+            );
+        }
+        return failed;
+    }
+    let mut recovered = Vec::new();
+    for (tmp, path) in &written {
+        match fs::rename(tmp, path) {
+            Ok(()) => recovered.push(path),
+            Err(e) => report(
+                path,
+                anyhow::Error::new(e).context(format!("cannot rename onto {}", path.display())),
+                &mut failed,
+            ),
+        }
+    }
+    for dir in dirs {
+        if let Err(e) = File::open(&dir).and_then(|d| d.sync_all()) {
+            tracing::warn!(dir = %dir.display(), "cannot flush the state directory: {e}");
+        }
+    }
+    for path in recovered {
+        if last_error.remove(path).is_some() {
+            tracing::info!(path = %path.display(), "persisting works again");
+        }
+    }
+    failed
 }
 
 /// Reads a state written by [`save`]; `Ok(None)` when there is none.

@@ -741,6 +741,23 @@ pub struct ReceiveOptions {
     pub fallback: Duration,
 }
 
+/// The size of the next batch: about the last one's (a fleet's batch is thousands of
+/// samples; grown one push at a time it is copied a dozen times).
+#[derive(Default)]
+struct BatchSize {
+    last: usize,
+}
+
+impl BatchSize {
+    fn batch(&self) -> Vec<Received> {
+        Vec::with_capacity(self.last + self.last / 8)
+    }
+
+    fn saw(&mut self, batch: &[Received]) {
+        self.last = batch.len();
+    }
+}
+
 /// Receives own streams until `stop` turns true or `on_batch` returns false: sleeps on
 /// a `WaitSet` until a producer notifies (or `fallback` passes), drains what waits and
 /// hands it over as one batch. Runs on the caller's thread (iceoryx2 ports are not
@@ -778,6 +795,7 @@ pub fn receive(
             }
             on_ready();
             let mut woken = vec![false; ports.len()];
+            let mut sized = BatchSize::default();
             while !stop.load(Ordering::Relaxed) {
                 let mut all = false;
                 waitset
@@ -793,7 +811,7 @@ pub fn receive(
                         CallbackProgression::Continue
                     })
                     .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
-                let mut batch = Vec::new();
+                let mut batch = sized.batch();
                 for (k, (subscriber, wake)) in ports.iter().enumerate() {
                     if !(all || woken[k]) {
                         continue;
@@ -803,6 +821,7 @@ pub fn receive(
                     let v = subscriber.vehicle().clone();
                     subscriber.drain(|m| batch.push((Some(v.clone()), m)))?;
                 }
+                sized.saw(&batch);
                 if !batch.is_empty() && !on_batch(batch) {
                     break;
                 }
@@ -815,12 +834,13 @@ pub fn receive(
                 .attach_notification(&wake.listener)
                 .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
             on_ready();
+            let mut sized = BatchSize::default();
             while !stop.load(Ordering::Relaxed) {
                 waitset
                     .wait_and_process_once(|_| CallbackProgression::Continue)
                     .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
                 wake.clear();
-                let mut batch = Vec::new();
+                let mut batch = sized.batch();
                 subscriber.drain(|slot, m| {
                     let vehicle = match &m {
                         Ok(message) => Some(message.vehicle().clone()),
@@ -835,6 +855,7 @@ pub fn receive(
                         batch.push((vehicle, m));
                     }
                 })?;
+                sized.saw(&batch);
                 if !batch.is_empty() && !on_batch(batch) {
                     break;
                 }
