@@ -300,6 +300,7 @@ fn ground_unit(opts: &GenerateOptions, cell: &Cell, g: usize, slot: usize) -> Ve
             sigma_m: 0.3,
             tau_s: 30.0,
             white_sigma_m: 0.1,
+            vertical_scale: 1.0,
         }),
         attitude: None,
         pod: None,
@@ -446,6 +447,7 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
             sigma_m: round_to(uniform(&mut rng, 0.4, 0.6), 0.01),
             tau_s: 60.0,
             white_sigma_m: 0.15,
+            vertical_scale: 1.0,
         }),
         pod: Some(PodSpec {
             mount_deg,

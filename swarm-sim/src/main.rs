@@ -128,11 +128,24 @@ enum Experiment {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°.
+    /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°
+    /// online, with standard and with RTK positioning (issue 10).
     Protocols {
-        /// Runs per protocol.
+        /// Seeds per protocol and positioning (1..=N).
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Also the RTK ablations: tracker, attitude, gimbal noise halved, then all three.
+        #[arg(long)]
+        ablation: bool,
+        /// Worker threads.
         #[arg(long, default_value_t = 1)]
-        runs: u64,
+        threads: usize,
+        /// Instead: the offline table (growing prefixes, standard positioning), N runs.
+        #[arg(long)]
+        offline_runs: Option<u64>,
+        /// Directory for protocols.md.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -327,10 +340,33 @@ fn main() -> anyhow::Result<()> {
         }
         #[cfg(feature = "experiments")]
         Command::Experiment {
-            which: Experiment::Protocols { runs },
+            which:
+                Experiment::Protocols {
+                    seeds,
+                    ablation,
+                    threads,
+                    offline_runs,
+                    out,
+                },
         } => {
-            let (_, report) = swarm_sim::experiments::protocols::run(runs.max(1))?;
+            use swarm_sim::experiments::protocols;
+            let report = if let Some(runs) = offline_runs {
+                protocols::run(runs.max(1))?.1
+            } else {
+                let mut variants = vec![protocols::Variant::STANDARD, protocols::Variant::RTK];
+                if ablation {
+                    variants.extend(protocols::Variant::rtk_ablations());
+                }
+                let results = protocols::run_online(seeds.max(1), &variants, threads)?;
+                protocols::render_online(&results)
+            };
             println!("{report}");
+            if let Some(dir) = out {
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+                std::fs::write(dir.join("protocols.md"), &report)
+                    .with_context(|| format!("cannot write {}", dir.display()))?;
+            }
         }
     }
     Ok(())

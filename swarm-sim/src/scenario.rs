@@ -298,11 +298,53 @@ pub struct GnssSpec {
     /// White error on top, 1σ per axis, m.
     #[serde(default)]
     pub white_sigma_m: f64,
+    /// Vertical (down-axis) error as a multiple of the horizontal one, both the
+    /// correlated and the white part (1 = isotropic; RTK: about 2). `v_acc_m` reports it.
+    #[serde(default = "default_vertical_scale", skip_serializing_if = "is_one")]
+    pub vertical_scale: f64,
 }
 
 fn default_tau() -> f64 {
     60.0
 }
+
+fn default_vertical_scale() -> f64 {
+    1.0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+impl GnssSpec {
+    /// RTK-grade positioning (fixed carrier-phase solution, a nearby base): 1 cm
+    /// Gauss–Markov error per horizontal axis drifting slowly (τ 300 s) with 0.5 cm white
+    /// on top, vertical twice that (h_acc 1.1 cm, v_acc 2.2 cm). A surveyed point gets a
+    /// 1 cm horizontal, 2 cm vertical survey error. Keeps `mode`, `rate_hz`, `phase_s`.
+    pub fn rtk(&self) -> Self {
+        let (sigma_m, white_sigma_m) = match self.mode {
+            GnssMode::Moving => (RTK_SIGMA_M, RTK_WHITE_SIGMA_M),
+            GnssMode::Surveyed => (RTK_SIGMA_M, 0.0),
+        };
+        Self {
+            sigma_m,
+            tau_s: RTK_TAU_S,
+            white_sigma_m,
+            vertical_scale: RTK_VERTICAL_SCALE,
+            ..self.clone()
+        }
+    }
+}
+
+/// [`GnssSpec::rtk`]: correlated horizontal error, 1σ per axis, m.
+pub const RTK_SIGMA_M: f64 = 0.01;
+/// [`GnssSpec::rtk`]: white horizontal error, 1σ per axis, m.
+pub const RTK_WHITE_SIGMA_M: f64 = 0.005;
+/// [`GnssSpec::rtk`]: correlation time of the drift, s.
+pub const RTK_TAU_S: f64 = 300.0;
+/// [`GnssSpec::rtk`]: vertical error over horizontal.
+pub const RTK_VERTICAL_SCALE: f64 = 2.0;
 
 /// An electro-optical pod.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -597,6 +639,7 @@ impl Scenario {
                 non_negative(&format!("{q}.sigma_m"), g.sigma_m)?;
                 positive(&format!("{q}.tau_s"), g.tau_s)?;
                 non_negative(&format!("{q}.white_sigma_m"), g.white_sigma_m)?;
+                positive(&format!("{q}.vertical_scale"), g.vertical_scale)?;
             }
             if let Some(a) = &v.attitude {
                 let q = format!("{p}.attitude");

@@ -72,7 +72,11 @@ pub(crate) struct GnssSource {
     sigma_m: f64,
     tau_s: f64,
     white_sigma_m: f64,
+    /// Reported 1σ per horizontal axis (`h_acc_m`) and vertically (`v_acc_m`), m.
     accuracy_m: f64,
+    v_accuracy_m: f64,
+    /// Down-axis error over a horizontal axis's.
+    vertical_scale: f64,
     /// First-order Gauss–Markov error per NED axis.
     correlated: Vector3<f64>,
     last_t_s: f64,
@@ -90,8 +94,10 @@ impl GnssSource {
     ) -> Self {
         let mut rng = rng_for(seed, id.as_str(), "gnss");
         // Started in its stationary distribution.
-        let correlated =
-            Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * gnss.sigma_m;
+        let scale = Vector3::new(1.0, 1.0, gnss.vertical_scale);
+        let correlated = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng))
+            .component_mul(&scale)
+            * gnss.sigma_m;
         let surveyed = match gnss.mode {
             GnssMode::Surveyed => Some(offset_geodetic(&model.geodetic(0.0), &correlated)),
             GnssMode::Moving => None,
@@ -104,6 +110,8 @@ impl GnssSource {
             tau_s: gnss.tau_s,
             white_sigma_m: gnss.white_sigma_m,
             accuracy_m: gnss.sigma_m.hypot(gnss.white_sigma_m),
+            v_accuracy_m: gnss.sigma_m.hypot(gnss.white_sigma_m) * gnss.vertical_scale,
+            vertical_scale: gnss.vertical_scale,
             correlated,
             last_t_s: 0.0,
             surveyed,
@@ -131,11 +139,14 @@ impl GnssSource {
                     let rng = &mut self.rng;
                     let phi = (-(t - self.last_t_s).max(0.0) / self.tau_s).exp();
                     let drive = self.sigma_m * (1.0 - phi * phi).sqrt();
+                    let scale = Vector3::new(1.0, 1.0, self.vertical_scale);
                     self.correlated = self.correlated * phi
-                        + Vector3::new(gauss(rng), gauss(rng), gauss(rng)) * drive;
+                        + Vector3::new(gauss(rng), gauss(rng), gauss(rng)).component_mul(&scale)
+                            * drive;
                     self.last_t_s = t;
-                    let white =
-                        Vector3::new(gauss(rng), gauss(rng), gauss(rng)) * self.white_sigma_m;
+                    let white = Vector3::new(gauss(rng), gauss(rng), gauss(rng))
+                        .component_mul(&scale)
+                        * self.white_sigma_m;
                     let state = model.state(t);
                     (
                         offset_geodetic(&state.geodetic, &(self.correlated + white)),
@@ -151,7 +162,7 @@ impl GnssSource {
                 alt_m: fix.height_m,
                 vel_ned_mps: vel.map(|v| [v.x, v.y, v.z]),
                 h_acc_m: Some(self.accuracy_m),
-                v_acc_m: Some(self.accuracy_m),
+                v_acc_m: Some(self.v_accuracy_m),
             }));
         }
     }

@@ -13,8 +13,11 @@ use std::fmt::Write as _;
 use boresight_engine::calibrate::CalibrationConfig;
 use boresight_engine::rotation::{Euler321, wrap_pi};
 
+use boresight_engine::online::OnlineConfig;
+
 use crate::experiments::ExperimentError;
 use crate::experiments::common::{angle_between_deg, calibrate_window, true_mount};
+use crate::experiments::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
 use crate::scenario::Scenario;
 use crate::simulate;
 
@@ -219,6 +222,436 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
             errs.join(", "),
             sig.join(", "),
             obs.join(", ")
+        );
+    }
+    s
+}
+
+// ---------------------------------------------------------------------------------------
+// Online, with standard and with RTK positioning (issue 10, item 5).
+// ---------------------------------------------------------------------------------------
+
+/// Positioning grade of every receiver and surveyed point of a protocol flight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Positioning {
+    /// The scenario's own GNSS (metre-level on UAVs and ground units, 2 cm markers).
+    Standard,
+    /// Every `gnss` replaced by [`GnssSpec::rtk`](crate::scenario::GnssSpec::rtk).
+    Rtk,
+}
+
+/// One way of flying a protocol: positioning, and the calibrated vehicle's noise scaled
+/// (for ablations; 1 = as shipped).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Variant {
+    /// Positioning of every vehicle.
+    pub positioning: Positioning,
+    /// Tracker pixel noise factor.
+    pub pixel_noise_scale: f64,
+    /// Flight-controller attitude noise factor.
+    pub attitude_noise_scale: f64,
+    /// Gimbal encoder noise factor.
+    pub gimbal_noise_scale: f64,
+    /// GNSS error factor (correlated and white, every vehicle and marker; `h_acc_m`,
+    /// `v_acc_m` follow).
+    pub gnss_scale: f64,
+}
+
+impl Variant {
+    /// The scenario as shipped.
+    pub const STANDARD: Self = Self {
+        positioning: Positioning::Standard,
+        pixel_noise_scale: 1.0,
+        attitude_noise_scale: 1.0,
+        gimbal_noise_scale: 1.0,
+        gnss_scale: 1.0,
+    };
+    /// RTK positioning everywhere, noise as shipped.
+    pub const RTK: Self = Self {
+        positioning: Positioning::Rtk,
+        ..Self::STANDARD
+    };
+
+    /// The ablations of the RTK case: one noise source at a time halved, then all three
+    /// sensor noises, then the positioning error.
+    pub fn rtk_ablations() -> [Self; 5] {
+        [
+            Self {
+                pixel_noise_scale: 0.5,
+                ..Self::RTK
+            },
+            Self {
+                attitude_noise_scale: 0.5,
+                ..Self::RTK
+            },
+            Self {
+                gimbal_noise_scale: 0.5,
+                ..Self::RTK
+            },
+            Self {
+                pixel_noise_scale: 0.5,
+                attitude_noise_scale: 0.5,
+                gimbal_noise_scale: 0.5,
+                ..Self::RTK
+            },
+            Self {
+                gnss_scale: 0.5,
+                ..Self::RTK
+            },
+        ]
+    }
+
+    /// Table label.
+    pub fn label(&self) -> String {
+        let mut s = match self.positioning {
+            Positioning::Standard => "standard".to_string(),
+            Positioning::Rtk => "RTK".to_string(),
+        };
+        for (scale, what) in [
+            (self.pixel_noise_scale, "pixel"),
+            (self.attitude_noise_scale, "attitude"),
+            (self.gimbal_noise_scale, "gimbal"),
+        ] {
+            if scale != 1.0 {
+                let _ = write!(s, ", {what} noise ×{scale}");
+            }
+        }
+        if self.gnss_scale != 1.0 {
+            let _ = write!(s, ", GNSS error ×{}", self.gnss_scale);
+        }
+        s
+    }
+
+    /// `scenario` flown this way: positioning on every vehicle, noise on `vehicle`.
+    pub fn apply(&self, scenario: &Scenario, vehicle: &str) -> Scenario {
+        let mut s = scenario.clone();
+        for v in &mut s.vehicles {
+            if self.positioning == Positioning::Rtk {
+                v.gnss = v.gnss.as_ref().map(crate::scenario::GnssSpec::rtk);
+            }
+            if let Some(g) = &mut v.gnss {
+                g.sigma_m *= self.gnss_scale;
+                g.white_sigma_m *= self.gnss_scale;
+            }
+            if v.id != vehicle {
+                continue;
+            }
+            if let Some(a) = &mut v.attitude {
+                a.noise_deg *= self.attitude_noise_scale;
+            }
+            if let Some(p) = &mut v.pod {
+                p.tracker.pixel_noise_px *= self.pixel_noise_scale;
+                p.gimbal.noise_deg *= self.gimbal_noise_scale;
+            }
+        }
+        s
+    }
+}
+
+/// Step of [`OnlineRun::sigma_timeline_deg`], s.
+const TIMELINE_STEP_S: f64 = 5.0;
+
+/// One seed of one protocol, flown through the online calibrator.
+#[derive(Clone, Debug)]
+pub struct OnlineRun {
+    /// Simulation seed.
+    pub seed: u64,
+    /// The first solve that said `converged` (σ yaw and pitch ≤ 0.05°), if any; its
+    /// `t_s` is seconds since the first track.
+    pub first_converged: Option<SolvePoint>,
+    /// The last solve (end of the flight).
+    pub last: Option<SolvePoint>,
+    /// Seconds of tracking in the flight.
+    pub tracked_s: f64,
+    /// (seconds since the first track, [σ yaw, σ pitch] degrees) of the first solve at or
+    /// after every 5 s.
+    pub sigma_timeline_deg: Vec<(f64, [f64; 2])>,
+}
+
+/// Every seed of one protocol × variant.
+#[derive(Clone, Debug)]
+pub struct OnlineProtocolResult {
+    /// Protocol name.
+    pub name: String,
+    /// Calibrated vehicle.
+    pub vehicle: String,
+    /// How it was flown.
+    pub variant: Variant,
+    /// Per seed.
+    pub runs: Vec<OnlineRun>,
+}
+
+impl OnlineProtocolResult {
+    /// Seconds to the first converged solve of converging seeds, sorted.
+    pub fn times_s(&self) -> Vec<f64> {
+        let mut t: Vec<f64> = self
+            .runs
+            .iter()
+            .filter_map(|r| r.first_converged.map(|p| p.t_s))
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t
+    }
+}
+
+/// Flies protocol `PROTOCOLS[index]` on `seed` as `variant` through the engine's online
+/// calibrator (a solve every second of stream time, the service's path).
+pub fn run_online_one(
+    index: usize,
+    variant: &Variant,
+    seed: u64,
+) -> Result<OnlineRun, ExperimentError> {
+    let (name, vehicle, text) = *PROTOCOLS
+        .get(index)
+        .ok_or_else(|| ExperimentError::Setup(format!("no protocol {index}")))?;
+    let scenario =
+        Scenario::from_toml(text).map_err(|e| ExperimentError::Setup(format!("{name}: {e}")))?;
+    let scenario = variant.apply(&scenario, vehicle);
+    scenario
+        .validate()
+        .map_err(|e| ExperimentError::Setup(format!("{name}: {e}")))?;
+    let out = simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
+    let truth = truth_yaw_pitch(&out, vehicle)?;
+    let (online, _) = judge_messages(
+        &out.messages,
+        vehicle,
+        truth,
+        &OnlineConfig::default(),
+        &CalibrationConfig::default(),
+        0.0,
+    )?;
+    let tracked: Vec<f64> = out
+        .frames
+        .iter()
+        .filter(|f| f.vehicle == vehicle)
+        .map(|f| f.exposure_ns as f64 * 1e-9)
+        .collect();
+    let tracked_s = match (tracked.first(), tracked.last()) {
+        (Some(a), Some(b)) => b - a,
+        _ => 0.0,
+    };
+    let mut sigma_timeline_deg = Vec::new();
+    let mut next_s = TIMELINE_STEP_S;
+    for p in &online {
+        if p.t_s >= next_s {
+            sigma_timeline_deg.push((p.t_s, p.sigma_rad.map(f64::to_degrees)));
+            next_s = (p.t_s / TIMELINE_STEP_S).floor() * TIMELINE_STEP_S + TIMELINE_STEP_S;
+        }
+    }
+    Ok(OnlineRun {
+        seed,
+        first_converged: online.iter().find(|p| p.converged).copied(),
+        last: online.last().copied(),
+        tracked_s,
+        sigma_timeline_deg,
+    })
+}
+
+/// Every protocol × variant on seeds `1..=seeds`, on `threads` threads.
+pub fn run_online(
+    seeds: u64,
+    variants: &[Variant],
+    threads: usize,
+) -> Result<Vec<OnlineProtocolResult>, ExperimentError> {
+    let mut jobs = Vec::new();
+    for index in 0..PROTOCOLS.len() {
+        for (k, v) in variants.iter().enumerate() {
+            for seed in 1..=seeds.max(1) {
+                jobs.push((index, k, *v, seed));
+            }
+        }
+    }
+    let threads = threads.max(1);
+    let done: Vec<Result<(usize, usize, OnlineRun), ExperimentError>> =
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..threads)
+                .map(|t| {
+                    let jobs = &jobs;
+                    scope.spawn(move || {
+                        jobs.iter()
+                            .skip(t)
+                            .step_by(threads)
+                            .map(|(i, k, v, seed)| {
+                                run_online_one(*i, v, *seed).map(|r| (*i, *k, r))
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            let mut all = Vec::new();
+            for h in handles {
+                match h.join() {
+                    Ok(v) => all.extend(v),
+                    Err(_) => all.push(Err(ExperimentError::Setup(
+                        "a protocol thread panicked".into(),
+                    ))),
+                }
+            }
+            all
+        });
+    let mut results: Vec<OnlineProtocolResult> = Vec::new();
+    for (name, vehicle, _) in PROTOCOLS {
+        for v in variants {
+            results.push(OnlineProtocolResult {
+                name: name.into(),
+                vehicle: vehicle.into(),
+                variant: *v,
+                runs: vec![],
+            });
+        }
+    }
+    for d in done {
+        let (i, k, r) = d?;
+        if let Some(slot) = results.get_mut(i * variants.len() + k) {
+            slot.runs.push(r);
+        }
+    }
+    for r in &mut results {
+        r.runs.sort_by_key(|x| x.seed);
+    }
+    Ok(results)
+}
+
+/// The Markdown table of [`run_online`].
+pub fn render_online(results: &[OnlineProtocolResult]) -> String {
+    let mut s = String::new();
+    let seeds = results.first().map_or(0, |r| r.runs.len());
+    let _ = writeln!(
+        s,
+        "# Emergency protocols online, standard and RTK positioning ({seeds} seed(s) each)\n"
+    );
+    let _ = writeln!(
+        s,
+        "The engine's online calibrator (solve every 1 s of stream time, the service's path). \
+         converged = σ yaw and σ pitch ≤ {SIGMA_THRESHOLD_DEG}°; seconds from the first track. \
+         Truth error at the first converged solve: worst |estimate − truth| over the converging seeds, \
+         yaw / pitch, and the worst |error|/σ. Seeds that never converge: median σ yaw / pitch at the \
+         flight's end (the last solve; 'converged at end' counts seeds whose last solve is converged).\n"
+    );
+    let _ = writeln!(
+        s,
+        "| protocol | positioning | converged | s to converge median / max | worst truth error then yaw / pitch | worst \\|error\\|/σ then | converged at end | σ at end when not converged (median) | tracked s |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    for r in results {
+        let times = r.times_s();
+        let firsts: Vec<SolvePoint> = r.runs.iter().filter_map(|x| x.first_converged).collect();
+        let (time_txt, err_txt, z_txt) = if times.is_empty() {
+            ("—".to_string(), "—".to_string(), "—".to_string())
+        } else {
+            let median = times[times.len() / 2];
+            let max = times[times.len() - 1];
+            let worst = [0, 1].map(|k| {
+                firsts
+                    .iter()
+                    .map(|p| p.error_rad[k].abs().to_degrees())
+                    .fold(0.0, f64::max)
+            });
+            let z = firsts
+                .iter()
+                .map(|p| p.z()[0].max(p.z()[1]))
+                .fold(0.0, f64::max);
+            (
+                format!("{median:.0} / {max:.0}"),
+                format!("{:.3}° / {:.3}°", worst[0], worst[1]),
+                format!("{z:.2}"),
+            )
+        };
+        let mut end_sigma: Vec<[f64; 2]> = r
+            .runs
+            .iter()
+            .filter(|x| x.first_converged.is_none())
+            .filter_map(|x| x.last.map(|p| p.sigma_rad.map(f64::to_degrees)))
+            .collect();
+        let end_txt = if end_sigma.is_empty() {
+            "—".to_string()
+        } else {
+            let mut y: Vec<f64> = end_sigma.iter().map(|a| a[0]).collect();
+            y.sort_by(f64::total_cmp);
+            end_sigma.sort_by(|a, b| a[1].total_cmp(&b[1]));
+            format!(
+                "{:.3}° / {:.3}°",
+                y[y.len() / 2],
+                end_sigma[end_sigma.len() / 2][1]
+            )
+        };
+        let tracked = r.runs.iter().map(|x| x.tracked_s).fold(0.0, f64::max);
+        let at_end = r
+            .runs
+            .iter()
+            .filter(|x| x.last.is_some_and(|p| p.converged))
+            .count();
+        let _ = writeln!(
+            s,
+            "| {} ({}) | {} | {}/{} | {} | {} | {} | {}/{} | {} | {:.0} |",
+            r.name,
+            r.vehicle,
+            r.variant.label(),
+            times.len(),
+            r.runs.len(),
+            time_txt,
+            err_txt,
+            z_txt,
+            at_end,
+            r.runs.len(),
+            end_txt,
+            tracked
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nPer seed, the first converged solve: seconds, truth error yaw / pitch (estimate − truth), σ yaw / pitch.\n"
+    );
+    let _ = writeln!(s, "| protocol | positioning | per seed |");
+    let _ = writeln!(s, "|---|---|---|");
+    for r in results {
+        let per: Vec<String> = r
+            .runs
+            .iter()
+            .map(|x| match x.first_converged {
+                Some(p) => format!(
+                    "{}: {:.0} s {:+.3}°/{:+.3}° σ {:.3}°/{:.3}°",
+                    x.seed,
+                    p.t_s,
+                    p.error_rad[0].to_degrees(),
+                    p.error_rad[1].to_degrees(),
+                    p.sigma_rad[0].to_degrees(),
+                    p.sigma_rad[1].to_degrees()
+                ),
+                None => format!("{}: never", x.seed),
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {} ({}) | {} | {} |",
+            r.name,
+            r.vehicle,
+            r.variant.label(),
+            per.join("; ")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nσ yaw / pitch of the first seed against seconds since the first track (every 5 s).\n"
+    );
+    let _ = writeln!(s, "| protocol | positioning | s: σ yaw / σ pitch |");
+    let _ = writeln!(s, "|---|---|---|");
+    for r in results {
+        let Some(first) = r.runs.first() else {
+            continue;
+        };
+        let line: Vec<String> = first
+            .sigma_timeline_deg
+            .iter()
+            .map(|(t, [y, p])| format!("{t:.0}: {y:.3}/{p:.3}"))
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {} ({}) | {} | {} |",
+            r.name,
+            r.vehicle,
+            r.variant.label(),
+            line.join(", ")
         );
     }
     s
