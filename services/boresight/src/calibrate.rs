@@ -14,19 +14,30 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 
 /// Arguments of the subcommand.
+#[derive(clap::Args)]
 pub struct Args {
-    /// The log file.
+    /// The log file (.tlog detected by extension or content).
     pub log: PathBuf,
-    /// The vehicle to calibrate.
+    /// The vehicle whose pod to calibrate.
+    #[arg(long)]
     pub vehicle: String,
-    /// One JSON object instead of a table.
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
     pub json: bool,
-    /// TOML configuration.
+    /// TOML configuration (services/boresight/boresight.toml lists every key and default).
+    #[arg(long)]
     pub config: Option<PathBuf>,
-    /// A previous `--json` output to hold unobservable axes at.
+    /// A previous `calibrate --json` output: the prior an unobservable axis is held at.
+    #[arg(long)]
     pub prior: Option<PathBuf>,
-    /// The MAVLink bridge configuration, for a `.tlog`.
+    /// MAVLink bridge configuration (TOML, docs/MAVLINK.md), needed for a .tlog.
+    #[arg(long)]
     pub mavlink_config: Option<PathBuf>,
+}
+
+/// Runs the subcommand.
+pub fn execute(args: Args) -> anyhow::Result<()> {
+    run(&args)
 }
 
 /// The `--json` output (and the `--prior` input). Degrees: this is an edge.

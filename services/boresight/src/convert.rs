@@ -16,15 +16,24 @@ pub enum Format {
 }
 
 /// Arguments of the subcommand.
+#[derive(clap::Args)]
 pub struct Args {
-    /// The input (a `.tlog`, or a JSONL log, which is validated and rewritten).
+    /// The .tlog file (or a JSONL log, which is validated and rewritten).
     pub input: PathBuf,
-    /// The output format.
+    /// Output format.
+    #[arg(long, value_enum, default_value = "jsonl")]
     pub to: Format,
-    /// The MAVLink bridge configuration.
+    /// MAVLink bridge configuration (TOML, docs/MAVLINK.md).
+    #[arg(long)]
     pub mavlink_config: Option<PathBuf>,
-    /// The output file (default stdout).
+    /// Output file (default stdout).
+    #[arg(short = 'o', long)]
     pub output: Option<PathBuf>,
+}
+
+/// Runs the subcommand.
+pub fn execute(args: Args) -> anyhow::Result<()> {
+    run(&args).map(|_| ())
 }
 
 /// Runs the command. Bad records are reported on stderr; the count is returned.

@@ -9,6 +9,7 @@ pub mod convert;
 pub mod demo;
 pub mod input;
 pub mod mavlink;
+pub mod point;
 pub mod replay;
 pub mod router;
 pub mod serve;
@@ -26,6 +27,11 @@ pub fn init_logging() {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
+}
+
+/// A `--vehicle` argument, checked.
+pub fn vehicle_arg(s: &str) -> anyhow::Result<boresight_schemas::VehicleId> {
+    boresight_schemas::VehicleId::new(s).with_context(|| format!("--vehicle {s:?}"))
 }
 
 /// The runtime every command uses: zenoh needs tokio's multi-threaded one.

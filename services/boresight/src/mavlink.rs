@@ -53,6 +53,52 @@ use crate::config::{Config, PointConfig};
 /// `serial:PATH:BAUD`); see [`boresight_mavlink::link`].
 pub use boresight_mavlink::link::LinkUrl;
 
+/// Arguments of the subcommand.
+#[derive(clap::Args)]
+pub struct Args {
+    /// udpin:IP:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:PATH:BAUD.
+    #[arg(long)]
+    pub connect: String,
+    /// The vehicle whose calibrator gets the streams.
+    #[arg(long)]
+    pub vehicle: String,
+    /// TOML configuration (namespace, zenoh).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// MAVLink bridge configuration (TOML, docs/MAVLINK.md).
+    #[arg(long)]
+    pub mavlink_config: std::path::PathBuf,
+    /// Our MAVLink component id on the vehicle's system (191: onboard computer).
+    #[arg(long, default_value_t = 191)]
+    pub component_id: u8,
+    /// Seconds between counter reports in the log.
+    #[arg(long, default_value_t = 10.0)]
+    pub stats_period_s: f64,
+}
+
+/// Runs the bridge until SIGINT/SIGTERM.
+pub fn execute(args: Args) -> anyhow::Result<()> {
+    let options = Options {
+        link: args.connect.parse()?,
+        vehicle: crate::vehicle_arg(&args.vehicle)?,
+        component_id: args.component_id,
+        stats_period: Duration::try_from_secs_f64(args.stats_period_s.max(0.1))
+            .context("--stats-period-s")?,
+    };
+    let config = Config::load_or_default(args.config.as_deref())?;
+    let bridge_config = crate::input::load_bridge_config(&args.mavlink_config)?;
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let rt = crate::runtime()?;
+    {
+        let stop = stop.clone();
+        rt.spawn(async move {
+            crate::terminated().await;
+            stop.store(true, Ordering::Relaxed);
+        });
+    }
+    run(&options, &config, bridge_config, &stop)
+}
+
 /// Options of the command.
 pub struct Options {
     /// The link.

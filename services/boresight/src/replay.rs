@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::BufReader;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -20,6 +20,59 @@ use zenoh::Wait;
 
 use crate::config::Config;
 use crate::serve::ZenohContext;
+use crate::{runtime, terminated, vehicle_arg};
+
+/// Arguments of the subcommand.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The log file.
+    pub log: PathBuf,
+    /// Time scale (2 = twice as fast as recorded).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Vehicles whose own streams go over iceoryx2 (default: every vehicle with tracks).
+    #[arg(long = "vehicle")]
+    pub vehicles: Vec<String>,
+    /// Seconds to wait for those vehicles' calibrators to come up.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait_s: f64,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Runs the subcommand until the log ends or SIGINT/SIGTERM.
+pub fn execute(args: Args) -> anyhow::Result<()> {
+    let config = Config::load_or_default(args.config.as_deref())?;
+    let vehicles = args
+        .vehicles
+        .iter()
+        .map(|v| vehicle_arg(v))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let (messages, bad) = load_log(&args.log)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let rt = runtime()?;
+    {
+        let stop = stop.clone();
+        rt.spawn(async move {
+            terminated().await;
+            stop.store(true, Ordering::Relaxed);
+        });
+    }
+    let options = ReplayOptions {
+        speed: args.speed,
+        vehicles,
+        wait_for_calibrators_s: args.wait_s,
+    };
+    let stats = run(&messages, &options, &config, &stop)?;
+    tracing::info!(
+        shm = stats.shm_messages,
+        zenoh = stats.zenoh_fixes,
+        bad_lines = bad,
+        "replay done"
+    );
+    Ok(())
+}
 
 /// What to replay and how.
 pub struct ReplayOptions {

@@ -1,6 +1,58 @@
 //! `boresight status [--vehicle ID] [--json]`: the latest calibrations, asked over zenoh.
 
+use std::path::PathBuf;
+use std::time::Duration;
+
 use boresight_schemas::Calibration;
+use boresight_transport::bus::Bus;
+
+use crate::config::Config;
+use crate::{runtime, vehicle_arg};
+
+/// Arguments of the subcommand.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Only this vehicle.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// Print a JSON array instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Seconds to wait for answers.
+    #[arg(long, default_value_t = 2.0)]
+    pub timeout_s: f64,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Runs the subcommand: fails when no calibrator answers.
+pub fn execute(args: Args) -> anyhow::Result<()> {
+    let config = Config::load_or_default(args.config.as_deref())?;
+    let vehicle = args.vehicle.as_deref().map(vehicle_arg).transpose()?;
+    runtime()?.block_on(async {
+        let bus = Bus::open(&config.zenoh, config.names()).await?;
+        let (calibrations, bad) = bus
+            .query_calibrations(vehicle.as_ref(), Duration::from_secs_f64(args.timeout_s))
+            .await?;
+        bus.close().await.ok();
+        if args.json {
+            let array: Vec<_> = calibrations.iter().map(to_json).collect();
+            println!("{}", serde_json::to_string(&array)?);
+        } else {
+            print_table(&calibrations);
+        }
+        for b in &bad {
+            eprintln!("ignored a reply: {b}");
+        }
+        anyhow::ensure!(
+            !calibrations.is_empty(),
+            "no calibrator answered within {} s",
+            args.timeout_s
+        );
+        Ok(())
+    })
+}
 
 /// One calibration as JSON (degrees: an edge).
 pub fn to_json(c: &Calibration) -> serde_json::Value {
