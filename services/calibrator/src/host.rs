@@ -165,9 +165,6 @@ pub async fn run(
         geo_in: None,
         processed_at: Instant::now(),
     };
-    for v in &wanted {
-        host.add(v.clone()).await?;
-    }
     host.geo_in = Some({
         let tx = tx.clone();
         let dropped = dropped.clone();
@@ -179,7 +176,7 @@ pub async fn run(
         .await?
     });
     for v in &wanted {
-        host.pin(v).await?;
+        host.add(v.clone()).await?;
     }
     let _presence = {
         let tx = tx.clone();
@@ -333,7 +330,7 @@ impl Loop {
         {
             self.slots[k].geo_pub.put(message).await?;
         }
-        self.touch(k);
+        touch(&mut self.slots, &mut self.touched, k);
         if let Some(target) = self.slots[k].calibrator.on_own(message, now) {
             self.follow(k, target).await?;
         }
@@ -365,15 +362,12 @@ impl Loop {
             return Ok(());
         }
         for k in &known.followers {
-            let slot = &mut self.slots[*k];
+            let calibrator = &mut self.slots[*k].calibrator;
             match &fix {
-                Ok(message) => slot.calibrator.on_target_geo(message, now),
-                Err(e) => slot.calibrator.on_bad_payload(e),
+                Ok(message) => calibrator.on_target_geo(message, now),
+                Err(e) => calibrator.on_bad_payload(e),
             }
-            if !slot.touched {
-                slot.touched = true;
-                self.touched.push(*k);
-            }
+            touch(&mut self.slots, &mut self.touched, *k);
         }
         if let Ok(message) = fix {
             while known
@@ -411,14 +405,6 @@ impl Loop {
     fn unfollow(&mut self, k: usize, target: &VehicleId) {
         if let Some(f) = self.known.get_mut(target) {
             f.followers.remove(&k);
-        }
-    }
-
-    fn touch(&mut self, k: usize) {
-        let slot = &mut self.slots[k];
-        if !slot.touched {
-            slot.touched = true;
-            self.touched.push(k);
         }
     }
 
@@ -468,6 +454,15 @@ impl Loop {
                 .save(slot.calibrator.state_path().to_path_buf(), snapshot);
         }
         Ok(())
+    }
+}
+
+/// Marks slot `k` for the next `process_touched`, once.
+fn touch(slots: &mut [Slot], touched: &mut Vec<usize>, k: usize) {
+    let slot = &mut slots[k];
+    if !slot.touched {
+        slot.touched = true;
+        touched.push(k);
     }
 }
 
