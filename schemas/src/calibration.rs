@@ -40,6 +40,10 @@ pub struct Calibration {
     pub statistical_pitch_rad: f64,
     /// Observations contributed per target, in id order.
     pub targets: Vec<TargetCount>,
+    /// Targets whose broadcast positions disagree with what the pod sees (a spoofed or
+    /// wrongly-datumed fix, a receiver jump), excluded from the estimate, in id order.
+    #[serde(default)]
+    pub suspect_targets: Vec<VehicleId>,
 }
 
 /// How many observations a target contributed.

@@ -301,6 +301,7 @@ fn ground_unit(opts: &GenerateOptions, cell: &Cell, g: usize, slot: usize) -> Ve
             tau_s: 30.0,
             white_sigma_m: 0.1,
             vertical_scale: 1.0,
+            spoof: None,
         }),
         attitude: None,
         pod: None,
@@ -448,6 +449,7 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
             tau_s: 60.0,
             white_sigma_m: 0.15,
             vertical_scale: 1.0,
+            spoof: None,
         }),
         pod: Some(PodSpec {
             mount_deg,

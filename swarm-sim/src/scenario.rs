@@ -302,6 +302,25 @@ pub struct GnssSpec {
     /// correlated and the white part (1 = isotropic; RTK: about 2). `v_acc_m` reports it.
     #[serde(default = "default_vertical_scale", skip_serializing_if = "is_one")]
     pub vertical_scale: f64,
+    /// A spoofed or wrongly-datumed broadcast: the published fixes are displaced from the
+    /// receiver's by this, from a time on (the truth is not). Absent = honest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spoof: Option<SpoofSpec>,
+}
+
+/// A broadcast position that disagrees with where the vehicle is: a constant offset (a
+/// wrong datum, a spoofer; `from_s = 0`) or a receiver jump mid-flight (`from_s > 0`).
+/// Deterministic: no noise is drawn for it, so the rest of the flight is the same bytes
+/// as without it, only the published positions move.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpoofSpec {
+    /// Displacement of every published fix, local `[north, east, up]`, m.
+    pub offset_m: [f64; 3],
+    /// Fixes stamped at or after this time (s from the start) are displaced (default 0:
+    /// the whole flight).
+    #[serde(default)]
+    pub from_s: f64,
 }
 
 fn default_tau() -> f64 {
@@ -638,6 +657,10 @@ impl Scenario {
                 non_negative(&format!("{q}.phase_s"), g.phase_s)?;
                 non_negative(&format!("{q}.sigma_m"), g.sigma_m)?;
                 positive(&format!("{q}.tau_s"), g.tau_s)?;
+                if let Some(spoof) = &g.spoof {
+                    finite3(&format!("{q}.spoof.offset_m"), &spoof.offset_m)?;
+                    non_negative(&format!("{q}.spoof.from_s"), spoof.from_s)?;
+                }
                 non_negative(&format!("{q}.white_sigma_m"), g.white_sigma_m)?;
                 positive(&format!("{q}.vertical_scale"), g.vertical_scale)?;
             }

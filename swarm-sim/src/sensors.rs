@@ -82,6 +82,8 @@ pub(crate) struct GnssSource {
     last_t_s: f64,
     /// The one fix of a surveyed point.
     surveyed: Option<Geodetic>,
+    /// Broadcast displacement (NED, m) and the offset from the start (ns) it begins at.
+    spoof: Option<(Vector3<f64>, u64)>,
 }
 
 impl GnssSource {
@@ -115,6 +117,13 @@ impl GnssSource {
             correlated,
             last_t_s: 0.0,
             surveyed,
+            // Scenario offsets are local north, east, up; the fix error is NED.
+            spoof: gnss.spoof.as_ref().map(|s| {
+                (
+                    Vector3::new(s.offset_m[0], s.offset_m[1], -s.offset_m[2]),
+                    (s.from_s * NS_PER_S).round() as u64,
+                )
+            }),
         }
     }
 
@@ -133,7 +142,7 @@ impl GnssSource {
     ) {
         while let Some(offset) = self.sampler.next_before(until_ns) {
             let t = crate::sensors::secs(offset);
-            let (fix, vel) = match self.surveyed {
+            let (mut fix, vel) = match self.surveyed {
                 Some(p) => (p, None),
                 None => {
                     let rng = &mut self.rng;
@@ -154,6 +163,11 @@ impl GnssSource {
                     )
                 }
             };
+            if let Some((offset_ned_m, from_ns)) = &self.spoof
+                && offset >= *from_ns
+            {
+                fix = offset_geodetic(&fix, offset_ned_m);
+            }
             out.push(Message::Geo(Geo {
                 vehicle: self.id.clone(),
                 stamp_ns: start_ns + offset,

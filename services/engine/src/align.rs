@@ -95,6 +95,10 @@ pub enum RejectReason {
     /// The residual is too large for the rest of the data (a wrong-object lock).
     #[error("residual too large for the rest of the data (outlier)")]
     Outlier,
+    /// The frame's target is a suspect: its broadcast positions disagree with what the
+    /// pod sees ([`crate::suspect`]).
+    #[error("the target's broadcast positions disagree with the pod (suspect target)")]
+    SuspectTarget,
 }
 
 impl RejectReason {
@@ -109,6 +113,7 @@ impl RejectReason {
             }
             Self::Observation(ObservationError::TooClose(_)) => "too_close".into(),
             Self::Outlier => "outlier".into(),
+            Self::SuspectTarget => "suspect_target".into(),
         }
     }
 }

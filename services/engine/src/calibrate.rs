@@ -10,6 +10,7 @@ use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
 use crate::residual::{ResidualMae, residual_angle_rad, residual_mae};
 use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
+use crate::suspect::{SuspectTarget, find_suspects};
 use crate::wahba::{BiasSensitivity, Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
 
 /// Every setting of a calibration, with documented defaults (see `docs/CONFIG.md`).
@@ -104,6 +105,8 @@ pub struct CalibrationReport {
     pub targets: BTreeMap<VehicleId, usize>,
     /// The observations used.
     pub observations: Vec<Observation>,
+    /// Targets whose broadcast positions disagree with the pod, excluded (worst first).
+    pub suspect_targets: Vec<SuspectTarget>,
 }
 
 impl CalibrationReport {
@@ -194,27 +197,20 @@ pub fn calibrate_messages<'a>(
         return Err(too_few(candidates.len(), &rejected));
     }
 
-    let (mut solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
+    let suspect_targets = find_suspects(&candidates, config, prior);
+    if !suspect_targets.is_empty() {
+        let before = candidates.len();
+        candidates.retain(|(_, t)| !suspect_targets.iter().any(|s| &s.target == *t));
+        *rejected
+            .entry(RejectReason::SuspectTarget.key())
+            .or_default() += before - candidates.len();
+    }
+
+    let (solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
     if kept.len() < config.min_observations.max(2) {
         return Err(too_few(kept.len(), &rejected));
     }
-
-    let kappa = jackknife_inflation(&kept, &solution, config, prior);
-    solution.inflate(kappa, prior);
-    if config.consider_gnss_bias {
-        let mut information = WahbaAccumulator::default();
-        let mut sensitivity = BiasSensitivity::default();
-        for (obs, _) in &kept {
-            information.add(obs);
-            sensitivity.add(obs);
-        }
-        let consider = config.gnss_error_persistence.covariance(
-            &sensitivity,
-            &information.information(),
-            solution.held_axis_body.as_ref(),
-        );
-        solution.add_covariance(&consider);
-    }
+    let solution = with_sigma_layers(&kept, solution, config, prior);
 
     let mut statistical = StatisticalAccumulator::default();
     let mut targets: BTreeMap<VehicleId, usize> = BTreeMap::new();
@@ -236,7 +232,35 @@ pub fn calibrate_messages<'a>(
         rejected,
         targets,
         observations,
+        suspect_targets,
     })
+}
+
+/// `solution` (of `kept`) with the σ layers beyond white noise: the jackknife's inflation
+/// and the GNSS consider covariance.
+pub(crate) fn with_sigma_layers(
+    kept: &[(Observation, &VehicleId)],
+    mut solution: Solution,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> Solution {
+    let kappa = jackknife_inflation(kept, &solution, config, prior);
+    solution.inflate(kappa, prior);
+    if config.consider_gnss_bias {
+        let mut information = WahbaAccumulator::default();
+        let mut sensitivity = BiasSensitivity::default();
+        for (obs, _) in kept {
+            information.add(obs);
+            sensitivity.add(obs);
+        }
+        let consider = config.gnss_error_persistence.covariance(
+            &sensitivity,
+            &information.information(),
+            solution.held_axis_body.as_ref(),
+        );
+        solution.add_covariance(&consider);
+    }
+    solution
 }
 
 /// Observations with the target each came from.

@@ -11,7 +11,8 @@
 //! * [`align`]: streams at their own rates → inputs at a frame's exposure time.
 //! * [`observation`]: inputs → one weighted pair of unit vectors.
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE;
-//!   [`robust`]: the consensus that outlier gating starts from.
+//!   [`robust`]: the consensus that outlier gating starts from; [`suspect`]: targets whose
+//!   broadcast positions disagree with the pod.
 //! * [`calibrate`]: the offline pipeline; [`online`]: the same, one message at a time;
 //!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
@@ -28,4 +29,5 @@ pub mod residual;
 pub mod robust;
 pub mod rotation;
 pub mod statistical;
+pub mod suspect;
 pub mod wahba;

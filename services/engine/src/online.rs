@@ -15,8 +15,9 @@ use boresight_schemas::{Calibration, Message, TargetCount, Track, VehicleId};
 use crate::align::{Aligner, RejectReason};
 use crate::calibrate::CalibrationConfig;
 use crate::observation::{Observation, build_observation};
-use crate::residual::{prediction_sigma_rad, residual_angle_rad};
+use crate::residual::prediction_sigma_rad;
 use crate::statistical::StatisticalAccumulator;
+use crate::suspect::{SuspectWatch, inconsistent};
 use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 
 /// Online settings, with documented defaults.
@@ -305,18 +306,22 @@ impl Gated {
             self.segment.add(&obs, target, block_ns(config));
             return Offer::Added;
         }
-        let cal = &config.calibration;
-        let angle = residual_angle_rad(&obs, &solution.pod_from_body.to_rotation_matrix());
-        // The innovation's σ: the frame's own (scaled by the unit-weight σ, the scale the
-        // offline gate estimates robustly, and never below the weights' own, as there).
-        let own = solution.unit_weight_sigma.max(1.0) / obs.weight.sqrt();
-        let predicted = prediction_sigma_rad(&obs.l_body, &solution.covariance_body_rad2);
-        let gate = cal.outlier_gate_sigma * own.hypot(predicted);
-        if angle > gate && angle > cal.outlier_floor_rad {
+        if Self::judge(solution, &obs, config) == Some(true) {
             return Offer::Outlier;
         }
         self.segment.add(&obs, target, block_ns(config));
         Offer::Added
+    }
+
+    /// Whether `obs` is an outlier for `solution` (`None`: not judged, an axis is held).
+    /// The innovation's σ: the frame's own (scaled by the unit-weight σ, the scale the
+    /// offline gate estimates robustly, and never below the weights' own, as there) and
+    /// the estimate's along the ray, in quadrature.
+    fn judge(solution: &Solution, obs: &Observation, config: &OnlineConfig) -> Option<bool> {
+        let cal = &config.calibration;
+        solution
+            .observable
+            .then(|| inconsistent(obs, solution, cal.outlier_gate_sigma, cal.outlier_floor_rad).1)
     }
 
     /// Gates the warm-up set together and accumulates it; returns rejections by reason.
@@ -422,6 +427,10 @@ pub struct OnlineCalibrator {
     /// How often `rival` has taken over.
     rival_swaps: u64,
     current_target: Option<VehicleId>,
+    /// Each target's run of frames inconsistent with the estimate ([`crate::suspect`]).
+    watches: BTreeMap<VehicleId, SuspectWatch>,
+    /// Targets found suspect, excluded from then on.
+    suspects: std::collections::BTreeSet<VehicleId>,
 }
 
 impl OnlineCalibrator {
@@ -443,6 +452,8 @@ impl OnlineCalibrator {
             rival_check_at_ns: 0,
             rival_swaps: 0,
             current_target: None,
+            watches: BTreeMap::new(),
+            suspects: std::collections::BTreeSet::new(),
         }
     }
 
@@ -541,6 +552,13 @@ impl OnlineCalibrator {
     }
 
     fn accept(&mut self, obs: Observation, target: VehicleId) {
+        if self.suspects.contains(&target) {
+            self.reject(RejectReason::SuspectTarget);
+            return;
+        }
+        if self.watch_target(&obs, &target) {
+            return;
+        }
         if self.fresh.is_some() && obs.stamp_ns >= self.change_check_at_ns {
             self.detect_change();
             self.change_check_at_ns =
@@ -592,6 +610,39 @@ impl OnlineCalibrator {
                 self.rival_swaps += 1;
             }
         }
+    }
+
+    /// Judges `obs` against the estimate for its target's persistence test; when the
+    /// target becomes a suspect, excludes it (returns true). Only while another target has
+    /// frames in the estimate: a single target cannot be judged against itself.
+    fn watch_target(&mut self, obs: &Observation, target: &VehicleId) -> bool {
+        let Some(solution) = &self.total.latest else {
+            return false;
+        };
+        let others = self
+            .total
+            .segment
+            .targets
+            .iter()
+            .any(|(t, n)| t != target && *n >= self.config.calibration.min_observations as u64);
+        let Some(bad) = Gated::judge(solution, obs, &self.config).filter(|_| others) else {
+            return false;
+        };
+        let watch = self.watches.entry(target.clone()).or_default();
+        if !watch.judge(obs.stamp_ns, bad) {
+            return false;
+        }
+        // From now on its frames are left out. The rival is rebuilt: it holds the frames the
+        // gate rejected, most of them probably the suspect's.
+        self.suspects.insert(target.clone());
+        self.rival = Gated::default();
+        self.reject(RejectReason::SuspectTarget);
+        true
+    }
+
+    /// Targets found suspect so far (excluded from then on), in id order.
+    pub fn suspect_targets(&self) -> impl Iterator<Item = &VehicleId> {
+        self.suspects.iter()
     }
 
     fn flush_total_warmup(&mut self) {
@@ -668,6 +719,7 @@ impl OnlineCalibrator {
                     observations: *n,
                 })
                 .collect(),
+            suspect_targets: self.suspects.iter().cloned().collect(),
         }
     }
 
