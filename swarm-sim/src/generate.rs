@@ -440,6 +440,7 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
             noise_deg: round_to(uniform(&mut rng, 0.015, 0.025), 0.001),
             bias_deg: [0.0; 3],
             yaw_source: YawSource::Heading,
+            delay_s: 0.0,
         }),
         gnss: Some(GnssSpec {
             mode: GnssMode::Moving,

@@ -263,6 +263,16 @@ pub struct AttitudeSpec {
     /// Heading or course.
     #[serde(default)]
     pub yaw_source: YawSource,
+    /// Each sample shows the attitude this long before its stamp, s: a flight controller
+    /// whose output is stamped on arrival (a time offset between the attitude stream and
+    /// the tracker and gimbal). Default 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay_s: f64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// How a vehicle publishes its position.
@@ -670,6 +680,7 @@ impl Scenario {
                 non_negative(&format!("{q}.phase_s"), a.phase_s)?;
                 non_negative(&format!("{q}.noise_deg"), a.noise_deg)?;
                 finite3(&format!("{q}.bias_deg"), &a.bias_deg)?;
+                non_negative(&format!("{q}.delay_s"), a.delay_s)?;
             }
             if let Some(pod) = &v.pod {
                 let q = format!("{p}.pod");

@@ -199,6 +199,7 @@ pub(crate) struct AttitudeSource {
     noise_rad: f64,
     bias_rad: [f64; 3],
     yaw_source: YawSource,
+    delay_s: f64,
 }
 
 impl AttitudeSource {
@@ -210,6 +211,7 @@ impl AttitudeSource {
             noise_rad: att.noise_deg.to_radians(),
             bias_rad: att.bias_deg.map(f64::to_radians),
             yaw_source: att.yaw_source,
+            delay_s: att.delay_s,
         }
     }
 
@@ -228,7 +230,7 @@ impl AttitudeSource {
     ) {
         let bias = self.bias_rad;
         while let Some(offset) = self.sampler.next_before(until_ns) {
-            let t = secs(offset);
+            let t = (secs(offset) - self.delay_s).max(0.0);
             // The velocity costs two more positions: only a course-reporting autopilot
             // needs it.
             let (body_from_ned, vel_ned_mps) = match self.yaw_source {

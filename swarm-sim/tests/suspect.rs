@@ -185,8 +185,10 @@ fn a_target_with_a_displaced_broadcast_is_named_and_left_out_online() {
     }
 }
 
+/// Honest flights: no target is suspect, and (issue 10 item 4) the model fits, so there is
+/// no diagnosis either.
 #[test]
-fn honest_targets_are_never_suspect() {
+fn honest_flights_have_no_suspect_and_no_diagnosis() {
     // The demo (six UAVs, target switches, peers as targets), seeds 1-2, offline and
     // online.
     let demo = demo_scenario().expect("demo");
@@ -194,6 +196,7 @@ fn honest_targets_are_never_suspect() {
         let out = simulate(&demo, seed).expect("simulates");
         for uav in out.truth.vehicles.keys() {
             let r = offline(&out, uav);
+            assert_eq!(r.diagnosis, None, "demo seed {seed} {uav}");
             assert!(
                 r.suspect_targets.is_empty(),
                 "demo seed {seed} {uav}: {:?}",
@@ -218,6 +221,7 @@ fn honest_targets_are_never_suspect() {
             &CalibrationConfig::default(),
             &Prior::default(),
         ) {
+            assert_eq!(r.diagnosis, None, "flight {index} ({kind:?})");
             assert!(
                 r.suspect_targets.is_empty(),
                 "flight {index} ({kind:?}): {:?}",

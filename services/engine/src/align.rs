@@ -312,6 +312,9 @@ pub struct Aligner {
     attitude: TimeSeries<UnitQuaternion<f64>>,
     gimbal: TimeSeries<[f64; 3]>,
     geo: BTreeMap<VehicleId, GeoStream>,
+    /// How much later the attitude stream's stamps are than the attitude they show, ns
+    /// (0: on time; set by the time-offset diagnosis, [`crate::diagnose`]).
+    attitude_late_ns: i64,
 }
 
 impl Aligner {
@@ -325,7 +328,15 @@ impl Aligner {
             attitude: TimeSeries::default(),
             gimbal: TimeSeries::default(),
             geo: BTreeMap::new(),
+            attitude_late_ns: 0,
         }
+    }
+
+    /// Reads the attitude stream as if its stamps were `late_ns` later than the attitude
+    /// they show (a flight controller stamping its output on arrival): the attitude of a
+    /// frame at `t` is the stream's at `t + late_ns`.
+    pub fn set_attitude_late_ns(&mut self, late_ns: i64) {
+        self.attitude_late_ns = late_ns;
     }
 
     /// The vehicle being calibrated.
@@ -424,9 +435,11 @@ impl Aligner {
             .ok_or(RejectReason::NotBracketed(Stream::Camera))?;
         let lever_arm_body_m = self.mount.latest_at(t).map(|(_, m)| *m).unwrap_or_default();
 
-        let (q0, q1, a) =
-            self.attitude
-                .bracket(t, seconds_to_ns(cfg.max_attitude_gap_s), Stream::Attitude)?;
+        let (q0, q1, a) = self.attitude.bracket(
+            t.saturating_add_signed(self.attitude_late_ns),
+            seconds_to_ns(cfg.max_attitude_gap_s),
+            Stream::Attitude,
+        )?;
         let body_from_ned = q0.slerp(q1, a);
 
         let (g0, g1, a) =

@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason, SyncConfig};
+use crate::diagnose::{Diagnosis, Lateness};
 use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
 use crate::residual::{ResidualMae, residual_angle_rad, residual_mae};
@@ -107,6 +108,9 @@ pub struct CalibrationReport {
     pub observations: Vec<Observation>,
     /// Targets whose broadcast positions disagree with the pod, excluded (worst first).
     pub suspect_targets: Vec<SuspectTarget>,
+    /// When the residuals are far above the noise: by how much and the likely causes the
+    /// data show. `None`: the model fits.
+    pub diagnosis: Option<Diagnosis>,
 }
 
 impl CalibrationReport {
@@ -153,40 +157,128 @@ fn summarise(rejected: &BTreeMap<String, usize>) -> String {
         .join(", ")
 }
 
-/// Calibrates `vehicle` from `messages` (any order).
+/// Calibrates `vehicle` from `messages` (any order). When the residuals are far above the
+/// noise the report carries a [`Diagnosis`] (and, if the data determine a time offset
+/// between the tracker and the other streams, the calibration with it applied).
 pub fn calibrate_messages<'a>(
     messages: impl IntoIterator<Item = &'a Message>,
     vehicle: &VehicleId,
     config: &CalibrationConfig,
     prior: &Prior,
 ) -> Result<CalibrationReport, CalibrateError> {
-    let mut aligner = Aligner::new(vehicle.clone(), config.sync);
-    let mut tracks: Vec<&Track> = Vec::new();
-    for message in messages {
-        match message {
-            Message::Track(t) if &t.vehicle == vehicle => tracks.push(t),
-            other => {
-                aligner.push(other);
+    let mut prepared = Prepared::new(messages, vehicle, config)?;
+    let report = prepared.calibrate(config, prior, Lateness::default())?;
+    Ok(crate::diagnose::diagnose(
+        &mut prepared,
+        report,
+        config,
+        prior,
+    ))
+}
+
+/// One vehicle's messages, ready to calibrate (again, with another track time offset).
+pub(crate) struct Prepared<'a> {
+    pub(crate) vehicle: VehicleId,
+    pub(crate) aligner: Aligner,
+    /// The vehicle's tracks, in stamp order.
+    pub(crate) tracks: Vec<&'a Track>,
+    /// The vehicle's reported attitude yaw, radians, by stamp (in message order).
+    pub(crate) yaw_rad: Vec<(u64, f64)>,
+    /// The vehicle's GNSS velocity, NED m/s, by stamp (in message order).
+    pub(crate) velocity_ned_mps: Vec<(u64, [f64; 3])>,
+}
+
+impl<'a> Prepared<'a> {
+    fn new(
+        messages: impl IntoIterator<Item = &'a Message>,
+        vehicle: &VehicleId,
+        config: &CalibrationConfig,
+    ) -> Result<Self, CalibrateError> {
+        let mut me = Self {
+            vehicle: vehicle.clone(),
+            aligner: Aligner::new(vehicle.clone(), config.sync),
+            tracks: Vec::new(),
+            yaw_rad: Vec::new(),
+            velocity_ned_mps: Vec::new(),
+        };
+        for message in messages {
+            match message {
+                Message::Track(t) if &t.vehicle == vehicle => me.tracks.push(t),
+                other => {
+                    match other {
+                        Message::Attitude(a) if &a.vehicle == vehicle => {
+                            me.yaw_rad.push((a.stamp_ns, a.yaw_rad));
+                        }
+                        Message::Geo(g) if &g.vehicle == vehicle => {
+                            if let Some(v) = g.vel_ned_mps {
+                                me.velocity_ned_mps.push((g.stamp_ns, v));
+                            }
+                        }
+                        _ => {}
+                    }
+                    me.aligner.push(other);
+                }
             }
         }
-    }
-    if tracks.is_empty() {
-        return Err(CalibrateError::NoTracks(vehicle.clone()));
-    }
-    tracks.sort_by_key(|t| t.stamp_ns);
-
-    let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
-    let mut candidates: Vec<(Observation, &VehicleId)> = Vec::with_capacity(tracks.len());
-    for track in tracks {
-        let built = aligner
-            .align(track)
-            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?));
-        match built {
-            Ok(obs) => candidates.push((obs, &track.target)),
-            Err(reason) => *rejected.entry(reason.key()).or_default() += 1,
+        if me.tracks.is_empty() {
+            return Err(CalibrateError::NoTracks(vehicle.clone()));
         }
+        me.tracks.sort_by_key(|t| t.stamp_ns);
+        Ok(me)
     }
 
+    /// The observation of `track` with the tracker's and the attitude's stamps read as
+    /// `late` says (a tracker or a flight controller whose stamps are late).
+    pub(crate) fn observe(
+        &mut self,
+        track: &Track,
+        late: Lateness,
+        config: &CalibrationConfig,
+    ) -> Result<Observation, RejectReason> {
+        let shifted;
+        let track = if late.tracker_ns == 0 {
+            track
+        } else {
+            shifted = Track {
+                stamp_ns: track.stamp_ns.saturating_add_signed(-late.tracker_ns),
+                ..track.clone()
+            };
+            &shifted
+        };
+        self.aligner.set_attitude_late_ns(late.attitude_ns);
+        self.aligner
+            .align(track)
+            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?))
+    }
+
+    /// The calibration with the streams' stamps read as `late` says.
+    pub(crate) fn calibrate(
+        &mut self,
+        config: &CalibrationConfig,
+        prior: &Prior,
+        late: Lateness,
+    ) -> Result<CalibrationReport, CalibrateError> {
+        let vehicle = &self.vehicle.clone();
+        let tracks = self.tracks.clone();
+        let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+        let mut candidates: Vec<(Observation, &VehicleId)> = Vec::with_capacity(tracks.len());
+        for track in tracks {
+            match self.observe(track, late, config) {
+                Ok(obs) => candidates.push((obs, &track.target)),
+                Err(reason) => *rejected.entry(reason.key()).or_default() += 1,
+            }
+        }
+        calibrate_candidates(vehicle, candidates, rejected, config, prior)
+    }
+}
+
+fn calibrate_candidates(
+    vehicle: &VehicleId,
+    mut candidates: Tagged<'_>,
+    mut rejected: BTreeMap<String, usize>,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> Result<CalibrationReport, CalibrateError> {
     let too_few =
         |used: usize, rejected: &BTreeMap<String, usize>| CalibrateError::TooFewObservations {
             used,
@@ -233,6 +325,7 @@ pub fn calibrate_messages<'a>(
         targets,
         observations,
         suspect_targets,
+        diagnosis: None,
     })
 }
 

@@ -13,7 +13,8 @@
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE;
 //!   [`robust`]: the consensus that outlier gating starts from; [`suspect`]: targets whose
 //!   broadcast positions disagree with the pod.
-//! * [`calibrate`]: the offline pipeline; [`online`]: the same, one message at a time;
+//! * [`calibrate`]: the offline pipeline ([`diagnose`]: why, when the model does not
+//!   fit); [`online`]: the same, one message at a time;
 //!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
@@ -21,6 +22,7 @@ pub mod align;
 pub mod calibrate;
 pub mod camera;
 pub mod compensate;
+pub mod diagnose;
 pub mod geodesy;
 pub mod observation;
 pub mod online;

@@ -1,0 +1,200 @@
+//! Issue 10, item 4: when the residuals are far above the tracker and GNSS noise, the
+//! calibration says so and names the likely cause; a time offset between the tracker and
+//! the other streams is estimated with its σ and applied.
+//!
+//! Truth: the simulator's. A tracker with `stamp = "output"` stamps each frame at exposure +
+//! `latency_s`, so the true offset is the latency. Tolerances: the offset estimate within
+//! 2 of its own σ of the truth (σ from the residual curvature or the jackknife, the larger);
+//! the calibration with the offset applied within 3 of its σ of the truth, while the one
+//! without it rejects the turns (so the test can fail); clean flights: no diagnosis at all
+//! (also the demo and coverage flights, in `tests/suspect.rs`).
+
+use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
+use boresight_engine::diagnose::{MISFIT_UNIT_WEIGHT_SIGMA, MisfitCause, OffsetStream};
+use boresight_engine::wahba::Prior;
+use boresight_schemas::{Message, VehicleId};
+use swarm_sim::experiments::coverage::truth_yaw_pitch;
+use swarm_sim::scenario::{Scenario, YawSource};
+use swarm_sim::{SimOutput, simulate};
+
+fn id(s: &str) -> VehicleId {
+    VehicleId::new(s).expect("id")
+}
+
+fn offline(messages: &[Message], vehicle: &str) -> CalibrationReport {
+    calibrate_messages(
+        messages,
+        &id(vehicle),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .expect("calibrates")
+}
+
+fn z(r: &CalibrationReport, truth: [f64; 2]) -> [f64; 2] {
+    let e = [r.optimal.euler.yaw_rad, r.optimal.euler.pitch_rad];
+    [0, 1].map(|k| (e[k] - truth[k]).abs() / r.optimal.sigma_rad[k])
+}
+
+/// A fixed-wing on a five-leg route 0.8–1.6 km from a marker, turning every 30–40 s (the
+/// turns are where a time offset shows: 0.1 s of a 10°/s turn is a degree), with its
+/// tracker's stamps `tracker_late_s` late (stamping output at that latency; 0: exposure
+/// stamps, 40 ms latency) and its attitude `attitude_late_s` late.
+fn late_streams(tracker_late_s: f64, attitude_late_s: f64, seed: u64) -> SimOutput {
+    let (latency_s, stamp) = if tracker_late_s > 0.0 {
+        (tracker_late_s, "output")
+    } else {
+        (0.04, "exposure")
+    };
+    let text = format!(
+        r#"
+name = "late-streams"
+duration_s = 120.0
+wind_ned_mps = [1.0, -1.5, 0.0]
+[origin]
+lat_deg = 31.46
+lon_deg = 104.68
+alt_m = 520.0
+
+[[vehicle]]
+id = "car-1"
+kind = "marker"
+trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
+gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.05 }}
+
+[[vehicle]]
+id = "uav-1"
+kind = "fixed_wing"
+angle_of_attack_deg = 2.0
+trajectory = {{ type = "waypoints", points_m = [[-1300.0, -800.0, 400.0], [-1300.0, 200.0, 400.0], [-600.0, 1100.0, 400.0], [300.0, 1300.0, 400.0], [1100.0, 700.0, 400.0]], speed_mps = 25.0, turn_radius_m = 150.0 }}
+attitude = {{ rate_hz = 50.0, noise_deg = 0.02, delay_s = {attitude_late_s} }}
+gnss = {{ rate_hz = 5.0, sigma_m = 0.3, tau_s = 60.0, white_sigma_m = 0.1 }}
+[vehicle.pod]
+mount_deg = [1.7, -0.9, 0.4]
+lever_arm_m = [0.8, 0.0, 0.2]
+camera = {{ focal_length_m = 0.025 }}
+gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}
+tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01 }}
+"#
+    );
+    simulate(&Scenario::from_toml(&text).expect("scenario"), seed).expect("simulates")
+}
+
+fn course_flight(yaw_source: YawSource) -> SimOutput {
+    let mut scenario = Scenario::from_toml(include_str!("../scenarios/approach-orbit-course.toml"))
+        .expect("scenario");
+    for v in &mut scenario.vehicles {
+        if let Some(a) = &mut v.attitude {
+            a.yaw_source = yaw_source;
+        }
+    }
+    simulate(&scenario, 1).expect("simulates")
+}
+
+fn outliers(r: &CalibrationReport) -> usize {
+    r.rejected.get("outlier").copied().unwrap_or(0)
+}
+
+#[test]
+fn course_reported_as_heading_is_diagnosed() {
+    let out = course_flight(YawSource::Course);
+    let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
+    let r = offline(&out.messages, "uav-1");
+    eprintln!(
+        "course: z {:?} outliers {} used {} diagnosis {:?}",
+        z(&r, truth),
+        outliers(&r),
+        r.used(),
+        r.diagnosis
+    );
+    let d = r.diagnosis.as_ref().expect("diagnosed");
+    assert_eq!(d.causes, [MisfitCause::YawFollowsCourse]);
+    assert!(d.time_offsets.iter().all(|t| !t.applied), "{d:?}");
+    // The same flight with the heading reported fits.
+    let honest = offline(&course_flight(YawSource::Heading).messages, "uav-1");
+    eprintln!(
+        "heading: z {:?} outliers {}",
+        z(&honest, truth),
+        outliers(&honest)
+    );
+    assert_eq!(honest.diagnosis, None);
+}
+
+/// The offset of `stream` is found within 2σ of `truth_s`, applied, and the calibration
+/// with it is within 3σ of the truth and keeps the frames the offset had spoilt.
+fn check_offset(out: &SimOutput, stream: OffsetStream, truth_s: f64, what: &str) {
+    let truth = truth_yaw_pitch(out, "uav-1").expect("truth");
+    let r = offline(&out.messages, "uav-1");
+    let d = r.diagnosis.as_ref().expect("diagnosed");
+    eprintln!(
+        "{what}: z {:?} outliers {} diagnosis {d:?}",
+        z(&r, truth),
+        outliers(&r)
+    );
+    assert_eq!(d.causes, [MisfitCause::TimeOffset], "{what}");
+    let t = d.time_offsets.first().expect("an offset");
+    assert_eq!(t.stream, stream, "{what}");
+    assert!(t.applied, "{what}");
+    let k = (t.late_s - truth_s).abs() / t.sigma_s;
+    eprintln!(
+        "{what}: {:.5} s ± {:.5} s for {truth_s} s ({k:.2}σ)",
+        t.late_s, t.sigma_s
+    );
+    assert!(k <= 2.0, "{what}: {k:.2}σ from the truth");
+    let zs = z(&r, truth);
+    assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{what}: {zs:?}");
+    // As stamped, the offset spoils the turns: their frames are thrown away.
+    assert!(
+        d.outlier_share > 0.05 && outliers(&r) * 10 < (d.outlier_share * r.used() as f64) as usize,
+        "{what}: outlier share {} as stamped, {} outliers with the offset",
+        d.outlier_share,
+        outliers(&r)
+    );
+}
+
+#[test]
+fn a_late_tracker_is_estimated_and_applied() {
+    check_offset(
+        &late_streams(0.1, 0.0, 1),
+        OffsetStream::Tracker,
+        0.1,
+        "tracker 0.1 s",
+    );
+    check_offset(
+        &late_streams(0.04, 0.0, 2),
+        OffsetStream::Tracker,
+        0.04,
+        "tracker 0.04 s",
+    );
+}
+
+#[test]
+fn a_late_attitude_is_estimated_and_applied() {
+    check_offset(
+        &late_streams(0.0, 0.1, 1),
+        OffsetStream::Attitude,
+        0.1,
+        "attitude 0.1 s",
+    );
+    check_offset(
+        &late_streams(0.0, 0.05, 2),
+        OffsetStream::Attitude,
+        0.05,
+        "attitude 0.05 s",
+    );
+}
+
+#[test]
+fn a_clean_flight_gets_no_diagnosis() {
+    // The five-leg flight without offsets; the demo and the coverage flights are checked
+    // for no diagnosis together with no suspect in `tests/suspect.rs`.
+    let clean = late_streams(0.0, 0.0, 1);
+    let r = offline(&clean.messages, "uav-1");
+    eprintln!(
+        "clean: uw {:.3} outliers {}",
+        r.optimal.unit_weight_sigma,
+        outliers(&r)
+    );
+    assert!(r.optimal.unit_weight_sigma < MISFIT_UNIT_WEIGHT_SIGMA);
+    assert_eq!(r.diagnosis, None);
+}
