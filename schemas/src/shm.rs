@@ -383,7 +383,7 @@ mod tests {
 }
 
 /// A vehicle id in a fixed-size slot: what fleet samples carry instead of a service name.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, ZeroCopySend)]
 #[type_name("boresight.v1.IdSlot")]
 #[repr(C)]
 pub struct IdSlot {

@@ -347,7 +347,9 @@ fn fly_live(
     let node = shm::node(&format!("boresight-demo-flyer-{}", std::process::id()))?;
     let mut fleet = FleetPublisher::new(&node, &names)?;
     let bus = Bus::open_wait(&config.zenoh, names)?;
-    let own: std::collections::HashSet<&VehicleId> = uavs.iter().collect();
+    // Asked for every simulated message.
+    let own: std::collections::HashSet<&VehicleId, foldhash::fast::RandomState> =
+        uavs.iter().collect();
     let mut geo_pubs = BTreeMap::new();
     let mut presence = Vec::new();
     wait_for(&bus, uavs, Duration::from_secs(60));

@@ -114,13 +114,17 @@ const SHM_START: Duration = Duration::from_secs(20);
 /// Events queued between the transports' callbacks and the event loop.
 const QUEUE: usize = 65_536;
 
+/// Looked up for every message: foldhash is several times cheaper than SipHash on short
+/// keys, and still seeded afresh in every process.
+type IdMap<V> = HashMap<VehicleId, V, foldhash::fast::RandomState>;
+
 struct Loop {
     config: HostConfig,
     bus: Bus,
     dropped: Arc<AtomicU64>,
     slots: Vec<Slot>,
-    index: HashMap<VehicleId, usize>,
-    known: HashMap<VehicleId, Known>,
+    index: IdMap<usize>,
+    known: IdMap<Known>,
     adopt: bool,
     persister: Persister,
     own_messages: u64,
@@ -156,8 +160,8 @@ pub async fn run(
         bus: bus.clone(),
         dropped: dropped.clone(),
         slots: Vec::new(),
-        index: HashMap::new(),
-        known: HashMap::new(),
+        index: IdMap::default(),
+        known: IdMap::default(),
         adopt,
         persister,
         own_messages: 0,

@@ -47,7 +47,7 @@
 //! assert_eq!(got, vec![attitude]);
 //! ```
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
 use std::error::Error as StdError;
 use std::fmt::Debug;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -603,17 +603,67 @@ impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
 
     fn drain(
         &self,
-        each: &mut impl FnMut(&IdSlot, Result<Message, SampleError>),
+        ids: &mut FleetIds,
+        each: &mut impl FnMut(Option<VehicleId>, Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
         let mut n = 0;
         loop {
             let received = self.port.receive().map_err(transfer_err(&self.name))?;
             let Some(slice) = received else { return Ok(n) };
             for s in slice.payload() {
-                each(&s.vehicle, s.to_message());
                 n += 1;
+                match ids.resolve(&s.vehicle) {
+                    Ok(Some(vehicle)) => {
+                        let message = s.sample.to_message(&vehicle);
+                        each(Some(vehicle), message);
+                    }
+                    Ok(None) => {}
+                    Err(e) if ids.only.is_none() => each(None, Err(e)),
+                    Err(_) => {}
+                }
             }
         }
+    }
+}
+
+/// The vehicles of fleet samples, resolved once per id slot: turning the slot into a
+/// `VehicleId` for every sample allocated and validated a string about 200 times per
+/// vehicle-second, and the `only` filter compared strings as often.
+struct FleetIds {
+    only: Option<BTreeSet<VehicleId>>,
+    /// Per slot seen: its vehicle, or `None` when `only` leaves it out.
+    known: HashMap<IdSlot, Option<VehicleId>, foldhash::fast::FixedState>,
+}
+
+/// Bound on [`FleetIds::known`]: a flood of distinct (garbage) slots clears the cache
+/// instead of growing it.
+const FLEET_IDS_MAX: usize = 65_536;
+
+impl FleetIds {
+    fn new(only: Option<BTreeSet<VehicleId>>) -> Self {
+        Self {
+            only,
+            known: HashMap::default(),
+        }
+    }
+
+    /// The slot's vehicle if it is wanted, `None` if it is not; an unreadable slot is
+    /// an error (and not kept: it is checked afresh every time).
+    fn resolve(&mut self, slot: &IdSlot) -> Result<Option<VehicleId>, SampleError> {
+        if let Some(known) = self.known.get(slot) {
+            return Ok(known.clone());
+        }
+        let vehicle = slot.to_id()?;
+        let wanted = self
+            .only
+            .as_ref()
+            .is_none_or(|only| only.contains(&vehicle));
+        let known = wanted.then_some(vehicle);
+        if self.known.len() >= FLEET_IDS_MAX {
+            self.known.clear();
+        }
+        self.known.insert(*slot, known.clone());
+        Ok(known)
     }
 }
 
@@ -682,11 +732,17 @@ pub struct FleetSubscriber {
     track: SliceIn<TrackSample>,
     camera: SliceIn<CameraSample>,
     mount: SliceIn<MountSample>,
+    ids: FleetIds,
 }
 
 impl FleetSubscriber {
-    /// Opens (or creates) the fleet services and a subscriber on each.
-    pub fn new(node: &Node<ipc::Service>, names: &Names) -> Result<Self, ShmError> {
+    /// Opens (or creates) the fleet services and a subscriber on each; `only`: the
+    /// vehicles whose samples are wanted (`None`: every vehicle's).
+    pub fn new(
+        node: &Node<ipc::Service>,
+        names: &Names,
+        only: Option<BTreeSet<VehicleId>>,
+    ) -> Result<Self, ShmError> {
         let n = |s| names.fleet_stream(s);
         let h = settings::FLEET_STATIC_HISTORY;
         Ok(Self {
@@ -696,21 +752,25 @@ impl FleetSubscriber {
             track: SliceIn::new(node, n(OwnStream::Track), 0)?,
             camera: SliceIn::new(node, n(OwnStream::Camera), h)?,
             mount: SliceIn::new(node, n(OwnStream::Mount), h)?,
+            ids: FleetIds::new(only),
         })
     }
 
-    /// Hands every waiting sample — its vehicle slot and the converted, validated
-    /// message — to `each`, camera and mount first; returns how many.
+    /// Hands every waiting sample of a wanted vehicle — the vehicle and the converted,
+    /// validated message — to `each`, camera and mount first; returns how many samples
+    /// were received (wanted or not). A sample whose id slot is unreadable comes with
+    /// no vehicle, and only when every vehicle is wanted.
     pub fn drain(
-        &self,
-        mut each: impl FnMut(&IdSlot, Result<Message, SampleError>),
+        &mut self,
+        mut each: impl FnMut(Option<VehicleId>, Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
-        let mut n = self.camera.drain(&mut each)?;
-        n += self.mount.drain(&mut each)?;
-        n += self.attitude.drain(&mut each)?;
-        n += self.gimbal.drain(&mut each)?;
-        n += self.geo.drain(&mut each)?;
-        n += self.track.drain(&mut each)?;
+        let ids = &mut self.ids;
+        let mut n = self.camera.drain(ids, &mut each)?;
+        n += self.mount.drain(ids, &mut each)?;
+        n += self.attitude.drain(ids, &mut each)?;
+        n += self.gimbal.drain(ids, &mut each)?;
+        n += self.geo.drain(ids, &mut each)?;
+        n += self.track.drain(ids, &mut each)?;
         Ok(n)
     }
 }
@@ -828,7 +888,7 @@ pub fn receive(
             }
         }
         Inputs::Fleet { only } => {
-            let subscriber = FleetSubscriber::new(&node, names)?;
+            let mut subscriber = FleetSubscriber::new(&node, names, only.clone())?;
             let wake = WakeListener::new(&node, &names.fleet_wake())?;
             let _guard = waitset
                 .attach_notification(&wake.listener)
@@ -841,20 +901,7 @@ pub fn receive(
                     .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
                 wake.clear();
                 let mut batch = sized.batch();
-                subscriber.drain(|slot, m| {
-                    let vehicle = match &m {
-                        Ok(message) => Some(message.vehicle().clone()),
-                        Err(_) => slot.to_id().ok(),
-                    };
-                    let wanted = match (&vehicle, only) {
-                        (_, None) => true,
-                        (Some(v), Some(only)) => only.contains(v),
-                        (None, Some(_)) => false,
-                    };
-                    if wanted {
-                        batch.push((vehicle, m));
-                    }
-                })?;
+                subscriber.drain(|vehicle, m| batch.push((vehicle, m)))?;
                 sized.saw(&batch);
                 if !batch.is_empty() && !on_batch(batch) {
                     break;

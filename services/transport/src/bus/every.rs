@@ -16,6 +16,8 @@ use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, RwLock};
 
 use boresight_schemas::VehicleId;
+// Every payload of the topic is looked up here (twice: wildcard and pin).
+use foldhash::fast::RandomState;
 
 use super::{Bus, BusError, Payload, PayloadError, Subscription};
 
@@ -26,8 +28,8 @@ pub struct Every<P> {
     bus: Bus,
     each: Each<P>,
     /// Keys with a subscription of their own (the wildcard passes them over).
-    pinned: Arc<RwLock<HashSet<String>>>,
-    exact: HashMap<VehicleId, Subscription>,
+    pinned: Arc<RwLock<HashSet<String, RandomState>>>,
+    exact: HashMap<VehicleId, Subscription, RandomState>,
     _wildcard: Subscription,
 }
 
@@ -37,7 +39,7 @@ impl<P: Payload + 'static> Every<P> {
         each: impl Fn(Result<P, PayloadError>) + Send + Sync + 'static,
     ) -> Result<Self, BusError> {
         let each: Each<P> = Arc::new(each);
-        let pinned: Arc<RwLock<HashSet<String>>> = Arc::default();
+        let pinned: Arc<RwLock<HashSet<String, RandomState>>> = Arc::default();
         let wildcard = {
             let (each, pinned) = (each.clone(), pinned.clone());
             bus.subscribe_keyed::<P>(None, move |key, payload| {
@@ -52,7 +54,7 @@ impl<P: Payload + 'static> Every<P> {
             bus: bus.clone(),
             each,
             pinned,
-            exact: HashMap::new(),
+            exact: HashMap::default(),
             _wildcard: wildcard,
         })
     }
