@@ -103,9 +103,8 @@ const RECENT_MAX: usize = 64;
 
 /// Touched calibrators are processed at most this often: a fleet's producers wake the
 /// host a hundred times a second, and each wake is a frame or two per vehicle; each
-/// processing also prunes the histories, so fewer, larger rounds cost less (20 ms cost
-/// ~4 % more CPU at 1 000 UAVs than 50 ms). Solves run at `solve_hz` (2 Hz), so a frame
-/// waiting 50 ms more changes nothing a user sees. What waits is processed by the next
+/// processing also prunes the histories, so fewer, larger rounds cost less. Solves run
+/// at `solve_hz` (2 Hz), so a frame waiting 50 ms more changes nothing a user sees. What waits is processed by the next
 /// wake after this, or by the solve tick.
 const PROCESS_EVERY: Duration = Duration::from_millis(50);
 
