@@ -58,6 +58,10 @@ fn online(messages: &[Message], vehicle: &str) -> Calibration {
         c.process();
     }
     c.flush();
+    // Each suspect is reported once for a service to log, and the list is in the status.
+    let new = c.take_new_suspects();
+    assert_eq!(new, c.suspect_targets().cloned().collect::<Vec<_>>());
+    assert!(c.take_new_suspects().is_empty());
     c.solve().expect("solves")
 }
 

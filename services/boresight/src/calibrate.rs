@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use boresight_engine::calibrate::{CalibrationReport, calibrate_messages};
+use boresight_engine::diagnose::{MisfitCause, OffsetStream};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
 use boresight_schemas::VehicleId;
@@ -55,6 +56,59 @@ pub struct Output {
     pub residual_mae_deg: Mae,
     /// Observations used per target vehicle.
     pub targets: BTreeMap<String, usize>,
+    /// Targets whose broadcast positions disagree with what the pod sees, excluded from
+    /// the estimate (worst first).
+    #[serde(default)]
+    pub suspect_targets: Vec<Suspect>,
+    /// When the residuals are far above the noise: by how much and the likely causes.
+    /// Absent when the model fits.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnosis: Option<DiagnosisOut>,
+}
+
+#[derive(Serialize, Deserialize)]
+/// Why the model does not fit (degrees and seconds: an edge).
+pub struct DiagnosisOut {
+    /// Unit-weight σ of the residuals as first solved (≈1 when the noise model fits).
+    pub unit_weight_sigma: f64,
+    /// Share of the frames the outlier gate rejected as first solved.
+    pub outlier_share: f64,
+    /// Likely causes, most likely first.
+    pub causes: Vec<MisfitCause>,
+    /// Time offsets the data determine (applied ones are in the calibration above).
+    pub time_offsets: Vec<TimeOffsetOut>,
+    /// Median |reported yaw − GNSS course|.
+    pub yaw_minus_course_deg: Option<f64>,
+    /// Fitted correction to the logged lever arm, body axes, m.
+    pub lever_arm_correction_body_m: Option<[f64; 3]>,
+}
+
+#[derive(Serialize, Deserialize)]
+/// A stream's time offset.
+pub struct TimeOffsetOut {
+    /// The stream whose stamps are late.
+    pub stream: OffsetStream,
+    /// How late, s.
+    pub late_s: f64,
+    /// Its 1σ, s.
+    pub sigma_s: f64,
+    /// Whether the calibration above has it applied.
+    pub applied: bool,
+}
+
+#[derive(Serialize, Deserialize)]
+/// A suspect target (degrees and seconds: an edge).
+pub struct Suspect {
+    /// The target vehicle.
+    pub target: String,
+    /// Its frames, all left out.
+    pub observations: usize,
+    /// Exposure time of the first frame of its inconsistent stretch, ns since the epoch.
+    pub inconsistent_from_ns: u64,
+    /// Share of its frames from then on that the other targets' rotation does not explain.
+    pub inconsistent_share: f64,
+    /// Median residual of those frames under that rotation.
+    pub median_residual_deg: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -210,6 +264,55 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
             .iter()
             .map(|(k, v)| (k.to_string(), *v))
             .collect(),
+        suspect_targets: report
+            .suspect_targets
+            .iter()
+            .map(|s| Suspect {
+                target: s.target.to_string(),
+                observations: s.observations,
+                inconsistent_from_ns: s.inconsistent_from_ns,
+                inconsistent_share: s.inconsistent_share,
+                median_residual_deg: deg(s.median_residual_rad),
+            })
+            .collect(),
+        diagnosis: report.diagnosis.as_ref().map(|d| DiagnosisOut {
+            unit_weight_sigma: d.unit_weight_sigma,
+            outlier_share: d.outlier_share,
+            causes: d.causes.clone(),
+            time_offsets: d
+                .time_offsets
+                .iter()
+                .map(|t| TimeOffsetOut {
+                    stream: t.stream,
+                    late_s: t.late_s,
+                    sigma_s: t.sigma_s,
+                    applied: t.applied,
+                })
+                .collect(),
+            yaw_minus_course_deg: d.yaw_minus_course_rad.map(deg),
+            lever_arm_correction_body_m: d.lever_arm_correction_body_m,
+        }),
+    }
+}
+
+fn cause_text(cause: MisfitCause) -> &'static str {
+    match cause {
+        MisfitCause::TimeOffset => "a time offset between streams (estimated below)",
+        MisfitCause::YawFollowsCourse => {
+            "the reported yaw follows the GNSS course: the autopilot reports course as heading \
+             (the estimate is biased by the crab angle; log the true heading)"
+        }
+        MisfitCause::LeverArm => "the logged lever arm does not match (correction below)",
+        MisfitCause::Unexplained => {
+            "none the data can show (camera model, manoeuvre-dependent attitude error, …)"
+        }
+    }
+}
+
+fn stream_text(stream: OffsetStream) -> &'static str {
+    match stream {
+        OffsetStream::Tracker => "tracker stamps",
+        OffsetStream::Attitude => "attitude stamps",
     }
 }
 
@@ -233,6 +336,16 @@ fn print_table(o: &Output) {
         .map(|(k, v)| format!("{k} ({v})"))
         .collect();
     println!("  targets: {}", targets.join(", "));
+    for s in &o.suspect_targets {
+        println!(
+            "  SUSPECT target {}: its broadcast positions disagree with the pod ({:.0} % of its \
+             frames from then on, median residual {:.3}°); its {} frames are left out",
+            s.target,
+            100.0 * s.inconsistent_share,
+            s.median_residual_deg,
+            s.observations
+        );
+    }
     println!();
     println!(
         "  {:<12} {:>10} {:>10} {:>10}",
@@ -255,6 +368,36 @@ fn print_table(o: &Output) {
         "  residual MAE: azimuth {:.4}°, elevation {:.4}°",
         o.residual_mae_deg.azimuth, o.residual_mae_deg.elevation
     );
+    if let Some(d) = &o.diagnosis {
+        println!(
+            "  MODEL DOES NOT FIT: residual scale {:.2} × the predicted noise, {:.1} % of frames \
+             rejected as outliers",
+            d.unit_weight_sigma,
+            100.0 * d.outlier_share
+        );
+        for cause in &d.causes {
+            println!("    likely cause: {}", cause_text(*cause));
+        }
+        for t in &d.time_offsets {
+            println!(
+                "    {} late by {:.4} s ± {:.4} s ({})",
+                stream_text(t.stream),
+                t.late_s,
+                t.sigma_s,
+                if t.applied {
+                    "applied to the calibration above"
+                } else {
+                    "not applied"
+                }
+            );
+        }
+        if let Some(a) = d.lever_arm_correction_body_m {
+            println!(
+                "    lever arm correction (body, m): [{:.2}, {:.2}, {:.2}]",
+                a[0], a[1], a[2]
+            );
+        }
+    }
     if opt.observable {
         println!(
             "  observable: yes (line-of-sight spread {:.1}°)",

@@ -69,6 +69,7 @@ pub fn to_json(c: &Calibration) -> serde_json::Value {
         "change_detected": c.change_detected,
         "observations": {"used": c.observations_used, "rejected": c.observations_rejected},
         "targets": c.targets.iter().map(|t| (t.target.to_string(), t.observations)).collect::<std::collections::BTreeMap<_, _>>(),
+        "suspect_targets": c.suspect_targets.iter().map(ToString::to_string).collect::<Vec<_>>(),
         "quaternion_wxyz": c.pod_from_body_wxyz,
         "stamp_ns": c.stamp_ns,
     })
@@ -90,7 +91,9 @@ pub fn print_table(calibrations: &[Calibration]) {
         } else {
             "learning"
         };
-        let targets: Vec<String> = c.targets.iter().map(|t| t.target.to_string()).collect();
+        let mut targets: Vec<String> = c.targets.iter().map(|t| t.target.to_string()).collect();
+        // Suspects (broadcast disagrees with the pod, left out) are marked, not hidden.
+        targets.extend(c.suspect_targets.iter().map(|t| format!("{t}(SUSPECT)")));
         println!(
             "{:<12} {:>9.4} {:>9.4} {:>9.4}  {:>6.3} {:>6.3} {:>6.3}  {:<9} {:>7}  {}",
             c.vehicle.as_str(),

@@ -431,6 +431,8 @@ pub struct OnlineCalibrator {
     watches: BTreeMap<VehicleId, SuspectWatch>,
     /// Targets found suspect, excluded from then on.
     suspects: std::collections::BTreeSet<VehicleId>,
+    /// Targets found suspect since the last [`OnlineCalibrator::take_new_suspects`].
+    new_suspects: Vec<VehicleId>,
 }
 
 impl OnlineCalibrator {
@@ -454,6 +456,7 @@ impl OnlineCalibrator {
             current_target: None,
             watches: BTreeMap::new(),
             suspects: std::collections::BTreeSet::new(),
+            new_suspects: Vec::new(),
         }
     }
 
@@ -635,6 +638,7 @@ impl OnlineCalibrator {
         // From now on its frames are left out. The rival is rebuilt: it holds the frames the
         // gate rejected, most of them probably the suspect's.
         self.suspects.insert(target.clone());
+        self.new_suspects.push(target.clone());
         self.rival = Gated::default();
         self.reject(RejectReason::SuspectTarget);
         true
@@ -643,6 +647,12 @@ impl OnlineCalibrator {
     /// Targets found suspect so far (excluded from then on), in id order.
     pub fn suspect_targets(&self) -> impl Iterator<Item = &VehicleId> {
         self.suspects.iter()
+    }
+
+    /// Targets found suspect since the last call, in the order found (for a service to log
+    /// each once).
+    pub fn take_new_suspects(&mut self) -> Vec<VehicleId> {
+        std::mem::take(&mut self.new_suspects)
     }
 
     fn flush_total_warmup(&mut self) {
