@@ -66,6 +66,8 @@ pub const EXPLAINED_RSS_RATIO: f64 = 0.5;
 pub const COURSE_MATCH_RAD: f64 = 0.1 * std::f64::consts::PI / 180.0;
 /// Velocity samples slower than this, m/s, have no meaningful course.
 pub const MIN_COURSE_SPEED_MPS: f64 = 5.0;
+/// Most frames the coarse time-offset grid uses (evenly spaced; the fine grid uses all).
+pub const MAX_COARSE_FRAMES: usize = 2000;
 /// Contiguous blocks of the time-offset jackknife.
 const JACKKNIFE_BLOCKS: usize = 10;
 
@@ -127,7 +129,7 @@ pub struct TimeOffset {
     pub late_s: f64,
     /// 1σ of that, s: the larger of the residual curvature's and the jackknife's.
     pub sigma_s: f64,
-    /// The residual sum at the estimate over that at zero offset.
+    /// The residual sum at the coarse grid's minimum over that at zero offset.
     pub rss_ratio: f64,
     /// Whether the calibration reported is the one with the offset applied.
     pub applied: bool,
@@ -330,14 +332,28 @@ fn estimate_time_offset(
         (-n..=n).map(|i| centre + i as f64 * step).collect()
     };
     let coarse = grid(0.0, OFFSET_SEARCH_S, OFFSET_COARSE_STEP_S);
-    let (coarse_full, _, _) = search.objectives(prepared, &coarse, config)?;
+    // The coarse grid only locates the minimum: every k-th frame (at most
+    // MAX_COARSE_FRAMES) and no jackknife; the fine grid, which gives the estimate and its
+    // σ, uses every frame.
+    let stride = tracks.len().div_ceil(MAX_COARSE_FRAMES).max(1);
+    let coarse_search = Search {
+        tracks: &search
+            .tracks
+            .iter()
+            .step_by(stride)
+            .copied()
+            .collect::<Vec<_>>(),
+        is_kept: search.is_kept.iter().step_by(stride).copied().collect(),
+        ..search
+    };
+    let (coarse_full, _, _) = coarse_search.objectives(prepared, &coarse, false, config)?;
     let (i_min, rss_coarse_min) = coarse_full
         .iter()
         .copied()
         .enumerate()
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
     let fine = grid(coarse[i_min], OFFSET_COARSE_STEP_S, OFFSET_STEP_S);
-    let (full, leave_out, n) = search.objectives(prepared, &fine, config)?;
+    let (full, leave_out, n) = search.objectives(prepared, &fine, true, config)?;
     prepared.aligner.set_attitude_late_ns(late.attitude_ns);
     let (estimate_s, curvature, rss_min) = parabola_min(&fine, &full)?;
     if estimate_s.abs() > OFFSET_SEARCH_S {
@@ -383,12 +399,14 @@ struct Search<'s, 't> {
 
 impl Search<'_, '_> {
     /// At each of `offsets_s`: the truncated residual sum of the frames that align at every
-    /// offset, and the same without each jackknife block; and how many frames.
+    /// offset, and (with `jackknife`) the same without each jackknife block; and how many
+    /// frames.
     #[allow(clippy::type_complexity)]
     fn objectives(
         &self,
         prepared: &mut Prepared<'_>,
         offsets_s: &[f64],
+        jackknife: bool,
         config: &CalibrationConfig,
     ) -> Option<(Vec<f64>, Vec<Vec<f64>>, usize)> {
         let mut built: Vec<Vec<Option<Observation>>> = Vec::with_capacity(offsets_s.len());
@@ -447,8 +465,10 @@ impl Search<'_, '_> {
                     .sum()
             };
             full.push(objective(None));
-            for (leave, out) in leave_out.iter_mut().enumerate() {
-                out.push(objective(Some(leave)));
+            if jackknife {
+                for (leave, out) in leave_out.iter_mut().enumerate() {
+                    out.push(objective(Some(leave)));
+                }
             }
         }
         Some((full, leave_out, n))
