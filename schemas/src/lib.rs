@@ -15,6 +15,7 @@ mod calibration;
 mod id;
 pub mod jsonl;
 mod messages;
+mod point;
 #[cfg(feature = "shm")]
 pub mod shm;
 pub mod validate;
@@ -23,4 +24,5 @@ pub mod wire;
 pub use calibration::{Calibration, Status, TargetCount};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};
+pub use point::{PointReply, PointRequest};
 pub use validate::ValidationError;

@@ -4,10 +4,10 @@
 use std::path::Path;
 
 use anyhow::Context;
+pub use boresight_bridge::PointConfig;
 pub use boresight_calibrator::{HostConfig, InputShape, ServeConfig};
 use boresight_engine::calibrate::CalibrationConfig;
 use boresight_engine::online::OnlineConfig;
-use boresight_engine::predict::PredictLimits;
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
 use boresight_transport::names::Names;
@@ -29,34 +29,6 @@ pub struct Config {
     pub zenoh: ZenohSettings,
     /// Gimbal pointing by `boresight mavlink` (`point` requests).
     pub point: PointConfig,
-}
-
-/// How `boresight mavlink` aims a gimbal at a geocoordinate.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PointConfig {
-    /// While a request holds a geocoordinate, commands are re-sent this often, Hz
-    /// (default 10): a vehicle-frame command is only right for the attitude it was
-    /// computed at.
-    pub rate_hz: f64,
-    /// Time from sending a command to the gimbal acting on it, seconds (default 0.0):
-    /// the pose is predicted that far past now, on top of the samples' own age.
-    pub lead_s: f64,
-    /// Longest hold a request may ask for, seconds (default 3600).
-    pub max_hold_s: f64,
-    /// How far the pose may be predicted.
-    pub predict: PredictLimits,
-}
-
-impl Default for PointConfig {
-    fn default() -> Self {
-        Self {
-            rate_hz: 10.0,
-            lead_s: 0.0,
-            max_hold_s: 3600.0,
-            predict: PredictLimits::default(),
-        }
-    }
 }
 
 /// The prior, in degrees (the edge of the system).

@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use zenoh::Wait;
-
 use crate::config::Config;
-use crate::mavlink::{PointRequest, request_point};
 use crate::{runtime, vehicle_arg};
+use boresight_bridge::request_point;
+use boresight_schemas::PointRequest;
+use boresight_transport::bus::Bus;
 
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
@@ -57,17 +57,15 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
     };
     let rt = runtime()?;
     let _guard = rt.enter();
-    let session = zenoh::open(config.zenoh.to_zenoh()?)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+    let bus = Bus::open_wait(&config.zenoh, config.names())?;
     let reply = request_point(
-        &session,
-        &config.names(),
+        bus.session(),
+        bus.names(),
         &vehicle,
         &request,
         Duration::from_secs_f64(args.timeout_s.max(0.1)),
     );
-    session.close().wait().ok();
+    bus.close_wait().ok();
     let reply = reply?;
     if args.json {
         println!("{}", serde_json::to_string(&reply)?);
