@@ -14,6 +14,7 @@ pub mod replay;
 pub mod router;
 pub mod serve;
 pub mod status;
+pub mod view;
 
 use anyhow::Context;
 

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 
 #[cfg(feature = "demo")]
 use boresight::demo;
-use boresight::{calibrate, convert, init_logging, mavlink, point, replay, router, serve, status};
+use boresight::{
+    calibrate, convert, init_logging, mavlink, point, replay, router, serve, status, view,
+};
 use clap::{Parser, Subcommand};
 
 /// Calibrate the mounting error of a UAV's gimbal pod while it tracks a cooperative target.
@@ -44,6 +46,9 @@ enum Command {
     Router(router::Args),
     /// Print the latest calibration of one or all vehicles, asked over zenoh.
     Status(status::Args),
+    /// Serve the ground station's live web page of the swarm's calibration: map, table,
+    /// per-vehicle history, fed from zenoh.
+    View(view::Args),
 }
 
 fn main() -> ExitCode {
@@ -75,6 +80,10 @@ fn main() -> ExitCode {
             boresight::runtime().and_then(|rt| rt.block_on(router::execute(args)))
         }
         Command::Status(args) => status::execute(args),
+        Command::View(args) => {
+            init_logging();
+            view::execute(args)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,745 @@
+//! The fleet as the view sees it: the newest calibration, status, GNSS fix, target fix
+//! and liveliness of every vehicle, a bounded history of each calibrator's estimate, and
+//! the changes since any earlier moment (so that a page updates only what changed).
+//!
+//! SI inside (radians, metres, nanoseconds); [`Row`] and [`HistoryPoint`] are the edge
+//! and speak degrees. Memory is bounded: at most [`Limits::max_vehicles`] vehicles, each
+//! with at most [`Limits::history_len`] history points; vehicles that are gone (no
+//! liveliness token) and silent for [`Limits::forget_after`] are forgotten.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::time::Duration;
+
+use boresight_engine::geodesy::{GeodesyModel, Geodetic};
+use boresight_schemas::{Calibration, Geo, Status, VehicleId};
+use serde::Serialize;
+
+/// How much the model keeps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// Vehicles kept at most; newcomers beyond are counted and ignored.
+    pub max_vehicles: usize,
+    /// History points kept per vehicle (the oldest go first).
+    pub history_len: usize,
+    /// A history point at most this often per vehicle (by the calibration's stamp),
+    /// unless the state changes.
+    pub history_period: Duration,
+    /// A vehicle without a liveliness token and silent this long is forgotten.
+    pub forget_after: Duration,
+    /// Removals remembered for the deltas of slow pages (older ones get a full table).
+    pub removal_log_len: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_vehicles: 5_000,
+            // 10 min at one point per second: 5 000 vehicles × 600 points × 72 B ≈ 216 MB
+            // at the very most; 1 000 vehicles ≈ 43 MB.
+            history_len: 600,
+            history_period: Duration::from_secs(1),
+            forget_after: Duration::from_secs(600),
+            removal_log_len: 1_024,
+        }
+    }
+}
+
+/// What a vehicle's calibration is doing, as the page colours it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum State {
+    /// A calibrator runs but σ is not yet under the threshold (or nothing published yet).
+    Learning,
+    /// Not every axis is determined by the flight so far: one is held at the prior.
+    HeldAxis,
+    /// σ of yaw and pitch are under the threshold: the calibration is usable.
+    Converged,
+    /// The data disagree with the persisted calibration: recalibrating.
+    ChangeDetected,
+    /// The target the tracker follows has vanished (liveliness lost or geo silent).
+    TargetLost,
+    /// No calibrator publishes for it: a ground unit or another cooperative target.
+    NoCalibrator,
+}
+
+impl State {
+    /// Every state, in the order the page lists them.
+    pub const ALL: [State; 6] = [
+        Self::Learning,
+        Self::HeldAxis,
+        Self::Converged,
+        Self::ChangeDetected,
+        Self::TargetLost,
+        Self::NoCalibrator,
+    ];
+
+    /// The name on the wire (JSON).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Learning => "learning",
+            Self::HeldAxis => "held_axis",
+            Self::Converged => "converged",
+            Self::ChangeDetected => "change_detected",
+            Self::TargetLost => "target_lost",
+            Self::NoCalibrator => "no_calibrator",
+        }
+    }
+
+    /// The state of a vehicle from what it published; the order of precedence is that
+    /// of alarms first: a change, a lost target, then the calibration's own verdict.
+    pub fn of(calibration: Option<&Calibration>, status: Option<&Status>) -> Self {
+        if calibration.is_none() && status.is_none() {
+            return Self::NoCalibrator;
+        }
+        if calibration.is_some_and(|c| c.change_detected) {
+            return Self::ChangeDetected;
+        }
+        if let Some(s) = status {
+            let lost = match &s.current_target {
+                Some(t) => s.lost_targets.contains(t),
+                None => !s.lost_targets.is_empty(),
+            };
+            if lost {
+                return Self::TargetLost;
+            }
+        }
+        match calibration {
+            Some(c) if c.converged => Self::Converged,
+            Some(c) if !c.observable => Self::HeldAxis,
+            _ => Self::Learning,
+        }
+    }
+}
+
+/// A position in the view's local plane: metres east, north and up of the anchor (the
+/// first fix the view received), on the WGS84 tangent plane there.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LocalPosition {
+    /// East of the anchor, metres.
+    pub east_m: f64,
+    /// North of the anchor, metres.
+    pub north_m: f64,
+    /// Up from the anchor, metres.
+    pub up_m: f64,
+}
+
+/// One point of a vehicle's history (degrees: the edge).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct HistoryPoint {
+    /// Exposure time of the newest frame in the estimate, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Estimate [yaw, pitch, roll], degrees.
+    pub estimate_deg: [f64; 3],
+    /// 1σ [yaw, pitch, roll], degrees.
+    pub sigma_deg: [f64; 3],
+    /// Observations in the estimate.
+    pub observations: u64,
+    /// The state then.
+    pub state: State,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    stamp_ns: u64,
+    estimate_rad: [f64; 3],
+    sigma_rad: [f64; 3],
+    observations: u64,
+    state: State,
+}
+
+impl Sample {
+    fn to_point(self) -> HistoryPoint {
+        HistoryPoint {
+            stamp_ns: self.stamp_ns,
+            estimate_deg: self.estimate_rad.map(f64::to_degrees),
+            sigma_deg: self.sigma_rad.map(f64::to_degrees),
+            observations: self.observations,
+            state: self.state,
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Entry {
+    calibration: Option<Calibration>,
+    status: Option<Status>,
+    position: Option<LocalPosition>,
+    target_fix: Option<LocalPosition>,
+    alive: Option<bool>,
+    /// Model clock of the last thing heard, ns.
+    heard_ns: u64,
+    /// Wall clock of the last thing heard, ms since the Unix epoch (for the page's age).
+    heard_unix_ms: u64,
+    /// The model's change counter when the row last changed.
+    changed: u64,
+    history: VecDeque<Sample>,
+}
+
+/// One vehicle as the page shows it (degrees: the edge).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Row {
+    /// The vehicle.
+    pub id: String,
+    /// Its state.
+    pub state: State,
+    /// Whether its liveliness token is up (`None`: never heard of one).
+    pub alive: Option<bool>,
+    /// When the view last heard of it, ms since the Unix epoch.
+    pub heard_unix_ms: u64,
+    /// Installation error [yaw, pitch, roll], degrees (3-2-1), if calibrated.
+    pub estimate_deg: Option<[f64; 3]>,
+    /// 1σ [yaw, pitch, roll], degrees.
+    pub sigma_deg: Option<[f64; 3]>,
+    /// Observations in the estimate.
+    pub observations: Option<u64>,
+    /// Frames rejected since the calibrator started.
+    pub rejected: Option<u64>,
+    /// Observations per target, in id order.
+    pub targets: Vec<(String, u64)>,
+    /// Whether all three axes are determined.
+    pub observable: Option<bool>,
+    /// Whether the calibration is usable.
+    pub converged: Option<bool>,
+    /// Whether a change from the persisted calibration was detected.
+    pub change_detected: Option<bool>,
+    /// The calibration's stamp, ns since the Unix epoch.
+    pub stamp_ns: Option<u64>,
+    /// The target its tracker follows now.
+    pub current_target: Option<String>,
+    /// Targets it reports lost.
+    pub lost_targets: Vec<String>,
+    /// Where it is in the local plane.
+    pub position: Option<LocalPosition>,
+    /// Where its tracker's object was located (its `target_fix`), in the local plane.
+    pub target_fix: Option<LocalPosition>,
+}
+
+/// The fleet in numbers, for the top of the page.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Aggregates {
+    /// Vehicles known.
+    pub vehicles: usize,
+    /// Vehicles with a calibrator.
+    pub calibrators: usize,
+    /// Vehicles whose liveliness token is up.
+    pub alive: usize,
+    /// Vehicles per state (every state listed, zeros included).
+    pub by_state: BTreeMap<&'static str, usize>,
+    /// The largest σ per axis [yaw, pitch, roll] among calibrated vehicles, degrees,
+    /// with the vehicle it belongs to.
+    pub worst_sigma_deg: [Option<(String, f64)>; 3],
+    /// The fleet's centroid in the local plane.
+    pub centroid: Option<LocalPosition>,
+    /// The anchor of the local plane: latitude and longitude, degrees; height, metres.
+    pub anchor_lat_lon_deg_alt_m: Option<[f64; 3]>,
+    /// Payloads that did not decode or validate, dropped.
+    pub bad_payloads: u64,
+    /// Vehicles ignored because the model was full.
+    pub refused_vehicles: u64,
+}
+
+/// What changed since an earlier moment.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Delta {
+    /// The model's change counter now: pass it back for the next delta.
+    pub seq: u64,
+    /// True when `rows` is the whole fleet (the page drops rows it does not see).
+    pub full: bool,
+    /// Wall clock now, ms since the Unix epoch.
+    pub now_unix_ms: u64,
+    /// The rows that changed (or all of them).
+    pub rows: Vec<Row>,
+    /// Vehicles forgotten since (empty when `full`).
+    pub removed: Vec<String>,
+    /// The fleet in numbers.
+    pub aggregates: Aggregates,
+}
+
+/// The whole fleet.
+#[derive(Debug)]
+pub struct Fleet {
+    limits: Limits,
+    vehicles: HashMap<VehicleId, Entry>,
+    anchor: Option<Geodetic>,
+    seq: u64,
+    removals: VecDeque<(u64, VehicleId)>,
+    bad_payloads: u64,
+    refused_vehicles: u64,
+}
+
+/// Wall clock, ms since the Unix epoch (0 if the clock is before it).
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+}
+
+impl Fleet {
+    /// An empty fleet.
+    pub fn new(limits: Limits) -> Self {
+        Self {
+            limits: Limits {
+                max_vehicles: limits.max_vehicles.max(1),
+                history_len: limits.history_len.max(1),
+                ..limits
+            },
+            vehicles: HashMap::new(),
+            anchor: None,
+            seq: 0,
+            removals: VecDeque::new(),
+            bad_payloads: 0,
+            refused_vehicles: 0,
+        }
+    }
+
+    /// Vehicles known.
+    pub fn len(&self) -> usize {
+        self.vehicles.len()
+    }
+
+    /// Whether `vehicle` is known.
+    pub fn contains(&self, vehicle: &VehicleId) -> bool {
+        self.vehicles.contains_key(vehicle)
+    }
+
+    /// True when no vehicle is known.
+    pub fn is_empty(&self) -> bool {
+        self.vehicles.is_empty()
+    }
+
+    /// The entry of `vehicle`, created if there is room; marks it changed at `now_ns`.
+    fn touch(&mut self, vehicle: &VehicleId, now_ns: u64) -> Option<&mut Entry> {
+        if !self.vehicles.contains_key(vehicle) {
+            if self.vehicles.len() >= self.limits.max_vehicles {
+                self.refused_vehicles += 1;
+                return None;
+            }
+            self.vehicles.insert(vehicle.clone(), Entry::default());
+        }
+        self.seq += 1;
+        let seq = self.seq;
+        let entry = self.vehicles.get_mut(vehicle)?;
+        entry.changed = seq;
+        entry.heard_ns = now_ns;
+        entry.heard_unix_ms = unix_ms();
+        Some(entry)
+    }
+
+    /// A calibration arrived (already checked against its key) at model time `now_ns`.
+    pub fn on_calibration(&mut self, calibration: Calibration, now_ns: u64) {
+        let limits = self.limits;
+        let Some(entry) = self.touch(&calibration.vehicle.clone(), now_ns) else {
+            return;
+        };
+        let state = State::of(Some(&calibration), entry.status.as_ref());
+        let sample = Sample {
+            stamp_ns: calibration.stamp_ns,
+            estimate_rad: [
+                calibration.yaw_rad,
+                calibration.pitch_rad,
+                calibration.roll_rad,
+            ],
+            sigma_rad: calibration.sigma_rad,
+            observations: calibration.observations_used,
+            state,
+        };
+        let due = match entry.history.back() {
+            None => true,
+            Some(last) => {
+                let period_ns = u64::try_from(limits.history_period.as_nanos()).unwrap_or(0);
+                // A stamp that went back (a restarted replay) starts a new series.
+                sample.stamp_ns < last.stamp_ns
+                    || sample.stamp_ns - last.stamp_ns >= period_ns
+                    || sample.state != last.state
+            }
+        };
+        if due {
+            if entry
+                .history
+                .back()
+                .is_some_and(|last| sample.stamp_ns < last.stamp_ns)
+            {
+                entry.history.clear();
+            }
+            if entry.history.len() >= limits.history_len {
+                entry.history.pop_front();
+            }
+            entry.history.push_back(sample);
+        }
+        entry.calibration = Some(calibration);
+    }
+
+    /// A calibrator's status arrived.
+    pub fn on_status(&mut self, status: Status, now_ns: u64) {
+        if let Some(entry) = self.touch(&status.vehicle.clone(), now_ns) {
+            entry.status = Some(status);
+        }
+    }
+
+    fn local(&mut self, geo: &Geo) -> LocalPosition {
+        let here = Geodetic::from_degrees(geo.lat_deg, geo.lon_deg, geo.alt_m);
+        let anchor = *self.anchor.get_or_insert(here);
+        let ned_m = anchor.ned_to(&here, GeodesyModel::Wgs84);
+        LocalPosition {
+            east_m: ned_m.y,
+            north_m: ned_m.x,
+            up_m: -ned_m.z,
+        }
+    }
+
+    /// A vehicle's own GNSS fix arrived (already checked against its key).
+    pub fn on_geo(&mut self, geo: &Geo, now_ns: u64) {
+        if !self.vehicles.contains_key(&geo.vehicle)
+            && self.vehicles.len() >= self.limits.max_vehicles
+        {
+            self.refused_vehicles += 1;
+            return;
+        }
+        let position = self.local(geo);
+        if let Some(entry) = self.touch(&geo.vehicle, now_ns) {
+            entry.position = Some(position);
+        }
+    }
+
+    /// `vehicle`'s tracker located its object at `fix`.
+    pub fn on_target_fix(&mut self, vehicle: &VehicleId, fix: &Geo, now_ns: u64) {
+        if !self.vehicles.contains_key(vehicle) && self.vehicles.len() >= self.limits.max_vehicles {
+            self.refused_vehicles += 1;
+            return;
+        }
+        let position = self.local(fix);
+        if let Some(entry) = self.touch(vehicle, now_ns) {
+            entry.target_fix = Some(position);
+        }
+    }
+
+    /// `vehicle`'s liveliness token appeared (`true`) or went away.
+    pub fn on_presence(&mut self, vehicle: &VehicleId, alive: bool, now_ns: u64) {
+        if let Some(entry) = self.touch(vehicle, now_ns) {
+            entry.alive = Some(alive);
+        }
+    }
+
+    /// A payload did not decode or validate.
+    pub fn on_bad_payload(&mut self) {
+        self.bad_payloads += 1;
+        // The aggregates changed: pages see it with the next delta.
+        self.seq += 1;
+    }
+
+    /// Forgets the vehicles without a liveliness token that were silent for
+    /// [`Limits::forget_after`] at model time `now_ns`.
+    pub fn prune(&mut self, now_ns: u64) {
+        let forget_ns = u64::try_from(self.limits.forget_after.as_nanos()).unwrap_or(u64::MAX);
+        let stale: Vec<VehicleId> = self
+            .vehicles
+            .iter()
+            .filter(|(_, e)| {
+                e.alive != Some(true) && now_ns.saturating_sub(e.heard_ns) >= forget_ns
+            })
+            .map(|(v, _)| v.clone())
+            .collect();
+        for v in stale {
+            self.vehicles.remove(&v);
+            self.seq += 1;
+            if self.removals.len() >= self.limits.removal_log_len {
+                self.removals.pop_front();
+            }
+            self.removals.push_back((self.seq, v));
+        }
+    }
+
+    fn row(id: &VehicleId, e: &Entry) -> Row {
+        let c = e.calibration.as_ref();
+        let s = e.status.as_ref();
+        Row {
+            id: id.to_string(),
+            state: State::of(c, s),
+            alive: e.alive,
+            heard_unix_ms: e.heard_unix_ms,
+            estimate_deg: c.map(|c| [c.yaw_rad, c.pitch_rad, c.roll_rad].map(f64::to_degrees)),
+            sigma_deg: c.map(|c| c.sigma_rad.map(f64::to_degrees)),
+            observations: c.map(|c| c.observations_used),
+            rejected: c.map(|c| c.observations_rejected),
+            targets: c.map_or_else(Vec::new, |c| {
+                c.targets
+                    .iter()
+                    .map(|t| (t.target.to_string(), t.observations))
+                    .collect()
+            }),
+            observable: c.map(|c| c.observable),
+            converged: c.map(|c| c.converged),
+            change_detected: c.map(|c| c.change_detected),
+            stamp_ns: c.map(|c| c.stamp_ns),
+            current_target: s.and_then(|s| s.current_target.as_ref().map(ToString::to_string)),
+            lost_targets: s.map_or_else(Vec::new, |s| {
+                s.lost_targets.iter().map(ToString::to_string).collect()
+            }),
+            position: e.position,
+            target_fix: e.target_fix,
+        }
+    }
+
+    /// The fleet in numbers.
+    pub fn aggregates(&self) -> Aggregates {
+        let mut by_state: BTreeMap<&'static str, usize> =
+            State::ALL.iter().map(|s| (s.as_str(), 0)).collect();
+        let mut worst: [Option<(String, f64)>; 3] = [None, None, None];
+        let (mut calibrators, mut alive) = (0, 0);
+        let (mut sum_e, mut sum_n, mut sum_u, mut placed) = (0.0, 0.0, 0.0, 0usize);
+        for (id, e) in &self.vehicles {
+            let state = State::of(e.calibration.as_ref(), e.status.as_ref());
+            *by_state.entry(state.as_str()).or_default() += 1;
+            if state != State::NoCalibrator {
+                calibrators += 1;
+            }
+            if e.alive == Some(true) {
+                alive += 1;
+            }
+            if let Some(c) = &e.calibration {
+                for (k, slot) in worst.iter_mut().enumerate() {
+                    let sigma_deg = c.sigma_rad[k].to_degrees();
+                    if slot.as_ref().is_none_or(|(_, w)| sigma_deg > *w) {
+                        *slot = Some((id.to_string(), sigma_deg));
+                    }
+                }
+            }
+            if let Some(p) = e.position {
+                sum_e += p.east_m;
+                sum_n += p.north_m;
+                sum_u += p.up_m;
+                placed += 1;
+            }
+        }
+        let centroid = (placed > 0).then(|| {
+            let n = placed as f64;
+            LocalPosition {
+                east_m: sum_e / n,
+                north_m: sum_n / n,
+                up_m: sum_u / n,
+            }
+        });
+        Aggregates {
+            vehicles: self.vehicles.len(),
+            calibrators,
+            alive,
+            by_state,
+            worst_sigma_deg: worst,
+            centroid,
+            anchor_lat_lon_deg_alt_m: self
+                .anchor
+                .map(|a| [a.lat_rad.to_degrees(), a.lon_rad.to_degrees(), a.alt_m]),
+            bad_payloads: self.bad_payloads,
+            refused_vehicles: self.refused_vehicles,
+        }
+    }
+
+    /// What changed after the change counter `since` (0: everything), rows in id order.
+    pub fn delta(&self, since: u64) -> Delta {
+        let oldest_removal_known = self.removals.front().map_or(0, |(seq, _)| *seq);
+        // A page further behind than the removal log remembers gets the whole table.
+        let full = since == 0 || since > self.seq || since + 1 < oldest_removal_known;
+        let mut rows: Vec<Row> = self
+            .vehicles
+            .iter()
+            .filter(|(_, e)| full || e.changed > since)
+            .map(|(id, e)| Self::row(id, e))
+            .collect();
+        rows.sort_by(|a, b| a.id.cmp(&b.id));
+        let removed = if full {
+            Vec::new()
+        } else {
+            self.removals
+                .iter()
+                .filter(|(seq, _)| *seq > since)
+                .map(|(_, v)| v.to_string())
+                .collect()
+        };
+        Delta {
+            seq: self.seq,
+            full,
+            now_unix_ms: unix_ms(),
+            rows,
+            removed,
+            aggregates: self.aggregates(),
+        }
+    }
+
+    /// The change counter now.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// The history of `vehicle`'s estimate, oldest first; `None` for an unknown vehicle.
+    pub fn history(&self, vehicle: &VehicleId) -> Option<Vec<HistoryPoint>> {
+        self.vehicles
+            .get(vehicle)
+            .map(|e| e.history.iter().map(|s| s.to_point()).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use boresight_schemas::TargetCount;
+
+    fn id(s: &str) -> VehicleId {
+        VehicleId::new(s).unwrap()
+    }
+
+    fn cal(v: &str, stamp_s: u64, sigma_deg: f64, converged: bool) -> Calibration {
+        Calibration {
+            vehicle: id(v),
+            stamp_ns: stamp_s * 1_000_000_000,
+            pod_from_body_wxyz: [1.0, 0.0, 0.0, 0.0],
+            yaw_rad: 0.01,
+            pitch_rad: -0.02,
+            roll_rad: 0.005,
+            sigma_rad: [sigma_deg.to_radians(); 3],
+            observable: true,
+            held_axis_body: None,
+            converged,
+            change_detected: false,
+            observations_used: stamp_s * 10,
+            observations_rejected: 1,
+            statistical_yaw_rad: 0.0,
+            statistical_pitch_rad: 0.0,
+            targets: vec![TargetCount {
+                target: id("ugv-1"),
+                observations: stamp_s * 10,
+            }],
+        }
+    }
+
+    fn status(v: &str, current: Option<&str>, lost: &[&str]) -> Status {
+        Status {
+            vehicle: id(v),
+            stamp_ns: 0,
+            current_target: current.map(id),
+            subscribed_targets: vec![],
+            lost_targets: lost.iter().map(|l| id(l)).collect(),
+            own_messages: 0,
+            peer_fixes: 0,
+            bad_payloads: 0,
+            rejected: vec![],
+        }
+    }
+
+    fn geo(v: &str, lat: f64, lon: f64) -> Geo {
+        Geo {
+            vehicle: id(v),
+            stamp_ns: 1,
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: 500.0,
+            vel_ned_mps: None,
+            h_acc_m: None,
+            v_acc_m: None,
+        }
+    }
+
+    #[test]
+    fn states_follow_precedence() {
+        let mut c = cal("uav-1", 1, 0.5, false);
+        assert_eq!(State::of(None, None), State::NoCalibrator);
+        assert_eq!(State::of(Some(&c), None), State::Learning);
+        c.observable = false;
+        assert_eq!(State::of(Some(&c), None), State::HeldAxis);
+        c.converged = true;
+        assert_eq!(State::of(Some(&c), None), State::Converged);
+        let lost = status("uav-1", Some("ugv-1"), &["ugv-1"]);
+        assert_eq!(State::of(Some(&c), Some(&lost)), State::TargetLost);
+        let other_lost = status("uav-1", Some("ugv-2"), &["ugv-1"]);
+        assert_eq!(State::of(Some(&c), Some(&other_lost)), State::Converged);
+        c.change_detected = true;
+        assert_eq!(State::of(Some(&c), Some(&lost)), State::ChangeDetected);
+        assert_eq!(
+            State::of(None, Some(&status("uav-1", None, &[]))),
+            State::Learning
+        );
+    }
+
+    #[test]
+    fn deltas_carry_only_what_changed_and_removals() {
+        let limits = Limits {
+            forget_after: Duration::from_secs(10),
+            ..Limits::default()
+        };
+        let mut f = Fleet::new(limits);
+        f.on_calibration(cal("uav-1", 1, 0.5, false), 0);
+        f.on_geo(&geo("ugv-1", 31.0, 104.0), 0);
+        let all = f.delta(0);
+        assert!(all.full);
+        assert_eq!(all.rows.len(), 2);
+        assert_eq!(all.aggregates.by_state["learning"], 1);
+        assert_eq!(all.aggregates.by_state["no_calibrator"], 1);
+        let p = all.rows[1].position.unwrap();
+        assert!(p.east_m.abs() < 1e-6 && p.north_m.abs() < 1e-6);
+
+        f.on_calibration(cal("uav-1", 2, 0.01, true), 1);
+        let d = f.delta(all.seq);
+        assert!(!d.full);
+        assert_eq!(d.rows.len(), 1);
+        assert_eq!(d.rows[0].state, State::Converged);
+        assert!((d.rows[0].estimate_deg.unwrap()[0] - 0.01f64.to_degrees()).abs() < 1e-12);
+        assert!(f.delta(d.seq).rows.is_empty());
+
+        // ~1.1 km north of the anchor.
+        f.on_geo(&geo("uav-1", 31.01, 104.0), 2);
+        let row = f.delta(d.seq).rows.remove(0);
+        let p = row.position.unwrap();
+        assert!(
+            (p.north_m - 1109.0).abs() < 5.0 && p.east_m.abs() < 1.0,
+            "{p:?}"
+        );
+
+        // ugv-1 has no token and was silent for 10 s: forgotten, and a delta says so.
+        let before = f.seq();
+        f.prune(10_000_000_000);
+        let d = f.delta(before);
+        assert_eq!(d.removed, vec!["ugv-1".to_string()]);
+        assert_eq!(f.len(), 1);
+        // uav-1 was heard at 2 ns: gone too at 12 s, unless its token is up.
+        f.on_presence(&id("uav-1"), true, 3);
+        f.prune(30_000_000_000);
+        assert_eq!(f.len(), 1);
+    }
+
+    #[test]
+    fn memory_is_bounded() {
+        let mut f = Fleet::new(Limits {
+            max_vehicles: 3,
+            history_len: 5,
+            ..Limits::default()
+        });
+        for s in 1..100 {
+            f.on_calibration(cal("uav-1", s, 1.0 / s as f64, false), s);
+        }
+        let h = f.history(&id("uav-1")).unwrap();
+        assert_eq!(h.len(), 5);
+        assert_eq!(h.last().unwrap().stamp_ns, 99_000_000_000);
+        for v in ["a", "b", "c", "d"] {
+            f.on_geo(&geo(v, 31.0, 104.0), 1);
+        }
+        assert_eq!(f.len(), 3);
+        assert_eq!(f.aggregates().refused_vehicles, 2);
+        assert!(f.history(&id("zz")).is_none());
+    }
+
+    #[test]
+    fn history_thins_to_its_period_but_keeps_state_changes() {
+        let mut f = Fleet::new(Limits::default());
+        let mut c = cal("uav-1", 10, 0.5, false);
+        f.on_calibration(c.clone(), 0);
+        c.stamp_ns += 200_000_000;
+        f.on_calibration(c.clone(), 0);
+        assert_eq!(f.history(&id("uav-1")).unwrap().len(), 1);
+        c.converged = true;
+        f.on_calibration(c.clone(), 0);
+        assert_eq!(f.history(&id("uav-1")).unwrap().len(), 2);
+        // A replay started again: a new series.
+        c.stamp_ns = 1;
+        f.on_calibration(c, 0);
+        assert_eq!(f.history(&id("uav-1")).unwrap().len(), 1);
+    }
+}
