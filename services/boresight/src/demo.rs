@@ -48,6 +48,10 @@ pub struct Args {
     /// Duration of the generated flight, s (default 120).
     #[arg(long, requires = "uavs")]
     pub duration_s: Option<f64>,
+    /// Also serve the web view of the swarm (`boresight view`) on this address while it
+    /// flies, e.g. 127.0.0.1:8080.
+    #[arg(long)]
+    pub view: Option<std::net::SocketAddr>,
 }
 
 /// One line of the summary.
@@ -183,6 +187,25 @@ async fn fly(
     // Everything on loopback, multicast off, in a namespace of this process's own.
     let monitor = Bus::open(&ZenohSettings::loopback(vec![]), config.names()).await?;
     config.zenoh = ZenohSettings::loopback(monitor.locators().await);
+    let (view_stop, view_stopped) = tokio::sync::watch::channel(false);
+    let view = args.view.map(|listen| {
+        let (zenoh, names) = (config.zenoh.clone(), config.names());
+        let options = boresight_view::ViewOptions {
+            listen,
+            limits: boresight_view::Limits::default(),
+            server: boresight_view::ServerOptions::default(),
+        };
+        tokio::spawn(async move {
+            boresight_view::run(
+                &zenoh,
+                names,
+                options,
+                |addr| tracing::info!("view: http://{addr}/"),
+                view_stopped,
+            )
+            .await
+        })
+    });
 
     let live = Arc::new(Mutex::new(Live::default()));
     // Every UAV pinned to keys of its own: puts routed by id, not matched as strings.
@@ -283,6 +306,14 @@ async fn fly(
         ),
         Ok(Err(e)) => tracing::warn!("the calibrator host failed: {e:#}"),
         Err(e) => tracing::warn!("the calibrator host task failed: {e}"),
+    }
+    view_stop.send(true).ok();
+    if let Some(view) = view {
+        match view.await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!("the view failed: {:#}", anyhow::Error::from(e)),
+            Err(e) => tracing::warn!("the view task failed: {e}"),
+        }
     }
     monitor.close().await?;
 
