@@ -102,7 +102,7 @@ def watch(args):
         out["aggregates_text"] = page.inner_text("#aggregates")
         out["connection"] = page.inner_text("#conn")
         # The filter box narrows the table.
-        page.fill("#filter", uavs[0])
+        page.fill("#filter", args.filter)
         time.sleep(0.3)
         out["filtered_visible"] = [
             r["id"] for r in page.evaluate(READ_TABLE) if not r["hidden"]
@@ -156,6 +156,7 @@ def main():
     w.add_argument("--uavs", required=True)
     w.add_argument("--screenshot", required=True)
     w.add_argument("--timeout-s", type=float, default=90.0)
+    w.add_argument("--filter", default="ugv-1")
     t = sub.add_parser("table")
     t.add_argument("url")
     t.add_argument("--expect", type=int, required=True)

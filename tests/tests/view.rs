@@ -135,6 +135,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         1,
         &dir.path().join("sim"),
     );
+    eprintln!("simulated in {:.1} s", test_start.elapsed().as_secs_f64());
 
     let root = unique_root("view");
     let names = Names::new(root.clone());
@@ -209,7 +210,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         let mut c = Command::new(bin("boresight"));
         c.arg("replay")
             .arg(&log)
-            .args(["--speed", "2", "--wait-s", "20", "--config"])
+            .args(["--speed", "3", "--wait-s", "20", "--config"])
             .arg(&config);
         for u in UAVS {
             c.args(["--vehicle", u]);
@@ -217,6 +218,10 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         Child::spawn(c, dir.path().join("replay.log"))
     };
     let flight_start = Instant::now();
+    eprintln!(
+        "flight starts at {:.1} s",
+        test_start.elapsed().as_secs_f64()
+    );
 
     // Garbage on keys the view follows: counted, dropped, nothing stops.
     std::thread::sleep(Duration::from_secs(4));
@@ -283,8 +288,28 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         series.iter().all(|s| s[2].as_u64().unwrap() >= 5),
         "{series:?}"
     );
-    // Filter and sort.
-    assert_eq!(watched["filtered_visible"], serde_json::json!(["uav-1"]));
+    // Filter (on "ugv-1": the ground unit and the UAVs that tracked it) and sort.
+    let mut expected: Vec<&str> = watched["table"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| {
+            r["id"] == "ugv-1"
+                || r["cells"]["targets"].as_str().unwrap().contains("ugv-1 ")
+                || r["cells"]["current_target"] == "ugv-1"
+        })
+        .filter_map(|r| r["id"].as_str())
+        .collect();
+    expected.sort();
+    let mut filtered: Vec<&str> = watched["filtered_visible"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    filtered.sort();
+    assert!(expected.len() >= 2, "{expected:?}");
+    assert_eq!(filtered, expected);
     let by_sigma: Vec<f64> = watched["sorted_by_sigma_yaw_desc"]
         .as_array()
         .unwrap()
@@ -314,7 +339,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     });
     assert!(status.success(), "replay failed:\n{}", replay.log_text());
     eprintln!("flight took {:.1} s", flight_start.elapsed().as_secs_f64());
-    std::thread::sleep(Duration::from_secs(4));
+    std::thread::sleep(Duration::from_secs(3));
     let status_json = || -> Vec<Value> {
         let out = boresight(&[
             OsStr::new("status"),

@@ -106,6 +106,7 @@ fn router(state: AppState) -> Router {
         .route("/api/fleet", get(fleet))
         .route("/api/vehicle/{id}/history", get(history))
         .route("/api/stream", get(stream))
+        .route("/favicon.ico", get(|| async { StatusCode::NO_CONTENT }))
         .fallback(not_found)
         .with_state(state)
 }
