@@ -343,16 +343,20 @@ impl Fleet {
             observations: calibration.observations_used,
             state,
         };
-        let due = match entry.history.back() {
-            None => true,
-            Some(last) => {
-                let period_ns = u64::try_from(limits.history_period.as_nanos()).unwrap_or(0);
-                // A stamp that went back (a restarted replay) starts a new series.
-                sample.stamp_ns < last.stamp_ns
-                    || sample.stamp_ns - last.stamp_ns >= period_ns
-                    || sample.state != last.state
-            }
-        };
+        // A calibrator publishes before its first frame (no estimate, stamp 0): that is
+        // not a point of the estimate's history.
+        let estimate = calibration.observations_used > 0 && calibration.stamp_ns > 0;
+        let due = estimate
+            && match entry.history.back() {
+                None => true,
+                Some(last) => {
+                    let period_ns = u64::try_from(limits.history_period.as_nanos()).unwrap_or(0);
+                    // A stamp that went back (a restarted replay) starts a new series.
+                    sample.stamp_ns < last.stamp_ns
+                        || sample.stamp_ns - last.stamp_ns >= period_ns
+                        || sample.state != last.state
+                }
+            };
         if due {
             if entry
                 .history
@@ -739,7 +743,12 @@ mod tests {
         assert_eq!(f.history(&id("uav-1")).unwrap().len(), 2);
         // A replay started again: a new series.
         c.stamp_ns = 1;
-        f.on_calibration(c, 0);
+        f.on_calibration(c.clone(), 0);
         assert_eq!(f.history(&id("uav-1")).unwrap().len(), 1);
+        // Published before the first frame: no estimate, no point.
+        let mut empty = cal("uav-2", 0, 5.0, false);
+        empty.observations_used = 0;
+        f.on_calibration(empty, 0);
+        assert_eq!(f.history(&id("uav-2")).unwrap().len(), 0);
     }
 }
