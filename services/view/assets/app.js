@@ -189,6 +189,7 @@ function renderAggregates(a) {
 }
 
 function applyDelta(d) {
+  const t0 = performance.now();
   view.events++;
   view.serverSkewMs = d.now_unix_ms - Date.now();
   if (d.full) {
@@ -202,6 +203,8 @@ function applyDelta(d) {
   view.mapDirty = true;
   if (d.full) { view.orderDirty = true; resort(); }
   refreshShown();
+  view.lastApplyMs = performance.now() - t0;   // for measurements at fleet scale
+  view.maxApplyMs = Math.max(view.maxApplyMs || 0, view.lastApplyMs);
 }
 
 // Ages tick even when nothing changes.
@@ -283,7 +286,7 @@ function drawMap() {
     const r = e.row, t = r.current_target && (byId.get(r.current_target) || (view.rows.get(r.current_target) || {}).row);
     if (!t || !t.position) continue;
     g.strokeStyle = COLOUR[r.state];
-    g.globalAlpha = 0.55;
+    g.globalAlpha = placed.length <= 60 ? 0.55 : 0.15;   // a large fleet's lines are a haze
     g.beginPath(); g.moveTo(X(r.position.east_m), Y(r.position.north_m));
     g.lineTo(X(t.position.east_m), Y(t.position.north_m)); g.stroke();
   }
