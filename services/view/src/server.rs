@@ -243,16 +243,16 @@ async fn stream(State(state): State<AppState>) -> Response {
                 return None;
             }
             let due = c.sent.is_none_or(|t| t.elapsed() >= HEARTBEAT);
-            let json = {
+            let delta = {
                 let fleet = lock(&c.state.fleet);
                 if fleet.seq() == c.seq && !due {
                     continue;
                 }
-                let delta = fleet.delta(c.seq);
-                c.seq = delta.seq;
-                serde_json::to_string(&delta)
+                fleet.delta(c.seq)
             };
-            let Ok(json) = json else {
+            c.seq = delta.seq;
+            // Serialised outside the lock: the feed's callbacks are not held up by it.
+            let Ok(json) = serde_json::to_string(&delta) else {
                 continue;
             };
             c.sent = Some(Instant::now());
