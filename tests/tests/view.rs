@@ -7,7 +7,9 @@
 //! to converged, draws the map and a history plot, filters and sorts; after the flight
 //! its numbers match `boresight status --json` within display rounding, and the JSON
 //! API's match exactly. Garbage on the keys it follows and bad HTTP input do not stop it.
-//! A screenshot is written to `$CARGO_TARGET_TMPDIR/view.png`.
+//! A screenshot is written to `$CARGO_TARGET_TMPDIR/view.png` (docs/view.png is one).
+//! Once the binaries are built it takes about 45 s: 5 s of simulation, 27 s of flight
+//! at 3x, the checks after it.
 //!
 //! Needs the git-ignored venv at the workspace root with Playwright
 //! (`.venv/bin/pip install playwright`) and `/usr/bin/chromium` (Debian's `chromium`);
