@@ -1,5 +1,6 @@
-//! `boresight calibrate LOG --vehicle ID [--json]`: LOG is log format v1 (JSON Lines) or a
-//! MAVLink `.tlog` (with `--mavlink-config`), read by [`crate::input`].
+//! `boresight calibrate LOG --vehicle ID [--json]`: LOG is log format v1 (JSON Lines), an
+//! MCAP recording (`boresight record`), or a MAVLink `.tlog` (with `--mavlink-config`),
+//! read by [`crate::input`].
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -16,7 +17,8 @@ use crate::config::Config;
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log file (.tlog detected by extension or content).
+    /// The log file: log format v1, an MCAP recording (by its magic), or a .tlog (by
+    /// extension or content).
     pub log: PathBuf,
     /// The vehicle whose pod to calibrate.
     #[arg(long)]

@@ -1,5 +1,6 @@
-//! Reading a recorded flight, whichever form it has: a log format v1 JSON Lines file, or a
-//! MAVLink telemetry log (`.tlog`) mapped through the bridge. `calibrate` and `convert`
+//! Reading a recorded flight, whichever form it has: a log format v1 JSON Lines file, an
+//! MCAP recording of `boresight record` (its `boresight.Message` channels), or a MAVLink
+//! telemetry log (`.tlog`) mapped through the bridge. `calibrate`, `convert` and `replay`
 //! share this one path.
 
 use std::collections::BTreeMap;
@@ -19,6 +20,8 @@ pub enum InputKind {
     Jsonl,
     /// A MAVLink telemetry log (8-byte big-endian µs timestamp before each packet).
     Tlog,
+    /// An MCAP recording (`boresight record`, `convert --to mcap`).
+    Mcap,
 }
 
 /// A recorded flight in log format v1, with what was unusable in it.
@@ -44,10 +47,13 @@ pub fn load_bridge_config(path: &Path) -> anyhow::Result<BridgeConfig> {
     Ok(config)
 }
 
-/// `.tlog` by extension; `.jsonl`/`.json` by extension; otherwise by content: a file
-/// whose first byte is not JSON and whose ninth byte is a MAVLink start marker (0xFD or
-/// 0xFE, after the 8-byte timestamp) is a tlog.
+/// MCAP by its magic bytes, whatever the name; then `.tlog` by extension; `.jsonl`/`.json`
+/// by extension; otherwise by content: a file whose first byte is not JSON and whose ninth
+/// byte is a MAVLink start marker (0xFD or 0xFE, after the 8-byte timestamp) is a tlog.
 pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
+    if boresight_record::is_mcap(path).with_context(|| format!("cannot read {}", path.display()))? {
+        return Ok(InputKind::Mcap);
+    }
     match path
         .extension()
         .and_then(|e| e.to_str())
@@ -87,6 +93,7 @@ pub fn load(path: &Path, mavlink_config: Option<&Path>) -> anyhow::Result<(Input
     let kind = detect(path)?;
     let loaded = match kind {
         InputKind::Jsonl => load_jsonl(path)?,
+        InputKind::Mcap => load_mcap(path)?,
         InputKind::Tlog => {
             let config_path = mavlink_config.with_context(|| {
                 format!(
@@ -112,6 +119,37 @@ fn load_jsonl(path: &Path) -> anyhow::Result<Loaded> {
             .map(|r| format!("{}:{r}", path.display()))
             .collect(),
         messages: log.messages.into_iter().map(|(_, m)| m).collect(),
+    })
+}
+
+/// Reads the boresight messages of an MCAP recording, sorted by stamp (a recording is in
+/// the order messages arrived from several transports; a log is in time order). A file
+/// cut short (a recorder that was killed) is read to its last whole chunk, and said so.
+pub fn load_mcap(path: &Path) -> anyhow::Result<Loaded> {
+    let recording = boresight_record::read_file(path)
+        .with_context(|| format!("cannot read the recording {}", path.display()))?;
+    let mut report: Vec<String> = recording
+        .rejected
+        .iter()
+        .map(|(reason, n)| format!("{}: {n} messages refused ({reason})", path.display()))
+        .collect();
+    if let Some(why) = &recording.cut_short {
+        report.push(format!(
+            "{}: the recording ends early ({why}); read up to there",
+            path.display()
+        ));
+    } else if !recording.finished {
+        report.push(format!(
+            "{}: the recording has no summary (not finished)",
+            path.display()
+        ));
+    }
+    let mut messages = recording.messages;
+    messages.sort_by_key(Message::stamp_ns);
+    Ok(Loaded {
+        bad: recording.rejected.values().sum(),
+        report,
+        messages,
     })
 }
 

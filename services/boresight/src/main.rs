@@ -6,7 +6,9 @@ use std::process::ExitCode;
 
 #[cfg(feature = "demo")]
 use boresight::demo;
-use boresight::{calibrate, convert, init_logging, mavlink, point, replay, router, serve, status};
+use boresight::{
+    calibrate, convert, init_logging, mavlink, point, record, replay, router, serve, status,
+};
 use clap::{Parser, Subcommand};
 
 /// Calibrate the mounting error of a UAV's gimbal pod while it tracks a cooperative target.
@@ -35,6 +37,9 @@ enum Command {
     Serve(serve::Args),
     /// Publish a recorded log live through iceoryx2 and zenoh.
     Replay(replay::Args),
+    /// Record what flows on zenoh (and hosted vehicles' own iceoryx2 streams) to an MCAP
+    /// file for Foxglove, `calibrate` and `replay`.
+    Record(record::Args),
     /// A simulated swarm calibrating itself over real zenoh and iceoryx2 (the 6-UAV demo,
     /// or a generated swarm of any size with --uavs).
     #[cfg(feature = "demo")]
@@ -64,6 +69,10 @@ fn main() -> ExitCode {
         Command::Replay(args) => {
             init_logging();
             replay::execute(args)
+        }
+        Command::Record(args) => {
+            init_logging();
+            record::execute(args)
         }
         #[cfg(feature = "demo")]
         Command::Demo(args) => {

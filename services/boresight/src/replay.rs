@@ -1,4 +1,4 @@
-//! `boresight replay LOG.jsonl [--speed X]`: flies a recorded (or simulated) log live
+//! `boresight replay LOG.jsonl|REC.mcap [--speed X]`: flies a recorded (or simulated) log live
 //! through the real transports — the calibrated vehicles' own streams over iceoryx2,
 //! every other vehicle's GNSS over zenoh — so that running calibrators cannot tell it
 //! from a flight.
@@ -25,7 +25,7 @@ use crate::{runtime, terminated, vehicle_arg};
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log file.
+    /// The log file (log format v1, or an MCAP recording).
     pub log: PathBuf,
     /// Time scale (2 = twice as fast as recorded).
     #[arg(long, default_value_t = 1.0)]
@@ -96,8 +96,16 @@ pub struct ReplayStats {
     pub bad_lines: usize,
 }
 
-/// Reads a log, reporting bad lines on stderr; the good messages sorted by stamp.
+/// Reads a log (or an MCAP recording, by its magic), reporting bad lines on stderr; the
+/// good messages sorted by stamp.
 pub fn load_log(path: &Path) -> anyhow::Result<(Vec<Message>, usize)> {
+    if crate::input::detect(path)? == crate::input::InputKind::Mcap {
+        let loaded = crate::input::load_mcap(path)?;
+        for line in &loaded.report {
+            eprintln!("{line}");
+        }
+        return Ok((loaded.messages, loaded.bad));
+    }
     let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let log = read_log(BufReader::new(file));
     for rejected in &log.rejected {
