@@ -221,3 +221,62 @@ fn table_output_shows_the_estimate_and_the_verdict() {
     assert!(table.contains("optimal") && table.contains(&yaw), "{table}");
     assert!(table.contains("observable: yes"), "{table}");
 }
+
+#[test]
+fn a_recording_calibrates_as_its_log_and_a_cut_one_up_to_the_cut() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        3,
+        dir.path(),
+    );
+    // Named like a log: MCAP is told by its magic bytes, not its name.
+    let recording = dir.path().join("recording.jsonl");
+    let out = boresight(&[
+        OsStr::new("convert"),
+        log.as_os_str(),
+        OsStr::new("--to"),
+        OsStr::new("mcap"),
+        OsStr::new("-o"),
+        recording.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&recording).unwrap();
+    assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
+    let (from_log, _) = calibrate_json(&log);
+    let (from_mcap, stderr) = calibrate_json(&recording);
+    // The same messages in the same order: the same estimate, bit for bit.
+    assert_eq!(from_mcap["optimal"], from_log["optimal"], "{stderr}");
+    assert_eq!(from_mcap["observations"], from_log["observations"]);
+
+    // A recorder killed mid-flight: the file ends inside a chunk, without summary.
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let (from_cut, stderr) = calibrate_json(&cut);
+    assert!(stderr.contains("ends early"), "{stderr}");
+    let used = |v: &Value| v["observations"]["used"].as_u64().unwrap();
+    assert!(
+        used(&from_cut) > used(&from_log) / 3 && used(&from_cut) < used(&from_log),
+        "{} of {}",
+        used(&from_cut),
+        used(&from_log)
+    );
+    // Garbage after the magic is refused with a reason, not a panic.
+    let bad = dir.path().join("bad.mcap");
+    let mut garbage = bytes[..8].to_vec();
+    garbage.extend_from_slice(&[0xff; 256]);
+    std::fs::write(&bad, &garbage).unwrap();
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        bad.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

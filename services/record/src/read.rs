@@ -49,8 +49,7 @@ pub enum ReadError {
     /// It starts like one but its header cannot be read.
     #[error("unreadable MCAP header")]
     Header(#[source] mcap::McapError),
-    /// The mcap reader gave up on a corrupt record (it panics on some lengths: an
-    /// arithmetic overflow in its length check, caught here).
+    /// The mcap reader gave up on a corrupt record by panicking (caught here).
     #[error("corrupt MCAP file: the reader gave up")]
     Corrupt,
 }
@@ -87,28 +86,71 @@ pub fn read_file(path: &Path) -> Result<Recording, ReadError> {
     read_bytes(&bytes)
 }
 
-/// Reads a recording held in memory. Never panics on bad input: a panic of the mcap
-/// reader on a corrupt length is caught and reported as [`ReadError::Corrupt`].
+/// Reads a recording held in memory. Never panics on bad input: lengths that run past
+/// the end are cut off before the mcap reader sees them, and a panic of the reader on
+/// anything else corrupt is caught and reported as [`ReadError::Corrupt`].
 pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
     std::panic::catch_unwind(|| read_unguarded(bytes)).unwrap_or(Err(ReadError::Corrupt))
+}
+
+/// The length of the longest prefix of whole top-level records (opcode, u64 length,
+/// body) after the magic, and why it stops short of the file if it does. A length that
+/// runs past the end is where a cut (or corrupt) file ends: the mcap reader is given only
+/// what precedes it (its own length check overflows on lengths near `u64::MAX`).
+fn whole_records(bytes: &[u8]) -> (usize, Option<String>) {
+    const OPCODE_AND_LENGTH: usize = 9;
+    const FOOTER: u8 = 0x02;
+    let mut at = MAGIC.len();
+    while bytes.len() - at >= OPCODE_AND_LENGTH {
+        let opcode = bytes[at];
+        let mut length = [0u8; 8];
+        length.copy_from_slice(&bytes[at + 1..at + OPCODE_AND_LENGTH]);
+        let length = u64::from_le_bytes(length);
+        let left = (bytes.len() - at - OPCODE_AND_LENGTH) as u64;
+        if length > left {
+            return (
+                at,
+                Some(format!(
+                    "the record at byte {at} claims {length} bytes, {left} are left"
+                )),
+            );
+        }
+        // Both fit in usize: length <= left < bytes.len().
+        at += OPCODE_AND_LENGTH + length as usize;
+        if opcode == FOOTER {
+            return (at, None);
+        }
+    }
+    (
+        at,
+        Some(format!("no footer: the file ends at byte {}", bytes.len())),
+    )
 }
 
 fn read_unguarded(bytes: &[u8]) -> Result<Recording, ReadError> {
     if !bytes.starts_with(MAGIC) {
         return Err(ReadError::NotMcap);
     }
+    let (whole, cut) = whole_records(bytes);
     // The end magic and summary are absent from a cut file: read linearly without them.
-    let stream = mcap::MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into())
-        .map_err(ReadError::Header)?;
+    // Chunk CRCs are checked, so a corrupt chunk is refused before it is parsed.
+    let stream = mcap::MessageStream::new_with_options(
+        &bytes[..whole],
+        Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
+    )
+    .map_err(ReadError::Header)?;
     let mut out = Recording {
-        finished: matches!(mcap::Summary::read(bytes), Ok(Some(_))),
+        finished: cut.is_none()
+            && bytes.ends_with(MAGIC)
+            && matches!(mcap::Summary::read(bytes), Ok(Some(_))),
+        cut_short: cut,
         ..Recording::default()
     };
     for item in stream {
         let message = match item {
             Ok(m) => m,
             Err(e) => {
-                out.cut_short = Some(e.to_string());
+                out.cut_short.get_or_insert_with(|| e.to_string());
                 break;
             }
         };
@@ -296,16 +338,25 @@ mod tests {
         assert!(read_bytes(b"").is_err());
         let mut bytes = MAGIC.to_vec();
         bytes.extend_from_slice(&[0xff; 64]);
-        let got = read_bytes(&bytes);
-        assert!(got.is_err() || got.is_ok_and(|r| r.messages.is_empty() && !r.finished));
+        let got = read_bytes(&bytes).unwrap();
+        assert!(got.messages.is_empty() && !got.finished && got.cut_short.is_some());
         let (_, sink) = record(&flight(20)).finish().unwrap();
-        let mut bytes = sink.into_inner();
-        // Flip bytes through the middle of the data section.
-        let mid = bytes.len() / 2;
-        for b in &mut bytes[mid..mid + 32] {
-            *b ^= 0x5a;
+        let clean = sink.into_inner();
+        // Flip 32 bytes at each sixteenth of the file in turn: refused by a length, a chunk
+        // CRC or a parse, never by the reader panicking (caught as Corrupt).
+        for k in 1..16 {
+            let mut bytes = clean.clone();
+            let at = clean.len() * k / 16;
+            let end = (at + 32).min(bytes.len());
+            for b in &mut bytes[at..end] {
+                *b ^= 0x5a;
+            }
+            let got = read_bytes(&bytes);
+            assert!(
+                !matches!(got, Err(ReadError::Corrupt)),
+                "flip at {at}: {got:?}"
+            );
         }
-        let _ = read_bytes(&bytes);
     }
 
     #[test]
