@@ -201,12 +201,19 @@ fn a_recorded_exercise_opens_in_an_independent_reader_and_calibrates_as_its_log(
             assert_eq!(report["own"].as_object().unwrap().len(), UAVS.len());
             assert_eq!(report["ground"].as_object().unwrap().len(), 2, "{report}");
             let fixes = report["target_fixes"].as_array().unwrap();
+            assert_eq!(fixes.len(), 3);
             for (got, sent) in fixes.iter().zip(target_fixes()) {
                 let Message::Geo(g) = sent else {
                     unreachable!()
                 };
-                assert_eq!(got[0].as_f64(), Some(g.lat_deg));
-                assert_eq!(got[2].as_f64(), Some(g.alt_m));
+                // serde_json's float parsing may land one ulp off the printed value.
+                let near =
+                    |v: &Value, want: f64| v.as_f64().is_some_and(|x| (x - want).abs() < 1e-9);
+                assert!(
+                    near(&got[0], g.lat_deg) && near(&got[1], g.lon_deg),
+                    "{got}"
+                );
+                assert!(near(&got[2], g.alt_m), "{got}");
             }
         }
         None => eprintln!(
@@ -216,12 +223,14 @@ fn a_recorded_exercise_opens_in_an_independent_reader_and_calibrates_as_its_log(
     }
 
     // (b) calibrate reads the recording back and agrees with calibrate on the log.
+    let mut worst_deg: f64 = 0.0;
     for uav in UAVS {
         let from_log = calibrate_json(&log, uav);
         let from_mcap = calibrate_json(&recording, uav);
         for axis in ["yaw_deg", "pitch_deg", "roll_deg"] {
             let a = from_log["optimal"][axis].as_f64().unwrap();
             let b = from_mcap["optimal"][axis].as_f64().unwrap();
+            worst_deg = worst_deg.max((a - b).abs());
             assert!(
                 (a - b).abs() <= 0.02,
                 "{uav} {axis}: {b} from the recording vs {a} from the log"
@@ -234,6 +243,7 @@ fn a_recorded_exercise_opens_in_an_independent_reader_and_calibrates_as_its_log(
         );
         assert_eq!(from_mcap["observations"]["bad_lines"], 0);
     }
+    eprintln!("calibrate: recording vs log, largest axis difference {worst_deg:.2e} deg");
     session.close().wait().unwrap();
     eprintln!("test took {:.1} s", started.elapsed().as_secs_f64());
 }
