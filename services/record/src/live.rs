@@ -149,10 +149,8 @@ fn write_loop(
                 }
                 r
             }
-            Some(Event::TargetFix(by, m, t)) => match &m {
-                Message::Geo(g) => recorder.target_fix(&by, g, t),
-                _ => Ok(()),
-            },
+            Some(Event::TargetFix(by, Message::Geo(g), t)) => recorder.target_fix(&by, &g, t),
+            Some(Event::TargetFix(..)) => Ok(()),
             Some(Event::Calibration(c, t)) => recorder.calibration(&c, t),
             Some(Event::Status(s, t)) => recorder.status(&s, t),
         };
