@@ -6,9 +6,8 @@ use std::process::ExitCode;
 
 #[cfg(feature = "demo")]
 use boresight::demo;
-use boresight::{
-    calibrate, convert, init_logging, mavlink, point, record, replay, router, serve, status,
-};
+use boresight::record;
+use boresight::{calibrate, convert, init_logging, mavlink, point, replay, router, serve, status};
 use clap::{Parser, Subcommand};
 
 /// Calibrate the mounting error of a UAV's gimbal pod while it tracks a cooperative target.
@@ -21,10 +20,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, or a
-    /// MAVLink .tlog with --mavlink-config).
+    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, an MCAP
+    /// recording, or a MAVLink .tlog with --mavlink-config).
     Calibrate(calibrate::Args),
-    /// Convert a MAVLink telemetry log to log format v1 (JSON Lines), for inspection.
+    /// Convert a MAVLink telemetry log (or a log, or a recording) to log format v1 (JSON
+    /// Lines), for inspection, or to an MCAP recording (--to mcap).
     Convert(convert::Args),
     /// Bridge a live MAVLink link (autopilot, gimbals, tracker) into the vehicle's
     /// iceoryx2 streams and zenoh; aim the gimbal on request; publish target fixes.

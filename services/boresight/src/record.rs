@@ -76,8 +76,8 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
     };
     let out = args.out.display().to_string();
     let report = crate::runtime()?
-        .block_on(record(options, crate::terminated(), || {
-            tracing::info!(out, "recording");
+        .block_on(record(options, crate::terminated(), |locators| {
+            tracing::info!(out, ?locators, "recording");
         }))
         .with_context(|| format!("recording {out}"))?;
     tracing::info!(

@@ -172,11 +172,12 @@ fn write_loop(
 }
 
 /// Records until `stop` resolves or `options.duration` passes; `on_ready` is called
-/// once every subscription is up (what a caller waits for before producers start).
+/// with the session's locators once every subscription is up (what a caller waits for
+/// before producers start).
 pub async fn record(
     options: Options,
     stop: impl std::future::Future<Output = ()>,
-    on_ready: impl FnOnce(),
+    on_ready: impl FnOnce(&[String]),
 ) -> Result<Report, RecordError> {
     let mut metadata = BTreeMap::new();
     metadata.insert("root".to_string(), options.names.root().to_string());
@@ -207,7 +208,7 @@ async fn subscribe_and_wait(
     options: &Options,
     tx: mpsc::Sender<Event>,
     stop: impl std::future::Future<Output = ()>,
-    on_ready: impl FnOnce(),
+    on_ready: impl FnOnce(&[String]),
 ) -> Result<(), RecordError> {
     let bus = Bus::open(&options.zenoh, options.names.clone()).await?;
     let send = |tx: &mpsc::Sender<Event>, e: Event| {
@@ -316,7 +317,7 @@ async fn subscribe_and_wait(
             Some(handle)
         }
     };
-    on_ready();
+    on_ready(&bus.locators().await);
 
     match options.duration {
         Some(d) => {
