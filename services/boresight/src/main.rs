@@ -7,7 +7,7 @@ use std::process::ExitCode;
 #[cfg(feature = "demo")]
 use boresight::demo;
 use boresight::{
-    calibrate, convert, init_logging, mavlink, point, replay, router, serve, status, view,
+    calibrate, convert, init_logging, mavlink, point, record, replay, router, serve, status, view,
 };
 use clap::{Parser, Subcommand};
 
@@ -21,10 +21,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, or a
-    /// MAVLink .tlog with --mavlink-config).
+    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, an MCAP
+    /// recording, or a MAVLink .tlog with --mavlink-config).
     Calibrate(calibrate::Args),
-    /// Convert a MAVLink telemetry log to log format v1 (JSON Lines), for inspection.
+    /// Convert a MAVLink telemetry log (or a log, or a recording) to log format v1 (JSON
+    /// Lines), for inspection, or to an MCAP recording (--to mcap).
     Convert(convert::Args),
     /// Bridge a live MAVLink link (autopilot, gimbals, tracker) into the vehicle's
     /// iceoryx2 streams and zenoh; aim the gimbal on request; publish target fixes.
@@ -37,6 +38,9 @@ enum Command {
     Serve(serve::Args),
     /// Publish a recorded log live through iceoryx2 and zenoh.
     Replay(replay::Args),
+    /// Record what flows on zenoh (and hosted vehicles' own iceoryx2 streams) to an MCAP
+    /// file for Foxglove, `calibrate` and `replay`.
+    Record(record::Args),
     /// A simulated swarm calibrating itself over real zenoh and iceoryx2 (the 6-UAV demo,
     /// or a generated swarm of any size with --uavs).
     #[cfg(feature = "demo")]
@@ -69,6 +73,10 @@ fn main() -> ExitCode {
         Command::Replay(args) => {
             init_logging();
             replay::execute(args)
+        }
+        Command::Record(args) => {
+            init_logging();
+            record::execute(args)
         }
         #[cfg(feature = "demo")]
         Command::Demo(args) => {
