@@ -198,3 +198,28 @@ fn a_clean_flight_gets_no_diagnosis() {
     assert!(r.optimal.unit_weight_sigma < MISFIT_UNIT_WEIGHT_SIGMA);
     assert_eq!(r.diagnosis, None);
 }
+
+/// The breakdown test's decoy flights (30–70 % of the frames on a decoy) are a misfit by
+/// their outlier share: named `unexplained`, nothing applied (so their calibration is the
+/// robust one of item 2). Ignored in the debug suite (the search costs ~1 min per flight
+/// there); `cargo test --release -p swarm-sim --test diagnosis -- --ignored`, 2.4 s.
+#[test]
+#[ignore = "slow in debug; run with --release -- --ignored"]
+fn decoy_flights_are_unexplained_and_nothing_is_applied() {
+    for share in [0.3, 0.5, 0.7] {
+        let text = swarm_sim::experiments::breakdown::scenario(share, 1);
+        let out = simulate(&Scenario::from_toml(&text).expect("scenario"), 1).expect("sim");
+        let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
+        let r = offline(&out.messages, "uav-1");
+        eprintln!(
+            "decoy {share}: z {:?} diagnosis {:?}",
+            z(&r, truth),
+            r.diagnosis
+        );
+        let d = r.diagnosis.as_ref().expect("diagnosed");
+        assert_eq!(d.causes, [MisfitCause::Unexplained], "decoy {share}");
+        assert!(d.time_offsets.iter().all(|t| !t.applied), "decoy {share}");
+        let zs = z(&r, truth);
+        assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "decoy {share}: {zs:?}");
+    }
+}
