@@ -142,6 +142,18 @@ impl Drop for Child {
     }
 }
 
+/// `boresight serve` hosting `vehicles` with `config`, stderr to `log`.
+pub fn serve(config: &Path, vehicles: &[&str], log: &Path) -> Child {
+    let mut c = Command::new(bin("boresight"));
+    c.arg("serve");
+    for v in vehicles {
+        c.args(["--vehicle", v]);
+    }
+    c.arg("--config").arg(config);
+    c.env("RUST_LOG", "info,zenoh=warn");
+    Child::spawn(c, log.to_path_buf())
+}
+
 /// A namespace no other test (or run) shares: zenoh keys and iceoryx2 services.
 pub fn unique_root(tag: &str) -> String {
     let nanos = std::time::SystemTime::now()

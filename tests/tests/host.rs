@@ -10,7 +10,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use boresight_e2e::{
-    Child, bin, seed_session, simulate, unique_root, wait_for, wait_for_tokens, workspace,
+    Child, bin, seed_session, serve, simulate, unique_root, wait_for, wait_for_tokens, workspace,
     write_config,
 };
 use boresight_transport::names::Names;
@@ -18,17 +18,6 @@ use serde_json::Value;
 use zenoh::Wait;
 
 const UAVS: [&str; 6] = ["uav-1", "uav-2", "uav-3", "uav-4", "uav-5", "uav-6"];
-
-fn serve(config: &Path, vehicles: &[&str], log: &Path) -> Child {
-    let mut c = Command::new(bin("boresight"));
-    c.arg("serve");
-    for v in vehicles {
-        c.args(["--vehicle", v]);
-    }
-    c.arg("--config").arg(config);
-    c.env("RUST_LOG", "info,zenoh=warn");
-    Child::spawn(c, log.to_path_buf())
-}
 
 fn replay(config: &Path, log: &Path, out: &Path) -> Child {
     let mut c = Command::new(bin("boresight"));

@@ -19,8 +19,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, run, seed_session, simulate, unique_root, wait_for, wait_for_tokens,
-    workspace, write_config,
+    Child, bin, boresight, run, seed_session, serve, simulate, unique_root, wait_for,
+    wait_for_tokens, workspace, write_config,
 };
 use boresight_schemas::wire::encode;
 use boresight_schemas::{Geo, Message, VehicleId};
@@ -102,16 +102,7 @@ fn a_recorded_exercise_opens_in_an_independent_reader_and_calibrates_as_its_log(
     let config = dir.path().join("boresight.toml");
     write_config(&config, &root, &dir.path().join("state"), &seed);
 
-    let mut host = {
-        let mut c = Command::new(bin("boresight"));
-        c.arg("serve");
-        for u in UAVS {
-            c.args(["--vehicle", u]);
-        }
-        c.arg("--config").arg(&config);
-        c.env("RUST_LOG", "info,zenoh=warn");
-        Child::spawn(c, dir.path().join("serve.log"))
-    };
+    let mut host = serve(&config, &UAVS, &dir.path().join("serve.log"));
     let recording = dir.path().join("exercise.mcap");
     let mut recorder = {
         let mut c = Command::new(bin("boresight"));

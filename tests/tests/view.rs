@@ -25,7 +25,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, seed_session, simulate, unique_root, wait_for, wait_for_tokens,
+    Child, bin, boresight, seed_session, serve, simulate, unique_root, wait_for, wait_for_tokens,
     workspace, write_config,
 };
 use boresight_transport::names::Names;
@@ -145,16 +145,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     let config = dir.path().join("boresight.toml");
     write_config(&config, &root, &dir.path().join("state"), &seed);
 
-    let mut host = {
-        let mut c = Command::new(bin("boresight"));
-        c.arg("serve");
-        for u in UAVS {
-            c.args(["--vehicle", u]);
-        }
-        c.arg("--config").arg(&config);
-        c.env("RUST_LOG", "info,zenoh=warn");
-        Child::spawn(c, dir.path().join("serve.log"))
-    };
+    let mut host = serve(&config, &UAVS, &dir.path().join("serve.log"));
     let mut view = {
         let mut c = Command::new(bin("boresight"));
         c.args(["view", "--listen", "127.0.0.1:0", "--config"])

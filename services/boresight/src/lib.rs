@@ -36,6 +36,11 @@ pub fn vehicle_arg(s: &str) -> anyhow::Result<boresight_schemas::VehicleId> {
     boresight_schemas::VehicleId::new(s).with_context(|| format!("--vehicle {s:?}"))
 }
 
+/// Every repeated `--vehicle`, checked.
+pub fn vehicle_args(args: &[String]) -> anyhow::Result<Vec<boresight_schemas::VehicleId>> {
+    args.iter().map(|v| vehicle_arg(v)).collect()
+}
+
 /// The runtime every command uses: zenoh needs tokio's multi-threaded one.
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()

@@ -12,7 +12,7 @@ use boresight_transport::shm::Inputs;
 
 use crate::config::Config;
 use crate::serve::Inputs as InputsArg;
-use crate::vehicle_arg;
+use crate::vehicle_args;
 
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
@@ -44,11 +44,7 @@ pub struct Args {
 /// Runs the subcommand until SIGINT/SIGTERM or `--duration-s`.
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let config = Config::load_or_default(args.config.as_deref())?;
-    let vehicles = args
-        .vehicles
-        .iter()
-        .map(|v| vehicle_arg(v))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let vehicles = vehicle_args(&args.vehicles)?;
     let own = match (args.inputs, vehicles.is_empty()) {
         (Some(InputsArg::Fleet), true) => Some(Inputs::Fleet { only: None }),
         (Some(InputsArg::Fleet), false) => Some(Inputs::Fleet {

@@ -20,7 +20,7 @@ use zenoh::Wait;
 
 use crate::config::Config;
 use crate::serve::ZenohContext;
-use crate::{runtime, terminated, vehicle_arg};
+use crate::{runtime, terminated, vehicle_args};
 
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
@@ -44,11 +44,7 @@ pub struct Args {
 /// Runs the subcommand until the log ends or SIGINT/SIGTERM.
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let config = Config::load_or_default(args.config.as_deref())?;
-    let vehicles = args
-        .vehicles
-        .iter()
-        .map(|v| vehicle_arg(v))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let vehicles = vehicle_args(&args.vehicles)?;
     let (messages, bad) = load_log(&args.log)?;
     let stop = Arc::new(AtomicBool::new(false));
     let rt = runtime()?;

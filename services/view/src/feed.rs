@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use boresight_schemas::wire::decode_message;
 use boresight_schemas::{Calibration, Message, Status, VehicleId};
-use boresight_transport::bus::{Bus, BusError, Every, Subscription};
+use boresight_transport::bus::{Bus, BusError, Every, Payload, Subscription};
 use boresight_transport::names::Topic;
 use tokio::sync::mpsc;
 
@@ -73,85 +73,86 @@ fn since(start: Instant) -> u64 {
     u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX)
 }
 
+/// Every vehicle's `P` into the model: `vehicle` names whose a payload is (`None`: not
+/// one the view shows, counted as bad), `apply` files it; a vehicle heard for the first
+/// time goes to the pinner.
+async fn subscribe_fleet<P: Payload + 'static>(
+    bus: &Bus,
+    fleet: &SharedFleet,
+    pin_tx: &mpsc::Sender<VehicleId>,
+    start: Instant,
+    what: &'static str,
+    vehicle: fn(&P) -> Option<VehicleId>,
+    apply: fn(&mut Fleet, P, u64),
+) -> Result<Every<P>, FeedError> {
+    let (fleet, pin_tx) = (fleet.clone(), pin_tx.clone());
+    bus.subscribe_every::<P>(move |payload| match payload {
+        Ok(p) => {
+            let Some(v) = vehicle(&p) else {
+                lock(&fleet).on_bad_payload();
+                return;
+            };
+            let mut f = lock(&fleet);
+            let new = !f.contains(&v);
+            apply(&mut f, p, since(start));
+            drop(f);
+            if new {
+                pin_tx.try_send(v).ok();
+            }
+        }
+        Err(e) => {
+            tracing::debug!("dropped: {e}");
+            lock(&fleet).on_bad_payload();
+        }
+    })
+    .await
+    .map_err(|source| FeedError::Subscribe { what, source })
+}
+
 /// Subscribes `fleet` to everything the view shows; runs until the returned [`Feed`]
 /// is dropped. Needs a tokio runtime.
 pub async fn start(bus: &Bus, fleet: SharedFleet) -> Result<Feed, FeedError> {
     let start = Instant::now();
     let (pin_tx, mut pin_rx) = mpsc::channel::<VehicleId>(PIN_QUEUE);
 
-    let calibrations = {
-        let (fleet, pin_tx) = (fleet.clone(), pin_tx.clone());
-        bus.subscribe_every::<Calibration>(move |c| match c {
-            Ok(c) => {
-                let v = c.vehicle.clone();
-                let mut f = lock(&fleet);
-                let new = !f.contains(&v);
-                f.on_calibration(c, since(start));
-                drop(f);
-                if new {
-                    pin_tx.try_send(v).ok();
-                }
+    let calibrations = subscribe_fleet::<Calibration>(
+        bus,
+        &fleet,
+        &pin_tx,
+        start,
+        "calibrations",
+        |c| Some(c.vehicle.clone()),
+        |f, c, now_ns| f.on_calibration(c, now_ns),
+    )
+    .await?;
+    let statuses = subscribe_fleet::<Status>(
+        bus,
+        &fleet,
+        &pin_tx,
+        start,
+        "statuses",
+        |s| Some(s.vehicle.clone()),
+        |f, s, now_ns| f.on_status(s, now_ns),
+    )
+    .await?;
+    // `Message`'s payload check lets only geo through; anything else is bad.
+    let geos = subscribe_fleet::<Message>(
+        bus,
+        &fleet,
+        &pin_tx,
+        start,
+        "GNSS fixes",
+        |m| match m {
+            Message::Geo(g) => Some(g.vehicle.clone()),
+            _ => None,
+        },
+        |f, m, now_ns| {
+            if let Message::Geo(g) = m {
+                f.on_geo(&g, now_ns);
             }
-            Err(e) => {
-                tracing::debug!("dropped: {e}");
-                lock(&fleet).on_bad_payload();
-            }
-        })
-        .await
-        .map_err(|source| FeedError::Subscribe {
-            what: "calibrations",
-            source,
-        })?
-    };
-    let statuses = {
-        let (fleet, pin_tx) = (fleet.clone(), pin_tx.clone());
-        bus.subscribe_every::<Status>(move |s| match s {
-            Ok(s) => {
-                let v = s.vehicle.clone();
-                let mut f = lock(&fleet);
-                let new = !f.contains(&v);
-                f.on_status(s, since(start));
-                drop(f);
-                if new {
-                    pin_tx.try_send(v).ok();
-                }
-            }
-            Err(e) => {
-                tracing::debug!("dropped: {e}");
-                lock(&fleet).on_bad_payload();
-            }
-        })
-        .await
-        .map_err(|source| FeedError::Subscribe {
-            what: "statuses",
-            source,
-        })?
-    };
-    let geos = {
-        let (fleet, pin_tx) = (fleet.clone(), pin_tx.clone());
-        bus.subscribe_every::<Message>(move |m| match m {
-            Ok(Message::Geo(g)) => {
-                let mut f = lock(&fleet);
-                let new = !f.contains(&g.vehicle);
-                f.on_geo(&g, since(start));
-                drop(f);
-                if new {
-                    pin_tx.try_send(g.vehicle).ok();
-                }
-            }
-            // `Message`'s payload check lets only geo through; anything else is bad.
-            Ok(_) => lock(&fleet).on_bad_payload(),
-            Err(e) => {
-                tracing::debug!("dropped: {e}");
-                lock(&fleet).on_bad_payload();
-            }
-        })
-        .await
-        .map_err(|source| FeedError::Subscribe {
-            what: "GNSS fixes",
-            source,
-        })?
-    };
+        },
+    )
+    .await?;
     let presence = {
         let fleet = fleet.clone();
         bus.watch_presence(move |v, alive| lock(&fleet).on_presence(&v, alive, since(start)))
