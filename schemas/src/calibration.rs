@@ -76,6 +76,10 @@ pub struct Status {
     pub bad_payloads: u64,
     /// Frames rejected, by reason key, in key order.
     pub rejected: Vec<(String, u64)>,
+    /// Targets whose broadcast positions disagree with what the pod sees, excluded from
+    /// the estimate, in id order (as the calibration's `suspect_targets`).
+    #[serde(default)]
+    pub suspect_targets: Vec<VehicleId>,
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {

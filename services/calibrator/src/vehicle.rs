@@ -160,16 +160,20 @@ impl VehicleCalibrator {
     /// Aligns and accumulates the frames that are ready.
     pub fn process(&mut self) {
         self.calibrator.process();
+        for target in self.calibrator.take_new_suspects() {
+            tracing::warn!(vehicle = %self.vehicle, %target, "suspect target: its broadcast positions disagree with what the pod sees; its frames are left out");
+        }
     }
 
     /// The periodic work: align what waits, solve, judge targets, report. `dropped`
     /// counts events the host could not deliver.
     pub fn tick(&mut self, now: Instant, dropped: u64) -> Tick {
-        self.calibrator.process();
+        self.process();
         if now.duration_since(self.last_own) > self.frame_wait && self.calibrator.pending() > 0 {
             // The streams stopped (end of a flight or a replay): what is queued will get
             // no later samples; align it now.
             self.calibrator.flush();
+            self.process();
         }
         let calibration = self.calibrator.solve();
         if let Some(cal) = &calibration {
@@ -255,6 +259,7 @@ impl VehicleCalibrator {
             peer_fixes: self.counters.peer_fixes,
             bad_payloads: self.counters.bad_payloads,
             rejected,
+            suspect_targets: self.calibrator.suspect_targets().cloned().collect(),
         }
     }
 }

@@ -80,6 +80,7 @@ async fn what_a_peer_publishes_is_in_the_finished_file() {
             peer_fixes: 2,
             bad_payloads: 0,
             rejected: vec![("not_bracketed".into(), 3)],
+            suspect_targets: vec![],
         })
         .await
         .unwrap();

@@ -110,6 +110,7 @@ fn feed(fleet: &SharedFleet, uavs: usize, t_s: f64) {
                 peer_fixes: 0,
                 bad_payloads: 0,
                 rejected: vec![],
+                suspect_targets: vec![],
             },
             now_ns,
         );

@@ -627,6 +627,7 @@ mod tests {
             peer_fixes: 0,
             bad_payloads: 0,
             rejected: vec![],
+            suspect_targets: vec![],
         }
     }
 
