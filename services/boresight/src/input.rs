@@ -51,7 +51,7 @@ pub fn load_bridge_config(path: &Path) -> anyhow::Result<BridgeConfig> {
 /// by extension; otherwise by content: a file whose first byte is not JSON and whose ninth
 /// byte is a MAVLink start marker (0xFD or 0xFE, after the 8-byte timestamp) is a tlog.
 pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
-    if boresight_record::is_mcap(path).with_context(|| format!("cannot read {}", path.display()))? {
+    if boresight_record::is_mcap(path).with_context(|| format!("cannot open {}", path.display()))? {
         return Ok(InputKind::Mcap);
     }
     match path
