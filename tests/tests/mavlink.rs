@@ -7,6 +7,9 @@
 //!   and against the offline one; then `boresight point` at a geocoordinate, the angles
 //!   judged by the peer's own forward model and the GIMBAL_MANAGER_SET_PITCHYAW it got.
 //!
+//! * MAVLink 2 signing on a live UDP link, both ways, against pymavlink's signing, with a
+//!   rogue sender refused.
+//!
 //! Needs the git-ignored venv at the workspace root (`python3 -m venv .venv &&
 //! .venv/bin/pip install pymavlink`); without it each test prints SKIPPED and passes,
 //! unless `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails.
@@ -23,6 +26,9 @@ use std::time::{Duration, Instant};
 use boresight_e2e::{
     Child, bin, boresight, run, seed_session, unique_root, wait_for, workspace, write_config,
 };
+use boresight_mavlink::encode_frame_v2;
+use boresight_mavlink::mavlink::dialects::common::{GLOBAL_POSITION_INT_DATA, MavMessage};
+use boresight_mavlink::signing::{SecretKey, Signer};
 use boresight_schemas::wire::{decode, decode_message};
 use boresight_schemas::{Calibration, Geo, Message, VehicleId};
 use boresight_transport::names::Names;
@@ -799,4 +805,183 @@ fn stream_link_bridges_peers_to_zenoh(link: StreamLink, tag: &str) {
         "{}",
         bridge.log_text()
     );
+}
+
+/// A random 32-byte key as 64 hex digits, made for this run (never committed).
+fn fresh_key_hex() -> String {
+    let mut bytes = [0u8; 32];
+    std::io::Read::read_exact(
+        &mut std::fs::File::open("/dev/urandom").unwrap(),
+        &mut bytes,
+    )
+    .unwrap();
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A GLOBAL_POSITION_INT `north_deg` north of the pass (sent as the target's system).
+fn forged_position(north_deg: f64, boot_ms: u32) -> MavMessage {
+    MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        time_boot_ms: boot_ms,
+        lat: ((31.46 + north_deg) * 1e7) as i32,
+        lon: (104.68 * 1e7) as i32,
+        alt: 500_000,
+        relative_alt: 0,
+        vx: 0,
+        vy: 0,
+        vz: 0,
+        hdg: 0,
+    })
+}
+
+/// MAVLink 2 signing on a live UDP link, against pymavlink's own signing: the peer signs
+/// its pass and accepts only signed frames back; a second sender posing as the target's
+/// system, unsigned and then signed with another key, is refused, counted, and does not
+/// take the link's replies.
+#[test]
+fn a_signed_link_takes_only_frames_signed_with_its_key() {
+    let Some(python) = python() else {
+        eprintln!("{}", skip_reason());
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (_, config, truth) = write_tlog(&python, dir.path());
+    let key_hex = fresh_key_hex();
+    let key_file = dir.path().join("link.key");
+    std::fs::write(&key_file, format!("{key_hex}\n")).unwrap();
+    let mut text = std::fs::read_to_string(&config).unwrap();
+    text.push_str(&format!(
+        "\n[signing]\nkey_file = {:?}\n",
+        key_file.display().to_string()
+    ));
+    std::fs::write(&config, text).unwrap();
+    let target_system = u8::try_from(truth["target"]["system_id"].as_u64().unwrap()).unwrap();
+
+    let net = net(dir.path(), "mavsign");
+    let geo: Arc<Mutex<Vec<Geo>>> = Arc::default();
+    let _sub = {
+        let geo = geo.clone();
+        net.session
+            .declare_subscriber(net.names.geo(&VehicleId::new("ugv-1").unwrap()))
+            .callback(move |s| {
+                if let Ok(Message::Geo(g)) = decode_message(&s.payload().to_bytes()) {
+                    geo.lock().unwrap().push(g);
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+    let mut bridge = spawn_boresight(
+        &[
+            OsStr::new("mavlink"),
+            OsStr::new("--connect"),
+            OsStr::new("udpin:127.0.0.1:0"),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--config"),
+            net.config.as_os_str(),
+            OsStr::new("--mavlink-config"),
+            config.as_os_str(),
+            OsStr::new("--stats-period-s"),
+            OsStr::new("1"),
+        ],
+        dir.path().join("mavlink.log"),
+    );
+    let port = bound_port(&bridge, "UDP listening");
+    let received = dir.path().join("received.jsonl");
+    let mut peer_cmd = Command::new(&python);
+    peer_cmd
+        .arg(peer_script())
+        .args([
+            "--udp",
+            &port.to_string(),
+            "--duration",
+            "10",
+            "--linger",
+            "0",
+        ])
+        .args(["--sign-key", &key_hex])
+        .arg("--received")
+        .arg(&received);
+    let mut peer = Child::spawn(peer_cmd, dir.path().join("peer.log"));
+
+    // The rogue: unsigned, then signed with a key of its own, 11 km north of the pass.
+    let rogue = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let rogue_signer = Signer::new(SecretKey::from_hex(&fresh_key_hex()).unwrap(), 0, true);
+    let started = Instant::now();
+    let mut sequence = 0u8;
+    while started.elapsed() < Duration::from_secs(6) {
+        let boot_ms = u32::try_from(started.elapsed().as_millis()).unwrap();
+        let forged = forged_position(0.1, boot_ms);
+        let unsigned = encode_frame_v2(target_system, 1, sequence, &forged);
+        let signed = rogue_signer.encode(target_system, 1, sequence, &forged);
+        for frame in [unsigned, signed] {
+            rogue.send_to(&frame, ("127.0.0.1", port)).unwrap();
+        }
+        sequence = sequence.wrapping_add(1);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // The peer's signed pass comes through.
+    let n = wait_for(
+        "signed target fixes on zenoh",
+        Duration::from_secs(40),
+        || {
+            let n = geo.lock().unwrap().len();
+            (n >= 10).then_some(n)
+        },
+    );
+    eprintln!("{n} target fixes over the signed link");
+    // The bridge's own frames are signed: pymavlink took them with the key.
+    let records: Vec<Value> = wait_for(
+        "signed frames back over the link",
+        Duration::from_secs(20),
+        || {
+            let text = std::fs::read_to_string(&received).ok()?;
+            let records: Vec<Value> = text
+                .lines()
+                .filter_map(|l| serde_json::from_str(l).ok())
+                .collect();
+            records
+                .iter()
+                .any(|r| r["type"] == "HEARTBEAT")
+                .then_some(records)
+        },
+    );
+    assert!(
+        records.iter().all(|r| r["signed"] == true),
+        "an unsigned frame reached the peer: {records:?}"
+    );
+    // Both forgeries were refused and counted under their reasons.
+    let refused = wait_for("the refusal counters", Duration::from_secs(10), || {
+        let log = bridge.log_text();
+        let line = log
+            .lines()
+            .rev()
+            .find(|l| l.contains("refused="))?
+            .to_owned();
+        (line.contains("\"unsigned\"") && line.contains("\"bad_signature\"")).then_some(line)
+    });
+    eprintln!("{refused}");
+    let off_pass = geo
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|g| (g.lat_deg - 31.46).abs() > 0.05)
+        .count();
+    assert_eq!(off_pass, 0, "a forged position went out on zenoh");
+    // The replies never followed the rogue.
+    rogue
+        .set_read_timeout(Some(Duration::from_millis(300)))
+        .unwrap();
+    let mut buf = [0u8; 512];
+    assert!(
+        rogue.recv(&mut buf).is_err(),
+        "the bridge answered the rogue sender"
+    );
+    assert!(
+        bridge.terminate(Duration::from_secs(10)),
+        "{}",
+        bridge.log_text()
+    );
+    peer.terminate(Duration::from_secs(5));
 }

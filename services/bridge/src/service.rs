@@ -2,6 +2,7 @@
 //! calibrations, serves point queries, runs the holds.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -23,6 +24,7 @@ use crate::pointer::{
 };
 use crate::vehicle_link::VehicleLink;
 use crate::{Counters, now_ns};
+use boresight_mavlink::signing::{KeyError, Signer};
 
 /// Options of the command.
 pub struct Options {
@@ -61,6 +63,9 @@ pub enum BridgeError {
     /// The link could not be opened.
     #[error("cannot open the link")]
     Link(#[source] LinkOpenError),
+    /// The MAVLink config names a signing key that cannot be had.
+    #[error("MAVLink signing")]
+    SigningKey(#[source] KeyError),
     /// An iceoryx2 node or publisher could not be created.
     #[error("iceoryx2")]
     Shm(#[source] ShmError),
@@ -426,6 +431,14 @@ pub fn run(
         .find(|s| s.vehicle == options.vehicle)
         .ok_or_else(|| BridgeError::NoSystem(options.vehicle.clone()))?
         .clone();
+    let signing = bridge_config
+        .signing
+        .as_ref()
+        .map(|settings| {
+            Signer::from_settings(settings).map(|signer| (Arc::new(signer), settings.sign_outgoing))
+        })
+        .transpose()
+        .map_err(BridgeError::SigningKey)?;
     let bridge = Bridge::new(bridge_config).map_err(BridgeError::Config)?;
     let names = settings.names.clone();
     let (aims, own) = gimbals(&system)?;
@@ -464,7 +477,7 @@ pub fn run(
     let mut service = Service {
         names,
         bridge,
-        link: VehicleLink::new(link, system.system_id, options.component_id),
+        link: VehicleLink::new(link, system.system_id, options.component_id, signing),
         publishers,
         statics: Vec::new(),
         locator,
@@ -482,6 +495,7 @@ pub fn run(
     tracing::info!(
         vehicle = %options.vehicle,
         link = ?options.link,
+        signed = service.link.signing_policy(),
         streams = ?own.iter().map(ToString::to_string).collect::<Vec<_>>(),
         "MAVLink bridge up"
     );

@@ -4,7 +4,9 @@ use boresight_mavlink::link::{LinkSendError, MavLink, Received};
 use boresight_mavlink::mavlink::dialects::common::{
     HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
 };
+use boresight_mavlink::signing::Signer;
 use boresight_mavlink::{Bridge, Frame, StreamDecoder, encode_frame_v2};
+use std::sync::Arc;
 
 use crate::{Counters, chain, now_ns};
 
@@ -16,18 +18,42 @@ pub(crate) struct VehicleLink {
     pub(crate) system_id: u8,
     component_id: u8,
     sequence: u8,
+    /// Signs what we send, when the link has a key and outgoing signing is on.
+    outgoing_signer: Option<Arc<Signer>>,
 }
 
 impl VehicleLink {
-    pub(crate) fn new(link: Box<dyn MavLink>, system_id: u8, component_id: u8) -> Self {
+    /// `signing`: the link's signer and whether what we send is signed too.
+    pub(crate) fn new(
+        link: Box<dyn MavLink>,
+        system_id: u8,
+        component_id: u8,
+        signing: Option<(Arc<Signer>, bool)>,
+    ) -> Self {
+        let decoder = match &signing {
+            Some((signer, _)) => StreamDecoder::with_signer(Arc::clone(signer)),
+            None => StreamDecoder::new(),
+        };
+        let outgoing_signer =
+            signing.and_then(|(signer, sign_outgoing)| sign_outgoing.then_some(signer));
         Self {
             link,
-            decoder: StreamDecoder::new(),
+            decoder,
+            outgoing_signer,
             // Any UDP datagram fits.
             buf: vec![0u8; 65536],
             system_id,
             component_id,
             sequence: 0,
+        }
+    }
+
+    /// For the log: how the link is signed.
+    pub(crate) fn signing_policy(&self) -> &'static str {
+        match (self.decoder.is_signed(), self.outgoing_signer.is_some()) {
+            (false, _) => "no",
+            (true, true) => "verified and signed",
+            (true, false) => "verified",
         }
     }
 
@@ -39,7 +65,11 @@ impl VehicleLink {
                 if let Received::Datagram(_) = received {
                     counters.datagrams += 1;
                 }
-                received.decode(&self.buf, &mut self.decoder)
+                let frames = received.decode(&self.buf, &mut self.decoder);
+                if !frames.is_empty() {
+                    self.link.confirm_sender();
+                }
+                frames
             }
             Err(e) if e.link_down() => {
                 tracing::warn!("{}", chain(&e));
@@ -56,7 +86,12 @@ impl VehicleLink {
     /// Sends one message to the vehicle (counted; failures logged, never fatal); false
     /// if it did not go out.
     pub(crate) fn send(&mut self, message: &MavMessage, counters: &mut Counters) -> bool {
-        let bytes = encode_frame_v2(self.system_id, self.component_id, self.sequence, message);
+        let bytes = match &self.outgoing_signer {
+            Some(signer) => {
+                signer.encode(self.system_id, self.component_id, self.sequence, message)
+            }
+            None => encode_frame_v2(self.system_id, self.component_id, self.sequence, message),
+        };
         self.sequence = self.sequence.wrapping_add(1);
         match self.link.send(&bytes) {
             Ok(()) => {

@@ -20,6 +20,9 @@ pub struct BridgeConfig {
     pub time: TimeConfig,
     /// Which attitude message to use when a system sends both.
     pub attitude_source: AttitudeSource,
+    /// MAVLink 2 signing of the live link (default none: frames are taken unsigned).
+    /// Offline (tlogs) it is not used: a log records what was received.
+    pub signing: Option<crate::signing::SigningSettings>,
 }
 
 impl Default for BridgeConfig {
@@ -30,6 +33,7 @@ impl Default for BridgeConfig {
             datum: DatumConfig::default(),
             time: TimeConfig::default(),
             attitude_source: AttitudeSource::default(),
+            signing: None,
         }
     }
 }

@@ -9,6 +9,7 @@
 //!   [`boresight_schemas::Message`]s out, every one validated.
 //! * [`config`]: what MAVLink cannot say (which system is which vehicle, what a gimbal's
 //!   quaternion means, the camera model, the vertical datum, clock policy).
+//! * [`signing`]: MAVLink 2 signing of a live link (verify what arrives, sign what we send).
 //! * [`link`]: the live links (`udpin`, `udpout`, `tcp`, `serial`) behind one trait,
 //!   [`link::MavLink`]; TCP and serial reopen themselves.
 //! * [`pointing`]: the pure rule that turns a calibration, a pose and a geocoordinate
@@ -27,6 +28,7 @@ pub mod datum;
 pub mod frame;
 pub mod link;
 pub mod pointing;
+pub mod signing;
 pub mod stream;
 pub mod tlog;
 

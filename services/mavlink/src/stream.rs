@@ -3,14 +3,17 @@
 //! failure's reason and scanned past; nothing here can panic or stall.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use crate::frame::{Frame, FrameError, decode_frame};
+use crate::signing::Signer;
 
 /// Longest MAVLink 2 frame (header 10 + payload 255 + checksum 2 + signature 13).
 pub const MAX_FRAME_LEN: usize = 280;
 
 /// What a decoder refused, by reason (the keys of [`FrameError::key`], plus `truncated`
-/// for a datagram that ends inside a frame).
+/// for a datagram that ends inside a frame, and those of
+/// [`crate::signing::SignatureRefusal::key`] on a signed link, one per frame).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct StreamStats {
     /// Frames decoded.
@@ -35,12 +38,28 @@ pub struct StreamDecoder {
     /// A run of unusable bytes is open (already counted).
     in_run: bool,
     stats: StreamStats,
+    /// The link's signing policy, when it has a key.
+    signer: Option<Arc<Signer>>,
 }
 
 impl StreamDecoder {
     /// An empty decoder.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A decoder that passes only the frames `signer` accepts; the others are counted
+    /// under their [`crate::signing::SignatureRefusal`].
+    pub fn with_signer(signer: Arc<Signer>) -> Self {
+        Self {
+            signer: Some(signer),
+            ..Self::default()
+        }
+    }
+
+    /// Whether frames are checked against a signing key.
+    pub fn is_signed(&self) -> bool {
+        self.signer.is_some()
     }
 
     /// Counts so far.
@@ -97,8 +116,17 @@ impl StreamDecoder {
             match decode_frame(&self.buffer[at..]) {
                 Ok((frame, len)) => {
                     self.in_run = false;
-                    self.stats.frames += 1;
-                    out.push(frame);
+                    let verdict = match &self.signer {
+                        Some(signer) => signer.verify(&self.buffer[at..at + len]),
+                        None => Ok(()),
+                    };
+                    match verdict {
+                        Ok(()) => {
+                            self.stats.frames += 1;
+                            out.push(frame);
+                        }
+                        Err(refusal) => *self.stats.refused.entry(refusal.key()).or_default() += 1,
+                    }
                     at += len.max(1);
                 }
                 Err(FrameError::Truncated { .. }) if !whole => break,

@@ -129,6 +129,11 @@ pub trait MavLink: Send {
     /// Sends bytes (whole frames) to the peer.
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkSendError>;
 
+    /// The last datagram held a frame the caller accepted (decoded and, on a signed link,
+    /// verified): its sender becomes the peer replies go to. Without this a UDP link would
+    /// follow anyone who sends it a byte. Byte-stream links have one peer: nothing to do.
+    fn confirm_sender(&mut self) {}
+
     /// Whether there is someone to send to: a UDP link knows a peer, a byte-stream link
     /// is open.
     fn is_connected(&self) -> bool;

@@ -35,7 +35,14 @@ fn receive_until(
     let deadline = Instant::now() + limit;
     while Instant::now() < deadline {
         let event = match link.receive(&mut buf) {
-            Ok(r) => Event::Frames(r.decode(&buf, &mut decoder)),
+            Ok(r) => {
+                let frames = r.decode(&buf, &mut decoder);
+                // As the bridge does: a sender that brought a frame becomes the peer.
+                if !frames.is_empty() {
+                    link.confirm_sender();
+                }
+                Event::Frames(frames)
+            }
             Err(e) => Event::Error(e),
         };
         if done(link, &event) {
@@ -78,7 +85,7 @@ fn a_udp_port_in_use_fails_at_open() {
 }
 
 #[test]
-fn udpin_answers_whoever_spoke_last() {
+fn udpin_answers_whoever_last_sent_an_accepted_frame() {
     let mut link = open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
     let port = link.local_addr().unwrap().port();
     assert_ne!(port, 0);
@@ -117,6 +124,17 @@ fn udpin_answers_whoever_spoke_last() {
         a.recv(&mut reply).is_err(),
         "the old peer got the reply too"
     );
+
+    // Noise from the old address (no frame in it) does not take the replies back.
+    a.send_to(&[0x55; 40], ("127.0.0.1", port)).unwrap();
+    let (mut buf, until) = (vec![0u8; 65536], Instant::now() + Duration::from_secs(5));
+    while !matches!(link.receive(&mut buf), Ok(Received::Datagram(_))) {
+        assert!(Instant::now() < until, "the noise datagram never came");
+    }
+    link.send(&heartbeat(7)).unwrap();
+    let n = b.recv(&mut reply).unwrap();
+    assert_eq!(&reply[..n], heartbeat(7).as_slice());
+    assert!(a.recv(&mut reply).is_err(), "noise moved the link's peer");
 }
 
 #[test]

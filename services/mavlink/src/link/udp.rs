@@ -1,5 +1,7 @@
-//! UDP links: `udpin` (bound to a known address, answering whoever spoke last) and
-//! `udpout` (an ephemeral port sending to a known address, then following its answers).
+//! UDP links: `udpin` (bound to a known address, answering whoever last sent a frame the
+//! caller accepted) and `udpout` (an ephemeral port sending to a known address, then
+//! following its accepted answers). A datagram of noise, forged or unsigned frames does not
+//! move the link: the caller confirms a sender with [`MavLink::confirm_sender`].
 
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 
@@ -14,6 +16,8 @@ pub(super) struct UdpLink {
     /// Where sends go: the latest sender (or, for `udpout`, the configured address until
     /// someone answers).
     peer: Option<SocketAddr>,
+    /// The sender of the latest datagram, until the caller confirms it.
+    latest_sender: Option<SocketAddr>,
     options: LinkOptions,
 }
 
@@ -66,6 +70,7 @@ impl UdpLink {
             url: url.clone(),
             socket,
             peer,
+            latest_sender: None,
             options: *options,
         })
     }
@@ -89,10 +94,7 @@ impl MavLink for UdpLink {
     fn receive(&mut self, buf: &mut [u8]) -> Result<Received, LinkReadError> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                if self.peer != Some(from) {
-                    tracing::info!(%from, "MAVLink peer");
-                    self.peer = Some(from);
-                }
+                self.latest_sender = Some(from);
                 Ok(Received::Datagram(n))
             }
             Err(e) if is_timeout(&e) => Ok(Received::Nothing),
@@ -121,6 +123,15 @@ impl MavLink for UdpLink {
                 link: self.url.clone(),
                 source,
             })
+    }
+
+    fn confirm_sender(&mut self) {
+        if let Some(from) = self.latest_sender
+            && self.peer != Some(from)
+        {
+            tracing::info!(%from, "MAVLink peer");
+            self.peer = Some(from);
+        }
     }
 
     fn is_connected(&self) -> bool {

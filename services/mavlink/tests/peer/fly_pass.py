@@ -12,6 +12,8 @@ system 2 is a ground vehicle driving past, the cooperative target.
   fly_pass.py --tcp-listen PORT ...                 the same as a TCP server (one client)
   fly_pass.py --serial-pty ...                      the same over a pseudo-terminal (a serial
       line: the path of its far end is printed; the clocks start when the bridge first sends)
+  fly_pass.py ... --sign-key HEX                    live, MAVLink 2 signed both ways (pymavlink's
+      signing): every frame sent is signed, only signed frames from the bridge are taken
 
 Live, every clock (boot times, SYSTEM_TIME, GPS time, receipt) is the wall clock from the
 start; with --speed X the motion runs X times faster than the clocks (velocities scaled
@@ -218,6 +220,46 @@ class Sender:
             link = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
             self.links[(sysid, compid)] = link
         return msg.pack(link)
+
+
+# MAVLink 2 signing timestamps count 10 µs since 2015-01-01 00:00 UTC.
+SIGNING_EPOCH_S = 1420070400
+
+
+def signing_now():
+    return int((time.time() - SIGNING_EPOCH_S) * 100000)
+
+
+class Resigner:
+    """Signs each frame as it goes out (a link's signing timestamps must grow in the order
+    frames are sent, so the pass is signed here rather than when simulated). Frames pymavlink
+    cannot parse, the injected faults, go out as they are."""
+
+    def __init__(self, key):
+        self.key = key
+        self.parser = mav.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.links = {}
+
+    def sign(self, frame):
+        try:
+            msgs = [m for m in (self.parser.parse_buffer(frame) or []) if m.get_type() != "BAD_DATA"]
+        except Exception:
+            return frame
+        if len(msgs) != 1:
+            return frame
+        m = msgs[0]
+        key = (m.get_srcSystem(), m.get_srcComponent())
+        link = self.links.get(key)
+        if link is None:
+            link = mav.MAVLink(None, srcSystem=key[0], srcComponent=key[1])
+            link.signing.secret_key = self.key
+            link.signing.sign_outgoing = True
+            link.signing.link_id = 1
+            link.signing.timestamp = signing_now()
+            self.links[key] = link
+        link.seq = m.get_seq()
+        return m.pack(link)
 
 
 def boot_ms(t, before_s):
@@ -436,10 +478,14 @@ def truth(counts, seed, t0_s=T0_S, duration_s=DURATION_S):
 class Receiver:
     """Decodes what the bridge sends back and writes it to a JSON-lines file."""
 
-    def __init__(self, path, duration_s, speed):
+    def __init__(self, path, duration_s, speed, sign_key=None):
         self.out = open(path, "w") if path else None
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
+        if sign_key is not None:
+            # Only frames signed with the link key are taken: pymavlink refuses the rest.
+            self.parser.signing.secret_key = sign_key
+            self.parser.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
         self.duration_s = duration_s
         self.speed = speed
         self.first_command = {}  # gimbal device id → the first command it received
@@ -481,7 +527,7 @@ class Receiver:
             fields = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                       for k, v in m.to_dict().items() if k != "mavpackettype"}
             rec = {"type": m.get_type(), "system": m.get_srcSystem(), "component": m.get_srcComponent(),
-                   "fields": fields}
+                   "signed": m.get_signed(), "fields": fields}
             if m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW" and self.t0 is not None:
                 t = (rx_s - self.t0) * self.speed
                 rec["judged"] = judge(m, t, self.duration_s)
@@ -523,6 +569,8 @@ def main():
     ap.add_argument("--received", help="live: write decoded messages from the bridge here (JSON lines)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-faults", action="store_true", help="no corrupt frames or bad fields")
+    ap.add_argument("--sign-key", help="live: MAVLink 2 signing key (64 hex digits): sign what is "
+                    "sent, take only signed frames back")
     args = ap.parse_args()
     live = args.udp is not None or args.tcp_listen is not None or args.serial_pty
     if not (args.tlog or live):
@@ -540,7 +588,8 @@ def main():
             # Port 0: the system picks one; the caller reads it here.
             print(f"listening on tcp 127.0.0.1:{server.getsockname()[1]}", file=sys.stderr, flush=True)
             conn, _ = server.accept()
-        receiver = Receiver(args.received, args.duration, args.speed)
+        sign_key = bytes.fromhex(args.sign_key) if args.sign_key else None
+        receiver = Receiver(args.received, args.duration, args.speed, sign_key)
         pty_master = None
         if args.serial_pty:
             pty_master, pty_slave = os.openpty()
@@ -618,10 +667,11 @@ def main():
         # The receiver answers TIMESYNC from its own thread: one frame at a time on the link.
         link_lock = threading.Lock()
         unlocked = transmit
+        resigner = Resigner(sign_key) if sign_key is not None else None
 
         def transmit(frame):
             with link_lock:
-                return unlocked(frame)
+                return unlocked(resigner.sign(frame) if resigner else frame)
 
         receiver.t0, receiver.transmit = t0, transmit
         send_live(packets, transmit, receive)
