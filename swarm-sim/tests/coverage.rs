@@ -74,7 +74,19 @@ fn the_campaign_catches_the_overconfident_sigma_of_before() {
 /// UAV-seeds of seeds 1–6 had a converged row beyond 3σ (worst 11.8σ).
 #[test]
 fn the_demos_live_rows_that_say_converged_are_within_3_sigma() {
-    let results = demo_campaign(1..=2, &OnlineConfig::default()).expect("the demo runs");
+    demo_rows_within_3_sigma(1..=2);
+}
+
+/// Seed 6: its uav-1 said converged at 3.03σ in yaw (t = 49 s, σ 0.0146° for an error of
+/// 0.044°) while the GNSS consider term took one hypothesis for yaw and pitch together
+/// (the one worst for pitch, the mildest for yaw); on each axis its own worst, 2.0σ.
+#[test]
+fn the_demo_row_of_seed_6_that_was_beyond_3_sigma_is_within() {
+    demo_rows_within_3_sigma(6..=6);
+}
+
+fn demo_rows_within_3_sigma(seeds: std::ops::RangeInclusive<u64>) {
+    let results = demo_campaign(seeds, &OnlineConfig::default()).expect("the demo runs");
     let flights: Vec<&FlightResult> = results.iter().map(|(_, _, f)| f).collect();
     let c = coverage(flights.iter().copied(), |f| &f.online);
     eprintln!("demo: {c:?}");

@@ -247,9 +247,19 @@ impl BiasSensitivity {
         inverse * middle * inverse
     }
 
-    /// The consider covariance: the worst hypothesis (constant bias, or Gauss–Markov over
-    /// each of [`GNSS_CORRELATION_TIMES_S`]) for the axes calibration is judged on, yaw
-    /// and pitch (≈ body z and y for a mounting error of a few degrees).
+    /// The consider covariance: on each body axis the worst hypothesis (constant bias, or
+    /// Gauss–Markov over each of [`GNSS_CORRELATION_TIMES_S`]), yaw and pitch (≈ body z
+    /// and y for a mounting error of a few degrees) each judged on its own.
+    ///
+    /// Why per axis (issue 10, the demo's seed 6 uav-1 at 3.03σ): the hypotheses differ in
+    /// *which* axis they hurt. A short correlation time hurts pitch most, a long or
+    /// constant one yaw; choosing one hypothesis by the sum of the two variances let the
+    /// larger (pitch) decide, and yaw got the mildest hypothesis for yaw — there σ yaw
+    /// 0.0146° (τ = 10 s) where a constant bias gives 0.022°, against a true error of
+    /// 0.044° from GNSS errors with τ = 60 s. The result is the hypothesis worst overall
+    /// (largest yaw + pitch variance) scaled by a congruence `S·C·S`, `S` diagonal, so that
+    /// each body axis' variance is the largest any hypothesis gives it (still a covariance:
+    /// positive semi-definite, its correlations kept).
     pub fn covariance(
         &self,
         information: &Matrix3<f64>,
@@ -257,15 +267,30 @@ impl BiasSensitivity {
     ) -> Matrix3<f64> {
         let mut worst = Matrix3::zeros();
         let mut worst_score = f64::NEG_INFINITY;
+        let mut axis_max = [0.0f64; 3];
         for index in 0..Self::HYPOTHESES {
             let c = self.covariance_for(index, information, held_axis);
+            if !c.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            for (k, m) in axis_max.iter_mut().enumerate() {
+                *m = m.max(c[(k, k)]);
+            }
             let score = c[(1, 1)] + c[(2, 2)];
-            if score.is_finite() && score > worst_score {
+            if score > worst_score {
                 worst = c;
                 worst_score = score;
             }
         }
-        worst
+        let scale = Vector3::from_fn(|k, _| {
+            if worst[(k, k)] > 0.0 {
+                (axis_max[k] / worst[(k, k)]).sqrt().max(1.0)
+            } else {
+                1.0
+            }
+        });
+        let s = Matrix3::from_diagonal(&scale);
+        s * worst * s
     }
 }
 

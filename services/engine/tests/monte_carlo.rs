@@ -266,6 +266,32 @@ fn consider_covariance_matches_the_spread_of_a_drifting_gnss_error() {
             "axis {k}: predicted {pred:e} vs {emp:e}"
         );
     }
-    // The reported term is the worst hypothesis on yaw/pitch (body z/y): at least this one.
-    assert!(worst[(1, 1)] + worst[(2, 2)] >= predicted[(1, 1)] + predicted[(2, 2)]);
+    // The reported term is, on each of yaw and pitch (body z, y) separately, at least every
+    // hypothesis: one hypothesis chosen by the sum of the two let pitch's worst decide and
+    // gave yaw its mildest (the demo's seed 6 uav-1 at 3.03σ, docs/ESTIMATOR.md).
+    let mut disagree = false;
+    let mut worst_axis = [0usize; 3];
+    for k in [1, 2] {
+        let mut best = 0.0;
+        for index in 0..BiasSensitivity::HYPOTHESES {
+            let c = sens.covariance_for(index, &info, None);
+            if c[(k, k)] > best {
+                best = c[(k, k)];
+                worst_axis[k] = index;
+            }
+            assert!(
+                worst[(k, k)] >= c[(k, k)] * (1.0 - 1e-12),
+                "axis {k}: reported {:e} below hypothesis {index}'s {:e}",
+                worst[(k, k)],
+                c[(k, k)]
+            );
+        }
+    }
+    disagree |= worst_axis[1] != worst_axis[2];
+    // The geometry is one where the hypotheses disagree, so that the check can fail.
+    assert!(disagree, "the same hypothesis is worst on both axes: {worst_axis:?}");
+    // Still a covariance: symmetric, positive semi-definite.
+    assert!((worst - worst.transpose()).norm() <= 1e-12 * worst.norm());
+    let eigen = nalgebra::SymmetricEigen::new(worst);
+    assert!(eigen.eigenvalues.iter().all(|e| *e >= -1e-12 * worst.norm()));
 }
