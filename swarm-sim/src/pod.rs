@@ -126,6 +126,17 @@ pub(crate) struct PodRun {
     pub(crate) frame_truth: Option<Vec<FrameTruth>>,
 }
 
+/// Where the gimbal loop holds the target off the image centre at `t_s`, px (u, v):
+/// [`crate::scenario::TrackerSpec::aim_wander_px`].
+fn aim_wander_px(tracker: &crate::scenario::TrackerSpec, t_s: f64) -> [f64; 2] {
+    let phase = std::f64::consts::TAU * t_s / tracker.aim_wander_period_s;
+    [
+        tracker.aim_wander_px[0] * phase.sin(),
+        tracker.aim_wander_px[1] * (phase / 1.37).sin(),
+    ]
+}
+
+/// The true intrinsics (what the camera does, not necessarily what the log says).
 pub(crate) fn intrinsics(pod: &PodSpec) -> Intrinsics {
     let c = &pod.camera;
     Intrinsics {
@@ -445,8 +456,11 @@ impl PodRun {
             });
         }
         // The controller gets the measurement after the tracker's latency, and converts
-        // it with the encoder angles of the frame.
-        let measured_pod = cam_from_pod.transpose() * cam.ray(pixel);
+        // it with the encoder angles of the frame. It aims at the point `aim_wander_px`
+        // from the target, so that the target sits that far off the image centre.
+        let wander = aim_wander_px(&self.tracker, te);
+        let aim = [pixel[0] - wander[0], pixel[1] - wander[1]];
+        let measured_pod = cam_from_pod.transpose() * cam.ray(aim);
         let (az, el) = azimuth_elevation(&measured_pod);
         self.pending.push_back((te + latency_s, te, [az, el]));
     }

@@ -410,6 +410,14 @@ pub struct CameraSpec {
     /// Principal point, px (default: the image centre).
     #[serde(default)]
     pub principal_point_px: Option<[f64; 2]>,
+    /// Focal length written to the log's `camera` message, m (default: the true one). A
+    /// lens whose focal length differs by a few % from its data sheet, or a zoom reported
+    /// at the wrong step: the model the calibration is given does not match.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reported_focal_length_m: Option<f64>,
+    /// Principal point written to the log, px (default: the true one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reported_principal_point_px: Option<[f64; 2]>,
     /// Frame rate, Hz.
     #[serde(default = "default_frame_rate")]
     pub frame_rate_hz: f64,
@@ -536,11 +544,34 @@ pub struct TrackerSpec {
     /// `wrong_lock_offset_px`. Absent = the image offset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decoy_offset_m: Option<[f64; 3]>,
+    /// How far the gimbal loop lets the target wander from the image centre, px (u, v):
+    /// the pod aims so that the target sits at `amplitude · sin(2π t / period)` (v at a
+    /// period 1.37 times longer, a Lissajous figure) off the principal point, as a real
+    /// tracking loop with a dead band, or an operator framing the scene, does. Default 0:
+    /// the loop centres the target (up to its lag).
+    #[serde(default, skip_serializing_if = "is_zero2")]
+    pub aim_wander_px: [f64; 2],
+    /// Period of that wander, s (default 20).
+    #[serde(
+        default = "default_wander_period",
+        skip_serializing_if = "is_default_wander_period"
+    )]
+    pub aim_wander_period_s: f64,
     /// Stretches `[start, end]`, s from the start, during which the tracker is locked on
     /// the wrong object (the decoy, or the image offset), besides the random episodes of
     /// `wrong_lock_rate_hz`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub wrong_lock_windows_s: Vec<[f64; 2]>,
+}
+
+fn is_zero2(v: &[f64; 2]) -> bool {
+    *v == [0.0, 0.0]
+}
+fn default_wander_period() -> f64 {
+    20.0
+}
+fn is_default_wander_period(v: &f64) -> bool {
+    *v == default_wander_period()
 }
 
 /// One entry of a tracker's target schedule.
@@ -706,6 +737,13 @@ impl Scenario {
                     finite(&format!("{q}.camera.principal_point_px[0]"), pp[0])?;
                     finite(&format!("{q}.camera.principal_point_px[1]"), pp[1])?;
                 }
+                if let Some(f) = c.reported_focal_length_m {
+                    positive(&format!("{q}.camera.reported_focal_length_m"), f)?;
+                }
+                if let Some(pp) = &c.reported_principal_point_px {
+                    finite(&format!("{q}.camera.reported_principal_point_px[0]"), pp[0])?;
+                    finite(&format!("{q}.camera.reported_principal_point_px[1]"), pp[1])?;
+                }
                 positive(&format!("{q}.camera.frame_rate_hz"), c.frame_rate_hz)?;
                 non_negative(&format!("{q}.camera.phase_s"), c.phase_s)?;
                 let g = &pod.gimbal;
@@ -737,6 +775,12 @@ impl Scenario {
                 let t = &pod.tracker;
                 self.validate_tracker_targets(&format!("{q}.tracker"), t, &v.id)?;
                 non_negative(&format!("{q}.tracker.pixel_noise_px"), t.pixel_noise_px)?;
+                non_negative(&format!("{q}.tracker.aim_wander_px[0]"), t.aim_wander_px[0])?;
+                non_negative(&format!("{q}.tracker.aim_wander_px[1]"), t.aim_wander_px[1])?;
+                positive(
+                    &format!("{q}.tracker.aim_wander_period_s"),
+                    t.aim_wander_period_s,
+                )?;
                 non_negative(&format!("{q}.tracker.latency_s"), t.latency_s)?;
                 if t.latency_s > 2.0 {
                     return Err(bad(&format!("{q}.tracker.latency_s"), "must be <= 2 s"));

@@ -131,14 +131,21 @@ impl FlightStream {
             let mut prelude = VecDeque::new();
             let mut pod_run = None;
             if let Some(pod) = &spec.pod {
+                // The intrinsics the log reports (a camera model that may not match).
                 let cam = intrinsics(pod);
                 prelude.push_back(Message::Camera(Camera {
                     vehicle: id.clone(),
                     stamp_ns: start_ns,
-                    focal_length_m: cam.focal_length_m,
+                    focal_length_m: pod
+                        .camera
+                        .reported_focal_length_m
+                        .unwrap_or(cam.focal_length_m),
                     pixel_pitch_m: cam.pixel_pitch_m,
                     resolution_px: cam.resolution_px,
-                    principal_point_px: cam.principal_point_px,
+                    principal_point_px: pod
+                        .camera
+                        .reported_principal_point_px
+                        .unwrap_or(cam.principal_point_px),
                 }));
                 prelude.push_back(Message::Mount(Mount {
                     vehicle: id.clone(),

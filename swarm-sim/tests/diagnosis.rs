@@ -41,6 +41,25 @@ fn z(r: &CalibrationReport, truth: [f64; 2]) -> [f64; 2] {
 /// tracker's stamps `tracker_late_s` late (stamping output at that latency; 0: exposure
 /// stamps, 40 ms latency) and its attitude `attitude_late_s` late.
 fn late_streams(tracker_late_s: f64, attitude_late_s: f64, seed: u64) -> SimOutput {
+    five_leg(
+        tracker_late_s,
+        attitude_late_s,
+        "focal_length_m = 0.025",
+        [0.0, 0.0],
+        seed,
+    )
+}
+
+/// The five-leg flight of [`late_streams`] with the camera line `camera` (the true
+/// intrinsics and what the log reports) and the gimbal loop holding the target up to
+/// `wander_px` off the image centre.
+fn five_leg(
+    tracker_late_s: f64,
+    attitude_late_s: f64,
+    camera: &str,
+    wander_px: [f64; 2],
+    seed: u64,
+) -> SimOutput {
     let (latency_s, stamp) = if tracker_late_s > 0.0 {
         (tracker_late_s, "output")
     } else {
@@ -72,10 +91,11 @@ gnss = {{ rate_hz = 5.0, sigma_m = 0.3, tau_s = 60.0, white_sigma_m = 0.1 }}
 [vehicle.pod]
 mount_deg = [1.7, -0.9, 0.4]
 lever_arm_m = [0.8, 0.0, 0.2]
-camera = {{ focal_length_m = 0.025 }}
+camera = {{ {camera} }}
 gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}
-tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01 }}
-"#
+tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01, aim_wander_px = [{}, {}] }}
+"#,
+        wander_px[0], wander_px[1]
     );
     simulate(&Scenario::from_toml(&text).expect("scenario"), seed).expect("simulates")
 }
@@ -222,4 +242,87 @@ fn decoy_flights_are_unexplained_and_nothing_is_applied() {
         let zs = z(&r, truth);
         assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "decoy {share}: {zs:?}");
     }
+}
+
+/// How far the camera flights' gimbal loop lets the target wander off the image centre, px
+/// (RMS ~340 px of a 1920 × 1080 image).
+const WANDER_PX: [f64; 2] = [400.0, 250.0];
+
+/// A camera whose focal length is `true_focal_m` while the log says 25 mm.
+fn wrong_focal(true_focal_m: f64, wander_px: [f64; 2], seed: u64) -> SimOutput {
+    five_leg(
+        0.0,
+        0.0,
+        &format!("focal_length_m = {true_focal_m}, reported_focal_length_m = 0.025"),
+        wander_px,
+        seed,
+    )
+}
+
+/// A focal length 3 % long and 5 % short of the logged one, the tracked pixel wandering
+/// off-centre: named `camera_model` (and nothing else), the focal scale (true over logged)
+/// within 2 of its σ of the truth, and the calibration still within 3σ (the wander is
+/// symmetric about the centre, so the scale error mostly averages out of the rotation; the
+/// misfit is what shows it).
+#[test]
+fn a_focal_length_that_does_not_match_is_diagnosed_and_estimated() {
+    for (true_focal_m, seed) in [(0.02575, 1), (0.02375, 2)] {
+        let out = wrong_focal(true_focal_m, WANDER_PX, seed);
+        let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
+        let r = offline(&out.messages, "uav-1");
+        let what = format!("focal {true_focal_m} m, seed {seed}");
+        let d = r.diagnosis.as_ref().expect("diagnosed");
+        eprintln!("{what}: z {:?} diagnosis {d:?}", z(&r, truth));
+        assert_eq!(d.causes, [MisfitCause::CameraModel], "{what}");
+        let camera = d.camera.expect("a camera mismatch");
+        let scale_truth = true_focal_m / 0.025;
+        let k = (camera.focal_scale - scale_truth).abs() / camera.focal_scale_sigma;
+        eprintln!(
+            "{what}: focal scale {:.5} ± {:.5} for {scale_truth:.4} ({k:.2}σ)",
+            camera.focal_scale, camera.focal_scale_sigma
+        );
+        assert!(k <= 2.0, "{what}: {k:.2}σ from the truth");
+        // A determined estimate, not a wide σ that covers anything.
+        assert!(camera.focal_scale_sigma < 0.005, "{what}: {camera:?}");
+        // The principal point was right: the fit does not invent a shift.
+        for axis in 0..2 {
+            assert!(
+                camera.principal_point_offset_px[axis].abs()
+                    <= 3.0 * camera.principal_point_offset_sigma_px[axis],
+                "{what}: {camera:?}"
+            );
+        }
+        let zs = z(&r, truth);
+        assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{what}: {zs:?}");
+    }
+}
+
+/// Not claimed where the camera matches: the same flights with the logged focal length
+/// right (the pixel wandering as much) fit, and so does a 3 % error with the target held
+/// at the image centre, where it is invisible and harmless (within 3σ): a focal error
+/// scales the pixel's offset from the centre, and that offset is small. The other causes'
+/// flights (course, time offsets, decoys) name exactly their own cause in the tests above.
+#[test]
+fn a_matching_camera_or_a_centred_target_gets_no_camera_diagnosis() {
+    for seed in [1, 2] {
+        let out = five_leg(0.0, 0.0, "focal_length_m = 0.025", WANDER_PX, seed);
+        let r = offline(&out.messages, "uav-1");
+        eprintln!(
+            "matching camera, seed {seed}: uw {:.3} diagnosis {:?}",
+            r.optimal.unit_weight_sigma, r.diagnosis
+        );
+        assert_eq!(r.diagnosis, None, "seed {seed}");
+    }
+    let out = wrong_focal(0.02575, [0.0, 0.0], 1);
+    let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
+    let r = offline(&out.messages, "uav-1");
+    eprintln!(
+        "3 % focal error, target centred: uw {:.3} z {:?} diagnosis {:?}",
+        r.optimal.unit_weight_sigma,
+        z(&r, truth),
+        r.diagnosis
+    );
+    assert_eq!(r.diagnosis, None);
+    let zs = z(&r, truth);
+    assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{zs:?}");
 }

@@ -305,8 +305,12 @@ fn cause_text(cause: MisfitCause) -> &'static str {
              (the estimate is biased by the crab angle; log the true heading)"
         }
         MisfitCause::LeverArm => "the logged lever arm does not match (correction below)",
+        MisfitCause::CameraModel => {
+            "the logged camera model does not match: residuals grow with the pixel's offset \
+             from the principal point (focal length or principal point; check the intrinsics)"
+        }
         MisfitCause::Unexplained => {
-            "none the data can show (camera model, manoeuvre-dependent attitude error, …)"
+            "none the data can show (manoeuvre-dependent attitude error, …)"
         }
     }
 }

@@ -235,6 +235,17 @@ impl<'a> Prepared<'a> {
         late: Lateness,
         config: &CalibrationConfig,
     ) -> Result<Observation, RejectReason> {
+        self.inputs(track, late)
+            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?))
+    }
+
+    /// The aligned inputs of `track` (its pixel, the camera model and gimbal angles in
+    /// force), the streams' stamps read as `late` says.
+    pub(crate) fn inputs(
+        &mut self,
+        track: &Track,
+        late: Lateness,
+    ) -> Result<crate::observation::FrameInputs, RejectReason> {
         let shifted;
         let track = if late.tracker_ns == 0 {
             track
@@ -246,9 +257,7 @@ impl<'a> Prepared<'a> {
             &shifted
         };
         self.aligner.set_attitude_late_ns(late.attitude_ns);
-        self.aligner
-            .align(track)
-            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?))
+        self.aligner.align(track)
     }
 
     /// The calibration with the streams' stamps read as `late` says.

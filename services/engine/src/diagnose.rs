@@ -16,10 +16,15 @@
 //!   not what the residuals come from either);
 //! * **a lever arm that does not match**: a correction of the pod's offset from the antenna
 //!   fitted with the rotation (residuals that scale with 1/range) explains most of the
-//!   residual sum.
+//!   residual sum;
+//! * **a camera model that does not match** (a focal length a few % off the logged one, a
+//!   principal point elsewhere): in the image plane the residuals grow linearly with the
+//!   pixel's offset from the principal point (`m = k·x + b`: a focal scale `k` and a
+//!   principal-point shift `b`), which a mounting rotation cannot absorb once the tracked
+//!   pixel wanders off-centre; fitted with a small rotation, the focal scale with its σ.
 //!
-//! Nothing is named when none of these explains the residuals: `Unexplained` (a camera
-//! model that does not match, an attitude error that depends on the manoeuvre…).
+//! Nothing is named when none of these explains the residuals: `Unexplained` (an attitude
+//! error that depends on the manoeuvre, a decoy on many frames…).
 
 use std::collections::BTreeSet;
 
@@ -58,6 +63,9 @@ pub const OFFSET_STEP_S: f64 = 0.005;
 pub const OFFSET_SIGNIFICANCE: f64 = 3.0;
 /// …and, applied, it leaves no misfit or at most this share of the outliers.
 pub const OFFSET_OUTLIER_RATIO: f64 = 0.5;
+/// A fitted focal scale further than this from 1 is not a lens a few % off its data sheet
+/// but the fit absorbing another error.
+pub const MAX_FOCAL_SCALE_ERROR: f64 = 0.2;
 /// A lever-arm correction is named when it leaves at most this share of the residual sum.
 pub const EXPLAINED_RSS_RATIO: f64 = 0.5;
 /// The reported yaw follows the course when their median absolute difference is below
@@ -82,9 +90,33 @@ pub enum MisfitCause {
     YawFollowsCourse,
     /// The logged lever arm does not match (see [`Diagnosis::lever_arm_correction_body_m`]).
     LeverArm,
-    /// None of the causes above explains the residuals (a camera model that does not
-    /// match, an attitude error that depends on the manoeuvre, …).
+    /// The logged camera model (focal length, principal point) does not match the camera
+    /// (see [`Diagnosis::camera`]).
+    CameraModel,
+    /// None of the causes above explains the residuals (an attitude error that depends on
+    /// the manoeuvre, a decoy on many frames, …).
     Unexplained,
+}
+
+/// How the camera differs from its logged model, as the residuals show it: measured
+/// normalised image coordinates `m = k·x + b` of the true ones `x`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CameraMismatch {
+    /// True focal length over the logged one, `k` (1: as logged).
+    pub focal_scale: f64,
+    /// 1σ of that: the larger of the least-squares σ and a 10-block delete-a-block
+    /// jackknife's (the residuals are correlated in time).
+    pub focal_scale_sigma: f64,
+    /// True principal point minus the logged one, px (u, v).
+    pub principal_point_offset_px: [f64; 2],
+    /// 1σ of that, px (as for the focal scale).
+    pub principal_point_offset_sigma_px: [f64; 2],
+    /// The residual sum left by a rotation and the focal scale over that left by the
+    /// rotation alone.
+    pub rss_ratio: f64,
+    /// RMS offset of the kept frames' pixels from the principal point, px: what makes a
+    /// focal error visible (and harmful).
+    pub rms_pixel_offset_px: f64,
 }
 
 /// A stream whose stamps may be offset against the others.
@@ -152,6 +184,9 @@ pub struct Diagnosis {
     /// The lever-arm correction fitted with the rotation (to add to the logged one), body
     /// axes, m, when it explains most of the residuals.
     pub lever_arm_correction_body_m: Option<[f64; 3]>,
+    /// The camera's mismatch with its logged model, when it explains most of the residuals.
+    #[serde(default)]
+    pub camera: Option<CameraMismatch>,
 }
 
 /// Diagnoses `report` (made by `prepared` as stamped) and returns it with the diagnosis,
@@ -232,13 +267,30 @@ pub(crate) fn diagnose(
         causes.push(MisfitCause::YawFollowsCourse);
     }
     let rotation = report.optimal.pod_from_body.to_rotation_matrix();
-    let lever_arm = if still_misfit {
+    let mut lever_arm = if still_misfit {
         lever_arm_fit(&report.observations, &rotation)
     } else {
         None
     };
+    let mut camera = if still_misfit {
+        camera_fit(prepared, &report, late, &rotation)
+    } else {
+        None
+    };
+    // Both can absorb some of the other's signature; the one that leaves less is the
+    // cause, the other the fit bending toward it.
+    if let (Some((_, arm_ratio)), Some(cam)) = (lever_arm, camera) {
+        if cam.rss_ratio <= arm_ratio {
+            lever_arm = None;
+        } else {
+            camera = None;
+        }
+    }
     if lever_arm.is_some() {
         causes.push(MisfitCause::LeverArm);
+    }
+    if camera.is_some() {
+        causes.push(MisfitCause::CameraModel);
     }
     if causes.is_empty() {
         causes.push(MisfitCause::Unexplained);
@@ -249,7 +301,8 @@ pub(crate) fn diagnose(
         causes,
         time_offsets,
         yaw_minus_course_rad,
-        lever_arm_correction_body_m: lever_arm.map(|v| [v.x, v.y, v.z]),
+        lever_arm_correction_body_m: lever_arm.map(|(v, _)| [v.x, v.y, v.z]),
+        camera,
     });
     report
 }
@@ -513,7 +566,10 @@ fn median_yaw_minus_course(prepared: &Prepared<'_>) -> Option<f64> {
 /// residual sum and is at least [`OFFSET_SIGNIFICANCE`] σ from zero on some axis. The
 /// residual `Rᵀp − l` of a frame is `δθ × l − (I − l lᵀ)·Δt/ρ` to first order, Δt the
 /// correction to the logged lever arm (body axes).
-fn lever_arm_fit(observations: &[Observation], rotation: &Rotation3<f64>) -> Option<Vector3<f64>> {
+fn lever_arm_fit(
+    observations: &[Observation],
+    rotation: &Rotation3<f64>,
+) -> Option<(Vector3<f64>, f64)> {
     type M6 = SMatrix<f64, 6, 6>;
     type V6 = SVector<f64, 6>;
     let (mut normal, mut rhs) = (M6::zeros(), V6::zeros());
@@ -550,7 +606,164 @@ fn lever_arm_fit(observations: &[Observation], rotation: &Rotation3<f64>) -> Opt
     (rss6 <= EXPLAINED_RSS_RATIO * rss3
         && significant
         && correction.norm() <= MAX_LEVER_ARM_CORRECTION_M)
-        .then_some(correction)
+        .then_some((correction, rss6 / rss3))
+}
+
+/// A focal-scale and principal-point correction fitted with a small rotation of the pod
+/// (linearised about `rotation`, in normalised image coordinates of the logged camera
+/// model), when it leaves at most [`EXPLAINED_RSS_RATIO`] of the rotation-only residual
+/// sum and the focal scale or the principal point is at least [`OFFSET_SIGNIFICANCE`] σ
+/// from the logged one. A frame's residual `m − x̂` (measured minus predicted, `x̂` the
+/// projection of `R_cam_pod·R̂·l`) is `J·δθ + (k − 1)·x̂ + b` to first order.
+fn camera_fit(
+    prepared: &mut Prepared<'_>,
+    report: &CalibrationReport,
+    late: Lateness,
+    rotation: &Rotation3<f64>,
+) -> Option<CameraMismatch> {
+    type M6 = SMatrix<f64, 6, 6>;
+    type V6 = SVector<f64, 6>;
+    // The kept frames, by their tracks' stamps (an applied tracker offset moved them).
+    let kept: std::collections::BTreeMap<u64, &Observation> = report
+        .observations
+        .iter()
+        .map(|o| (o.stamp_ns.saturating_add_signed(late.tracker_ns), o))
+        .collect();
+    let tracks: Vec<_> = prepared
+        .tracks
+        .iter()
+        .filter(|t| kept.contains_key(&t.stamp_ns))
+        .copied()
+        .collect();
+    // Per frame: the 2×6 design rows, the residual, the weight.
+    let mut rows: Vec<(SMatrix<f64, 2, 6>, nalgebra::Vector2<f64>, f64)> = Vec::new();
+    let mut sum_offset2 = 0.0;
+    let mut focal_over_pitch = [0.0; 2];
+    for track in tracks {
+        let (Some(observation), Ok(inputs)) =
+            (kept.get(&track.stamp_ns), prepared.inputs(track, late))
+        else {
+            continue;
+        };
+        let camera = inputs.camera;
+        let weight = observation.weight;
+        let scale = [
+            camera.pixel_pitch_m[0] / camera.focal_length_m,
+            camera.pixel_pitch_m[1] / camera.focal_length_m,
+        ];
+        let measured = nalgebra::Vector2::new(
+            (inputs.pixel[0] - camera.principal_point_px[0]) * scale[0],
+            (inputs.pixel[1] - camera.principal_point_px[1]) * scale[1],
+        );
+        let q = rotation * observation.l_body;
+        let d = inputs.cam_from_pod * q;
+        if d.x <= 0.0 {
+            continue;
+        }
+        let predicted = nalgebra::Vector2::new(d.y / d.x, d.z / d.x);
+        let projection = SMatrix::<f64, 2, 3>::new(
+            -d.y / (d.x * d.x),
+            1.0 / d.x,
+            0.0,
+            -d.z / (d.x * d.x),
+            0.0,
+            1.0 / d.x,
+        );
+        // p = exp([δ]×)·q ≈ q + δ × q, so δd = −C·[q]×·δ.
+        let rot = projection * (-(inputs.cam_from_pod.matrix() * q.cross_matrix()));
+        let mut a = SMatrix::<f64, 2, 6>::zeros();
+        a.fixed_view_mut::<2, 3>(0, 0).copy_from(&rot);
+        a[(0, 3)] = predicted.x;
+        a[(1, 3)] = predicted.y;
+        a[(0, 4)] = 1.0;
+        a[(1, 5)] = 1.0;
+        rows.push((a, measured - predicted, weight));
+        sum_offset2 += (measured.x / scale[0]).powi(2) + (measured.y / scale[1]).powi(2);
+        focal_over_pitch = [1.0 / scale[0], 1.0 / scale[1]];
+    }
+    let n = rows.len();
+    if n < 10 * JACKKNIFE_BLOCKS {
+        return None;
+    }
+    // Normal equations per contiguous block (time order), for the jackknife.
+    let mut blocks = vec![(M6::zeros(), V6::zeros(), 0.0); JACKKNIFE_BLOCKS];
+    let (mut normal3, mut rhs3) = (Matrix3::zeros(), Vector3::zeros());
+    for (i, (a, r, w)) in rows.iter().enumerate() {
+        let b = &mut blocks[i * JACKKNIFE_BLOCKS / n];
+        b.0 += a.transpose() * a * *w;
+        b.1 += a.transpose() * r * *w;
+        b.2 += *w * r.norm_squared();
+        let a3 = a.fixed_view::<2, 3>(0, 0);
+        normal3 += a3.transpose() * a3 * *w;
+        rhs3 += a3.transpose() * r * *w;
+    }
+    let solve = |leave: Option<usize>| -> Option<(V6, M6, f64, f64)> {
+        let (mut normal, mut rhs, mut rss0) = (M6::zeros(), V6::zeros(), 0.0);
+        for (j, b) in blocks.iter().enumerate() {
+            if Some(j) != leave {
+                normal += b.0;
+                rhs += b.1;
+                rss0 += b.2;
+            }
+        }
+        let inverse = normal.try_inverse()?;
+        let x = inverse * rhs;
+        Some((x, inverse, (rss0 - x.dot(&rhs)).max(0.0), rss0))
+    };
+    let (x, inverse, rss6, rss0) = solve(None)?;
+    let x3 = normal3.try_inverse()? * rhs3;
+    let rss3 = (rss0 - x3.dot(&rhs3)).max(f64::MIN_POSITIVE);
+    let s2 = rss6 / (2.0 * n as f64 - 6.0).max(1.0);
+    let mut partial = Vec::with_capacity(JACKKNIFE_BLOCKS);
+    for leave in 0..JACKKNIFE_BLOCKS {
+        partial.push(solve(Some(leave))?.0);
+    }
+    let k = partial.len() as f64;
+    let sigma = |index: usize| {
+        let mean = partial.iter().map(|p| p[index]).sum::<f64>() / k;
+        let jackknife = ((k - 1.0) / k
+            * partial
+                .iter()
+                .map(|p| (p[index] - mean).powi(2))
+                .sum::<f64>())
+        .sqrt();
+        (s2 * inverse[(index, index)]).sqrt().max(jackknife)
+    };
+    let (sigma_focal, sigma_u, sigma_v) = (sigma(3), sigma(4), sigma(5));
+    // The cause is named on the focal scale alone: rotation and scale must explain most of
+    // the residual sum. A principal-point shift is, to first order, a mounting rotation (a
+    // shift along the image's u axis turns about the pan axis): alone it barely changes
+    // the residuals, and with the shift free the fit absorbs other systematic errors into
+    // it (the course-as-heading flight: a "shift" of 40 ± 11 px and a "scale" of 0.35).
+    let (mut normal4, mut rhs4, mut rss0_all) = (
+        SMatrix::<f64, 4, 4>::zeros(),
+        SVector::<f64, 4>::zeros(),
+        0.0,
+    );
+    for b in &blocks {
+        normal4 += b.0.fixed_view::<4, 4>(0, 0);
+        rhs4 += b.1.fixed_rows::<4>(0);
+        rss0_all += b.2;
+    }
+    let x4 = normal4.try_inverse()? * rhs4;
+    let rss4 = (rss0_all - x4.dot(&rhs4)).max(0.0);
+    let significant = x[3].abs() > OFFSET_SIGNIFICANCE * sigma_focal;
+    let plausible = x[3].abs() <= MAX_FOCAL_SCALE_ERROR;
+    let rss_ratio = rss4 / rss3;
+    (rss6 <= rss0 && rss_ratio <= EXPLAINED_RSS_RATIO && significant && plausible).then_some(
+        CameraMismatch {
+            focal_scale: 1.0 + x[3],
+            focal_scale_sigma: sigma_focal,
+            // m = k·x + b with b = (c_true − c_logged)·pitch/f.
+            principal_point_offset_px: [x[4] * focal_over_pitch[0], x[5] * focal_over_pitch[1]],
+            principal_point_offset_sigma_px: [
+                sigma_u * focal_over_pitch[0],
+                sigma_v * focal_over_pitch[1],
+            ],
+            rss_ratio,
+            rms_pixel_offset_px: (sum_offset2 / n as f64).sqrt(),
+        },
+    )
 }
 
 #[cfg(test)]

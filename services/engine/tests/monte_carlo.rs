@@ -289,9 +289,17 @@ fn consider_covariance_matches_the_spread_of_a_drifting_gnss_error() {
     }
     disagree |= worst_axis[1] != worst_axis[2];
     // The geometry is one where the hypotheses disagree, so that the check can fail.
-    assert!(disagree, "the same hypothesis is worst on both axes: {worst_axis:?}");
+    assert!(
+        disagree,
+        "the same hypothesis is worst on both axes: {worst_axis:?}"
+    );
     // Still a covariance: symmetric, positive semi-definite.
     assert!((worst - worst.transpose()).norm() <= 1e-12 * worst.norm());
     let eigen = nalgebra::SymmetricEigen::new(worst);
-    assert!(eigen.eigenvalues.iter().all(|e| *e >= -1e-12 * worst.norm()));
+    assert!(
+        eigen
+            .eigenvalues
+            .iter()
+            .all(|e| *e >= -1e-12 * worst.norm())
+    );
 }
