@@ -35,7 +35,24 @@ pub struct SyncConfig {
     /// Per-axis 1σ position error assumed for a fix without `h_acc_m`/`v_acc_m`, metres
     /// (default 1.0).
     pub default_position_sigma_m: f64,
+    /// A fix stamped further than this from the frames is rejected, s (default 30):
+    /// offline, from the span of the vehicle's tracks; live, from the newest sample of the
+    /// vehicle's attitude and gimbal streams. One fix stamped days ahead would otherwise
+    /// bracket every later frame with a gap too long (issue 12: 6 374 frames
+    /// `target_geo_gap` until restart).
+    pub max_geo_stamp_skew_s: f64,
+    /// A fix implying a speed above this from the stream's previous accepted fix is
+    /// rejected, m/s (default 300), beyond [`GEO_JUMP_TOLERANCE_M`] of position noise.
+    /// After [`GEO_REANCHOR_REJECTS`] such rejections in a row the next fix is taken as the
+    /// new anchor (the old one was the wrong one, or the target did move).
+    pub max_geo_speed_mps: f64,
 }
+
+/// Position noise allowed on top of [`SyncConfig::max_geo_speed_mps`] times the time
+/// between two fixes, m.
+pub const GEO_JUMP_TOLERANCE_M: f64 = 10.0;
+/// Consecutive speed rejections after which a geo stream re-anchors on the next fix.
+pub const GEO_REANCHOR_REJECTS: u32 = 5;
 
 impl Default for SyncConfig {
     fn default() -> Self {
@@ -46,6 +63,8 @@ impl Default for SyncConfig {
             max_target_geo_gap_s: 2.5,
             max_target_extrapolation_s: 0.5,
             default_position_sigma_m: 1.0,
+            max_geo_stamp_skew_s: 30.0,
+            max_geo_speed_mps: 300.0,
         }
     }
 }
@@ -118,6 +137,34 @@ impl RejectReason {
     }
 }
 
+/// Why a stream sample was left out (counted by [`Aligner::rejected_samples`]; frames are
+/// counted by [`RejectReason`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, thiserror::Error)]
+pub enum SampleRejectReason {
+    /// Two or more samples of one stream share a stamp with different values: none of them
+    /// is believed (a second producer, a replay).
+    #[error("{} samples with one stamp and different values", .0.name())]
+    ConflictingStamp(Stream),
+    /// A fix stamped far from the frames ([`SyncConfig::max_geo_stamp_skew_s`]).
+    #[error("a fix stamped far from the frames")]
+    GeoStampImplausible,
+    /// A fix too far from the stream's previous one for the time between them
+    /// ([`SyncConfig::max_geo_speed_mps`]).
+    #[error("a fix implausibly far from the previous one")]
+    GeoJumpImplausible,
+}
+
+impl SampleRejectReason {
+    /// A stable snake_case key for counting, e.g. `"attitude_conflicting_stamp"`.
+    pub fn key(&self) -> String {
+        match self {
+            Self::ConflictingStamp(s) => format!("{}_conflicting_stamp", s.name()),
+            Self::GeoStampImplausible => "geo_stamp_implausible".into(),
+            Self::GeoJumpImplausible => "geo_jump_implausible".into(),
+        }
+    }
+}
+
 /// A sample and its stamp.
 type Sample<'a, T> = Option<&'a (u64, T)>;
 
@@ -128,6 +175,10 @@ type Sample<'a, T> = Option<&'a (u64, T)>;
 struct TimeSeries<T> {
     samples: VecDeque<(u64, T)>,
     sorted: bool,
+    /// Samples dropped because others shared their stamp with a different value.
+    conflicting: u64,
+    /// The stamp of the newest conflict, so that a late third sample is dropped too.
+    conflicted_ns: Option<u64>,
 }
 
 impl<T> Default for TimeSeries<T> {
@@ -135,23 +186,54 @@ impl<T> Default for TimeSeries<T> {
         Self {
             samples: VecDeque::new(),
             sorted: true,
+            conflicting: 0,
+            conflicted_ns: None,
         }
     }
 }
 
-impl<T> TimeSeries<T> {
+impl<T: PartialEq> TimeSeries<T> {
     fn push(&mut self, stamp_ns: u64, value: T) {
-        if self.samples.back().is_some_and(|(t, _)| *t > stamp_ns) {
+        if self.conflicted_ns == Some(stamp_ns) {
+            self.conflicting += 1;
+            return;
+        }
+        // Equal stamps too: sorting is where same-stamp samples are judged.
+        if self.samples.back().is_some_and(|(t, _)| *t >= stamp_ns) {
             self.sorted = false;
         }
         self.samples.push_back((stamp_ns, value));
     }
 
+    /// Sorts by stamp; samples that share a stamp are kept once if they agree and dropped
+    /// all if they do not (which of two producers is right, the data cannot say).
     fn sort(&mut self) {
-        if !self.sorted {
-            self.samples.make_contiguous().sort_by_key(|(t, _)| *t);
-            self.sorted = true;
+        if self.sorted {
+            return;
         }
+        self.samples.make_contiguous().sort_by_key(|(t, _)| *t);
+        self.sorted = true;
+        let mut kept: VecDeque<(u64, T)> = VecDeque::with_capacity(self.samples.len());
+        let mut dropped_ns: Option<u64> = None;
+        for (t, v) in std::mem::take(&mut self.samples) {
+            if dropped_ns == Some(t) {
+                self.conflicting += 1;
+                continue;
+            }
+            match kept.back() {
+                Some((tk, vk)) if *tk == t => {
+                    if *vk != v {
+                        kept.pop_back();
+                        self.conflicting += 2;
+                        dropped_ns = Some(t);
+                        self.conflicted_ns = Some(t);
+                    }
+                    // An identical repeat (a re-sent message) is harmless: kept once.
+                }
+                _ => kept.push_back((t, v)),
+            }
+        }
+        self.samples = kept;
     }
 
     /// The last sample at or before `t` and the first at or after it.
@@ -222,7 +304,7 @@ impl<T> TimeSeries<T> {
     }
 }
 
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 struct GeoSample {
     position: Geodetic,
     vel_ned_mps: Option<Vector3<f64>>,
@@ -250,9 +332,38 @@ struct GeoStream {
     series: TimeSeries<GeoSample>,
     /// Still true while every fix is the same point: a surveyed, re-announced position.
     is_static: bool,
+    /// The newest accepted fix, the reference of the speed test.
+    anchor: Option<(u64, Geodetic)>,
+    /// Speed rejections in a row since the anchor.
+    jumps_in_a_row: u32,
 }
 
 impl GeoStream {
+    /// Whether a fix at `stamp_ns` is implausibly far from the anchor (and, if not or if
+    /// the stream re-anchors, makes it the anchor). Out-of-order fixes (older than the
+    /// anchor) are not judged.
+    fn jumps(&mut self, stamp_ns: u64, sample: &GeoSample, max_speed_mps: f64) -> bool {
+        if let Some((t0, p0)) = self.anchor {
+            if stamp_ns < t0 {
+                return false;
+            }
+            let dt_s = (stamp_ns - t0) as f64 * 1e-9;
+            let distance_m = p0
+                .ned_to(&sample.position, crate::geodesy::GeodesyModel::Wgs84)
+                .norm();
+            // A position that is not a number is no plausible fix either.
+            let plausible = distance_m <= max_speed_mps * dt_s + GEO_JUMP_TOLERANCE_M;
+            let jump = !plausible;
+            if jump && self.jumps_in_a_row < GEO_REANCHOR_REJECTS {
+                self.jumps_in_a_row += 1;
+                return true;
+            }
+        }
+        self.anchor = Some((stamp_ns, sample.position));
+        self.jumps_in_a_row = 0;
+        false
+    }
+
     fn push(&mut self, stamp_ns: u64, sample: GeoSample) {
         self.is_static = match self.series.samples.front() {
             None => true,
@@ -315,6 +426,11 @@ pub struct Aligner {
     /// How much later the attitude stream's stamps are than the attitude they show, ns
     /// (0: on time; set by the time-offset diagnosis, [`crate::diagnose`]).
     attitude_late_ns: i64,
+    /// Offline: the span of the vehicle's frames, against which fix stamps are judged
+    /// (live: the newest attitude/gimbal sample).
+    frames_span_ns: Option<(u64, u64)>,
+    /// Fixes left out, by reason (same-stamp conflicts are counted by each series).
+    rejected_geo: BTreeMap<SampleRejectReason, u64>,
 }
 
 impl Aligner {
@@ -329,7 +445,61 @@ impl Aligner {
             gimbal: TimeSeries::default(),
             geo: BTreeMap::new(),
             attitude_late_ns: 0,
+            frames_span_ns: None,
+            rejected_geo: BTreeMap::new(),
         }
+    }
+
+    /// Judges fix stamps against the span of the frames, `[first, last]` ns (offline,
+    /// where messages may come in any order); without it, against the newest attitude and
+    /// gimbal samples (live).
+    pub fn set_frames_span_ns(&mut self, first_ns: u64, last_ns: u64) {
+        self.frames_span_ns = Some((first_ns.min(last_ns), first_ns.max(last_ns)));
+    }
+
+    /// Stream samples left out so far, by [`SampleRejectReason::key`].
+    pub fn rejected_samples(&self) -> BTreeMap<String, u64> {
+        let mut out: BTreeMap<String, u64> = self
+            .rejected_geo
+            .iter()
+            .map(|(r, n)| (r.key(), *n))
+            .collect();
+        let mut add = |stream: Stream, n: u64| {
+            if n > 0 {
+                *out.entry(SampleRejectReason::ConflictingStamp(stream).key())
+                    .or_default() += n;
+            }
+        };
+        add(Stream::Camera, self.camera.conflicting);
+        add(Stream::Attitude, self.attitude.conflicting);
+        add(Stream::Gimbal, self.gimbal.conflicting);
+        for (vehicle, g) in &self.geo {
+            let stream = if vehicle == &self.vehicle {
+                Stream::OwnGeo
+            } else {
+                Stream::TargetGeo
+            };
+            add(stream, g.series.conflicting);
+        }
+        out
+    }
+
+    /// Whether a fix stamped `stamp_ns` is far from the frames (see
+    /// [`SyncConfig::max_geo_stamp_skew_s`]); `false` when there is nothing to judge by.
+    fn stamp_implausible(&self, stamp_ns: u64) -> bool {
+        let skew_ns = seconds_to_ns(self.config.max_geo_stamp_skew_s);
+        let (first, last) = match self.frames_span_ns {
+            Some(span) => span,
+            None => match [self.attitude.newest(), self.gimbal.newest()]
+                .into_iter()
+                .flatten()
+                .max()
+            {
+                Some(now) => (now, now),
+                None => return false,
+            },
+        };
+        stamp_ns > last.saturating_add(skew_ns) || stamp_ns.saturating_add(skew_ns) < first
     }
 
     /// Reads the attitude stream as if its stamps were `late_ns` later than the attitude
@@ -348,10 +518,23 @@ impl Aligner {
     /// other vehicles' messages other than `geo` are ignored. Returns whether it was kept.
     pub fn push(&mut self, message: &Message) -> bool {
         if let Message::Geo(g) = message {
-            self.geo
-                .entry(g.vehicle.clone())
-                .or_default()
-                .push(g.stamp_ns, GeoSample::from_message(g));
+            if self.stamp_implausible(g.stamp_ns) {
+                *self
+                    .rejected_geo
+                    .entry(SampleRejectReason::GeoStampImplausible)
+                    .or_default() += 1;
+                return false;
+            }
+            let sample = GeoSample::from_message(g);
+            let stream = self.geo.entry(g.vehicle.clone()).or_default();
+            if stream.jumps(g.stamp_ns, &sample, self.config.max_geo_speed_mps) {
+                *self
+                    .rejected_geo
+                    .entry(SampleRejectReason::GeoJumpImplausible)
+                    .or_default() += 1;
+                return false;
+            }
+            stream.push(g.stamp_ns, sample);
             return true;
         }
         if message.vehicle() != &self.vehicle {

@@ -102,6 +102,10 @@ pub struct CalibrationReport {
     pub residual_mae: ResidualMae,
     /// Frames rejected, by reason key.
     pub rejected: BTreeMap<String, usize>,
+    /// Stream samples left out, by [`crate::align::SampleRejectReason::key`] (a fix stamped
+    /// far from the frames or implausibly far from the previous one, same-stamp samples
+    /// that disagree).
+    pub rejected_samples: BTreeMap<String, u64>,
     /// Observations used, per target.
     pub targets: BTreeMap<VehicleId, usize>,
     /// The observations used.
@@ -168,12 +172,9 @@ pub fn calibrate_messages<'a>(
 ) -> Result<CalibrationReport, CalibrateError> {
     let mut prepared = Prepared::new(messages, vehicle, config)?;
     let report = prepared.calibrate(config, prior, Lateness::default())?;
-    Ok(crate::diagnose::diagnose(
-        &mut prepared,
-        report,
-        config,
-        prior,
-    ))
+    let mut report = crate::diagnose::diagnose(&mut prepared, report, config, prior);
+    report.rejected_samples = prepared.aligner.rejected_samples();
+    Ok(report)
 }
 
 /// One vehicle's messages, ready to calibrate (again, with another track time offset).
@@ -201,6 +202,23 @@ impl<'a> Prepared<'a> {
             yaw_rad: Vec::new(),
             velocity_ned_mps: Vec::new(),
         };
+        let messages: Vec<&'a Message> = messages.into_iter().collect();
+        // Fix stamps are judged against the frames' span: all of it but the extreme 0.5 %
+        // at each end, so that a track stamped days off does not stretch it.
+        let mut stamps: Vec<u64> = messages
+            .iter()
+            .filter_map(|m| match m {
+                Message::Track(t) if &t.vehicle == vehicle => Some(t.stamp_ns),
+                _ => None,
+            })
+            .collect();
+        stamps.sort_unstable();
+        if let (Some(first), Some(last)) = (
+            stamps.get(stamps.len() / 200),
+            stamps.get(stamps.len() - 1 - stamps.len() / 200),
+        ) {
+            me.aligner.set_frames_span_ns(*first, *last);
+        }
         for message in messages {
             match message {
                 Message::Track(t) if &t.vehicle == vehicle => me.tracks.push(t),
@@ -331,6 +349,7 @@ fn calibrate_candidates(
         }),
         residual_mae: residual,
         rejected,
+        rejected_samples: BTreeMap::new(),
         targets,
         observations,
         suspect_targets,

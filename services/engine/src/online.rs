@@ -744,6 +744,13 @@ impl OnlineCalibrator {
         &self.rejected
     }
 
+    /// Stream samples left out so far, by [`crate::align::SampleRejectReason::key`] (a fix
+    /// stamped far from the frames or implausibly far from the previous one, same-stamp
+    /// samples that disagree): counted apart from frames, which they do not block.
+    pub fn rejected_samples(&self) -> BTreeMap<String, u64> {
+        self.aligner.rejected_samples()
+    }
+
     /// Frames waiting for their streams.
     pub fn pending(&self) -> usize {
         self.pending.len() + self.total.warmup.len()
