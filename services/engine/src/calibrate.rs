@@ -213,9 +213,13 @@ impl<'a> Prepared<'a> {
             })
             .collect();
         stamps.sort_unstable();
+        let trim = stamps.len() / 200;
         if let (Some(first), Some(last)) = (
-            stamps.get(stamps.len() / 200),
-            stamps.get(stamps.len() - 1 - stamps.len() / 200),
+            stamps.get(trim),
+            stamps
+                .len()
+                .checked_sub(1 + trim)
+                .and_then(|i| stamps.get(i)),
         ) {
             me.aligner.set_frames_span_ns(*first, *last);
         }
