@@ -36,6 +36,10 @@ pub struct Args {
     /// MAVLink bridge configuration (TOML, docs/MAVLINK.md), needed for a .tlog.
     #[arg(long)]
     pub mavlink_config: Option<PathBuf>,
+    /// Also write DIR/report.md with SVG plots: residuals per target, convergence, the
+    /// body-frame lines of sight (made if missing).
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
 }
 
 /// Runs the subcommand.
@@ -176,6 +180,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
     };
+    let report_dir = args.report.as_deref().map(boresight_report::ReportDir::create);
+    let report_dir = report_dir.transpose()?;
 
     let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
     for line in &input.report {
@@ -198,6 +204,18 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&output)?);
     } else {
         print_table(&output);
+    }
+    if let Some(dir) = report_dir {
+        let written = dir.write(&boresight_report::Inputs {
+            log: &args.log,
+            messages: &input.messages,
+            vehicle: &vehicle,
+            config: &config.calibration,
+            prior: &prior,
+            report: &report,
+            bad_records: input.bad,
+        })?;
+        eprintln!("report written to {}", written.display());
     }
     Ok(())
 }
