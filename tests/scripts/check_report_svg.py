@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Reads every SVG of a `boresight calibrate --report DIR` with Python's own XML parser
 (independent of the Rust writer) and prints, as one JSON object keyed by file name, what
-the e2e test checks: each <polyline>'s stroke colour and point count, each <polygon>'s
-fill colour and vertex count, and every <text>'s content. Exits non-zero, naming the
+the e2e test checks: each <polyline>'s stroke colour and point count, how many <polygon>s
+there are of each fill colour and vertex count, and every <text>'s content (kept small:
+the test reads it through a pipe). Exits non-zero, naming the
 file, if one does not parse or is not an SVG document."""
 
 import json
@@ -21,7 +22,7 @@ def summarise(path):
     root = ET.parse(path).getroot()
     if root.tag != SVG + "svg":
         raise ValueError(f"root element is {root.tag}, not svg")
-    out = {"polylines": [], "polygons": [], "texts": []}
+    out = {"polylines": [], "polygons": {}, "texts": []}
     for el in root.iter():
         tag = el.tag.removeprefix(SVG)
         if tag == "polyline":
@@ -29,9 +30,8 @@ def summarise(path):
                 {"stroke": el.get("stroke", "").upper(), "points": len(points(el.get("points")))}
             )
         elif tag == "polygon":
-            out["polygons"].append(
-                {"fill": el.get("fill", "").upper(), "points": len(points(el.get("points")))}
-            )
+            key = f'{el.get("fill", "").upper()} {len(points(el.get("points")))}'
+            out["polygons"][key] = out["polygons"].get(key, 0) + 1
         elif tag == "text":
             out["texts"].append("".join(el.itertext()))
     return out

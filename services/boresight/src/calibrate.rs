@@ -180,7 +180,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
     };
-    let report_dir = args.report.as_deref().map(boresight_report::ReportDir::create);
+    let report_dir = args
+        .report
+        .as_deref()
+        .map(boresight_report::ReportDir::create);
     let report_dir = report_dir.transpose()?;
 
     let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;

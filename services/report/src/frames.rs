@@ -99,13 +99,9 @@ pub fn account(
             stamp_ns: track.stamp_ns.saturating_add_signed(-tracker_late_ns),
             ..track.clone()
         };
-        let observed = aligner.align(&shifted).and_then(|inputs| {
-            Ok(build_observation(
-                &inputs,
-                config.geodesy,
-                &config.weights,
-            )?)
-        });
+        let observed = aligner
+            .align(&shifted)
+            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?));
         let (observation, outcome) = match observed {
             Err(reason) => (None, Outcome::Rejected(reason)),
             Ok(obs) => {
@@ -130,10 +126,7 @@ pub fn account(
         });
     }
 
-    let replayed_used = frames
-        .iter()
-        .filter(|f| f.outcome == Outcome::Used)
-        .count();
+    let replayed_used = frames.iter().filter(|f| f.outcome == Outcome::Used).count();
     let mut replayed_rejected: BTreeMap<String, usize> = BTreeMap::new();
     for f in &frames {
         if let Outcome::Rejected(reason) = f.outcome {

@@ -163,8 +163,8 @@ impl ReportDir {
             .map_err(plot_err(file))?;
             self.put(file, &svg)?;
         }
-        let svg = plot::convergence(inputs.vehicle, &points)
-            .map_err(plot_err(files::CONVERGENCE))?;
+        let svg =
+            plot::convergence(inputs.vehicle, &points).map_err(plot_err(files::CONVERGENCE))?;
         self.put(files::CONVERGENCE, &svg)?;
         let svg = plot::lines_of_sight(
             inputs.vehicle,

@@ -130,7 +130,10 @@ pub(crate) fn render(
         "| optimal | {:.4} | {:.4} | {:.4} |",
         e[0], e[1], e[2]
     ));
-    line(format!("| 1σ | {:.4} | {:.4} | {:.4} |", sd[0], sd[1], sd[2]));
+    line(format!(
+        "| 1σ | {:.4} | {:.4} | {:.4} |",
+        sd[0], sd[1], sd[2]
+    ));
     line(format!(
         "| statistical | {:.4} | {:.4} | – |",
         deg(r.statistical.yaw_rad),
@@ -171,7 +174,9 @@ pub(crate) fn render(
 
     line("### Targets".into());
     line(String::new());
-    line("| target | used | rejected | mean residual azimuth ° | mean residual elevation ° |".into());
+    line(
+        "| target | used | rejected | mean residual azimuth ° | mean residual elevation ° |".into(),
+    );
     line("|---|---:|---:|---:|---:|".into());
     for (t, row) in &rows {
         let mean = |m: f64| {
@@ -412,7 +417,11 @@ fn reading(
         let names = ["yaw", "pitch", "roll"];
         let last_far = points.iter().rposition(|p| far(p).is_some());
         let since = last_far.map_or(0.0, |i| points.get(i + 1).map_or(last.t_s, |p| p.t_s));
-        let share = if last.t_s > 0.0 { since / last.t_s } else { 0.0 };
+        let share = if last.t_s > 0.0 {
+            since / last.t_s
+        } else {
+            0.0
+        };
         out.push(match last_far {
             None => format!(
                 "Re-solved on the log cut at each of {} instants, every estimate lies within \

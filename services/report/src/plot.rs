@@ -216,7 +216,11 @@ pub fn residuals(
 
 /// Yaw, pitch and roll with ±1σ, and the three σ on a log scale, over the prefix cuts.
 pub fn convergence(vehicle: &VehicleId, points: &[PrefixSolution]) -> Result<String, DrawError> {
-    let t_max = points.iter().map(|p| p.t_s).fold(0.0f64, f64::max).max(1e-3);
+    let t_max = points
+        .iter()
+        .map(|p| p.t_s)
+        .fold(0.0f64, f64::max)
+        .max(1e-3);
     let names = ["yaw", "pitch", "roll"];
     svg(|root| {
         let root = root.titled(
@@ -278,7 +282,9 @@ pub fn convergence(vehicle: &VehicleId, points: &[PrefixSolution]) -> Result<Str
             .iter()
             .flat_map(|p| (0..3).map(move |a| sigma_deg(p, a)))
             .filter(|s| s.is_finite() && *s > 0.0)
-            .fold((f64::INFINITY, 0.0f64), |(lo, hi), s| (lo.min(s), hi.max(s)));
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), s| {
+                (lo.min(s), hi.max(s))
+            });
         let (lo, hi) = if lo.is_finite() {
             (lo / 1.3, hi * 1.3)
         } else {
@@ -413,12 +419,14 @@ pub fn lines_of_sight(
                 .legend(|(x, y)| Rectangle::new([(x, y - 4), (x + 14, y + 4)], REJECTED.filled()));
         }
         if let Some(p) = held {
-            chart.draw_series([Cross::new(p, 10, BLACK.stroke_width(3))])?;
-            chart.draw_series([Text::new(
-                "axis held at the prior",
-                (p.0, p.1),
-                ("sans-serif", 14).into_font().color(&BLACK),
-            )])?;
+            // The label beside the cross, in pixels from it.
+            chart.draw_series([EmptyElement::at(p)
+                + Cross::new((0, 0), 10, BLACK.stroke_width(3))
+                + Text::new(
+                    "axis held at the prior",
+                    (14, -22),
+                    ("sans-serif", 14).into_font().color(&BLACK),
+                )])?;
         }
         chart
             .configure_series_labels()

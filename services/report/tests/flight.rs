@@ -12,7 +12,10 @@ use boresight_report::{Inputs, ReportDir, files};
 use boresight_schemas::VehicleId;
 
 fn flight() -> swarm_sim::SimOutput {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../swarm-sim/scenarios/spoofed-target.toml");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../swarm-sim/scenarios/spoofed-target.toml"
+    );
     let scenario = swarm_sim::Scenario::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
     swarm_sim::simulate(&scenario, 2).unwrap()
 }
@@ -59,10 +62,17 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
         .iter()
         .filter(|f| f.outcome == Outcome::Used && wrong[&f.stamp_ns])
         .count();
-    assert!(used_wrong * 100 <= report.used(), "{used_wrong} wrong locks used");
+    assert!(
+        used_wrong * 100 <= report.used(),
+        "{used_wrong} wrong locks used"
+    );
     // car-2 is the spoofed one: all its frames that made an observation are suspect.
-    assert!(frames.iter().filter(|f| f.target.as_str() == "car-2").all(|f| f.outcome
-        != Outcome::Used));
+    assert!(
+        frames
+            .iter()
+            .filter(|f| f.target.as_str() == "car-2")
+            .all(|f| f.outcome != Outcome::Used)
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let inputs = Inputs {
@@ -75,11 +85,17 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
         bad_records: 0,
     };
     let start = std::time::Instant::now();
-    let written = ReportDir::create(dir.path()).unwrap().write(&inputs).unwrap();
+    let written = ReportDir::create(dir.path())
+        .unwrap()
+        .write(&inputs)
+        .unwrap();
     eprintln!("report in {:?}", start.elapsed());
     assert_eq!(written, dir.path().join(files::REPORT));
     let again = tempfile::tempdir().unwrap();
-    ReportDir::create(again.path()).unwrap().write(&inputs).unwrap();
+    ReportDir::create(again.path())
+        .unwrap()
+        .write(&inputs)
+        .unwrap();
     for name in [
         files::REPORT,
         files::RESIDUAL_AZIMUTH,
@@ -89,13 +105,21 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
     ] {
         let a = std::fs::read(dir.path().join(name)).unwrap();
         assert!(!a.is_empty(), "{name} empty");
-        assert_eq!(a, std::fs::read(again.path().join(name)).unwrap(), "{name} differs");
+        assert_eq!(
+            a,
+            std::fs::read(again.path().join(name)).unwrap(),
+            "{name} differs"
+        );
     }
     if let Ok(keep) = std::env::var("BORESIGHT_REPORT_KEEP") {
         for entry in std::fs::read_dir(dir.path()).unwrap() {
             let entry = entry.unwrap();
             std::fs::create_dir_all(&keep).unwrap();
-            std::fs::copy(entry.path(), std::path::Path::new(&keep).join(entry.file_name())).unwrap();
+            std::fs::copy(
+                entry.path(),
+                std::path::Path::new(&keep).join(entry.file_name()),
+            )
+            .unwrap();
         }
     }
 }
