@@ -80,6 +80,11 @@ pub struct Status {
     /// the estimate, in id order (as the calibration's `suspect_targets`).
     #[serde(default)]
     pub suspect_targets: Vec<VehicleId>,
+    /// Stream samples left out before they could reach a frame (a fix stamped far from the
+    /// frames or implausibly far from the previous one, same-stamp samples that disagree),
+    /// by reason key, in key order. Frames are in `rejected`.
+    #[serde(default)]
+    pub rejected_samples: Vec<(String, u64)>,
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {

@@ -260,6 +260,7 @@ impl VehicleCalibrator {
             bad_payloads: self.counters.bad_payloads,
             rejected,
             suspect_targets: self.calibrator.suspect_targets().cloned().collect(),
+            rejected_samples: self.calibrator.rejected_samples().into_iter().collect(),
         }
     }
 }

@@ -81,6 +81,7 @@ async fn what_a_peer_publishes_is_in_the_finished_file() {
             bad_payloads: 0,
             rejected: vec![("not_bracketed".into(), 3)],
             suspect_targets: vec![],
+            rejected_samples: vec![],
         })
         .await
         .unwrap();

@@ -42,6 +42,10 @@ fn cause_text(cause: MisfitCause) -> &'static str {
             "the reported yaw follows the GNSS course (the autopilot reports course as heading)"
         }
         MisfitCause::LeverArm => "the logged lever arm does not match",
+        MisfitCause::CameraModel => {
+            "the logged camera model does not match (residuals grow with the pixel's offset \
+             from the principal point)"
+        }
         MisfitCause::Unexplained => "none the data can show",
     }
 }

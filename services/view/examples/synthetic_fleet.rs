@@ -111,6 +111,7 @@ fn feed(fleet: &SharedFleet, uavs: usize, t_s: f64) {
                 bad_payloads: 0,
                 rejected: vec![],
                 suspect_targets: vec![],
+                rejected_samples: vec![],
             },
             now_ns,
         );

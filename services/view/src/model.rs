@@ -628,6 +628,7 @@ mod tests {
             bad_payloads: 0,
             rejected: vec![],
             suspect_targets: vec![],
+            rejected_samples: vec![],
         }
     }
 
