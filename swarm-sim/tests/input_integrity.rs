@@ -242,3 +242,71 @@ fn same_stamp_attitude_samples_that_disagree_are_all_rejected() {
     let r2 = offline(&doubled, &CalibrationConfig::default());
     assert!(r2.rejected_samples.is_empty(), "{:?}", r2.rejected_samples);
 }
+
+#[test]
+fn a_second_source_for_the_target_that_speaks_first_is_a_target_conflict() {
+    let clean = demo();
+    // A forger re-publishes every ugv-1 fix 200 m north, each 1 ms before the true one (the
+    // issue's second `replay` of the target, shifted): the first fix the calibrator sees is
+    // the forger's, so the speed test alone would anchor on it and reject the truth.
+    let north_deg = 200.0 / 111_000.0;
+    let mut dirty = Vec::with_capacity(clean.len() + 200);
+    let mut forged = 0u64;
+    for m in &clean {
+        if let Message::Geo(g) = m
+            && g.vehicle == id(TARGET)
+        {
+            let mut f = g.clone();
+            f.stamp_ns -= 1_000_000;
+            f.lat_deg += north_deg;
+            dirty.push(Message::Geo(f));
+            forged += 1;
+        }
+        dirty.push(m.clone());
+    }
+    let (c0, cal0) = online(&clean, OnlineConfig::default());
+    let (c1, cal) = online(&dirty, OnlineConfig::default());
+    let r0 = offline(&clean, &CalibrationConfig::default());
+    let r1 = offline(&dirty, &CalibrationConfig::default());
+    let used_on = |c: &Calibration| {
+        c.targets
+            .iter()
+            .find(|t| t.target == id(TARGET))
+            .map_or(0, |t| t.observations)
+    };
+    eprintln!(
+        "forged {forged}: online rejected {:?}, ugv-1 frames used {} (clean {}); yaw {:.4}° / \
+         {:.4}° σ {:.4}°; offline rejected {:?}",
+        cal.rejected(),
+        used_on(&c1),
+        used_on(&c0),
+        c1.yaw_rad.to_degrees(),
+        c0.yaw_rad.to_degrees(),
+        c1.sigma_rad[0].to_degrees(),
+        r1.rejected
+    );
+    assert!(used_on(&c0) > 500, "the clean flight tracks ugv-1");
+    // Neither source is believed: ugv-1's frames are target_conflict, online and offline.
+    assert!(frames(cal.rejected(), "target_conflict") > used_on(&c0) / 2);
+    assert!(
+        used_on(&c1) < used_on(&c0) / 10,
+        "frames of a conflicted target were used"
+    );
+    assert!(r1.rejected.get("target_conflict").copied().unwrap_or(0) as u64 > used_on(&c0) / 2);
+    assert!((r1.targets.get(&id(TARGET)).copied().unwrap_or(0) as u64) < used_on(&c0) / 10);
+    // What remains (the other targets) still agrees with the clean calibration.
+    for (a, b, s) in [
+        (c1.yaw_rad, c0.yaw_rad, c1.sigma_rad[0]),
+        (c1.pitch_rad, c0.pitch_rad, c1.sigma_rad[1]),
+        (
+            r1.optimal.euler.yaw_rad,
+            r0.optimal.euler.yaw_rad,
+            r1.optimal.sigma_rad[0],
+        ),
+    ] {
+        assert!((a - b).abs() < 3.0 * s, "{a} against {b} (σ {s})");
+    }
+    // The clean flight has none.
+    assert_eq!(r0.rejected.get("target_conflict"), None);
+    assert_eq!(frames(cal0.rejected(), "target_conflict"), 0);
+}

@@ -54,6 +54,16 @@ pub const GEO_JUMP_TOLERANCE_M: f64 = 10.0;
 /// Consecutive speed rejections after which a geo stream re-anchors on the next fix.
 pub const GEO_REANCHOR_REJECTS: u32 = 5;
 
+/// A target's stream is in conflict at a frame when, within this many seconds either side,
+/// it has both accepted fixes and at least [`TARGET_CONFLICT_JUMPS`] fixes rejected as
+/// implausible jumps: two tracks interleaved. Whichever came first would otherwise be
+/// believed and the other rejected, so a forger who speaks first would win.
+pub const TARGET_CONFLICT_WINDOW_S: f64 = 5.0;
+/// Jump rejections within the window that make a conflict (a single bad fix is not one).
+pub const TARGET_CONFLICT_JUMPS: usize = 3;
+/// Jump rejections a stream remembers for the conflict test (bounded memory).
+const JUMP_MEMORY: usize = 256;
+
 impl Default for SyncConfig {
     fn default() -> Self {
         Self {
@@ -118,6 +128,11 @@ pub enum RejectReason {
     /// pod sees ([`crate::suspect`]).
     #[error("the target's broadcast positions disagree with the pod (suspect target)")]
     SuspectTarget,
+    /// The target's fixes around the frame come from two tracks that cannot both be it
+    /// (two sources for one target that disagree, a receiver jumping back and forth):
+    /// neither is believed.
+    #[error("two sources for the target disagree around the frame (target conflict)")]
+    TargetConflict,
 }
 
 impl RejectReason {
@@ -133,6 +148,7 @@ impl RejectReason {
             Self::Observation(ObservationError::TooClose(_)) => "too_close".into(),
             Self::Outlier => "outlier".into(),
             Self::SuspectTarget => "suspect_target".into(),
+            Self::TargetConflict => "target_conflict".into(),
         }
     }
 }
@@ -336,6 +352,8 @@ struct GeoStream {
     anchor: Option<(u64, Geodetic)>,
     /// Speed rejections in a row since the anchor.
     jumps_in_a_row: u32,
+    /// Stamps of the latest speed rejections, oldest first (at most [`JUMP_MEMORY`]).
+    jump_stamps_ns: std::collections::VecDeque<u64>,
 }
 
 impl GeoStream {
@@ -354,6 +372,12 @@ impl GeoStream {
             // A position that is not a number is no plausible fix either.
             let plausible = distance_m <= max_speed_mps * dt_s + GEO_JUMP_TOLERANCE_M;
             let jump = !plausible;
+            if jump {
+                if self.jump_stamps_ns.len() == JUMP_MEMORY {
+                    self.jump_stamps_ns.pop_front();
+                }
+                self.jump_stamps_ns.push_back(stamp_ns);
+            }
             if jump && self.jumps_in_a_row < GEO_REANCHOR_REJECTS {
                 self.jumps_in_a_row += 1;
                 return true;
@@ -362,6 +386,24 @@ impl GeoStream {
         self.anchor = Some((stamp_ns, sample.position));
         self.jumps_in_a_row = 0;
         false
+    }
+
+    /// Whether fixes within `window_ns` of `t` are both accepted and rejected as jumps
+    /// ([`TARGET_CONFLICT_WINDOW_S`]).
+    fn in_conflict(&self, t: u64, window_ns: u64) -> bool {
+        let near = |s: u64| s.abs_diff(t) <= window_ns;
+        let jumps = self.jump_stamps_ns.iter().filter(|&&s| near(s)).count();
+        // The series is sorted (align sorts first): the first fix not before the window.
+        let first = self
+            .series
+            .samples
+            .partition_point(|(s, _)| s.saturating_add(window_ns) < t);
+        jumps >= TARGET_CONFLICT_JUMPS
+            && self
+                .series
+                .samples
+                .get(first)
+                .is_some_and(|(s, _)| near(*s))
     }
 
     fn push(&mut self, stamp_ns: u64, sample: GeoSample) {
@@ -591,6 +633,9 @@ impl Aligner {
             .geo
             .get(&track.target)
             .ok_or(RejectReason::UnknownTarget)?;
+        if target_stream.in_conflict(own.stamp_ns, seconds_to_ns(TARGET_CONFLICT_WINDOW_S)) {
+            return Err(RejectReason::TargetConflict);
+        }
         let (target, target_sigma) = target_at(target_stream, own.stamp_ns, cfg)?;
         Ok(FrameInputs {
             stamp_ns: own.stamp_ns,
