@@ -1,6 +1,8 @@
 //! Support for the end-to-end tests: the workspace's binaries, built once, run as real
 //! processes with a timeout.
 
+pub mod pki;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;

@@ -67,7 +67,20 @@ impl Config {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read config {}", path.display()))?;
-        toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))
+        let mut config: Self =
+            toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
+        config.fill_access_root();
+        Ok(config)
+    }
+
+    /// The access-control table protects the keys of this file's namespace unless it
+    /// names a root of its own.
+    fn fill_access_root(&mut self) {
+        if let Some(access) = &mut self.zenoh.access {
+            access
+                .root
+                .get_or_insert_with(|| self.serve.root.clone());
+        }
     }
 
     /// The file if given, else the defaults.
@@ -108,6 +121,20 @@ mod tests {
         let text = include_str!("../boresight.toml");
         let parsed: Config = toml::from_str(text).expect("shipped config parses");
         assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn access_control_protects_the_files_root() {
+        let text = "[serve]\nroot = \"bs/x\"\n[zenoh.access]\nvehicles = [\"uav-1\"]\n";
+        let mut config: Config = toml::from_str(text).unwrap();
+        config.fill_access_root();
+        let acl = config.zenoh.access.as_ref().unwrap().to_acl().unwrap();
+        assert!(acl.to_string().contains("bs/x/uav-1/**"), "{acl}");
+        // An explicit root is kept.
+        let text = "[serve]\nroot = \"bs/x\"\n[zenoh.access]\nroot = \"bs/y\"\nvehicles = [\"uav-1\"]\n";
+        let mut config: Config = toml::from_str(text).unwrap();
+        config.fill_access_root();
+        assert_eq!(config.zenoh.access.unwrap().root.as_deref(), Some("bs/y"));
     }
 
     #[test]

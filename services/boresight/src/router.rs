@@ -94,6 +94,11 @@ pub async fn execute(args: Args) -> anyhow::Result<()> {
         ?locators,
         listen = ?settings.listen,
         connect = ?settings.connect,
+        mutual_tls = settings
+            .tls
+            .as_ref()
+            .is_some_and(|t| t.enable_mtls == Some(true)),
+        access_control = settings.access.is_some(),
         "router listening"
     );
     let events = session

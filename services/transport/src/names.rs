@@ -191,6 +191,16 @@ impl Names {
         self.key(vehicle, Topic::TargetFix)
     }
 
+    /// zenoh: every key of one vehicle (`<root>/<vehicle>/**`), for access control.
+    pub fn vehicle_subtree(&self, vehicle: &VehicleId) -> String {
+        format!("{}/{vehicle}/**", self.root)
+    }
+
+    /// zenoh: every key of the namespace (`<root>/**`), for access control.
+    pub fn subtree(&self) -> String {
+        format!("{}/**", self.root)
+    }
+
     /// The vehicle named by a key of this namespace (`<root>/<vehicle>/...`).
     pub fn vehicle_of(&self, key: &str) -> Option<VehicleId> {
         let rest = key.strip_prefix(&self.root)?.strip_prefix('/')?;

@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::access::{AccessError, AccessSettings};
+
 /// How a calibrator joins the swarm's zenoh network. Every field is optional: unset means
 /// "leave zenoh's value" (from `config_file` if given, else zenoh's default: peer mode,
 /// multicast scouting on, listening on all interfaces).
@@ -25,6 +27,9 @@ pub struct ZenohSettings {
     pub gossip_scouting: Option<bool>,
     /// TLS files for `tls/` endpoints.
     pub tls: Option<TlsSettings>,
+    /// zenoh access control generated from the swarm's identities (certificate common
+    /// names, `crate::access`). Unset: none, or the `access_control` of `config_file`.
+    pub access: Option<AccessSettings>,
 }
 
 /// zenoh session mode.
@@ -53,6 +58,10 @@ pub struct TlsSettings {
     pub connect_private_key: Option<PathBuf>,
     /// Require client certificates.
     pub enable_mtls: Option<bool>,
+    /// Check that the certificate of the side connected to names the host of the
+    /// endpoint (zenoh's default: yes). Off, any certificate of the CA is accepted
+    /// wherever it answers: for vehicles whose addresses change.
+    pub verify_name_on_connect: Option<bool>,
 }
 
 /// Why a zenoh configuration could not be built.
@@ -66,6 +75,9 @@ pub enum ZenohConfigError {
         /// zenoh's message.
         message: String,
     },
+    /// The access-control table could not be generated.
+    #[error(transparent)]
+    Access(#[from] AccessError),
     /// A key was refused by zenoh (bad endpoint, bad value).
     #[error("zenoh config key {key}: {message}")]
     Key {
@@ -153,6 +165,27 @@ impl ZenohSettings {
             }
             if let Some(on) = tls.enable_mtls {
                 set("transport/link/tls/enable_mtls", json(&on))?;
+            }
+            if let Some(on) = tls.verify_name_on_connect {
+                set("transport/link/tls/verify_name_on_connect", json(&on))?;
+            }
+        }
+        if let Some(access) = &self.access {
+            set("access_control", access.to_acl()?.to_string())?;
+            // The table names certificates: a link without TLS has no name and is
+            // refused everything. Said once here rather than discovered as silence.
+            let plain: Vec<&String> = self
+                .listen
+                .iter()
+                .chain(&self.connect)
+                .flatten()
+                .filter(|e| !e.starts_with("tls/"))
+                .collect();
+            if !plain.is_empty() {
+                tracing::warn!(
+                    endpoints = ?plain,
+                    "[zenoh.access] identifies peers by TLS certificate: links on these non-TLS endpoints will be refused everything"
+                );
             }
         }
         Ok(config)
