@@ -37,6 +37,7 @@ use boresight_transport::access::AccessSettings;
 use boresight_transport::zconfig::{Mode, TlsSettings, ZenohSettings};
 use serde_json::Value;
 use zenoh::Wait;
+use zenoh::sample::Locality;
 
 /// What a forged calibration carries so that it can be told from any real one.
 const FORGED_USED: u64 = 987_654_321;
@@ -182,12 +183,15 @@ fn attack_as_uav2(
         let uav2 = VehicleId::new("uav-2").expect("id");
         let marker = VehicleId::new("marker-1").expect("id");
         // Reading is every member's right: the real fixes and calibrations are templates.
+        // Remote only: its own forged puts would come back to it.
         let fixes = session
             .declare_subscriber(names.geo(&marker))
+            .allowed_origin(Locality::Remote)
             .wait()
             .expect("subscriber");
         let calibrations = session
             .declare_subscriber(names.calibration(&uav1))
+            .allowed_origin(Locality::Remote)
             .wait()
             .expect("subscriber");
         let forged: Arc<std::sync::Mutex<Option<Vec<u8>>>> = Arc::default();
@@ -260,6 +264,7 @@ fn attack_as_rogue(
         let counter = attempts.clone();
         let _everything = session
             .declare_subscriber(names.subtree())
+            .allowed_origin(Locality::Remote)
             .callback(move |_| {
                 counter.rogue_received.fetch_add(1, Ordering::Relaxed);
             })
@@ -419,9 +424,12 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     let mut replay = Child::spawn(c, d.join("replay.log"));
 
     // While the flight lasts: the ground station's `status` never lists a forged row,
-    // and the impostor's `status` gets nothing.
+    // and the impostor's `status` gets nothing. Violations are collected, not asserted at
+    // once, so that a failing run (the control without the table) reports all of them.
+    let mut failures: Vec<String> = Vec::new();
     let start = Instant::now();
     let mut status_rows = 0;
+    let mut forged_rows = 0;
     let mut rogue_status_runs = 0;
     let replay_exit = loop {
         if let Some(exit) = replay.process.try_wait().unwrap() {
@@ -433,20 +441,18 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
             replay.log_text()
         );
         for row in status(&ground_config).unwrap_or_default() {
-            assert_eq!(row["vehicle"], "uav-1", "a row for another vehicle: {row}");
-            assert_ne!(
-                row["observations"]["used"].as_u64(),
-                Some(FORGED_USED),
-                "status shows a forged calibration: {row}"
-            );
+            if row["vehicle"] != "uav-1" {
+                failures.push(format!("status lists another vehicle: {row}"));
+            }
+            if row["observations"]["used"].as_u64() == Some(FORGED_USED) {
+                forged_rows += 1;
+            }
             status_rows += 1;
         }
         if rogue_status_runs < 2 {
-            let got = status(&rogue_config);
-            assert!(
-                got.is_none(),
-                "the impostor's status got calibrations: {got:?}"
-            );
+            if let Some(got) = status(&rogue_config) {
+                failures.push(format!("the impostor's status got {got:?}"));
+            }
             rogue_status_runs += 1;
         }
     };
@@ -481,6 +487,9 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
         (n > 0).then_some(n)
     });
     let uav2_answers = answers(&uav2);
+    // Whether gossip linked uav-2 to the calibrator directly (then the calibrator's own
+    // table refused it; else the router's did).
+    let uav2_peers = uav2.info().peers_zid().wait().count();
 
     stop.store(true, Ordering::Relaxed);
     for a in attackers {
@@ -496,10 +505,14 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
 
     // What reached the ground station's session.
     let mut real_calibrations = 0;
+    let mut forged_calibrations_seen = 0;
     while let Ok(Some(s)) = seen_calibrations.try_recv() {
         let c: Calibration = decode(&s.payload().to_bytes()).expect("a calibration");
-        assert_ne!(c.observations_used, FORGED_USED, "a forged calibration reached the ground");
-        real_calibrations += 1;
+        if c.observations_used == FORGED_USED {
+            forged_calibrations_seen += 1;
+        } else {
+            real_calibrations += 1;
+        }
     }
     let mut fixes = 0;
     let mut worst_fix_m: f64 = 0.0;
@@ -516,8 +529,9 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     let a = &attempts;
     let counts = format!(
         "uav-2 forged {} fixes, {} calibrations, {} replies; the impostor put {} and received {}; \
-         the ground saw {real_calibrations} calibrations, {fixes} fixes (spread {worst_fix_m:.2} m), \
-         {status_rows} status rows; point answers: ground {ground_answers}, uav-2 {uav2_answers}",
+         the ground saw {real_calibrations} real and {forged_calibrations_seen} forged calibrations, \
+         {fixes} fixes (spread {worst_fix_m:.2} m), {status_rows} status rows ({forged_rows} forged); \
+         point answers: ground {ground_answers}, uav-2 {uav2_answers}; uav-2's direct peers {uav2_peers}",
         a.forged_geo.load(Ordering::Relaxed),
         a.forged_calibrations.load(Ordering::Relaxed),
         a.forged_replies.load(Ordering::Relaxed),
@@ -530,33 +544,60 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     assert!(a.forged_calibrations.load(Ordering::Relaxed) >= 10, "{counts}");
     assert!(a.rogue_puts.load(Ordering::Relaxed) >= 10, "{counts}");
     assert!(real_calibrations >= 10 && fixes >= 10 && status_rows >= 3, "{counts}");
-    // ...and went nowhere: the impostor got nothing, the forged fixes (200 m off) never
-    // reached the ground (the surveyed marker's real fixes scatter by centimetres), the
-    // point queryable answered the ground station only.
-    assert_eq!(a.rogue_received.load(Ordering::Relaxed), 0, "{counts}");
-    assert!(worst_fix_m < 1.0, "{counts}");
-    assert_eq!(uav2_answers, 0, "{counts}");
-
-    // The victim's estimate did not move: the final calibration equals offline
-    // `calibrate` of the same log (the same frames through the same engine; only the
-    // order of outlier gating differs, ≤ 0.02° per axis as in tests/tests/multisite.rs).
-    let live = last_status
-        .iter()
-        .find(|r| r["vehicle"] == "uav-1")
-        .unwrap_or_else(|| panic!("uav-1 missing from {last_status:?}"));
-    let off = &offline["optimal"];
-    for axis in ["yaw_deg", "pitch_deg", "roll_deg"] {
-        let (l, o) = (angle_of(live, axis), angle_of(off, axis));
-        assert!(
-            (l - o).abs() <= 0.02,
-            "uav-1 {axis}: live {l:.4} vs offline {o:.4} ({counts})"
-        );
-    }
-    let used_live = live["observations"]["used"].as_u64().unwrap_or(0);
-    let used_offline = offline["observations"]["used"].as_u64().unwrap_or(u64::MAX);
-    assert!(
-        used_live * 100 >= used_offline * 97,
-        "uav-1 used {used_live} frames live, {used_offline} offline ({counts})"
+    // ...and went nowhere: the impostor got nothing, the forged fixes (200 m off) and
+    // calibrations never reached the ground (the surveyed marker's real fixes scatter by
+    // centimetres), `status` never showed one, `point` answered the ground station only.
+    let mut check = |ok: bool, what: &str| {
+        if !ok {
+            failures.push(what.to_string());
+        }
+    };
+    check(
+        a.rogue_received.load(Ordering::Relaxed) == 0,
+        "the impostor received samples",
     );
+    check(worst_fix_m < 1.0, "forged target fixes reached the ground");
+    check(
+        forged_calibrations_seen == 0,
+        "forged calibrations reached the ground",
+    );
+    check(forged_rows == 0, "status showed forged calibrations");
+    check(
+        !last_status
+            .iter()
+            .any(|r| r["observations"]["used"].as_u64() == Some(FORGED_USED)),
+        "the last status showed a forged calibration",
+    );
+    check(uav2_answers == 0, "uav-2 got an answer from point");
+    check(ground_answers == 1, "the ground station got no single point answer");
+
+    // The victim's estimate did not move: the calibration it persisted at shutdown equals
+    // offline `calibrate` of the same log (the same frames through the same engine; only
+    // the order of outlier gating differs, ≤ 0.02° per axis as in tests/tests/multisite.rs).
+    let persisted: Value = serde_json::from_str(
+        &std::fs::read_to_string(state.join("uav-1.calibration.json")).expect("uav-1's state"),
+    )
+    .expect("state JSON");
+    let live = &persisted["calibration"];
+    let off = &offline["optimal"];
+    for (axis, live_axis) in [
+        ("yaw_deg", "yaw_rad"),
+        ("pitch_deg", "pitch_rad"),
+        ("roll_deg", "roll_rad"),
+    ] {
+        let l = live[live_axis].as_f64().unwrap_or(f64::NAN).to_degrees();
+        let o = angle_of(off, axis);
+        if (l - o).abs() > 0.02 || l.is_nan() {
+            failures.push(format!("uav-1 {axis}: live {l:.4} vs offline {o:.4}"));
+        }
+    }
+    let used_live = live["observations_used"].as_u64().unwrap_or(0);
+    let used_offline = offline["observations"]["used"].as_u64().unwrap_or(u64::MAX);
+    if used_live * 100 < used_offline * 97 {
+        failures.push(format!(
+            "uav-1 used {used_live} frames live, {used_offline} offline"
+        ));
+    }
     drop(replay);
+    assert!(failures.is_empty(), "{failures:#?}\n{counts}");
 }
