@@ -32,8 +32,8 @@ use boresight_e2e::pki::{Authority, Identity};
 use boresight_e2e::{Child, bin, boresight, run, simulate, unique_root, wait_for, workspace};
 use boresight_schemas::wire::{decode, decode_message, encode};
 use boresight_schemas::{Calibration, Message, VehicleId};
-use boresight_transport::names::Names;
 use boresight_transport::access::AccessSettings;
+use boresight_transport::names::Names;
 use boresight_transport::zconfig::{Mode, TlsSettings, ZenohSettings};
 use serde_json::Value;
 use zenoh::Wait;
@@ -225,7 +225,10 @@ fn attack_as_uav2(
                     g.lat_deg += north_deg;
                     g.stamp_ns += 1_000_000;
                     session
-                        .put(names.geo(&marker), encode(&Message::Geo(g)).expect("encode"))
+                        .put(
+                            names.geo(&marker),
+                            encode(&Message::Geo(g)).expect("encode"),
+                        )
                         .wait()
                         .expect("put");
                     attempts.forged_geo.fetch_add(1, Ordering::Relaxed);
@@ -396,12 +399,17 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
         z
     };
     let ground = open(&with_root(ground_settings.clone()));
+    // Deep queues: the checks read them at the end, and a full queue would stall the
+    // whole session (zenoh's default queue of 256 blocks its receiver when full: in the
+    // control run, the forged calibrations filled it and the `point` query got no answer).
     let seen_calibrations = ground
         .declare_subscriber(names.calibration(&VehicleId::new("uav-1").unwrap()))
+        .with(zenoh::handlers::FifoChannel::new(100_000))
         .wait()
         .unwrap();
     let seen_fixes = ground
         .declare_subscriber(names.geo(&VehicleId::new("marker-1").unwrap()))
+        .with(zenoh::handlers::FifoChannel::new(100_000))
         .wait()
         .unwrap();
     boresight_e2e::wait_for_tokens(&ground, &names, 1, Duration::from_secs(60));
@@ -419,7 +427,15 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     let mut c = Command::new(bin("boresight"));
     c.arg("replay")
         .arg(&log)
-        .args(["--speed", "2", "--wait-s", "30", "--vehicle", "uav-1", "--config"])
+        .args([
+            "--speed",
+            "2",
+            "--wait-s",
+            "30",
+            "--vehicle",
+            "uav-1",
+            "--config",
+        ])
         .arg(&replay_config);
     let mut replay = Child::spawn(c, d.join("replay.log"));
 
@@ -456,7 +472,11 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
             rogue_status_runs += 1;
         }
     };
-    assert!(replay_exit.success(), "replay failed:\n{}", replay.log_text());
+    assert!(
+        replay_exit.success(),
+        "replay failed:\n{}",
+        replay.log_text()
+    );
     std::thread::sleep(Duration::from_secs(4));
 
     // `point`: a stand-in queryable with uav-1's identity; uav-2 asks, then the ground.
@@ -482,10 +502,14 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
         }
         n
     };
-    let ground_answers = wait_for("the ground station's point answer", Duration::from_secs(20), || {
-        let n = answers(&ground);
-        (n > 0).then_some(n)
-    });
+    let ground_answers = wait_for(
+        "the ground station's point answer",
+        Duration::from_secs(20),
+        || {
+            let n = answers(&ground);
+            (n > 0).then_some(n)
+        },
+    );
     let uav2_answers = answers(&uav2);
     // Whether gossip linked uav-2 to the calibrator directly (then the calibrator's own
     // table refused it; else the router's did).
@@ -541,9 +565,15 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     eprintln!("{counts}");
     // The attacks were made (else this test proves nothing)...
     assert!(a.forged_geo.load(Ordering::Relaxed) >= 10, "{counts}");
-    assert!(a.forged_calibrations.load(Ordering::Relaxed) >= 10, "{counts}");
+    assert!(
+        a.forged_calibrations.load(Ordering::Relaxed) >= 10,
+        "{counts}"
+    );
     assert!(a.rogue_puts.load(Ordering::Relaxed) >= 10, "{counts}");
-    assert!(real_calibrations >= 10 && fixes >= 10 && status_rows >= 3, "{counts}");
+    assert!(
+        real_calibrations >= 10 && fixes >= 10 && status_rows >= 3,
+        "{counts}"
+    );
     // ...and went nowhere: the impostor got nothing, the forged fixes (200 m off) and
     // calibrations never reached the ground (the surveyed marker's real fixes scatter by
     // centimetres), `status` never showed one, `point` answered the ground station only.
@@ -569,7 +599,10 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
         "the last status showed a forged calibration",
     );
     check(uav2_answers == 0, "uav-2 got an answer from point");
-    check(ground_answers == 1, "the ground station got no single point answer");
+    check(
+        ground_answers == 1,
+        "the ground station got no single point answer",
+    );
 
     // The victim's estimate did not move: the calibration it persisted at shutdown equals
     // offline `calibrate` of the same log (the same frames through the same engine; only

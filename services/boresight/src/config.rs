@@ -77,9 +77,7 @@ impl Config {
     /// names a root of its own.
     fn fill_access_root(&mut self) {
         if let Some(access) = &mut self.zenoh.access {
-            access
-                .root
-                .get_or_insert_with(|| self.serve.root.clone());
+            access.root.get_or_insert_with(|| self.serve.root.clone());
         }
     }
 
@@ -131,7 +129,8 @@ mod tests {
         let acl = config.zenoh.access.as_ref().unwrap().to_acl().unwrap();
         assert!(acl.to_string().contains("bs/x/uav-1/**"), "{acl}");
         // An explicit root is kept.
-        let text = "[serve]\nroot = \"bs/x\"\n[zenoh.access]\nroot = \"bs/y\"\nvehicles = [\"uav-1\"]\n";
+        let text =
+            "[serve]\nroot = \"bs/x\"\n[zenoh.access]\nroot = \"bs/y\"\nvehicles = [\"uav-1\"]\n";
         let mut config: Config = toml::from_str(text).unwrap();
         config.fill_access_root();
         assert_eq!(config.zenoh.access.unwrap().root.as_deref(), Some("bs/y"));

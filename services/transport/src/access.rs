@@ -168,10 +168,7 @@ impl AccessSettings {
                 id: "ask-calibrations".into(),
                 messages: &["query"],
                 flow: &["ingress"],
-                keys: vec![
-                    names.all(Topic::Calibration),
-                    names.all(Topic::Status),
-                ],
+                keys: vec![names.all(Topic::Calibration), names.all(Topic::Status)],
                 permission: "allow",
             },
             Rule {
@@ -393,7 +390,11 @@ mod tests {
         );
         assert_eq!(
             allowed_keys(&acl, "replay", "put"),
-            ["bs/t/marker-1/geo".to_string(), "bs/t/marker-1/alive".into()].into()
+            [
+                "bs/t/marker-1/geo".to_string(),
+                "bs/t/marker-1/alive".into()
+            ]
+            .into()
         );
         assert!(allowed_keys(&acl, "ground", "put").is_empty());
         // Only the ground station (and routers, which forward) may query point.
