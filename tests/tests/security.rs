@@ -620,6 +620,7 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     ] {
         let l = live[live_axis].as_f64().unwrap_or(f64::NAN).to_degrees();
         let o = angle_of(off, axis);
+        eprintln!("uav-1 {axis}: live {l:.4} offline {o:.4}");
         if (l - o).abs() > 0.02 || l.is_nan() {
             failures.push(format!("uav-1 {axis}: live {l:.4} vs offline {o:.4}"));
         }
