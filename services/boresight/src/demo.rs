@@ -294,9 +294,13 @@ async fn fly(
     // frame_wait_s, then publish on their next solve.
     tokio::time::sleep(Duration::from_secs_f64(config.online.frame_wait_s + 1.5)).await;
 
-    let (final_calibrations, _) = monitor
+    let answers = monitor
         .query_calibrations(None, Duration::from_secs(10))
         .await?;
+    for c in &answers.conflicts {
+        tracing::warn!(vehicle = %c.vehicle, answers = c.answers.len(), "different calibrations answered for one vehicle");
+    }
+    let final_calibrations = answers.calibrations;
     shutdown_tx.send(true).ok();
     match host.await {
         Ok(Ok(report)) => tracing::info!(

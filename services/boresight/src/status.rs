@@ -1,10 +1,11 @@
 //! `boresight status [--vehicle ID] [--json]`: the latest calibrations, asked over zenoh.
+//! Different answers for one vehicle are shown as a conflict, never one of them.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use boresight_schemas::Calibration;
-use boresight_transport::bus::Bus;
+use boresight_transport::bus::{Bus, CalibrationConflict};
 
 use crate::config::Config;
 use crate::{runtime, vehicle_arg};
@@ -32,21 +33,36 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
     let vehicle = args.vehicle.as_deref().map(vehicle_arg).transpose()?;
     runtime()?.block_on(async {
         let bus = Bus::open(&config.zenoh, config.names()).await?;
-        let (calibrations, bad) = bus
+        let answers = bus
             .query_calibrations(vehicle.as_ref(), Duration::from_secs_f64(args.timeout_s))
             .await?;
         bus.close().await.ok();
         if args.json {
-            let array: Vec<_> = calibrations.iter().map(to_json).collect();
+            let mut array: Vec<_> = answers.calibrations.iter().map(to_json).collect();
+            array.extend(answers.conflicts.iter().map(conflict_json));
             println!("{}", serde_json::to_string(&array)?);
         } else {
-            print_table(&calibrations);
+            print_table(&answers.calibrations);
+            for c in &answers.conflicts {
+                println!(
+                    "{:<12} CONFLICT: {} different calibrations answered, none believed",
+                    c.vehicle.as_str(),
+                    c.answers.len()
+                );
+            }
         }
-        for b in &bad {
+        for b in &answers.bad {
             eprintln!("ignored a reply: {b}");
         }
+        for c in &answers.conflicts {
+            eprintln!(
+                "{}: {} different calibrations answered (a second calibrator or a forger)",
+                c.vehicle,
+                c.answers.len()
+            );
+        }
         anyhow::ensure!(
-            !calibrations.is_empty(),
+            !answers.calibrations.is_empty() || !answers.conflicts.is_empty(),
             "no calibrator answered within {} s",
             args.timeout_s
         );
@@ -72,6 +88,16 @@ pub fn to_json(c: &Calibration) -> serde_json::Value {
         "suspect_targets": c.suspect_targets.iter().map(ToString::to_string).collect::<Vec<_>>(),
         "quaternion_wxyz": c.pod_from_body_wxyz,
         "stamp_ns": c.stamp_ns,
+    })
+}
+
+/// A vehicle whose answers conflict, as JSON: `conflict` true and every answer, so a
+/// script sees that it has no single calibration rather than one picked at random.
+pub fn conflict_json(c: &CalibrationConflict) -> serde_json::Value {
+    serde_json::json!({
+        "vehicle": c.vehicle.to_string(),
+        "conflict": true,
+        "answers": c.answers.iter().map(to_json).collect::<Vec<_>>(),
     })
 }
 

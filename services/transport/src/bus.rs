@@ -297,6 +297,55 @@ pub struct Subscription {
 /// The latest answer of a queryable, shared with its callback.
 pub type Latest = Arc<Mutex<Option<Vec<u8>>>>;
 
+/// What a calibration query brought ([`Bus::query_calibrations`]).
+#[derive(Debug, Default)]
+pub struct CalibrationAnswers {
+    /// One calibration per vehicle that answered once (or several times identically), in
+    /// vehicle order.
+    pub calibrations: Vec<Calibration>,
+    /// Vehicles for which different calibrations answered, in vehicle order: which one is
+    /// the calibrator's cannot be told here, so none is in `calibrations`.
+    pub conflicts: Vec<CalibrationConflict>,
+    /// Replies that were not believed.
+    pub bad: Vec<PayloadError>,
+}
+
+/// Different calibrations answered for one vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationConflict {
+    /// The vehicle.
+    pub vehicle: VehicleId,
+    /// The distinct answers, in the order they came.
+    pub answers: Vec<Calibration>,
+}
+
+impl CalibrationAnswers {
+    /// Groups the believed replies by vehicle: identical repeats (one calibrator reached by
+    /// two routes) are one answer, different ones a conflict.
+    pub fn sort_out(replies: Vec<Calibration>, bad: Vec<PayloadError>) -> Self {
+        let mut by_vehicle: std::collections::BTreeMap<VehicleId, Vec<Calibration>> =
+            std::collections::BTreeMap::new();
+        for c in replies {
+            let answers = by_vehicle.entry(c.vehicle.clone()).or_default();
+            if !answers.contains(&c) {
+                answers.push(c);
+            }
+        }
+        let mut out = Self {
+            bad,
+            ..Self::default()
+        };
+        for (vehicle, mut answers) in by_vehicle {
+            if answers.len() == 1 {
+                out.calibrations.append(&mut answers);
+            } else {
+                out.conflicts.push(CalibrationConflict { vehicle, answers });
+            }
+        }
+        out
+    }
+}
+
 /// A declared queryable answering with the latest bytes; dropping it undeclares.
 pub struct Answering {
     _queryable: zenoh::query::Queryable<()>,
@@ -567,14 +616,16 @@ impl Bus {
         seen
     }
 
-    /// Asks for the calibration of `vehicle` (or of every vehicle) and returns those that
-    /// answered within `timeout`, in vehicle order, with the replies that were not
-    /// believed (undecodable, invalid, or naming another vehicle than their key).
+    /// Asks for the calibration of `vehicle` (or of every vehicle) and returns what
+    /// answered within `timeout`: one calibration per vehicle, in vehicle order; the
+    /// vehicles for which different answers came (a second calibrator, a forger that got
+    /// through), none of them believed; and the replies that were not believed
+    /// (undecodable, invalid, or naming another vehicle than their key).
     pub async fn query_calibrations(
         &self,
         vehicle: Option<&VehicleId>,
         timeout: Duration,
-    ) -> Result<(Vec<Calibration>, Vec<PayloadError>), BusError> {
+    ) -> Result<CalibrationAnswers, BusError> {
         let key = vehicle.map_or_else(
             || self.names.all_calibrations(),
             |v| self.names.calibration(v),
@@ -620,9 +671,7 @@ impl Bus {
                 Err(e) => bad.push(e),
             }
         }
-        out.sort_by(|a, b| a.vehicle.cmp(&b.vehicle));
-        out.dedup_by(|a, b| a.vehicle == b.vehicle);
-        Ok((out, bad))
+        Ok(CalibrationAnswers::sort_out(out, bad))
     }
 
     /// Closes the session.

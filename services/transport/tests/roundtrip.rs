@@ -95,3 +95,112 @@ async fn geo_crosses_two_zenoh_sessions_on_loopback() {
     b.close().await.unwrap();
     a.close().await.unwrap();
 }
+
+fn calibration(yaw_rad: f64) -> boresight_schemas::Calibration {
+    let half = yaw_rad / 2.0;
+    boresight_schemas::Calibration {
+        vehicle: VehicleId::new("uav-1").unwrap(),
+        stamp_ns: 1_780_000_000_000_000_000,
+        pod_from_body_wxyz: [half.cos(), 0.0, 0.0, half.sin()],
+        yaw_rad,
+        pitch_rad: 0.0,
+        roll_rad: 0.0,
+        sigma_rad: [1e-3, 2e-3, 3e-3],
+        observable: true,
+        held_axis_body: None,
+        converged: true,
+        change_detected: false,
+        observations_used: 100,
+        observations_rejected: 0,
+        statistical_yaw_rad: 0.0,
+        statistical_pitch_rad: 0.0,
+        targets: vec![],
+        suspect_targets: vec![],
+    }
+}
+
+/// Two queryables answer for uav-1 with different calibrations (a second calibrator, or a
+/// forger): the query reports a conflict with both answers and believes neither; the same
+/// answer twice is one answer.
+#[tokio::test(flavor = "multi_thread")]
+async fn different_answers_for_one_vehicle_are_a_conflict() {
+    use boresight_transport::bus::{Bus, Latest};
+    let names = unique_root("conflict");
+    let uav = VehicleId::new("uav-1").unwrap();
+    let honest = Bus::open(&ZenohSettings::loopback(vec![]), names.clone())
+        .await
+        .unwrap();
+    let seed = locators(honest.session()).await;
+    let other = Bus::open(&ZenohSettings::loopback(seed.clone()), names.clone())
+        .await
+        .unwrap();
+    let asker = Bus::open(&ZenohSettings::loopback(seed), names.clone())
+        .await
+        .unwrap();
+    let latest = |c: &boresight_schemas::Calibration| -> Latest {
+        std::sync::Arc::new(std::sync::Mutex::new(Some(encode(c).unwrap())))
+    };
+    let _a = honest
+        .answer_calibration(&uav, latest(&calibration(0.01)))
+        .await
+        .unwrap();
+    let second: Latest = latest(&calibration(0.01));
+    let _b = other
+        .answer_calibration(&uav, second.clone())
+        .await
+        .unwrap();
+    // Both queryables must be known to the asker before the answer can be judged.
+    let wait_for_two = || async {
+        let start = Instant::now();
+        loop {
+            let answers = asker
+                .query_calibrations(Some(&uav), Duration::from_secs(2))
+                .await
+                .unwrap();
+            let n = answers.calibrations.len()
+                + answers
+                    .conflicts
+                    .iter()
+                    .map(|c| c.answers.len())
+                    .sum::<usize>();
+            if n >= 1 && start.elapsed() > Duration::from_secs(1) {
+                return answers;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "no answer in 20 s"
+            );
+        }
+    };
+    // The same calibration from two places is one answer.
+    let same = wait_for_two().await;
+    assert_eq!(same.calibrations, vec![calibration(0.01)], "{same:?}");
+    assert!(same.conflicts.is_empty(), "{same:?}");
+    // A different one is a conflict: neither is believed.
+    *second.lock().unwrap() = Some(encode(&calibration(0.2)).unwrap());
+    let start = Instant::now();
+    let conflict = loop {
+        let answers = asker
+            .query_calibrations(Some(&uav), Duration::from_secs(2))
+            .await
+            .unwrap();
+        if !answers.conflicts.is_empty() {
+            break answers;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no conflict in 20 s: {answers:?}"
+        );
+    };
+    assert!(conflict.calibrations.is_empty(), "{conflict:?}");
+    let mut yaws: Vec<f64> = conflict.conflicts[0]
+        .answers
+        .iter()
+        .map(|c| c.yaw_rad)
+        .collect();
+    yaws.sort_by(f64::total_cmp);
+    assert_eq!(yaws, vec![0.01, 0.2]);
+    for bus in [asker, other, honest] {
+        bus.close().await.unwrap();
+    }
+}
