@@ -2,13 +2,24 @@
 //!
 //! See `docs/LOG-FORMAT.md`. Reading is line by line and never stops at a bad line: each
 //! failure is returned with its 1-based line number so the caller can report it, count it
-//! and go on.
+//! and go on. [`LogReader`] streams a log through one reused buffer, caps a line's length
+//! ([`MAX_LINE_BYTES`]: a longer line is skipped without being held) and accepts a UTF-8
+//! byte-order mark at the start of the file.
 
-use std::io::BufRead;
+use std::io::{BufRead, Read};
 
-use serde::{Deserialize, Serialize};
+use serde::de::{self, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::{Attitude, Camera, Geo, Gimbal, Message, Mount, Track, ValidationError};
+
+/// Longest line read, bytes without its newline (1 MiB; a log line is a few hundred bytes).
+/// A longer one is rejected as [`LineError::TooLong`] and skipped to its end unread, so a
+/// file without newlines costs this much memory, not its size.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// The UTF-8 byte-order mark some editors put at the start of a text file.
+const UTF8_BOM: &[u8] = b"\xEF\xBB\xBF";
 
 /// The JSON shape of a line: internally tagged by `"type"`. Kept private so that the
 /// postcard wire (which cannot carry internal tags) and the log share one set of structs.
@@ -21,6 +32,96 @@ enum Line {
     Gimbal(Gimbal),
     Geo(Geo),
     Track(Track),
+}
+
+/// The `"type"` values.
+#[derive(Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Kind {
+    Camera,
+    Mount,
+    Attitude,
+    Gimbal,
+    Geo,
+    Track,
+}
+
+/// A line parsed without serde's buffering of internally tagged enums: when `"type"` is
+/// the first key (as [`to_line`] and every writer here put it), the rest of the object is
+/// read straight into the variant's struct. Any other key order goes the general way (the
+/// object buffered, then [`Line`]), with the same result.
+struct FastLine(Line);
+
+impl<'de> Deserialize<'de> for FastLine {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        deserializer.deserialize_map(FastLineVisitor)
+    }
+}
+
+struct FastLineVisitor;
+
+/// The first key of a line: `"type"` or another (kept for the general way).
+enum FirstKey {
+    Type,
+    Other(String),
+}
+
+impl<'de> Deserialize<'de> for FirstKey {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct KeyVisitor;
+        impl Visitor<'_> for KeyVisitor {
+            type Value = FirstKey;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a field name")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<FirstKey, E> {
+                Ok(if v == "type" {
+                    FirstKey::Type
+                } else {
+                    FirstKey::Other(v.to_owned())
+                })
+            }
+        }
+        deserializer.deserialize_identifier(KeyVisitor)
+    }
+}
+
+impl<'de> Visitor<'de> for FastLineVisitor {
+    type Value = FastLine;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON object with a \"type\"")
+    }
+
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<FastLine, A::Error> {
+        use serde::de::value::MapAccessDeserializer;
+        let rest = |map| MapAccessDeserializer::new(map);
+        match map.next_key::<FirstKey>()? {
+            Some(FirstKey::Type) => {
+                let line = match map.next_value::<Kind>()? {
+                    Kind::Camera => Line::Camera(Camera::deserialize(rest(map))?),
+                    Kind::Mount => Line::Mount(Mount::deserialize(rest(map))?),
+                    Kind::Attitude => Line::Attitude(Attitude::deserialize(rest(map))?),
+                    Kind::Gimbal => Line::Gimbal(Gimbal::deserialize(rest(map))?),
+                    Kind::Geo => Line::Geo(Geo::deserialize(rest(map))?),
+                    Kind::Track => Line::Track(Track::deserialize(rest(map))?),
+                };
+                Ok(FastLine(line))
+            }
+            first => {
+                let mut object = serde_json::Map::new();
+                if let Some(FirstKey::Other(key)) = first {
+                    object.insert(key, map.next_value()?);
+                }
+                while let Some((key, value)) = map.next_entry::<String, serde_json::Value>()? {
+                    object.insert(key, value);
+                }
+                Line::deserialize(serde_json::Value::Object(object))
+                    .map(FastLine)
+                    .map_err(de::Error::custom)
+            }
+        }
+    }
 }
 
 impl From<Line> for Message {
@@ -61,6 +162,12 @@ pub enum LineError {
     /// The line could not be read (I/O error or not UTF-8).
     #[error("cannot be read: {0}")]
     Io(#[from] std::io::Error),
+    /// Longer than the reader's limit: skipped unread to its newline.
+    #[error("too long (> {limit} bytes)")]
+    TooLong {
+        /// The limit, bytes.
+        limit: usize,
+    },
 }
 
 /// One rejected line of a log.
@@ -75,7 +182,7 @@ pub struct RejectedLine {
 
 /// Parses and validates one line.
 pub fn parse_line(line: &str) -> Result<Message, LineError> {
-    let message: Message = serde_json::from_str::<Line>(line)?.into();
+    let message: Message = serde_json::from_str::<FastLine>(line)?.0.into();
     message.validate()?;
     Ok(message)
 }
@@ -101,39 +208,200 @@ pub struct ReadLog {
 
 /// Reads a log, keeping every good line and recording every bad one. A read error
 /// ends the log there (it is recorded as the last rejected line).
-pub fn read_log(mut reader: impl BufRead) -> ReadLog {
+pub fn read_log(reader: impl BufRead) -> ReadLog {
     let mut out = ReadLog::default();
-    let mut buf = Vec::new();
-    for number in 1.. {
-        buf.clear();
-        match reader.read_until(b'\n', &mut buf) {
-            Ok(0) => break,
-            Ok(_) => {}
-            Err(e) => {
-                out.rejected.push(RejectedLine {
-                    line: number,
-                    error: e.into(),
-                });
-                break;
-            }
-        }
-        let result = std::str::from_utf8(&buf)
-            .map_err(|e| LineError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))
-            .and_then(|text| {
-                if text.trim().is_empty() {
-                    Ok(None)
-                } else {
-                    parse_line(text).map(Some)
-                }
-            });
-        match result {
-            Ok(Some(message)) => out.messages.push((number, message)),
-            Ok(None) => {}
-            Err(error) => out.rejected.push(RejectedLine {
-                line: number,
-                error,
-            }),
+    for item in LogReader::new(reader) {
+        match item {
+            Ok(numbered) => out.messages.push(numbered),
+            Err(rejected) => out.rejected.push(rejected),
         }
     }
     out
+}
+
+/// A log read one line at a time through one reused buffer: each item is a message with
+/// its 1-based line number, or a rejected line. Blank lines are skipped. A read error is
+/// the last item.
+pub struct LogReader<R> {
+    reader: R,
+    buf: Vec<u8>,
+    line: usize,
+    limit: usize,
+    bytes_read: u64,
+    done: bool,
+}
+
+impl<R: BufRead> LogReader<R> {
+    /// A reader with the [`MAX_LINE_BYTES`] limit.
+    pub fn new(reader: R) -> Self {
+        Self::with_limit(reader, MAX_LINE_BYTES)
+    }
+
+    /// A reader whose lines may be at most `limit` bytes (without the newline).
+    pub fn with_limit(reader: R, limit: usize) -> Self {
+        Self {
+            reader,
+            buf: Vec::with_capacity(1024),
+            line: 0,
+            limit,
+            bytes_read: 0,
+            done: false,
+        }
+    }
+
+    /// Bytes consumed so far (for progress).
+    pub fn bytes_read(&self) -> u64 {
+        self.bytes_read
+    }
+
+    /// Lines read so far, blank ones included.
+    pub fn lines_read(&self) -> usize {
+        self.line
+    }
+
+    /// Reads the next line into the buffer: `Ok(false)` at the end, `Err(TooLong)` for a
+    /// line over the limit (skipped to its newline without being held).
+    fn read_line(&mut self) -> Result<bool, LineError> {
+        self.buf.clear();
+        let cap = self.limit as u64 + 1;
+        let n = match (&mut self.reader).take(cap).read_until(b'\n', &mut self.buf) {
+            Ok(n) => n,
+            Err(e) => {
+                // The line that could not be read.
+                self.line += 1;
+                return Err(e.into());
+            }
+        };
+        self.bytes_read += n as u64;
+        if n == 0 {
+            return Ok(false);
+        }
+        self.line += 1;
+        if self.buf.last() != Some(&b'\n') && self.buf.len() > self.limit {
+            self.buf.clear();
+            let skipped = self.reader.skip_until(b'\n')?;
+            self.bytes_read += skipped as u64;
+            return Err(LineError::TooLong { limit: self.limit });
+        }
+        Ok(true)
+    }
+}
+
+impl<R: BufRead> Iterator for LogReader<R> {
+    type Item = Result<(usize, Message), RejectedLine>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.done {
+            let result = match self.read_line() {
+                Ok(false) => {
+                    self.done = true;
+                    return None;
+                }
+                Err(error) => {
+                    // A read error ends the log; a long line was skipped and reading goes on.
+                    if matches!(error, LineError::Io(_)) {
+                        self.done = true;
+                    }
+                    Err(error)
+                }
+                Ok(true) => {
+                    let bytes = if self.line == 1 {
+                        self.buf.strip_prefix(UTF8_BOM).unwrap_or(&self.buf)
+                    } else {
+                        &self.buf[..]
+                    };
+                    std::str::from_utf8(bytes)
+                        .map_err(|e| {
+                            LineError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e))
+                        })
+                        .and_then(|text| {
+                            if text.trim().is_empty() {
+                                Ok(None)
+                            } else {
+                                parse_line(text).map(Some)
+                            }
+                        })
+                }
+            };
+            match result {
+                Ok(None) => continue,
+                Ok(Some(message)) => return Some(Ok((self.line, message))),
+                Err(error) => {
+                    return Some(Err(RejectedLine {
+                        line: self.line,
+                        error,
+                    }));
+                }
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Read;
+
+    use super::*;
+
+    const GOOD: &str = r#"{"type":"mount","vehicle":"a","stamp_ns":5}"#;
+
+    #[test]
+    fn a_line_over_the_limit_is_skipped_without_being_held() {
+        // 50 MB without a newline, then a good line: read_until alone would hold 50 MB.
+        let long = std::io::repeat(b'x').take(50_000_000);
+        let rest = format!("\n{GOOD}\n");
+        let reader = std::io::BufReader::new(long.chain(rest.as_bytes()));
+        let mut log = LogReader::with_limit(reader, 4096);
+        match log.next() {
+            Some(Err(RejectedLine {
+                line: 1,
+                error: LineError::TooLong { limit: 4096 },
+            })) => {}
+            other => panic!("{other:?}"),
+        }
+        assert!(log.buf.capacity() < 64 * 1024, "{}", log.buf.capacity());
+        let (line, message) = log.next().expect("a line").expect("good");
+        assert_eq!((line, message.stamp_ns()), (2, 5));
+        assert!(log.next().is_none());
+        assert_eq!(log.bytes_read(), 50_000_000 + rest.len() as u64);
+    }
+
+    #[test]
+    fn a_line_at_the_limit_is_read() {
+        let padded = format!("{GOOD}{}", " ".repeat(100));
+        let text = format!("{padded}\n{padded}");
+        let mut log = LogReader::with_limit(text.as_bytes(), padded.len());
+        assert!(log.next().is_some_and(|r| r.is_ok()));
+        assert!(log.next().is_some_and(|r| r.is_ok()), "the last line, no newline");
+        let mut log = LogReader::with_limit(text.as_bytes(), padded.len() - 1);
+        assert!(matches!(
+            log.next(),
+            Some(Err(RejectedLine {
+                error: LineError::TooLong { .. },
+                ..
+            }))
+        ));
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_accepted_at_the_start_only() {
+        let text = format!("\u{feff}{GOOD}\n\u{feff}{GOOD}\n");
+        let log = read_log(text.as_bytes());
+        assert_eq!(log.messages.len(), 1);
+        assert_eq!(log.messages[0].0, 1);
+        assert_eq!(log.rejected.len(), 1);
+        assert_eq!(log.rejected[0].line, 2);
+    }
+
+    #[test]
+    fn any_key_order_parses_as_the_tag_first_one() {
+        let first = parse_line(GOOD).unwrap();
+        let last = parse_line(r#"{"vehicle":"a","stamp_ns":5,"type":"mount"}"#).unwrap();
+        assert_eq!(first, last);
+        assert!(parse_line(r#"{"type":"nope","vehicle":"a"}"#).is_err());
+        assert!(parse_line(r#"{"vehicle":"a","stamp_ns":5}"#).is_err());
+        assert!(parse_line(r#"{"type":"mount","vehicle":"a","stamp_ns":5,"x":1}"#).is_err());
+        assert!(parse_line(r#"{"type":"mount","vehicle":"a","stamp_ns":5} trailing"#).is_err());
+    }
 }

@@ -1,16 +1,23 @@
-//! `boresight calibrate LOG --vehicle ID [--json]`: LOG is log format v1 (JSON Lines), an
-//! MCAP recording (`boresight record`), or a MAVLink `.tlog` (with `--mavlink-config`),
-//! read by [`crate::input`].
+//! `boresight calibrate LOG (--vehicle ID … | --all) [--json]`: LOG is log format v1 (JSON
+//! Lines), an MCAP recording (`boresight record`), or a MAVLink `.tlog` (with
+//! `--mavlink-config`), read by [`crate::input`] and calibrated in one streaming pass
+//! ([`boresight_engine::streaming`]): every selected vehicle from one reading, each with
+//! the answer it gets alone.
+//!
+//! Output: for one `--vehicle`, one JSON object (`--json`) or one table, as before. For
+//! several (or `--all`), JSON Lines, one object per vehicle in id order (a vehicle that
+//! cannot be calibrated is `{"vehicle": ID, "error": TEXT}`), or one table block per
+//! vehicle; the exit status is non-zero when any selected vehicle failed.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use boresight_engine::calibrate::{CalibrationReport, calibrate_messages};
+use boresight_engine::calibrate::CalibrationReport;
 use boresight_engine::diagnose::{MisfitCause, OffsetStream};
 use boresight_engine::rotation::from_euler_321;
+use boresight_engine::streaming::{LogCalibration, Selection, StreamConfig, calibrate_log};
 use boresight_engine::wahba::Prior;
-use boresight_schemas::VehicleId;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
@@ -21,10 +28,14 @@ pub struct Args {
     /// The log file: log format v1, an MCAP recording (by its magic), or a .tlog (by
     /// extension or content).
     pub log: PathBuf,
-    /// The vehicle whose pod to calibrate.
-    #[arg(long)]
-    pub vehicle: String,
-    /// Print one JSON object instead of a table.
+    /// A vehicle whose pod to calibrate (repeatable: all of them from one reading).
+    #[arg(long = "vehicle", required_unless_present = "all")]
+    pub vehicles: Vec<String>,
+    /// Calibrate every vehicle that has tracks in the log, from one reading.
+    #[arg(long, conflicts_with = "vehicles")]
+    pub all: bool,
+    /// JSON instead of a table: one object for one vehicle, JSON Lines (one object per
+    /// vehicle) for several or `--all`.
     #[arg(long)]
     pub json: bool,
     /// TOML configuration (services/boresight/boresight.toml lists every key and default).
@@ -170,36 +181,132 @@ pub struct Mae {
 
 /// Runs the command.
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let vehicle = VehicleId::new(args.vehicle.clone()).context("--vehicle")?;
+    let vehicles = crate::vehicle_args(&args.vehicles)?;
+    let single = !args.all && vehicles.len() == 1;
+    let selection = if args.all {
+        Selection::All
+    } else {
+        Selection::Only(vehicles.into_iter().collect())
+    };
     let config = Config::load_or_default(args.config.as_deref())?;
     let prior = match &args.prior {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
     };
 
-    let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
-    for line in &input.report {
-        eprintln!("{line}");
+    let (results, bad) = calibrate_file(args, selection, &config, &prior)?;
+    if single {
+        let LogCalibration { vehicle, result, .. } = results
+            .into_iter()
+            .next()
+            .context("no result for the vehicle")?;
+        let report = match result {
+            Ok(report) => report,
+            Err(e) => bail!(
+                "cannot calibrate {vehicle} from {}: {e}{}",
+                args.log.display(),
+                skipped(bad)
+            ),
+        };
+        let output = to_output(&report, bad);
+        if args.json {
+            println!("{}", serde_json::to_string(&output)?);
+        } else {
+            print_table(&output);
+        }
+        return Ok(());
     }
-    let report = match calibrate_messages(&input.messages, &vehicle, &config.calibration, &prior) {
-        Ok(report) => report,
-        Err(e) => bail!(
-            "cannot calibrate {vehicle} from {}: {e}{}",
+    if results.is_empty() {
+        bail!(
+            "no vehicle in {} has tracks{}",
             args.log.display(),
-            if input.bad == 0 {
-                String::new()
-            } else {
-                format!(" ({} bad records skipped)", input.bad)
+            skipped(bad)
+        );
+    }
+    let mut failed = 0;
+    for (i, LogCalibration { vehicle, result, .. }) in results.iter().enumerate() {
+        match result {
+            Ok(report) => {
+                let output = to_output(report, bad);
+                if args.json {
+                    println!("{}", serde_json::to_string(&output)?);
+                } else {
+                    if i > 0 {
+                        println!();
+                    }
+                    print_table(&output);
+                }
             }
-        ),
-    };
-    let output = to_output(&report, input.bad);
-    if args.json {
-        println!("{}", serde_json::to_string(&output)?);
-    } else {
-        print_table(&output);
+            Err(e) => {
+                failed += 1;
+                let text = format!("cannot calibrate {vehicle}: {e}");
+                if args.json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"vehicle": vehicle.to_string(), "error": text})
+                    );
+                }
+                eprintln!("{text}");
+            }
+        }
+    }
+    if failed > 0 {
+        bail!(
+            "{failed} of {} vehicles could not be calibrated from {}{}",
+            results.len(),
+            args.log.display(),
+            skipped(bad)
+        );
     }
     Ok(())
+}
+
+fn skipped(bad: usize) -> String {
+    if bad == 0 {
+        String::new()
+    } else {
+        format!(" ({bad} bad records skipped)")
+    }
+}
+
+/// Reads the log (once, or twice for vehicles that need their whole streams) and
+/// calibrates the selected vehicles; bad records reported on stderr, their count returned.
+fn calibrate_file(
+    args: &Args,
+    selection: Selection,
+    config: &Config,
+    prior: &Prior,
+) -> anyhow::Result<(Vec<LogCalibration>, usize)> {
+    let mut bad = None;
+    let results = calibrate_log(
+        selection,
+        &config.calibration,
+        StreamConfig::default(),
+        prior,
+        |sink| {
+            let read = crate::input::stream(&args.log, args.mavlink_config.as_deref(), sink)?;
+            // The second reading (if any) finds the same bad records: report them once.
+            if bad.is_none() {
+                for line in &read.report {
+                    eprintln!("{line}");
+                }
+                bad = Some(read.bad);
+            }
+            anyhow::Ok(())
+        },
+    )?;
+    for r in &results {
+        if let Some(reason) = &r.full_pass
+            && *reason != boresight_engine::streaming::FullPassReason::Misfit
+        {
+            eprintln!(
+                "{}: {} calibrated from a second reading of its whole streams: {reason}",
+                args.log.display(),
+                r.vehicle
+            );
+        }
+    }
+    Ok((results, bad.unwrap_or(0)))
 }
 
 fn prior_from_output(path: &PathBuf, sigma_deg: f64) -> anyhow::Result<Prior> {

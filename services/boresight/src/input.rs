@@ -1,7 +1,10 @@
 //! Reading a recorded flight, whichever form it has: a log format v1 JSON Lines file, an
 //! MCAP recording of `boresight record` (its `boresight.Message` channels), or a MAVLink
 //! telemetry log (`.tlog`) mapped through the bridge. `calibrate`, `convert` and `replay`
-//! share this one path.
+//! share this one path. [`stream`] hands a log's messages over one at a time without
+//! holding them (a JSON Lines log; a recording or a tlog is read whole first); [`load`]
+//! collects them. Bad records are counted; at most [`MAX_REPORTED`] are reported one by
+//! one, the rest in one summary line.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -11,7 +14,7 @@ use std::path::Path;
 use anyhow::Context;
 use boresight_mavlink::{BridgeConfig, bridge_records, read_tlog};
 use boresight_schemas::Message;
-use boresight_schemas::jsonl::read_log;
+use boresight_schemas::jsonl::LogReader;
 
 /// What the file was.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,6 +36,106 @@ pub struct Loaded {
     pub bad: usize,
     /// One human-readable line per bad line, or per refusal reason of a tlog.
     pub report: Vec<String>,
+}
+
+/// Most bad lines reported one by one on stderr; the rest are summed up in one line.
+pub const MAX_REPORTED: usize = 20;
+
+/// Bad lines of a log, counted, the first [`MAX_REPORTED`] of them described.
+#[derive(Debug, Default)]
+struct BadLines {
+    count: usize,
+    report: Vec<String>,
+}
+
+impl BadLines {
+    fn add(&mut self, describe: impl FnOnce() -> String) {
+        self.count += 1;
+        if self.count <= MAX_REPORTED {
+            self.report.push(describe());
+        }
+    }
+
+    /// The report, with the summary of those not described.
+    fn into_report(mut self) -> Vec<String> {
+        if self.count > MAX_REPORTED {
+            self.report.push(format!(
+                "… and {} more bad lines",
+                self.count - MAX_REPORTED
+            ));
+        }
+        self.report
+    }
+}
+
+/// What streaming an input gave, besides its messages.
+#[derive(Debug)]
+pub struct Streamed {
+    /// What the file was.
+    pub kind: InputKind,
+    /// Records that did not parse or validate (as [`Loaded::bad`]).
+    pub bad: usize,
+    /// Human-readable lines for stderr (as [`Loaded::report`]).
+    pub report: Vec<String>,
+    /// Good messages handed over.
+    pub messages: u64,
+}
+
+/// Hands every usable message of `path` to `sink`, in file order (a JSON Lines log, read
+/// line by line through one buffer, held nowhere) or as [`load`] orders them (an MCAP
+/// recording by stamp, a tlog as the bridge maps it; these are read whole first). Shows a
+/// progress bar on a terminal.
+pub fn stream(
+    path: &Path,
+    mavlink_config: Option<&Path>,
+    mut sink: impl FnMut(&Message),
+) -> anyhow::Result<Streamed> {
+    let kind = detect(path)?;
+    if kind != InputKind::Jsonl {
+        let (kind, loaded) = load(path, mavlink_config)?;
+        let bar = crate::progress::bar(loaded.messages.len() as u64, "calibrating", false);
+        for (i, message) in loaded.messages.iter().enumerate() {
+            sink(message);
+            if i % 65_536 == 0 {
+                bar.set_position(i as u64);
+            }
+        }
+        bar.finish_and_clear();
+        return Ok(Streamed {
+            kind,
+            bad: loaded.bad,
+            report: loaded.report,
+            messages: loaded.messages.len() as u64,
+        });
+    }
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let size = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let bar = crate::progress::bar(size, "reading", true);
+    let mut reader = LogReader::new(BufReader::with_capacity(1 << 18, file));
+    let mut bad = BadLines::default();
+    let mut messages = 0u64;
+    loop {
+        let Some(item) = reader.next() else {
+            break;
+        };
+        match item {
+            Ok((_, message)) => {
+                sink(&message);
+                messages += 1;
+            }
+            Err(rejected) => bad.add(|| format!("{}:{rejected}", path.display())),
+        }
+        if reader.lines_read() % 65_536 == 0 {
+            bar.set_position(reader.bytes_read());
+        }
+    }
+    bar.finish_and_clear();
+    Ok(Streamed {
+        kind,
+        bad: bad.count,
+        report: bad.into_report(),
+        messages,
+    })
 }
 
 /// Reads a `BridgeConfig` (TOML, docs/MAVLINK.md "Configuration").
@@ -108,17 +211,22 @@ pub fn load(path: &Path, mavlink_config: Option<&Path>) -> anyhow::Result<(Input
     Ok((kind, loaded))
 }
 
-fn load_jsonl(path: &Path) -> anyhow::Result<Loaded> {
+/// Reads a log format v1 file whole (bad lines counted, the first [`MAX_REPORTED`]
+/// described).
+pub fn load_jsonl(path: &Path) -> anyhow::Result<Loaded> {
     let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let log = read_log(BufReader::new(file));
+    let mut bad = BadLines::default();
+    let mut messages = Vec::new();
+    for item in LogReader::new(BufReader::new(file)) {
+        match item {
+            Ok((_, message)) => messages.push(message),
+            Err(rejected) => bad.add(|| format!("{}:{rejected}", path.display())),
+        }
+    }
     Ok(Loaded {
-        bad: log.rejected.len(),
-        report: log
-            .rejected
-            .iter()
-            .map(|r| format!("{}:{r}", path.display()))
-            .collect(),
-        messages: log.messages.into_iter().map(|(_, m)| m).collect(),
+        bad: bad.count,
+        report: bad.into_report(),
+        messages,
     })
 }
 

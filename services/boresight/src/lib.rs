@@ -10,6 +10,7 @@ pub mod demo;
 pub mod input;
 pub mod mavlink;
 pub mod point;
+pub mod progress;
 pub mod record;
 pub mod replay;
 pub mod router;

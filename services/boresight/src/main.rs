@@ -21,8 +21,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Calibrate one vehicle offline from a recorded log (log format v1 JSON Lines, an MCAP
-    /// recording, or a MAVLink .tlog with --mavlink-config).
+    /// Calibrate vehicles offline from a recorded log (log format v1 JSON Lines, an MCAP
+    /// recording, or a MAVLink .tlog with --mavlink-config): one, several, or --all from
+    /// one reading.
     Calibrate(calibrate::Args),
     /// Convert a MAVLink telemetry log (or a log, or a recording) to log format v1 (JSON
     /// Lines), for inspection, or to an MCAP recording (--to mcap).

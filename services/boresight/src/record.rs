@@ -71,11 +71,29 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
         flush_period: seconds("--flush-s", args.flush_s)?,
     };
     let out = args.out.display().to_string();
+    // Elapsed time (of --duration-s) on a terminal; the recorder's own counts at the end.
+    let bar = match duration {
+        Some(d) => {
+            let bar = crate::progress::bar(d.as_secs(), &format!("recording {out} (s)"), false);
+            let ticker = bar.clone();
+            std::thread::spawn(move || {
+                let start = std::time::Instant::now();
+                while !ticker.is_finished() {
+                    ticker.set_position(start.elapsed().as_secs());
+                    std::thread::sleep(Duration::from_millis(250));
+                }
+            });
+            bar
+        }
+        None => crate::progress::spinner(&format!("recording {out}")),
+    };
     let report = crate::runtime()?
         .block_on(record(options, crate::terminated(), |locators| {
-            tracing::info!(out, ?locators, "recording");
+            bar.suspend(|| tracing::info!(out, ?locators, "recording"));
         }))
-        .with_context(|| format!("recording {out}"))?;
+        .with_context(|| format!("recording {out}"));
+    bar.finish_and_clear();
+    let report = report?;
     tracing::info!(
         out,
         messages = report.counts.total(),

@@ -4,15 +4,12 @@
 //! from a flight.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::fs::File;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use boresight_schemas::jsonl::read_log;
 use boresight_schemas::wire::encode;
 use boresight_schemas::{Message, VehicleId};
 use boresight_transport::shm;
@@ -102,14 +99,13 @@ pub fn load_log(path: &Path) -> anyhow::Result<(Vec<Message>, usize)> {
         }
         return Ok((loaded.messages, loaded.bad));
     }
-    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let log = read_log(BufReader::new(file));
-    for rejected in &log.rejected {
-        eprintln!("{}:{rejected}", path.display());
+    let loaded = crate::input::load_jsonl(path)?;
+    for line in &loaded.report {
+        eprintln!("{line}");
     }
-    let mut messages: Vec<Message> = log.messages.into_iter().map(|(_, m)| m).collect();
+    let mut messages = loaded.messages;
     messages.sort_by_key(Message::stamp_ns);
-    Ok((messages, log.rejected.len()))
+    Ok((messages, loaded.bad))
 }
 
 /// Publishes `messages` in real time (scaled by `speed`) until done or `stop`.
@@ -184,9 +180,13 @@ pub fn run(
     let start = Instant::now();
     let mut stats = ReplayStats::default();
     let mut last_history = Instant::now();
-    for message in messages {
+    let bar = crate::progress::bar(messages.len() as u64, "replaying", false);
+    for (i, message) in messages.iter().enumerate() {
         if stop.load(Ordering::Relaxed) {
             break;
+        }
+        if i % 1024 == 0 {
+            bar.set_position(i as u64);
         }
         let due = Duration::from_secs_f64(
             message.stamp_ns().saturating_sub(first) as f64 * 1e-9 / options.speed,
@@ -215,6 +215,7 @@ pub fn run(
             }
         }
     }
+    bar.finish_and_clear();
     drop(tokens);
     session.close().wait().zctx("closing the zenoh session")?;
     Ok(stats)

@@ -403,6 +403,20 @@ impl Aligner {
     /// Interpolates every stream to the track's exposure time.
     pub fn align(&mut self, track: &Track) -> Result<FrameInputs, RejectReason> {
         let own = self.own_at(track.stamp_ns)?;
+        self.align_target(&own, track)
+    }
+
+    /// The second half of [`Aligner::align`]: the target's position at the frame, given
+    /// the vehicle's own streams there (the streaming calibration resolves the two halves
+    /// at different times, [`crate::streaming`]).
+    pub(crate) fn align_target(
+        &mut self,
+        own: &OwnInputs,
+        track: &Track,
+    ) -> Result<FrameInputs, RejectReason> {
+        if let Some(stream) = self.geo.get_mut(&track.target) {
+            stream.series.sort();
+        }
         let cfg = &self.config;
         let target_stream = self
             .geo
@@ -500,6 +514,57 @@ impl Aligner {
         .into_iter()
         .flatten()
         .max()
+    }
+
+    /// Newest stamps of the attitude, gimbal and own-geo streams (the bracketed own
+    /// streams), `None` for a stream without samples.
+    pub(crate) fn own_bracket_newest(&self) -> [Option<u64>; 3] {
+        [
+            self.attitude.newest(),
+            self.gimbal.newest(),
+            self.geo.get(&self.vehicle).and_then(|g| g.series.newest()),
+        ]
+    }
+
+    /// Newest stamp of `vehicle`'s geo stream, and whether every fix so far is one point.
+    pub(crate) fn geo_state(&self, vehicle: &VehicleId) -> Option<(Option<u64>, bool)> {
+        self.geo
+            .get(vehicle)
+            .map(|g| (g.series.newest(), g.is_static))
+    }
+
+    /// A copy of `vehicle`'s geo stream from `other` (replacing any held here).
+    pub(crate) fn copy_geo_from(&mut self, other: &Aligner, vehicle: &VehicleId) {
+        match other.geo.get(vehicle) {
+            Some(stream) => {
+                self.geo.insert(vehicle.clone(), stream.clone());
+            }
+            None => {
+                self.geo.remove(vehicle);
+            }
+        }
+    }
+
+    /// The vehicles with a geo stream held.
+    pub(crate) fn geo_vehicles(&self) -> impl Iterator<Item = &VehicleId> {
+        self.geo.keys()
+    }
+
+    /// [`Aligner::prune_before`] of the camera, mount, attitude and gimbal streams only.
+    pub(crate) fn prune_own_before(&mut self, t: u64) {
+        self.camera.prune_before(t);
+        self.mount.prune_before(t);
+        self.attitude.prune_before(t);
+        self.gimbal.prune_before(t);
+    }
+
+    /// [`Aligner::prune_before`] of one vehicle's geo stream only.
+    pub(crate) fn prune_geo_before(&mut self, vehicle: &VehicleId, t: u64) {
+        if let Some(stream) = self.geo.get_mut(vehicle)
+            && !stream.is_static
+        {
+            stream.series.prune_before(t);
+        }
     }
 
     /// Forgets samples older than `t` (online use), keeping one before it in each stream

@@ -272,7 +272,7 @@ impl<'a> Prepared<'a> {
     }
 }
 
-fn calibrate_candidates(
+pub(crate) fn calibrate_candidates(
     vehicle: &VehicleId,
     mut candidates: Tagged<'_>,
     mut rejected: BTreeMap<String, usize>,

@@ -266,7 +266,7 @@ fn outlier_share(report: &CalibrationReport) -> f64 {
 
 /// Whether `report`'s residuals are far above the noise ([`MISFIT_UNIT_WEIGHT_SIGMA`],
 /// [`MISFIT_OUTLIER_SHARE`]).
-fn misfit(report: &CalibrationReport) -> bool {
+pub(crate) fn misfit(report: &CalibrationReport) -> bool {
     report.optimal.unit_weight_sigma > MISFIT_UNIT_WEIGHT_SIGMA
         || outlier_share(report) > MISFIT_OUTLIER_SHARE
 }

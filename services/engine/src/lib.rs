@@ -31,5 +31,6 @@ pub mod residual;
 pub mod robust;
 pub mod rotation;
 pub mod statistical;
+pub mod streaming;
 pub mod suspect;
 pub mod wahba;

@@ -1,0 +1,141 @@
+//! The one-pass calibration of every vehicle ([`boresight_engine::streaming`]) against the
+//! batch one (`calibrate_messages` on the whole message list, vehicle by vehicle): the
+//! reports must be identical, not close, on simulated flights — in time order (streamed),
+//! with the streams disordered (the second reading), and with a misfit (the diagnosis).
+
+use std::collections::BTreeSet;
+
+use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages};
+use boresight_engine::streaming::{
+    FullPassReason, LogCalibration, Selection, StreamConfig, calibrate_log,
+};
+use boresight_engine::wahba::Prior;
+use boresight_schemas::{Message, VehicleId};
+
+fn flight(rel: &str, seed: u64) -> Vec<Message> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../");
+    let text = std::fs::read_to_string(format!("{path}{rel}")).expect("scenario");
+    let scenario = swarm_sim::Scenario::from_toml(&text).expect("scenario parses");
+    swarm_sim::simulate(&scenario, seed).expect("simulates").messages
+}
+
+fn streamed(messages: &[Message], selection: Selection) -> Vec<LogCalibration> {
+    let config = CalibrationConfig::default();
+    calibrate_log(
+        selection,
+        &config,
+        StreamConfig::default(),
+        &Prior::default(),
+        |sink| {
+            messages.iter().for_each(sink);
+            Ok::<(), ()>(())
+        },
+    )
+    .expect("reads")
+}
+
+fn with_tracks(messages: &[Message]) -> BTreeSet<VehicleId> {
+    messages
+        .iter()
+        .filter_map(|m| match m {
+            Message::Track(t) => Some(t.vehicle.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every vehicle's streamed result equals its batch result; returns the results.
+fn assert_equals_batch(messages: &[Message]) -> Vec<LogCalibration> {
+    let results = streamed(messages, Selection::All);
+    let vehicles: Vec<VehicleId> = results.iter().map(|r| r.vehicle.clone()).collect();
+    assert_eq!(
+        vehicles,
+        with_tracks(messages).into_iter().collect::<Vec<_>>(),
+        "--all is every vehicle with tracks, in id order"
+    );
+    for r in &results {
+        let batch = calibrate_messages(
+            messages,
+            &r.vehicle,
+            &CalibrationConfig::default(),
+            &Prior::default(),
+        );
+        assert_eq!(r.result, batch, "{}: streamed differs from batch", r.vehicle);
+    }
+    results
+}
+
+#[test]
+fn the_swarm_demo_streams_to_the_batch_answer_for_every_vehicle() {
+    let messages = flight("swarm-sim/scenarios/swarm-demo.toml", 3);
+    let results = assert_equals_batch(&messages);
+    assert!(results.len() >= 6, "{} vehicles", results.len());
+    // In time order nothing needs the second reading, and every vehicle calibrates.
+    for r in &results {
+        assert_eq!(r.full_pass, None, "{}", r.vehicle);
+        let report = r.result.as_ref().expect("calibrates");
+        assert!(report.used() > 500, "{}: {} used", r.vehicle, report.used());
+    }
+    // A selection answers just those, identically.
+    let pick: BTreeSet<VehicleId> = results.iter().take(2).map(|r| r.vehicle.clone()).collect();
+    let picked = streamed(&messages, Selection::Only(pick.clone()));
+    assert_eq!(picked.len(), 2);
+    for p in &picked {
+        let all = results.iter().find(|r| r.vehicle == p.vehicle).expect("in --all");
+        assert_eq!(p.result, all.result);
+    }
+}
+
+#[test]
+fn a_disordered_log_is_read_again_and_still_gives_the_batch_answer() {
+    let mut messages = flight("swarm-sim/scenarios/level-pass.toml", 5);
+    // Swap two attitude samples a second apart: the attitude stream goes back in time.
+    let attitude: Vec<usize> = messages
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| matches!(m, Message::Attitude(_)))
+        .map(|(i, _)| i)
+        .collect();
+    let (a, b) = (attitude[1000], attitude[1050]);
+    messages.swap(a, b);
+    let results = assert_equals_batch(&messages);
+    assert!(
+        results
+            .iter()
+            .any(|r| r.full_pass == Some(FullPassReason::StreamOutOfOrder("attitude"))),
+        "{:?}",
+        results.iter().map(|r| &r.full_pass).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn a_misfit_gets_the_diagnosis_exactly_as_in_the_batch() {
+    // The autopilot reports the GNSS course as yaw: residuals far above the noise.
+    let messages = flight("swarm-sim/scenarios/approach-orbit-course.toml", 1);
+    let results = assert_equals_batch(&messages);
+    let diagnosed: Vec<&LogCalibration> = results
+        .iter()
+        .filter(|r| r.full_pass == Some(FullPassReason::Misfit))
+        .collect();
+    assert!(!diagnosed.is_empty(), "no vehicle was diagnosed");
+    for r in diagnosed {
+        assert!(
+            r.result.as_ref().is_ok_and(|rep| rep.diagnosis.is_some()),
+            "{}",
+            r.vehicle
+        );
+    }
+}
+
+#[test]
+fn a_vehicle_without_tracks_is_answered_no_tracks() {
+    let messages = flight("swarm-sim/scenarios/level-pass.toml", 5);
+    let ghost = VehicleId::new("ghost-9").expect("id");
+    let results = streamed(&messages, Selection::Only([ghost.clone()].into()));
+    assert_eq!(results.len(), 1);
+    assert_eq!(
+        results[0].result,
+        calibrate_messages(&messages, &ghost, &CalibrationConfig::default(), &Prior::default())
+    );
+    assert!(results[0].result.is_err());
+}
