@@ -264,7 +264,10 @@ impl<R: BufRead> LogReader<R> {
     fn read_line(&mut self) -> Result<bool, LineError> {
         self.buf.clear();
         let cap = self.limit as u64 + 1;
-        let n = match (&mut self.reader).take(cap).read_until(b'\n', &mut self.buf) {
+        let n = match (&mut self.reader)
+            .take(cap)
+            .read_until(b'\n', &mut self.buf)
+        {
             Ok(n) => n,
             Err(e) => {
                 // The line that could not be read.
@@ -373,7 +376,10 @@ mod tests {
         let text = format!("{padded}\n{padded}");
         let mut log = LogReader::with_limit(text.as_bytes(), padded.len());
         assert!(log.next().is_some_and(|r| r.is_ok()));
-        assert!(log.next().is_some_and(|r| r.is_ok()), "the last line, no newline");
+        assert!(
+            log.next().is_some_and(|r| r.is_ok()),
+            "the last line, no newline"
+        );
         let mut log = LogReader::with_limit(text.as_bytes(), padded.len() - 1);
         assert!(matches!(
             log.next(),

@@ -43,7 +43,11 @@ fn one_json(out: &Output) -> Value {
 #[test]
 fn all_gives_every_vehicle_the_answer_it_gets_alone() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/swarm-demo.toml"), 11, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/swarm-demo.toml"),
+        11,
+        dir.path(),
+    );
     let all = json_lines(&calibrate(&log, &["--all", "--json"]));
     let truth: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
@@ -70,7 +74,10 @@ fn all_gives_every_vehicle_the_answer_it_gets_alone() {
             let est = object["optimal"][key].as_f64().unwrap();
             let sigma = object["optimal"]["sigma_deg"][k].as_f64().unwrap();
             let t = m[k].as_f64().unwrap();
-            assert!((est - t).abs() < 4.0 * sigma.max(0.01), "{id} {key}: {est} vs {t} (σ {sigma})");
+            assert!(
+                (est - t).abs() < 4.0 * sigma.max(0.01),
+                "{id} {key}: {est} vs {t} (σ {sigma})"
+            );
         }
     }
     // Two named vehicles: those two lines, the same.
@@ -85,7 +92,8 @@ fn all_gives_every_vehicle_the_answer_it_gets_alone() {
     let text = String::from_utf8_lossy(&table.stdout);
     for id in &uavs {
         assert_eq!(
-            text.matches(&format!("pod installation error of {id}\n")).count(),
+            text.matches(&format!("pod installation error of {id}\n"))
+                .count(),
             1,
             "{text}"
         );
@@ -95,8 +103,15 @@ fn all_gives_every_vehicle_the_answer_it_gets_alone() {
 #[test]
 fn an_unknown_vehicle_among_several_is_an_error_line_and_a_failure() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
-    let out = calibrate(&log, &["--vehicle", "uav-1", "--vehicle", "nobody", "--json"]);
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        7,
+        dir.path(),
+    );
+    let out = calibrate(
+        &log,
+        &["--vehicle", "uav-1", "--vehicle", "nobody", "--json"],
+    );
     assert!(!out.status.success());
     let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
@@ -104,10 +119,19 @@ fn an_unknown_vehicle_among_several_is_an_error_line_and_a_failure() {
         .collect();
     assert_eq!(lines.len(), 2, "{lines:?}");
     assert_eq!(lines[0]["vehicle"], "nobody");
-    assert!(lines[0]["error"].as_str().unwrap().contains("no track messages"));
+    assert!(
+        lines[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("no track messages")
+    );
     assert_eq!(lines[1]["vehicle"], "uav-1");
     assert!(lines[1]["optimal"]["yaw_deg"].is_f64());
-    assert!(stderr(&out).contains("1 of 2 vehicles could not be calibrated"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("1 of 2 vehicles could not be calibrated"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 /// The log with `edit` applied to its bytes, written next to it.
@@ -128,19 +152,32 @@ fn estimate(mut v: Value) -> Value {
 #[test]
 fn a_byte_order_mark_long_lines_and_floods_of_garbage_are_bounded() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/level-pass.toml"), 7, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        7,
+        dir.path(),
+    );
     let clean = one_json(&calibrate(&log, &["--vehicle", "uav-1", "--json"]));
     assert_eq!(clean["observations"]["bad_lines"], 0);
 
     // A UTF-8 BOM before the first (camera) line: read as if absent.
-    let bom = edited(&log, "bom.jsonl", |b| [b"\xEF\xBB\xBF".as_slice(), &b].concat());
+    let bom = edited(&log, "bom.jsonl", |b| {
+        [b"\xEF\xBB\xBF".as_slice(), &b].concat()
+    });
     let out = calibrate(&bom, &["--vehicle", "uav-1", "--json"]);
     assert_eq!(one_json(&out), clean, "{}", stderr(&out));
 
     // A line just over the 1 MiB cap after line 3: reported by number, counted, skipped;
     // the lines after it are read.
     let long = edited(&log, "long.jsonl", |b| {
-        let cut = b.iter().enumerate().filter(|(_, c)| **c == b'\n').nth(2).unwrap().0 + 1;
+        let cut = b
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c == b'\n')
+            .nth(2)
+            .unwrap()
+            .0
+            + 1;
         let mut out = b[..cut].to_vec();
         out.extend(std::iter::repeat_n(b'x', (1 << 20) + 100));
         out.push(b'\n');
@@ -170,20 +207,34 @@ fn a_byte_order_mark_long_lines_and_floods_of_garbage_are_bounded() {
     assert_eq!(json["observations"]["bad_lines"], n);
     assert_eq!(estimate(json), estimate(clean));
     let err = stderr(&out);
-    assert_eq!(err.lines().filter(|l| l.contains("does not parse")).count(), 20, "{err}");
-    assert!(err.contains(&format!("… and {} more bad lines", n - 20)), "{err}");
+    assert_eq!(
+        err.lines().filter(|l| l.contains("does not parse")).count(),
+        20,
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("… and {} more bad lines", n - 20)),
+        "{err}"
+    );
     assert!(err.len() < 8_000, "stderr is {} bytes", err.len());
 }
 
 #[test]
 fn piped_stderr_gets_no_progress_drawing_and_no_colour() {
     let dir = tempfile::tempdir().unwrap();
-    let log = simulate(&scenario("swarm-sim/scenarios/swarm-demo.toml"), 2, dir.path());
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/swarm-demo.toml"),
+        2,
+        dir.path(),
+    );
     let out = calibrate(&log, &["--all", "--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     for (what, bytes) in [("stderr", &out.stderr), ("stdout", &out.stdout)] {
         assert!(!bytes.contains(&0x1b), "escape code on calibrate's {what}");
-        assert!(!bytes.contains(&b'\r'), "carriage return on calibrate's {what}");
+        assert!(
+            !bytes.contains(&b'\r'),
+            "carriage return on calibrate's {what}"
+        );
     }
     // swarm-sim's log lines (it logs per vehicle at info): plain text in a pipe.
     let mut c = std::process::Command::new(bin("swarm-sim"));

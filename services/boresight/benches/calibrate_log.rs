@@ -25,7 +25,9 @@ fn write_log() -> (PathBuf, u64) {
         seed: 3,
     };
     let scenario = swarm_sim::generate::generate(&options).expect("generates");
-    let messages = swarm_sim::simulate(&scenario, 1).expect("simulates").messages;
+    let messages = swarm_sim::simulate(&scenario, 1)
+        .expect("simulates")
+        .messages;
     let path = std::env::temp_dir().join(format!("boresight-bench-{}.jsonl", std::process::id()));
     let mut out = BufWriter::new(File::create(&path).expect("temp file"));
     for m in &messages {

@@ -196,7 +196,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
     let (results, bad) = calibrate_file(args, selection, &config, &prior)?;
     if single {
-        let LogCalibration { vehicle, result, .. } = results
+        let LogCalibration {
+            vehicle, result, ..
+        } = results
             .into_iter()
             .next()
             .context("no result for the vehicle")?;
@@ -224,7 +226,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         );
     }
     let mut failed = 0;
-    for (i, LogCalibration { vehicle, result, .. }) in results.iter().enumerate() {
+    for (
+        i,
+        LogCalibration {
+            vehicle, result, ..
+        },
+    ) in results.iter().enumerate()
+    {
         match result {
             Ok(report) => {
                 let output = to_output(report, bad);

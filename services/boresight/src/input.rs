@@ -110,26 +110,52 @@ pub fn stream(
     }
     let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let size = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let bar = crate::progress::bar(size, "reading", true);
-    let mut reader = LogReader::new(BufReader::with_capacity(1 << 18, file));
-    let mut bad = BadLines::default();
+    // Reading and parsing on one thread, the sink on this one: parsing is about half of
+    // a calibration's work. Batches keep the channel's cost per message small.
+    const BATCH: usize = 1024;
+    let (batches, received) = std::sync::mpsc::sync_channel::<Vec<Message>>(8);
+    let (spent, recycled) = std::sync::mpsc::channel::<Vec<Message>>();
     let mut messages = 0u64;
-    loop {
-        let Some(item) = reader.next() else {
-            break;
-        };
-        match item {
-            Ok((_, message)) => {
-                sink(&message);
-                messages += 1;
+    let bad = std::thread::scope(|scope| {
+        let reader = scope.spawn(move || {
+            let bar = crate::progress::bar(size, "reading", true);
+            let mut reader = LogReader::new(BufReader::with_capacity(1 << 18, file));
+            let mut bad = BadLines::default();
+            let mut batch = Vec::with_capacity(BATCH);
+            while let Some(item) = reader.next() {
+                match item {
+                    Ok((_, message)) => batch.push(message),
+                    Err(rejected) => bad.add(|| format!("{}:{rejected}", path.display())),
+                }
+                if batch.len() == BATCH {
+                    let next = recycled
+                        .try_recv()
+                        .unwrap_or_else(|_| Vec::with_capacity(BATCH));
+                    if batches.send(std::mem::replace(&mut batch, next)).is_err() {
+                        break;
+                    }
+                }
+                if reader.lines_read() % 65_536 == 0 {
+                    bar.set_position(reader.bytes_read());
+                }
             }
-            Err(rejected) => bad.add(|| format!("{}:{rejected}", path.display())),
+            if !batch.is_empty() {
+                let _ = batches.send(batch);
+            }
+            bar.finish_and_clear();
+            bad
+        });
+        for mut batch in received {
+            for message in &batch {
+                sink(message);
+            }
+            messages += batch.len() as u64;
+            batch.clear();
+            let _ = spent.send(batch);
         }
-        if reader.lines_read() % 65_536 == 0 {
-            bar.set_position(reader.bytes_read());
-        }
-    }
-    bar.finish_and_clear();
+        reader.join()
+    })
+    .map_err(|_| anyhow::anyhow!("the reader of {} failed", path.display()))?;
     Ok(Streamed {
         kind,
         bad: bad.count,

@@ -16,7 +16,9 @@ fn flight(rel: &str, seed: u64) -> Vec<Message> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../");
     let text = std::fs::read_to_string(format!("{path}{rel}")).expect("scenario");
     let scenario = swarm_sim::Scenario::from_toml(&text).expect("scenario parses");
-    swarm_sim::simulate(&scenario, seed).expect("simulates").messages
+    swarm_sim::simulate(&scenario, seed)
+        .expect("simulates")
+        .messages
 }
 
 fn streamed(messages: &[Message], selection: Selection) -> Vec<LogCalibration> {
@@ -60,7 +62,11 @@ fn assert_equals_batch(messages: &[Message]) -> Vec<LogCalibration> {
             &CalibrationConfig::default(),
             &Prior::default(),
         );
-        assert_eq!(r.result, batch, "{}: streamed differs from batch", r.vehicle);
+        assert_eq!(
+            r.result, batch,
+            "{}: streamed differs from batch",
+            r.vehicle
+        );
     }
     results
 }
@@ -81,7 +87,10 @@ fn the_swarm_demo_streams_to_the_batch_answer_for_every_vehicle() {
     let picked = streamed(&messages, Selection::Only(pick.clone()));
     assert_eq!(picked.len(), 2);
     for p in &picked {
-        let all = results.iter().find(|r| r.vehicle == p.vehicle).expect("in --all");
+        let all = results
+            .iter()
+            .find(|r| r.vehicle == p.vehicle)
+            .expect("in --all");
         assert_eq!(p.result, all.result);
     }
 }
@@ -135,7 +144,12 @@ fn a_vehicle_without_tracks_is_answered_no_tracks() {
     assert_eq!(results.len(), 1);
     assert_eq!(
         results[0].result,
-        calibrate_messages(&messages, &ghost, &CalibrationConfig::default(), &Prior::default())
+        calibrate_messages(
+            &messages,
+            &ghost,
+            &CalibrationConfig::default(),
+            &Prior::default()
+        )
     );
     assert!(results[0].result.is_err());
 }

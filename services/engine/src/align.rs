@@ -545,11 +545,6 @@ impl Aligner {
         }
     }
 
-    /// The vehicles with a geo stream held.
-    pub(crate) fn geo_vehicles(&self) -> impl Iterator<Item = &VehicleId> {
-        self.geo.keys()
-    }
-
     /// [`Aligner::prune_before`] of the camera, mount, attitude and gimbal streams only.
     pub(crate) fn prune_own_before(&mut self, t: u64) {
         self.camera.prune_before(t);

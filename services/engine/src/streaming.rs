@@ -27,7 +27,9 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, OwnInputs};
-use crate::calibrate::{CalibrateError, CalibrationConfig, CalibrationReport, calibrate_candidates};
+use crate::calibrate::{
+    CalibrateError, CalibrationConfig, CalibrationReport, calibrate_candidates,
+};
 use crate::observation::{Observation, build_observation};
 use crate::wahba::Prior;
 
@@ -92,6 +94,8 @@ pub enum FullPassReason {
 
 /// One vehicle's outcome.
 #[derive(Debug)]
+// A handful per log: boxing the report would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Streamed {
     /// Calibrated in the streaming pass (the batch answer).
     Done(Result<CalibrationReport, CalibrateError>),
@@ -105,34 +109,46 @@ pub enum Streamed {
 struct Pending {
     track: Track,
     /// Position in the vehicle's tracks as read (the batch order among equal stamps).
-    seq: u64,
+    seq: u32,
 }
 
 /// An aligned frame's observation.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 struct Candidate {
     observation: Observation,
-    seq: u64,
-    target: VehicleId,
+    seq: u32,
+    /// Index into the vehicle's targets.
+    target: u32,
+}
+
+/// Observations are kept in chunks of this many: a growing vector would hold up to twice
+/// what it needs, per vehicle.
+const CHUNK: usize = 4096;
+
+/// A target that the vehicle's frames named, and its frames waiting for its geo.
+struct TargetFrames {
+    id: VehicleId,
+    /// Frames whose own streams are aligned, waiting for the target's.
+    waiting: Vec<(Pending, OwnInputs)>,
+    /// Frames used it as a surveyed point (all its fixes one point).
+    used_static: bool,
 }
 
 /// One vehicle's streaming state.
 struct Streamer {
     aligner: Aligner,
+    /// Newest stamp of the attitude, gimbal and own geo streams (each in stamp order).
+    newest: [Option<u64>; 3],
     /// Frames whose own streams are not final yet.
     own_pending: Vec<Pending>,
-    /// Frames whose own streams are aligned, waiting for their target's.
-    target_pending: Vec<(Pending, OwnInputs)>,
-    candidates: Vec<Candidate>,
+    targets: Vec<TargetFrames>,
+    target_index: HashMap<VehicleId, u32>,
+    candidates: Vec<Vec<Candidate>>,
     rejected: BTreeMap<String, usize>,
     /// Latest stamp of a frame whose own streams were aligned.
     own_aligned_max_ns: Option<u64>,
     /// Frames before this are too late (their samples are dropped).
     floor_ns: u64,
-    /// Targets that frames used as surveyed points.
-    static_used: BTreeSet<VehicleId>,
-    /// Targets the vehicle's frames named (their geo is delivered here).
-    targets: BTreeSet<VehicleId>,
     tracks: usize,
     full_pass: Option<FullPassReason>,
     /// Newest stamp at the last pruning.
@@ -151,8 +167,8 @@ pub struct StreamingCalibration {
     newest_ns: u64,
     vehicles: Vec<(VehicleId, Streamer)>,
     index: HashMap<VehicleId, usize>,
-    /// Target → the vehicles whose frames named it.
-    subscribers: HashMap<VehicleId, Vec<usize>>,
+    /// Target → the vehicles whose frames named it, with its index among their targets.
+    subscribers: HashMap<VehicleId, Vec<(usize, u32)>>,
     geo_disorder: Option<FullPassReason>,
 }
 
@@ -179,40 +195,7 @@ impl StreamingCalibration {
         let stamp_ns = message.stamp_ns();
         self.newest_ns = self.newest_ns.max(stamp_ns);
         if let Message::Geo(g) = message {
-            if self.geo_disorder.is_some() {
-                return;
-            }
-            if let Some((Some(newest), _)) = self.seed.geo_state(&g.vehicle)
-                && g.stamp_ns < newest
-            {
-                self.geo_disorder = Some(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
-                for (_, s) in &mut self.vehicles {
-                    s.give_up(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
-                }
-                return;
-            }
-            self.seed.push(message);
-            let horizon = self.newest_ns.saturating_sub(self.stream.window_ns);
-            // Pruning costs a search per stream: once per simulated second is plenty.
-            if horizon > self.seed_floor_ns.saturating_add(1_000_000_000) {
-                self.seed.prune_before(horizon);
-                self.seed_floor_ns = horizon;
-            }
-            if let Some(&i) = self.index.get(&g.vehicle) {
-                self.vehicles[i].1.push_geo(message, &self.config, self.newest_ns, &self.stream);
-            }
-            if let Some(list) = self.subscribers.get(&g.vehicle) {
-                for &i in list {
-                    if self.vehicles[i].0 != g.vehicle {
-                        self.vehicles[i].1.push_geo(
-                            message,
-                            &self.config,
-                            self.newest_ns,
-                            &self.stream,
-                        );
-                    }
-                }
-            }
+            self.push_geo(g, message);
             return;
         }
         let vehicle = message.vehicle();
@@ -222,70 +205,148 @@ impl StreamingCalibration {
                 if !self.selection.contains(vehicle) {
                     return;
                 }
-                let mut aligner = Aligner::new(vehicle.clone(), self.config.sync);
-                aligner.copy_geo_from(&self.seed, vehicle);
-                let streamer = Streamer {
-                    aligner,
-                    own_pending: Vec::new(),
-                    target_pending: Vec::new(),
-                    candidates: Vec::new(),
-                    rejected: BTreeMap::new(),
-                    own_aligned_max_ns: None,
-                    floor_ns: self.seed_floor_ns,
-                    static_used: BTreeSet::new(),
-                    targets: BTreeSet::new(),
-                    tracks: 0,
-                    full_pass: self.geo_disorder.clone(),
-                    pruned_at_ns: 0,
-                };
-                self.vehicles.push((vehicle.clone(), streamer));
-                self.index.insert(vehicle.clone(), self.vehicles.len() - 1);
-                self.vehicles.len() - 1
+                self.add_vehicle(vehicle)
             }
         };
         if let Message::Track(t) = message
             && t.target != *vehicle
-            && !self.vehicles[i].1.targets.contains(&t.target)
         {
             let streamer = &mut self.vehicles[i].1;
-            streamer.targets.insert(t.target.clone());
-            if t.stamp_ns < self.seed_floor_ns {
-                streamer.give_up(FullPassReason::LateFrame);
-            } else if streamer.full_pass.is_none() {
-                streamer.aligner.copy_geo_from(&self.seed, &t.target);
+            if !streamer.target_index.contains_key(&t.target) {
+                if t.stamp_ns < self.seed_floor_ns {
+                    streamer.give_up(FullPassReason::LateFrame);
+                } else if streamer.full_pass.is_none() {
+                    streamer.aligner.copy_geo_from(&self.seed, &t.target);
+                }
+                let k = streamer.targets.len() as u32;
+                streamer.targets.push(TargetFrames {
+                    id: t.target.clone(),
+                    waiting: Vec::new(),
+                    used_static: false,
+                });
+                streamer.target_index.insert(t.target.clone(), k);
+                self.subscribers
+                    .entry(t.target.clone())
+                    .or_default()
+                    .push((i, k));
             }
-            self.subscribers
-                .entry(t.target.clone())
-                .or_default()
-                .push(i);
         }
         self.vehicles[i]
             .1
             .push_own(message, &self.config, self.newest_ns, &self.stream);
     }
 
+    fn add_vehicle(&mut self, vehicle: &VehicleId) -> usize {
+        let mut aligner = Aligner::new(vehicle.clone(), self.config.sync);
+        aligner.copy_geo_from(&self.seed, vehicle);
+        let own_geo_newest = aligner.own_bracket_newest()[2];
+        let streamer = Streamer {
+            aligner,
+            newest: [None, None, own_geo_newest],
+            own_pending: Vec::new(),
+            targets: Vec::new(),
+            target_index: HashMap::new(),
+            candidates: Vec::new(),
+            rejected: BTreeMap::new(),
+            own_aligned_max_ns: None,
+            floor_ns: self.seed_floor_ns,
+            tracks: 0,
+            full_pass: self.geo_disorder.clone(),
+            pruned_at_ns: 0,
+        };
+        self.vehicles.push((vehicle.clone(), streamer));
+        self.index.insert(vehicle.clone(), self.vehicles.len() - 1);
+        self.vehicles.len() - 1
+    }
+
+    fn push_geo(&mut self, g: &boresight_schemas::Geo, message: &Message) {
+        if self.geo_disorder.is_some() {
+            return;
+        }
+        if let Some((Some(newest), _)) = self.seed.geo_state(&g.vehicle)
+            && g.stamp_ns < newest
+        {
+            self.geo_disorder = Some(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
+            for (_, s) in &mut self.vehicles {
+                s.give_up(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
+            }
+            return;
+        }
+        self.seed.push(message);
+        let horizon = self.newest_ns.saturating_sub(self.stream.window_ns);
+        // Pruning costs a search per stream: once per simulated second is plenty.
+        if horizon > self.seed_floor_ns.saturating_add(1_000_000_000) {
+            self.seed.prune_before(horizon);
+            self.seed_floor_ns = horizon;
+        }
+        if let Some(&i) = self.index.get(&g.vehicle) {
+            self.vehicles[i]
+                .1
+                .push_geo(message, None, &self.config, self.newest_ns, &self.stream);
+        }
+        if let Some(list) = self.subscribers.get(&g.vehicle) {
+            for &(i, k) in list {
+                self.vehicles[i].1.push_geo(
+                    message,
+                    Some(k),
+                    &self.config,
+                    self.newest_ns,
+                    &self.stream,
+                );
+            }
+        }
+    }
+
     /// Every selected vehicle's outcome (for [`Selection::All`], every vehicle with
-    /// tracks), in the order of their ids.
+    /// tracks), in the order of their ids. The vehicles' final solves run on every core.
     pub fn finish(self, prior: &Prior) -> Vec<(VehicleId, Streamed)> {
         let config = self.config;
-        let mut out: BTreeMap<VehicleId, Streamed> = BTreeMap::new();
-        for (vehicle, mut streamer) in self.vehicles {
-            if streamer.tracks == 0 {
-                continue;
+        let mut work: Vec<(VehicleId, Streamer)> = self
+            .vehicles
+            .into_iter()
+            .filter(|(_, s)| s.tracks > 0)
+            .collect();
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .min(work.len())
+            .max(1);
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let slots: Vec<std::sync::Mutex<Option<(VehicleId, Streamer)>>> = work
+            .drain(..)
+            .map(|w| std::sync::Mutex::new(Some(w)))
+            .collect();
+        let done = std::sync::Mutex::new(BTreeMap::new());
+        std::thread::scope(|scope| {
+            for _ in 0..threads {
+                scope.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(slot) = slots.get(i) else {
+                            break;
+                        };
+                        let taken = slot.lock().map(|mut s| s.take()).ok().flatten();
+                        let Some((vehicle, mut streamer)) = taken else {
+                            continue;
+                        };
+                        let streamed = match streamer.full_pass.take() {
+                            Some(reason) => Streamed::NeedsFullPass(reason),
+                            None => match streamer.finish(&vehicle, &config, prior) {
+                                Ok(report) if crate::diagnose::misfit(&report) => {
+                                    Streamed::NeedsFullPass(FullPassReason::Misfit)
+                                }
+                                other => Streamed::Done(other),
+                            },
+                        };
+                        drop(streamer);
+                        if let Ok(mut done) = done.lock() {
+                            done.insert(vehicle, streamed);
+                        }
+                    }
+                });
             }
-            if let Some(reason) = streamer.full_pass.take() {
-                out.insert(vehicle, Streamed::NeedsFullPass(reason));
-                continue;
-            }
-            let result = streamer.finish(&vehicle, &config, prior);
-            let streamed = match result {
-                Ok(report) if crate::diagnose::misfit(&report) => {
-                    Streamed::NeedsFullPass(FullPassReason::Misfit)
-                }
-                other => Streamed::Done(other),
-            };
-            out.insert(vehicle, streamed);
-        }
+        });
+        let mut out = done.into_inner().unwrap_or_default();
         if let Selection::Only(set) = &self.selection {
             for vehicle in set {
                 out.entry(vehicle.clone()).or_insert_with(|| {
@@ -304,9 +365,20 @@ impl Streamer {
             // Nothing of the streaming state is needed any more.
             self.aligner = Aligner::new(self.aligner.vehicle().clone(), Default::default());
             self.own_pending = Vec::new();
-            self.target_pending = Vec::new();
+            for t in &mut self.targets {
+                t.waiting = Vec::new();
+            }
             self.candidates = Vec::new();
         }
+    }
+
+    /// Records a sample of bracketed stream `k`; false if it goes back in time.
+    fn advance(&mut self, k: usize, stamp_ns: u64) -> bool {
+        if self.newest[k].is_some_and(|t| stamp_ns < t) {
+            return false;
+        }
+        self.newest[k] = Some(stamp_ns);
+        true
     }
 
     fn push_own(
@@ -322,7 +394,6 @@ impl Streamer {
         if self.full_pass.is_some() {
             return;
         }
-        let [attitude_newest, gimbal_newest, _] = self.aligner.own_bracket_newest();
         match message {
             Message::Camera(c) => {
                 if self.own_aligned_max_ns.is_some_and(|t| c.stamp_ns <= t) {
@@ -337,14 +408,14 @@ impl Streamer {
                 self.aligner.push(message);
             }
             Message::Attitude(a) => {
-                if attitude_newest.is_some_and(|t| a.stamp_ns < t) {
+                if !self.advance(0, a.stamp_ns) {
                     return self.give_up(FullPassReason::StreamOutOfOrder("attitude"));
                 }
                 self.aligner.push(message);
                 self.resolve_own(config);
             }
             Message::Gimbal(g) => {
-                if gimbal_newest.is_some_and(|t| g.stamp_ns < t) {
+                if !self.advance(1, g.stamp_ns) {
                     return self.give_up(FullPassReason::StreamOutOfOrder("gimbal"));
                 }
                 self.aligner.push(message);
@@ -356,7 +427,7 @@ impl Streamer {
                 }
                 self.own_pending.push(Pending {
                     track: t.clone(),
-                    seq: self.tracks as u64,
+                    seq: self.tracks as u32,
                 });
                 self.resolve_own(config);
             }
@@ -365,9 +436,11 @@ impl Streamer {
         self.prune(newest_ns, stream);
     }
 
+    /// A geo message: the vehicle's own (`target` None) or its target number `target`'s.
     fn push_geo(
         &mut self,
         message: &Message,
+        target: Option<u32>,
         config: &CalibrationConfig,
         newest_ns: u64,
         stream: &StreamConfig,
@@ -378,20 +451,26 @@ impl Streamer {
         if self.full_pass.is_some() {
             return;
         }
-        self.aligner.push(message);
-        if self.static_used.contains(&g.vehicle)
-            && self
-                .aligner
-                .geo_state(&g.vehicle)
-                .is_some_and(|(_, is_static)| !is_static)
-        {
-            return self.give_up(FullPassReason::StaticTargetMoved(g.vehicle.clone()));
-        }
-        if &g.vehicle == self.aligner.vehicle() {
-            self.resolve_own(config);
-        }
-        if !self.target_pending.is_empty() {
-            self.resolve_targets(config, false);
+        match target {
+            None => {
+                // In stamp order: the seed checked it.
+                self.newest[2] = Some(g.stamp_ns);
+                self.aligner.push(message);
+                self.resolve_own(config);
+            }
+            Some(k) => {
+                self.aligner.push(message);
+                let k = k as usize;
+                if self.targets[k].used_static
+                    && self
+                        .aligner
+                        .geo_state(&g.vehicle)
+                        .is_some_and(|(_, is_static)| !is_static)
+                {
+                    return self.give_up(FullPassReason::StaticTargetMoved(g.vehicle.clone()));
+                }
+                self.resolve_target(k, config, false);
+            }
         }
         self.prune(newest_ns, stream);
     }
@@ -402,68 +481,101 @@ impl Streamer {
         if self.own_pending.is_empty() {
             return;
         }
-        let newest = self.aligner.own_bracket_newest();
-        let mut resolved = false;
+        let [Some(a), Some(b), Some(c)] = self.newest else {
+            return;
+        };
+        let final_before = a.min(b).min(c);
         let mut i = 0;
         while i < self.own_pending.len() {
-            let t = self.own_pending[i].track.stamp_ns;
-            if newest.iter().all(|n| n.is_some_and(|n| n > t)) {
+            if self.own_pending[i].track.stamp_ns < final_before {
                 let pending = self.own_pending.remove(i);
-                self.align_own(pending);
-                resolved = true;
+                if let Some(k) = self.align_own(pending) {
+                    self.resolve_target(k, config, false);
+                }
             } else {
                 i += 1;
             }
         }
-        if resolved {
-            self.resolve_targets(config, false);
-        }
     }
 
-    fn align_own(&mut self, pending: Pending) {
+    /// Aligns the frame's own streams; the target it now waits for, if any.
+    fn align_own(&mut self, pending: Pending) -> Option<usize> {
         let t = pending.track.stamp_ns;
         self.own_aligned_max_ns = Some(self.own_aligned_max_ns.map_or(t, |m| m.max(t)));
         match self.aligner.own_at(t) {
-            Ok(own) => self.target_pending.push((pending, own)),
-            Err(reason) => *self.rejected.entry(reason.key()).or_default() += 1,
+            Ok(own) => {
+                let k = self.target_of(&pending.track);
+                self.targets[k].waiting.push((pending, own));
+                Some(k)
+            }
+            Err(reason) => {
+                *self.rejected.entry(reason.key()).or_default() += 1;
+                None
+            }
         }
     }
 
-    /// Aligns the target of every frame whose target stream is final for it (a surveyed
-    /// point, or a fix after the frame); with `all`, every frame (the log has ended).
-    fn resolve_targets(&mut self, config: &CalibrationConfig, all: bool) {
-        let mut i = 0;
-        while i < self.target_pending.len() {
-            let track = &self.target_pending[i].0.track;
-            let ready = all
-                || match self.aligner.geo_state(&track.target) {
-                    None => false,
-                    Some((_, true)) => {
-                        if !self.static_used.contains(&track.target) {
-                            self.static_used.insert(track.target.clone());
-                        }
-                        true
-                    }
-                    Some((newest, false)) => newest.is_some_and(|n| n > track.stamp_ns),
-                };
-            if !ready {
-                i += 1;
-                continue;
+    /// The index of the frame's target (a vehicle tracking itself gets its own entry).
+    fn target_of(&mut self, track: &Track) -> usize {
+        if let Some(&k) = self.target_index.get(&track.target) {
+            return k as usize;
+        }
+        let k = self.targets.len();
+        self.targets.push(TargetFrames {
+            id: track.target.clone(),
+            waiting: Vec::new(),
+            used_static: false,
+        });
+        self.target_index.insert(track.target.clone(), k as u32);
+        k
+    }
+
+    /// Aligns the frames waiting for target `k` whose target stream is final for them (a
+    /// surveyed point, or a fix after the frame); with `all`, every one (the log ended).
+    fn resolve_target(&mut self, k: usize, config: &CalibrationConfig, all: bool) {
+        if self.targets[k].waiting.is_empty() {
+            return;
+        }
+        let state = self.aligner.geo_state(&self.targets[k].id);
+        let final_before = match state {
+            _ if all => u64::MAX,
+            None => return,
+            Some((_, true)) => {
+                self.targets[k].used_static = true;
+                u64::MAX
             }
-            let (pending, own) = self.target_pending.swap_remove(i);
+            Some((Some(newest), false)) => newest,
+            Some((None, false)) => return,
+        };
+        let mut waiting = std::mem::take(&mut self.targets[k].waiting);
+        waiting.retain(|(pending, own)| {
+            if pending.track.stamp_ns >= final_before && !all {
+                return true;
+            }
             let result = self
                 .aligner
-                .align_target(&own, &pending.track)
-                .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?));
+                .align_target(own, &pending.track)
+                .and_then(|inputs| {
+                    Ok(build_observation(&inputs, config.geodesy, &config.weights)?)
+                });
             match result {
-                Ok(observation) => self.candidates.push(Candidate {
-                    observation,
-                    seq: pending.seq,
-                    target: pending.track.target,
-                }),
+                Ok(observation) => {
+                    if self.candidates.last().is_none_or(|c| c.len() == CHUNK) {
+                        self.candidates.push(Vec::with_capacity(CHUNK));
+                    }
+                    if let Some(chunk) = self.candidates.last_mut() {
+                        chunk.push(Candidate {
+                            observation,
+                            seq: pending.seq,
+                            target: k as u32,
+                        });
+                    }
+                }
                 Err(reason) => *self.rejected.entry(reason.key()).or_default() += 1,
             }
-        }
+            false
+        });
+        self.targets[k].waiting = waiting;
     }
 
     /// Drops the samples no waiting or future frame needs.
@@ -477,26 +589,22 @@ impl Streamer {
             .own_pending
             .iter()
             .map(|p| p.track.stamp_ns)
-            .fold(horizon, u64::min);
-        let own_floor = own_floor.max(self.floor_ns);
+            .fold(horizon, u64::min)
+            .max(self.floor_ns);
         self.floor_ns = own_floor;
         self.aligner.prune_own_before(own_floor);
         let vehicle = self.aligner.vehicle().clone();
         self.aligner.prune_geo_before(&vehicle, own_floor);
-        let targets: Vec<VehicleId> = self
-            .aligner
-            .geo_vehicles()
-            .filter(|v| **v != vehicle)
-            .cloned()
-            .collect();
-        for target in targets {
-            let floor = self
-                .target_pending
+        for target in &self.targets {
+            if target.id == vehicle {
+                continue;
+            }
+            let floor = target
+                .waiting
                 .iter()
-                .filter(|(p, _)| p.track.target == target)
                 .map(|(p, _)| p.track.stamp_ns)
                 .fold(own_floor, u64::min);
-            self.aligner.prune_geo_before(&target, floor);
+            self.aligner.prune_geo_before(&target.id, floor);
         }
     }
 
@@ -511,13 +619,20 @@ impl Streamer {
         for p in pending {
             self.align_own(p);
         }
-        self.resolve_targets(config, true);
-        let mut candidates = std::mem::take(&mut self.candidates);
+        for k in 0..self.targets.len() {
+            self.resolve_target(k, config, true);
+        }
+        let chunks = std::mem::take(&mut self.candidates);
+        let mut candidates: Vec<Candidate> = Vec::with_capacity(chunks.iter().map(Vec::len).sum());
+        for chunk in chunks {
+            candidates.extend(chunk);
+        }
         // The batch order: tracks by stamp, as read among equal stamps.
         candidates.sort_by_key(|c| (c.observation.stamp_ns, c.seq));
+        let targets = &self.targets;
         let tagged = candidates
             .iter()
-            .map(|c| (c.observation, &c.target))
+            .map(|c| (c.observation, &targets[c.target as usize].id))
             .collect();
         calibrate_candidates(
             vehicle,
