@@ -1,0 +1,700 @@
+//! Offline calibration of many vehicles in one pass over a log, in memory bounded by the
+//! number of vehicles and their frames rather than by the log's length.
+//!
+//! [`crate::calibrate::calibrate_messages`] holds every message and aligns each frame
+//! against whole streams. Here each message is taken in as it is read: a frame is aligned
+//! as soon as nothing later in the log can change its alignment, and every stream sample
+//! older than what the frames still waiting need is dropped. What is kept per vehicle: a
+//! few seconds of its streams, the frames still waiting, and one [`Observation`] per
+//! aligned frame (the robust solve iterates over all of them).
+//!
+//! The answer is the batch one, exactly: a frame is aligned only when its result is final
+//! under an order the log is checked to have, and a vehicle whose log breaks that order,
+//! or whose residuals call for the [`crate::diagnose`] re-alignment at other time offsets
+//! (which needs the whole streams), is handed back as [`Streamed::NeedsFullPass`] for the
+//! caller to calibrate from its messages with `calibrate_messages`. The order checked:
+//!
+//! * each bracketed stream (a vehicle's attitude, gimbal, every vehicle's geo) is in stamp
+//!   order: a frame whose streams each have a sample after it is then aligned for good;
+//! * camera and mount messages are not stamped at or before a frame already aligned;
+//! * no frame (track) is stamped more than [`StreamConfig::window_ns`] before the newest
+//!   stamp read, the horizon before which samples are dropped;
+//! * a target whose fixes were all one point when a frame used it as such (a surveyed
+//!   point) stays one point.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+use boresight_schemas::{Message, Track, VehicleId};
+
+use crate::align::{Aligner, OwnInputs};
+use crate::calibrate::{
+    CalibrateError, CalibrationConfig, CalibrationReport, calibrate_candidates,
+};
+use crate::observation::{Observation, build_observation};
+use crate::wahba::Prior;
+
+/// Limits of the streaming pass.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StreamConfig {
+    /// How far before the newest stamp read a frame may still come, ns (default 10 s): the
+    /// horizon before which stream samples are dropped. A log's streams interleave within
+    /// milliseconds; a tracker's latency is well under a second.
+    pub window_ns: u64,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            window_ns: 10_000_000_000,
+        }
+    }
+}
+
+/// Which vehicles to calibrate.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Selection {
+    /// Every vehicle with at least one track in the log.
+    All,
+    /// These (each one is answered, `NoTracks` when it has none).
+    Only(BTreeSet<VehicleId>),
+}
+
+impl Selection {
+    fn contains(&self, vehicle: &VehicleId) -> bool {
+        match self {
+            Self::All => true,
+            Self::Only(set) => set.contains(vehicle),
+        }
+    }
+}
+
+/// Why a vehicle must be calibrated from its whole streams instead.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum FullPassReason {
+    /// The residuals do not fit the model: the diagnosis re-aligns every frame at other
+    /// time offsets.
+    #[error("its residuals call for the misfit diagnosis")]
+    Misfit,
+    /// A bracketed stream went back in time.
+    #[error("its {0} stream is not in stamp order")]
+    StreamOutOfOrder(&'static str),
+    /// Some vehicle's geo stream went back in time (every vehicle may track it).
+    #[error("the geo stream of {0} is not in stamp order")]
+    GeoOutOfOrder(VehicleId),
+    /// A camera or mount message stamped at or before a frame already aligned.
+    #[error("a {0} message is stamped before frames already aligned")]
+    LateIntrinsics(&'static str),
+    /// A frame stamped before the samples already dropped.
+    #[error("a frame is stamped more than the streaming window before the newest stamp")]
+    LateFrame,
+    /// A target used as a surveyed point moved.
+    #[error("target {0}, used as a surveyed point, moved")]
+    StaticTargetMoved(VehicleId),
+}
+
+/// One vehicle's outcome.
+#[derive(Debug)]
+// A handful per log: boxing the report would buy nothing.
+#[allow(clippy::large_enum_variant)]
+pub enum Streamed {
+    /// Calibrated in the streaming pass (the batch answer).
+    Done(Result<CalibrationReport, CalibrateError>),
+    /// Calibrate it from its messages with `calibrate_messages` (the log's own geo and
+    /// this vehicle's messages are all it reads).
+    NeedsFullPass(FullPassReason),
+}
+
+/// A frame waiting for its alignment to be final.
+#[derive(Clone, Debug)]
+struct Pending {
+    track: Track,
+    /// Position in the vehicle's tracks as read (the batch order among equal stamps).
+    seq: u32,
+}
+
+/// An aligned frame's observation.
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    observation: Observation,
+    seq: u32,
+    /// Index into the vehicle's targets.
+    target: u32,
+}
+
+/// Observations are kept in chunks of this many: a growing vector would hold up to twice
+/// what it needs, per vehicle.
+const CHUNK: usize = 4096;
+
+/// A target that the vehicle's frames named, and its frames waiting for its geo.
+struct TargetFrames {
+    id: VehicleId,
+    /// Frames whose own streams are aligned, waiting for the target's.
+    waiting: Vec<(Pending, OwnInputs)>,
+    /// Frames used it as a surveyed point (all its fixes one point).
+    used_static: bool,
+}
+
+/// One vehicle's streaming state.
+struct Streamer {
+    aligner: Aligner,
+    /// Newest stamp of the attitude, gimbal and own geo streams (each in stamp order).
+    newest: [Option<u64>; 3],
+    /// Frames whose own streams are not final yet.
+    own_pending: Vec<Pending>,
+    targets: Vec<TargetFrames>,
+    target_index: HashMap<VehicleId, u32>,
+    candidates: Vec<Vec<Candidate>>,
+    rejected: BTreeMap<String, usize>,
+    /// Latest stamp of a frame whose own streams were aligned.
+    own_aligned_max_ns: Option<u64>,
+    /// Frames before this are too late (their samples are dropped).
+    floor_ns: u64,
+    tracks: usize,
+    full_pass: Option<FullPassReason>,
+    /// Newest stamp at the last pruning.
+    pruned_at_ns: u64,
+}
+
+/// Every selected vehicle's calibration from one pass over a log.
+pub struct StreamingCalibration {
+    config: CalibrationConfig,
+    stream: StreamConfig,
+    selection: Selection,
+    /// Every vehicle's geo, pruned to `seed_floor_ns`: the history a vehicle seen late, or
+    /// a target named late, starts from.
+    seed: Aligner,
+    seed_floor_ns: u64,
+    newest_ns: u64,
+    vehicles: Vec<(VehicleId, Streamer)>,
+    index: HashMap<VehicleId, usize>,
+    /// Target → the vehicles whose frames named it, with its index among their targets.
+    subscribers: HashMap<VehicleId, Vec<(usize, u32)>>,
+    geo_disorder: Option<FullPassReason>,
+}
+
+impl StreamingCalibration {
+    /// An empty pass.
+    pub fn new(selection: Selection, config: CalibrationConfig, stream: StreamConfig) -> Self {
+        let placeholder = VehicleId::new("-").unwrap_or_else(|_| unreachable!("a valid id"));
+        Self {
+            config,
+            stream,
+            selection,
+            seed: Aligner::new(placeholder, config.sync),
+            seed_floor_ns: 0,
+            newest_ns: 0,
+            vehicles: Vec::new(),
+            index: HashMap::new(),
+            subscribers: HashMap::new(),
+            geo_disorder: None,
+        }
+    }
+
+    /// Takes in the log's next message.
+    pub fn push(&mut self, message: &Message) {
+        let stamp_ns = message.stamp_ns();
+        self.newest_ns = self.newest_ns.max(stamp_ns);
+        if let Message::Geo(g) = message {
+            self.push_geo(g, message);
+            return;
+        }
+        let vehicle = message.vehicle();
+        let i = match self.index.get(vehicle) {
+            Some(&i) => i,
+            None => {
+                if !self.selection.contains(vehicle) {
+                    return;
+                }
+                self.add_vehicle(vehicle)
+            }
+        };
+        if let Message::Track(t) = message
+            && t.target != *vehicle
+        {
+            let streamer = &mut self.vehicles[i].1;
+            if !streamer.target_index.contains_key(&t.target) {
+                if t.stamp_ns < self.seed_floor_ns {
+                    streamer.give_up(FullPassReason::LateFrame);
+                } else if streamer.full_pass.is_none() {
+                    streamer.aligner.copy_geo_from(&self.seed, &t.target);
+                }
+                let k = streamer.targets.len() as u32;
+                streamer.targets.push(TargetFrames {
+                    id: t.target.clone(),
+                    waiting: Vec::new(),
+                    used_static: false,
+                });
+                streamer.target_index.insert(t.target.clone(), k);
+                self.subscribers
+                    .entry(t.target.clone())
+                    .or_default()
+                    .push((i, k));
+            }
+        }
+        self.vehicles[i]
+            .1
+            .push_own(message, &self.config, self.newest_ns, &self.stream);
+    }
+
+    fn add_vehicle(&mut self, vehicle: &VehicleId) -> usize {
+        let mut aligner = Aligner::new(vehicle.clone(), self.config.sync);
+        aligner.copy_geo_from(&self.seed, vehicle);
+        let own_geo_newest = aligner.own_bracket_newest()[2];
+        let streamer = Streamer {
+            aligner,
+            newest: [None, None, own_geo_newest],
+            own_pending: Vec::new(),
+            targets: Vec::new(),
+            target_index: HashMap::new(),
+            candidates: Vec::new(),
+            rejected: BTreeMap::new(),
+            own_aligned_max_ns: None,
+            floor_ns: self.seed_floor_ns,
+            tracks: 0,
+            full_pass: self.geo_disorder.clone(),
+            pruned_at_ns: 0,
+        };
+        self.vehicles.push((vehicle.clone(), streamer));
+        self.index.insert(vehicle.clone(), self.vehicles.len() - 1);
+        self.vehicles.len() - 1
+    }
+
+    fn push_geo(&mut self, g: &boresight_schemas::Geo, message: &Message) {
+        if self.geo_disorder.is_some() {
+            return;
+        }
+        if let Some((Some(newest), _)) = self.seed.geo_state(&g.vehicle)
+            && g.stamp_ns < newest
+        {
+            self.geo_disorder = Some(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
+            for (_, s) in &mut self.vehicles {
+                s.give_up(FullPassReason::GeoOutOfOrder(g.vehicle.clone()));
+            }
+            return;
+        }
+        self.seed.push(message);
+        let horizon = self.newest_ns.saturating_sub(self.stream.window_ns);
+        // Pruning costs a search per stream: once per simulated second is plenty.
+        if horizon > self.seed_floor_ns.saturating_add(1_000_000_000) {
+            self.seed.prune_before(horizon);
+            self.seed_floor_ns = horizon;
+        }
+        if let Some(&i) = self.index.get(&g.vehicle) {
+            self.vehicles[i]
+                .1
+                .push_geo(message, None, &self.config, self.newest_ns, &self.stream);
+        }
+        if let Some(list) = self.subscribers.get(&g.vehicle) {
+            for &(i, k) in list {
+                self.vehicles[i].1.push_geo(
+                    message,
+                    Some(k),
+                    &self.config,
+                    self.newest_ns,
+                    &self.stream,
+                );
+            }
+        }
+    }
+
+    /// Every selected vehicle's outcome (for [`Selection::All`], every vehicle with
+    /// tracks), in the order of their ids. The vehicles' final solves run on every core.
+    pub fn finish(self, prior: &Prior) -> Vec<(VehicleId, Streamed)> {
+        let config = self.config;
+        let mut work: Vec<(VehicleId, Streamer)> = self
+            .vehicles
+            .into_iter()
+            .filter(|(_, s)| s.tracks > 0)
+            .collect();
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .min(work.len())
+            .max(1);
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let slots: Vec<std::sync::Mutex<Option<(VehicleId, Streamer)>>> = work
+            .drain(..)
+            .map(|w| std::sync::Mutex::new(Some(w)))
+            .collect();
+        let done = std::sync::Mutex::new(BTreeMap::new());
+        std::thread::scope(|scope| {
+            for _ in 0..threads {
+                scope.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(slot) = slots.get(i) else {
+                            break;
+                        };
+                        let taken = slot.lock().map(|mut s| s.take()).ok().flatten();
+                        let Some((vehicle, mut streamer)) = taken else {
+                            continue;
+                        };
+                        let streamed = match streamer.full_pass.take() {
+                            Some(reason) => Streamed::NeedsFullPass(reason),
+                            None => match streamer.finish(&vehicle, &config, prior) {
+                                Ok(report) if crate::diagnose::misfit(&report) => {
+                                    Streamed::NeedsFullPass(FullPassReason::Misfit)
+                                }
+                                other => Streamed::Done(other),
+                            },
+                        };
+                        drop(streamer);
+                        if let Ok(mut done) = done.lock() {
+                            done.insert(vehicle, streamed);
+                        }
+                    }
+                });
+            }
+        });
+        let mut out = done.into_inner().unwrap_or_default();
+        if let Selection::Only(set) = &self.selection {
+            for vehicle in set {
+                out.entry(vehicle.clone()).or_insert_with(|| {
+                    Streamed::Done(Err(CalibrateError::NoTracks(vehicle.clone())))
+                });
+            }
+        }
+        out.into_iter().collect()
+    }
+}
+
+impl Streamer {
+    fn give_up(&mut self, reason: FullPassReason) {
+        if self.full_pass.is_none() {
+            self.full_pass = Some(reason);
+            // Nothing of the streaming state is needed any more.
+            self.aligner = Aligner::new(self.aligner.vehicle().clone(), Default::default());
+            self.own_pending = Vec::new();
+            for t in &mut self.targets {
+                t.waiting = Vec::new();
+            }
+            self.candidates = Vec::new();
+        }
+    }
+
+    /// Records a sample of bracketed stream `k`; false if it goes back in time.
+    fn advance(&mut self, k: usize, stamp_ns: u64) -> bool {
+        if self.newest[k].is_some_and(|t| stamp_ns < t) {
+            return false;
+        }
+        self.newest[k] = Some(stamp_ns);
+        true
+    }
+
+    fn push_own(
+        &mut self,
+        message: &Message,
+        config: &CalibrationConfig,
+        newest_ns: u64,
+        stream: &StreamConfig,
+    ) {
+        if let Message::Track(_) = message {
+            self.tracks += 1;
+        }
+        if self.full_pass.is_some() {
+            return;
+        }
+        match message {
+            Message::Camera(c) => {
+                if self.own_aligned_max_ns.is_some_and(|t| c.stamp_ns <= t) {
+                    return self.give_up(FullPassReason::LateIntrinsics("camera"));
+                }
+                self.aligner.push(message);
+            }
+            Message::Mount(m) => {
+                if self.own_aligned_max_ns.is_some_and(|t| m.stamp_ns <= t) {
+                    return self.give_up(FullPassReason::LateIntrinsics("mount"));
+                }
+                self.aligner.push(message);
+            }
+            Message::Attitude(a) => {
+                if !self.advance(0, a.stamp_ns) {
+                    return self.give_up(FullPassReason::StreamOutOfOrder("attitude"));
+                }
+                self.aligner.push(message);
+                self.resolve_own(config);
+            }
+            Message::Gimbal(g) => {
+                if !self.advance(1, g.stamp_ns) {
+                    return self.give_up(FullPassReason::StreamOutOfOrder("gimbal"));
+                }
+                self.aligner.push(message);
+                self.resolve_own(config);
+            }
+            Message::Track(t) => {
+                if t.stamp_ns < self.floor_ns {
+                    return self.give_up(FullPassReason::LateFrame);
+                }
+                self.own_pending.push(Pending {
+                    track: t.clone(),
+                    seq: self.tracks as u32,
+                });
+                self.resolve_own(config);
+            }
+            Message::Geo(_) => {}
+        }
+        self.prune(newest_ns, stream);
+    }
+
+    /// A geo message: the vehicle's own (`target` None) or its target number `target`'s.
+    fn push_geo(
+        &mut self,
+        message: &Message,
+        target: Option<u32>,
+        config: &CalibrationConfig,
+        newest_ns: u64,
+        stream: &StreamConfig,
+    ) {
+        let Message::Geo(g) = message else {
+            return;
+        };
+        if self.full_pass.is_some() {
+            return;
+        }
+        match target {
+            None => {
+                // In stamp order: the seed checked it.
+                self.newest[2] = Some(g.stamp_ns);
+                self.aligner.push(message);
+                self.resolve_own(config);
+            }
+            Some(k) => {
+                self.aligner.push(message);
+                let k = k as usize;
+                if self.targets[k].used_static
+                    && self
+                        .aligner
+                        .geo_state(&g.vehicle)
+                        .is_some_and(|(_, is_static)| !is_static)
+                {
+                    return self.give_up(FullPassReason::StaticTargetMoved(g.vehicle.clone()));
+                }
+                self.resolve_target(k, config, false);
+            }
+        }
+        self.prune(newest_ns, stream);
+    }
+
+    /// Aligns the own streams of every waiting frame they are final for: each bracketed
+    /// stream has a sample after the frame (later samples, in stamp order, come after it).
+    fn resolve_own(&mut self, config: &CalibrationConfig) {
+        if self.own_pending.is_empty() {
+            return;
+        }
+        let [Some(a), Some(b), Some(c)] = self.newest else {
+            return;
+        };
+        let final_before = a.min(b).min(c);
+        let mut i = 0;
+        while i < self.own_pending.len() {
+            if self.own_pending[i].track.stamp_ns < final_before {
+                let pending = self.own_pending.remove(i);
+                if let Some(k) = self.align_own(pending) {
+                    self.resolve_target(k, config, false);
+                }
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    /// Aligns the frame's own streams; the target it now waits for, if any.
+    fn align_own(&mut self, pending: Pending) -> Option<usize> {
+        let t = pending.track.stamp_ns;
+        self.own_aligned_max_ns = Some(self.own_aligned_max_ns.map_or(t, |m| m.max(t)));
+        match self.aligner.own_at(t) {
+            Ok(own) => {
+                let k = self.target_of(&pending.track);
+                self.targets[k].waiting.push((pending, own));
+                Some(k)
+            }
+            Err(reason) => {
+                *self.rejected.entry(reason.key()).or_default() += 1;
+                None
+            }
+        }
+    }
+
+    /// The index of the frame's target (a vehicle tracking itself gets its own entry).
+    fn target_of(&mut self, track: &Track) -> usize {
+        if let Some(&k) = self.target_index.get(&track.target) {
+            return k as usize;
+        }
+        let k = self.targets.len();
+        self.targets.push(TargetFrames {
+            id: track.target.clone(),
+            waiting: Vec::new(),
+            used_static: false,
+        });
+        self.target_index.insert(track.target.clone(), k as u32);
+        k
+    }
+
+    /// Aligns the frames waiting for target `k` whose target stream is final for them (a
+    /// surveyed point, or a fix after the frame); with `all`, every one (the log ended).
+    fn resolve_target(&mut self, k: usize, config: &CalibrationConfig, all: bool) {
+        if self.targets[k].waiting.is_empty() {
+            return;
+        }
+        let state = self.aligner.geo_state(&self.targets[k].id);
+        let final_before = match state {
+            _ if all => u64::MAX,
+            None => return,
+            Some((_, true)) => {
+                self.targets[k].used_static = true;
+                u64::MAX
+            }
+            Some((Some(newest), false)) => newest,
+            Some((None, false)) => return,
+        };
+        let mut waiting = std::mem::take(&mut self.targets[k].waiting);
+        waiting.retain(|(pending, own)| {
+            if pending.track.stamp_ns >= final_before && !all {
+                return true;
+            }
+            let result = self
+                .aligner
+                .align_target(own, &pending.track)
+                .and_then(|inputs| {
+                    Ok(build_observation(&inputs, config.geodesy, &config.weights)?)
+                });
+            match result {
+                Ok(observation) => {
+                    if self.candidates.last().is_none_or(|c| c.len() == CHUNK) {
+                        self.candidates.push(Vec::with_capacity(CHUNK));
+                    }
+                    if let Some(chunk) = self.candidates.last_mut() {
+                        chunk.push(Candidate {
+                            observation,
+                            seq: pending.seq,
+                            target: k as u32,
+                        });
+                    }
+                }
+                Err(reason) => *self.rejected.entry(reason.key()).or_default() += 1,
+            }
+            false
+        });
+        self.targets[k].waiting = waiting;
+    }
+
+    /// Drops the samples no waiting or future frame needs.
+    fn prune(&mut self, newest_ns: u64, stream: &StreamConfig) {
+        if newest_ns < self.pruned_at_ns.saturating_add(1_000_000_000) {
+            return;
+        }
+        self.pruned_at_ns = newest_ns;
+        let horizon = newest_ns.saturating_sub(stream.window_ns);
+        let own_floor = self
+            .own_pending
+            .iter()
+            .map(|p| p.track.stamp_ns)
+            .fold(horizon, u64::min)
+            .max(self.floor_ns);
+        self.floor_ns = own_floor;
+        self.aligner.prune_own_before(own_floor);
+        let vehicle = self.aligner.vehicle().clone();
+        self.aligner.prune_geo_before(&vehicle, own_floor);
+        for target in &self.targets {
+            if target.id == vehicle {
+                continue;
+            }
+            let floor = target
+                .waiting
+                .iter()
+                .map(|(p, _)| p.track.stamp_ns)
+                .fold(own_floor, u64::min);
+            self.aligner.prune_geo_before(&target.id, floor);
+        }
+    }
+
+    fn finish(
+        &mut self,
+        vehicle: &VehicleId,
+        config: &CalibrationConfig,
+        prior: &Prior,
+    ) -> Result<CalibrationReport, CalibrateError> {
+        let mut pending = std::mem::take(&mut self.own_pending);
+        pending.sort_by_key(|p| p.seq);
+        for p in pending {
+            self.align_own(p);
+        }
+        for k in 0..self.targets.len() {
+            self.resolve_target(k, config, true);
+        }
+        let chunks = std::mem::take(&mut self.candidates);
+        let mut candidates: Vec<Candidate> = Vec::with_capacity(chunks.iter().map(Vec::len).sum());
+        for chunk in chunks {
+            candidates.extend(chunk);
+        }
+        // The batch order: tracks by stamp, as read among equal stamps.
+        candidates.sort_by_key(|c| (c.observation.stamp_ns, c.seq));
+        let targets = &self.targets;
+        let tagged = candidates
+            .iter()
+            .map(|c| (c.observation, &targets[c.target as usize].id))
+            .collect();
+        calibrate_candidates(
+            vehicle,
+            tagged,
+            std::mem::take(&mut self.rejected),
+            config,
+            prior,
+        )
+    }
+}
+
+/// A vehicle's calibration from [`calibrate_log`].
+#[derive(Debug)]
+pub struct LogCalibration {
+    /// The calibrated vehicle.
+    pub vehicle: VehicleId,
+    /// The batch answer ([`crate::calibrate::calibrate_messages`] on the whole log).
+    pub result: Result<CalibrationReport, CalibrateError>,
+    /// Why it was calibrated from its whole streams in a second reading, if it was.
+    pub full_pass: Option<FullPassReason>,
+}
+
+/// Calibrates the selected vehicles of a log that `read` hands over message by message
+/// (each call reads the whole log once, in the same order). One reading, unless a vehicle
+/// needs its whole streams ([`Streamed::NeedsFullPass`]): then a second one keeps every
+/// geo message and those vehicles' messages, and calibrates each of them from those.
+pub fn calibrate_log<E>(
+    selection: Selection,
+    config: &CalibrationConfig,
+    stream: StreamConfig,
+    prior: &Prior,
+    mut read: impl FnMut(&mut dyn FnMut(&Message)) -> Result<(), E>,
+) -> Result<Vec<LogCalibration>, E> {
+    let mut pass = StreamingCalibration::new(selection, *config, stream);
+    read(&mut |m| pass.push(m))?;
+    let outcomes = pass.finish(prior);
+    let again: BTreeSet<VehicleId> = outcomes
+        .iter()
+        .filter(|(_, o)| matches!(o, Streamed::NeedsFullPass(_)))
+        .map(|(v, _)| v.clone())
+        .collect();
+    let mut kept: Vec<Message> = Vec::new();
+    if !again.is_empty() {
+        read(&mut |m| {
+            if matches!(m, Message::Geo(_)) || again.contains(m.vehicle()) {
+                kept.push(m.clone());
+            }
+        })?;
+    }
+    Ok(outcomes
+        .into_iter()
+        .map(|(vehicle, outcome)| match outcome {
+            Streamed::Done(result) => LogCalibration {
+                vehicle,
+                result,
+                full_pass: None,
+            },
+            Streamed::NeedsFullPass(reason) => LogCalibration {
+                result: crate::calibrate::calibrate_messages(&kept, &vehicle, config, prior),
+                vehicle,
+                full_pass: Some(reason),
+            },
+        })
+        .collect())
+}
