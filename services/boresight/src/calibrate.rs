@@ -140,6 +140,10 @@ pub struct Counts {
     pub bad_lines: usize,
     /// Rejected frames by reason.
     pub rejected_frames: BTreeMap<String, usize>,
+    /// Stream samples left out before any frame used them (implausible fixes,
+    /// conflicting stamps), by reason.
+    #[serde(default)]
+    pub rejected_samples: BTreeMap<String, u64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -197,6 +201,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
     };
+    if args.report.is_some() && !single {
+        bail!("--report DIR writes the report of one vehicle: give exactly one --vehicle");
+    }
     let report_dir = args
         .report
         .as_deref()
@@ -224,6 +231,20 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&output)?);
         } else {
             print_table(&output);
+        }
+        if let Some(dir) = report_dir {
+            // The plots replay every frame: the one vehicle's log is read whole for them.
+            let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
+            let written = dir.write(&boresight_report::Inputs {
+                log: &args.log,
+                messages: &input.messages,
+                vehicle: &vehicle,
+                config: &config.calibration,
+                prior: &prior,
+                report: &report,
+                bad_records: bad,
+            })?;
+            eprintln!("report written to {}", written.display());
         }
         return Ok(());
     }
@@ -274,18 +295,6 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             args.log.display(),
             skipped(bad)
         );
-    }
-    if let Some(dir) = report_dir {
-        let written = dir.write(&boresight_report::Inputs {
-            log: &args.log,
-            messages: &input.messages,
-            vehicle: &vehicle,
-            config: &config.calibration,
-            prior: &prior,
-            report: &report,
-            bad_records: input.bad,
-        })?;
-        eprintln!("report written to {}", written.display());
     }
     Ok(())
 }
@@ -372,6 +381,7 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
             rejected: bad_lines + report.rejected_total(),
             bad_lines,
             rejected_frames: report.rejected.clone(),
+            rejected_samples: report.rejected_samples.clone(),
         },
         optimal: Optimal {
             yaw_deg: deg(s.euler.yaw_rad),
@@ -433,24 +443,6 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
     }
 }
 
-fn cause_text(cause: MisfitCause) -> &'static str {
-    match cause {
-        MisfitCause::TimeOffset => "a time offset between streams (estimated below)",
-        MisfitCause::YawFollowsCourse => {
-            "the reported yaw follows the GNSS course: the autopilot reports course as heading \
-             (the estimate is biased by the crab angle; log the true heading)"
-        }
-        MisfitCause::LeverArm => "the logged lever arm does not match (correction below)",
-        MisfitCause::CameraModel => {
-            "the logged camera model does not match: residuals grow with the pixel's offset \
-             from the principal point (focal length or principal point; check the intrinsics)"
-        }
-        MisfitCause::Unexplained => {
-            "none the data can show (manoeuvre-dependent attitude error, …)"
-        }
-    }
-}
-
 fn stream_text(stream: OffsetStream) -> &'static str {
     match stream {
         OffsetStream::Tracker => "tracker stamps",
@@ -478,6 +470,15 @@ fn print_table(o: &Output) {
         .map(|(k, v)| format!("{k} ({v})"))
         .collect();
     println!("  targets: {}", targets.join(", "));
+    if !o.observations.rejected_samples.is_empty() {
+        let samples: Vec<String> = o
+            .observations
+            .rejected_samples
+            .iter()
+            .map(|(k, v)| format!("{v} {k}"))
+            .collect();
+        println!("  stream samples left out: {}", samples.join(", "));
+    }
     for s in &o.suspect_targets {
         println!(
             "  SUSPECT target {}: its broadcast positions disagree with the pod ({:.0} % of its \
@@ -518,7 +519,7 @@ fn print_table(o: &Output) {
             100.0 * d.outlier_share
         );
         for cause in &d.causes {
-            println!("    likely cause: {}", cause_text(*cause));
+            println!("    likely cause: {}", cause.describe());
         }
         for t in &d.time_offsets {
             println!(

@@ -98,6 +98,25 @@ pub enum MisfitCause {
     Unexplained,
 }
 
+impl MisfitCause {
+    /// What the cause means, in a sentence for a person (the calibrate table, the report).
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::TimeOffset => "a time offset between the tracker and the gimbal/attitude streams",
+            Self::YawFollowsCourse => {
+                "the reported yaw follows the GNSS course: the autopilot reports course as \
+                 heading (the estimate is biased by the crab angle; log the true heading)"
+            }
+            Self::LeverArm => "the logged lever arm does not match",
+            Self::CameraModel => {
+                "the logged camera model does not match: residuals grow with the pixel's \
+                 offset from the principal point (check the focal length and intrinsics)"
+            }
+            Self::Unexplained => "none the data can show (manoeuvre-dependent attitude error, …)",
+        }
+    }
+}
+
 /// How the camera differs from its logged model, as the residuals show it: measured
 /// normalised image coordinates `m = k·x + b` of the true ones `x`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

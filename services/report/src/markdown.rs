@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-use boresight_engine::diagnose::{MisfitCause, OffsetStream};
+use boresight_engine::diagnose::OffsetStream;
 use boresight_schemas::VehicleId;
 
 use crate::Inputs;
@@ -32,21 +32,6 @@ fn reason_text(key: &str) -> &'static str {
         }
         k if k.ends_with("_gap") => "samples around the frame too far apart",
         _ => "",
-    }
-}
-
-fn cause_text(cause: MisfitCause) -> &'static str {
-    match cause {
-        MisfitCause::TimeOffset => "a time offset between streams",
-        MisfitCause::YawFollowsCourse => {
-            "the reported yaw follows the GNSS course (the autopilot reports course as heading)"
-        }
-        MisfitCause::LeverArm => "the logged lever arm does not match",
-        MisfitCause::CameraModel => {
-            "the logged camera model does not match (residuals grow with the pixel's offset \
-             from the principal point)"
-        }
-        MisfitCause::Unexplained => "none the data can show",
     }
 }
 
@@ -242,7 +227,7 @@ pub(crate) fn render(
         ));
         line(String::new());
         for cause in &d.causes {
-            line(format!("- likely cause: {}", cause_text(*cause)));
+            line(format!("- likely cause: {}", cause.describe()));
         }
         for t in &d.time_offsets {
             line(format!(
