@@ -38,24 +38,40 @@ fn bridge(frames: impl IntoIterator<Item = (u8, u8, MavMessage)>) {
     for (system, component, message) in frames {
         receipt_ns += 10_000_000;
         for out in bridge.push(receipt_ns, system, component, &message) {
-            out.validate().expect("the bridge emits only valid messages");
+            out.validate()
+                .expect("the bridge emits only valid messages");
         }
     }
 }
 
 fuzz_target!(|bytes: &[u8]| {
     // A stream cut at a point the input chooses.
-    let cut = bytes.first().map_or(0, |&b| usize::from(b)).min(bytes.len());
+    let cut = bytes
+        .first()
+        .map_or(0, |&b| usize::from(b))
+        .min(bytes.len());
     let mut stream = StreamDecoder::new();
     let mut frames = stream.push_stream(&bytes[..cut]);
     frames.extend(stream.push_stream(&bytes[cut..]));
     assert_eq!(stream.stats().frames as usize, frames.len());
-    bridge(frames.into_iter().map(|f| (f.system_id, f.component_id, f.message)));
+    bridge(
+        frames
+            .into_iter()
+            .map(|f| (f.system_id, f.component_id, f.message)),
+    );
 
     let mut datagrams = StreamDecoder::new();
     let frames = datagrams.push_datagram(bytes);
-    bridge(frames.into_iter().map(|f| (f.system_id, f.component_id, f.message)));
+    bridge(
+        frames
+            .into_iter()
+            .map(|f| (f.system_id, f.component_id, f.message)),
+    );
 
     let records: Vec<_> = TlogReader::new(bytes).collect();
-    bridge(records.into_iter().map(|r| (r.frame.system_id, r.frame.component_id, r.frame.message)));
+    bridge(
+        records
+            .into_iter()
+            .map(|r| (r.frame.system_id, r.frame.component_id, r.frame.message)),
+    );
 });

@@ -51,9 +51,14 @@ macro_rules! check {
         if let Ok(message) = sample.to_message($vehicle) {
             message.validate().expect("a converted sample is valid");
         }
-        let fleet = FleetSample { vehicle: $slot, sample };
+        let fleet = FleetSample {
+            vehicle: $slot,
+            sample,
+        };
         if let Ok(message) = fleet.to_message() {
-            message.validate().expect("a converted fleet sample is valid");
+            message
+                .validate()
+                .expect("a converted fleet sample is valid");
         }
     }};
 }
@@ -64,12 +69,22 @@ fuzz_target!(|bytes: &[u8]| {
     let slot = f.slot();
     match f.u8() % 6 {
         0 => check!(
-            AttitudeSample { stamp_ns: f.u64(), yaw_rad: f.f64(), pitch_rad: f.f64(), roll_rad: f.f64() },
+            AttitudeSample {
+                stamp_ns: f.u64(),
+                yaw_rad: f.f64(),
+                pitch_rad: f.f64(),
+                roll_rad: f.f64()
+            },
             slot,
             &vehicle,
         ),
         1 => check!(
-            GimbalSample { stamp_ns: f.u64(), yaw_rad: f.f64(), pitch_rad: f.f64(), roll_rad: f.f64() },
+            GimbalSample {
+                stamp_ns: f.u64(),
+                yaw_rad: f.f64(),
+                pitch_rad: f.f64(),
+                roll_rad: f.f64()
+            },
             slot,
             &vehicle,
         ),
@@ -88,7 +103,12 @@ fuzz_target!(|bytes: &[u8]| {
             &vehicle,
         ),
         3 => check!(
-            TrackSample { stamp_ns: f.u64(), pixel: f.f64s(), target: f.take(), target_len: f.u8() },
+            TrackSample {
+                stamp_ns: f.u64(),
+                pixel: f.f64s(),
+                target: f.take(),
+                target_len: f.u8()
+            },
             slot,
             &vehicle,
         ),
@@ -103,6 +123,13 @@ fuzz_target!(|bytes: &[u8]| {
             slot,
             &vehicle,
         ),
-        _ => check!(MountSample { stamp_ns: f.u64(), lever_arm_m: f.f64s() }, slot, &vehicle),
+        _ => check!(
+            MountSample {
+                stamp_ns: f.u64(),
+                lever_arm_m: f.f64s()
+            },
+            slot,
+            &vehicle
+        ),
     }
 });
