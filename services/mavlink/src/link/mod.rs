@@ -3,15 +3,17 @@
 //!
 //! | URL | what [`open`] does | who the replies go to |
 //! |---|---|---|
-//! | `udpin:IP:PORT` | binds (port 0: any free port, logged as `UDP listening`) | the last sender; nobody before the first datagram |
-//! | `udpout:HOST:PORT` | resolves HOST, binds an ephemeral port | HOST:PORT, then the last sender |
+//! | `udpin:IP:PORT` | binds (port 0: any free port, logged as `UDP listening`) | the last sender of an accepted frame; nobody before |
+//! | `udpout:HOST:PORT` | resolves HOST, binds an ephemeral port | HOST:PORT, then the last sender of an accepted frame |
 //! | `tcp:HOST:PORT` | nothing yet: connects at the first [`MavLink::receive`] | the server |
 //! | `serial:PATH:BAUD` | opens the port (8N1, no flow control) at once, so a wrong path or a missing permission fails here | the port |
 //!
 //! **Peer following (UDP).** Both UDP forms send to the address of the latest datagram
-//! received, like MAVProxy's `udpin`: a ground station or router that restarts on another
-//! port, or an autopilot answering from a different socket, is followed without a
-//! restart. A `udpin` link has nobody to send to until someone speaks;
+//! that brought a frame the caller accepted ([`MavLink::confirm_sender`], after decoding
+//! and, on a signed link, verifying), like MAVProxy's `udpin`: a ground station or router
+//! that restarts on another port, or an autopilot answering from a different socket, is
+//! followed without a restart, and noise or forged frames from elsewhere do not take the
+//! link over. A `udpin` link has nobody to send to until someone speaks;
 //! [`MavLink::send`] then says [`LinkSendError::NoPeer`] and nothing is sent.
 //!
 //! **Reopening (TCP, serial).** A byte-stream link that the other end closes (a rebooted
@@ -54,7 +56,9 @@
 //!     frames = autopilot.receive(&mut buf)?.decode(&buf, &mut decoder);
 //! }
 //! assert_eq!((frames[0].system_id, frames[0].component_id), (1, 191));
-//! // The autopilot now knows whom to answer.
+//! // The frame was good: its sender is whom the autopilot answers.
+//! assert!(!autopilot.is_connected());
+//! autopilot.confirm_sender();
 //! assert!(autopilot.is_connected());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
