@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{ValidationError, VehicleId};
+use crate::{MessageKind, ValidationError, VehicleId};
 
 /// The latest calibration of one vehicle's pod (zenoh `boresight/v1/<vehicle>/calibration`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -85,6 +85,16 @@ pub struct Status {
     /// by reason key, in key order. Frames are in `rejected`.
     #[serde(default)]
     pub rejected_samples: Vec<(String, u64)>,
+    /// Own-stream samples lost before the calibrator read them: gaps in a producer's
+    /// sample count (a calibrator that falls behind, e.g. stopped, loses the oldest
+    /// samples). On the fleet services the count is the host's, of any hosted vehicle.
+    #[serde(default)]
+    pub lost_own_samples: u64,
+    /// Own streams on which more than one producer published in the last few seconds
+    /// (two processes claiming the vehicle's attitude, say), in kind order; empty when
+    /// each stream has one producer.
+    #[serde(default)]
+    pub multiple_producers: Vec<MessageKind>,
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {

@@ -124,8 +124,10 @@ pub enum Message {
     Track(Track),
 }
 
-/// The kind of a [`Message`], as written in the log's `"type"` field.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// The kind of a [`Message`], as written in the log's `"type"` field (serde writes the
+/// same string).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum MessageKind {
     /// `"camera"`.
     Camera,

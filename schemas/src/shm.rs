@@ -382,6 +382,19 @@ mod tests {
     }
 }
 
+/// The user header of every own-stream sample: how many samples (slice elements, on a
+/// fleet service) its publisher port had sent on that service before this one. A
+/// subscriber that sees the count jump from one sample to the next of the same publisher
+/// knows how many it lost (iceoryx2's safe overflow drops the oldest samples of a
+/// subscriber that falls behind, silently).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("boresight.v1.SentBefore")]
+#[repr(C)]
+pub struct SentBefore {
+    /// Samples sent before this one by the same publisher port.
+    pub samples: u64,
+}
+
 /// A vehicle id in a fixed-size slot: what fleet samples carry instead of a service name.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, ZeroCopySend)]
 #[type_name("boresight.v1.IdSlot")]

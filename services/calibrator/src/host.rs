@@ -28,7 +28,7 @@ use boresight_schemas::{Calibration, Message, Status, VehicleId};
 use boresight_transport::bus::{
     Answering, Bus, BusError, Every, Latest, PayloadError, Presence, TypedPublisher,
 };
-use boresight_transport::shm::{self, Inputs, ReceiveOptions, Received, ShmError};
+use boresight_transport::shm::{self, Batch, Inputs, ReceiveOptions, ShmError, StreamEvent};
 use tokio::sync::{mpsc, watch};
 
 use crate::persist::Persister;
@@ -71,7 +71,7 @@ pub struct HostReport {
 }
 
 enum Event {
-    Own(Vec<Received>),
+    Own(Batch),
     Geo(Result<Message, PayloadError>),
     Presence(VehicleId, bool),
 }
@@ -298,7 +298,8 @@ impl Loop {
         let now = Instant::now();
         match event {
             Event::Own(batch) => {
-                for (vehicle, message) in batch {
+                self.notes(&batch.notes, now);
+                for (vehicle, message) in batch.samples {
                     let Some(vehicle) = vehicle else {
                         // A fleet sample whose own id slot is unreadable belongs to nobody.
                         continue;
@@ -327,6 +328,24 @@ impl Loop {
             }
         }
         Ok(())
+    }
+
+    /// What the receiver noticed about the streams. Losses on the fleet services are
+    /// the host's: they may be any hosted vehicle's samples, so every one counts them.
+    fn notes(&mut self, notes: &[shm::StreamNote], now: Instant) {
+        for note in notes {
+            let slots: Vec<usize> = match &note.vehicle {
+                Some(v) => self.index.get(v).copied().into_iter().collect(),
+                None => (0..self.slots.len()).collect(),
+            };
+            for k in slots {
+                let c = &mut self.slots[k].calibrator;
+                match note.event {
+                    StreamEvent::Lost(n) => c.on_lost_own(n, now),
+                    StreamEvent::SeveralProducers => c.on_several_producers(note.stream, now),
+                }
+            }
+        }
     }
 
     async fn own(&mut self, k: usize, message: &Message, now: Instant) -> Result<(), HostError> {

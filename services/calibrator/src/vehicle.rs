@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use boresight_engine::online::{OnlineCalibrator, PersistedState};
-use boresight_schemas::{Calibration, Message, Status, VehicleId};
+use boresight_schemas::{Calibration, Message, MessageKind, Status, VehicleId};
 
 use crate::persist;
 use crate::settings::HostConfig;
@@ -28,7 +28,14 @@ struct Counters {
     own_messages: u64,
     peer_fixes: u64,
     bad_payloads: u64,
+    lost_own_samples: u64,
 }
+
+/// A stream reported with several producers stays flagged this long after the last
+/// report (reports come at most once a second while the producers alternate).
+const SEVERAL_HOLD: Duration = Duration::from_secs(10);
+/// Warnings about several producers or lost samples: at most one per this long.
+const WARN_EVERY: Duration = Duration::from_secs(30);
 
 /// What one tick produced.
 #[derive(Debug)]
@@ -56,6 +63,10 @@ pub struct VehicleCalibrator {
     silence: Duration,
     frame_wait: Duration,
     change_gate_sigma: f64,
+    /// Own streams with several producers: when last reported.
+    several: BTreeMap<MessageKind, Instant>,
+    warned_several: Option<Instant>,
+    warned_lost: Option<Instant>,
 }
 
 impl VehicleCalibrator {
@@ -89,6 +100,9 @@ impl VehicleCalibrator {
             silence: secs(config.serve.target_silence_s),
             frame_wait: secs(config.online.frame_wait_s),
             change_gate_sigma: config.online.change_gate_sigma,
+            several: BTreeMap::new(),
+            warned_several: None,
+            warned_lost: None,
         }
     }
 
@@ -135,6 +149,28 @@ impl VehicleCalibrator {
         tracing::debug!(vehicle = %self.vehicle, "bad own-stream sample: {reason}");
     }
 
+    /// Counts own-stream samples that were sent and never received (the receiver fell
+    /// behind); warns at most every 30 s.
+    pub fn on_lost_own(&mut self, samples: u64, now: Instant) {
+        self.counters.lost_own_samples += samples;
+        if self.warned_lost.is_none_or(|t| now.duration_since(t) >= WARN_EVERY) {
+            self.warned_lost = Some(now);
+            tracing::warn!(vehicle = %self.vehicle, lost = samples, total = self.counters.lost_own_samples,
+                "own-stream samples lost before the calibrator read them (it fell behind: stopped, or starved of CPU)");
+        }
+    }
+
+    /// More than one producer publishes `stream` (a second bridge or replay, a forger on
+    /// the vehicle): flagged in the status while it lasts; warns at most every 30 s.
+    pub fn on_several_producers(&mut self, stream: MessageKind, now: Instant) {
+        self.several.insert(stream, now);
+        if self.warned_several.is_none_or(|t| now.duration_since(t) >= WARN_EVERY) {
+            self.warned_several = Some(now);
+            tracing::warn!(vehicle = %self.vehicle, stream = stream.as_str(),
+                "more than one producer publishes this own stream: samples that disagree are rejected, but check what else runs on the vehicle");
+        }
+    }
+
     /// Takes a followed target's fix (already checked against its key).
     pub fn on_target_geo(&mut self, message: &Message, now: Instant) {
         self.counters.peer_fixes += 1;
@@ -168,6 +204,8 @@ impl VehicleCalibrator {
     /// The periodic work: align what waits, solve, judge targets, report. `dropped`
     /// counts events the host could not deliver.
     pub fn tick(&mut self, now: Instant, dropped: u64) -> Tick {
+        self.several
+            .retain(|_, at| now.duration_since(*at) <= SEVERAL_HOLD);
         self.process();
         if now.duration_since(self.last_own) > self.frame_wait && self.calibrator.pending() > 0 {
             // The streams stopped (end of a flight or a replay): what is queued will get
@@ -261,6 +299,8 @@ impl VehicleCalibrator {
             rejected,
             suspect_targets: self.calibrator.suspect_targets().cloned().collect(),
             rejected_samples: self.calibrator.rejected_samples().into_iter().collect(),
+            lost_own_samples: self.counters.lost_own_samples,
+            multiple_producers: self.several.keys().copied().collect(),
         }
     }
 }

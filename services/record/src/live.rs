@@ -287,11 +287,16 @@ async fn subscribe_and_wait(
                         &receive,
                         &stop,
                         || {
-                            let _ = ready_tx.send(());
+                            ready_tx.send(()).ok();
                         },
                         |batch| {
                             let t = now_ns();
-                            batch.into_iter().all(|(_, m)| {
+                            for note in &batch.notes {
+                                if let shm::StreamEvent::Lost(n) = note.event {
+                                    tracing::warn!(stream = note.stream.as_str(), lost = n, "own-stream samples lost before the recorder read them");
+                                }
+                            }
+                            batch.samples.into_iter().all(|(_, m)| {
                                 let event = match m {
                                     Ok(m) => Event::Own(m, t),
                                     Err(_) => Event::Bad,

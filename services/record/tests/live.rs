@@ -82,6 +82,8 @@ async fn what_a_peer_publishes_is_in_the_finished_file() {
             rejected: vec![("not_bracketed".into(), 3)],
             suspect_targets: vec![],
             rejected_samples: vec![],
+            lost_own_samples: 0,
+            multiple_producers: vec![],
         })
         .await
         .unwrap();

@@ -88,7 +88,7 @@ fn iceoryx2_hop() {
         _ => unreachable!(),
     };
 
-    let ours_sub = OwnSubscriber::new(&node, &names, &uav).expect("subscriber");
+    let mut ours_sub = OwnSubscriber::new(&node, &names, &uav).expect("subscriber");
     let ours_pub = OwnPublisher::new(&node, &names, &uav).expect("publisher");
     let message = attitude();
 

@@ -11,5 +11,6 @@
 pub mod access;
 pub mod bus;
 pub mod names;
+pub mod producers;
 pub mod shm;
 pub mod zconfig;

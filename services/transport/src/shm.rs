@@ -32,7 +32,7 @@
 //! let names = Names::new(format!("doc/shm/{}", std::process::id()));
 //! let uav = VehicleId::new("uav-1").unwrap();
 //! let node = node("doc-example").unwrap();
-//! let subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
+//! let mut subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
 //! let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
 //! let attitude = Message::Attitude(Attitude {
 //!     vehicle: uav.clone(),
@@ -51,13 +51,14 @@ use std::collections::{BTreeSet, HashMap};
 use std::error::Error as StdError;
 use std::fmt::Debug;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use boresight_schemas::shm::{
     AttitudeSample, CameraSample, FleetSample, GeoSample, GimbalSample, IdSlot, MountSample,
-    SampleError, ToMessage, TrackSample,
+    SampleError, SentBefore, ToMessage, TrackSample,
 };
-use boresight_schemas::{Message, VehicleId};
+use boresight_schemas::{Message, MessageKind, VehicleId};
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -66,6 +67,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 use crate::names::{Names, OwnStream};
+use crate::producers::{Alternation, Gaps};
 
 /// Settings every opener of a service must agree on (iceoryx2 refuses to open a service
 /// with stricter settings than it was created with).
@@ -226,7 +228,7 @@ fn transfer_err<E: StdError + Send + Sync + 'static>(name: &str) -> impl FnOnce(
 }
 
 type Factory<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, SentBefore>;
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn open<T: Debug + ZeroCopySend + 'static>(
@@ -236,6 +238,7 @@ fn open<T: Debug + ZeroCopySend + 'static>(
 ) -> Result<Factory<T>, ShmError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
+        .user_header::<SentBefore>()
         .max_publishers(settings::MAX_PUBLISHERS)
         .max_subscribers(settings::MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(settings::BUFFER)
@@ -311,7 +314,8 @@ impl WakeListener {
 struct Out<T: Debug + ZeroCopySend + 'static> {
     name: String,
     _factory: Factory<T>,
-    port: Publisher<ipc::Service, T, ()>,
+    port: Publisher<ipc::Service, T, SentBefore>,
+    sent: std::cell::Cell<u64>,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
@@ -325,14 +329,19 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
             name,
             _factory: factory,
             port,
+            sent: std::cell::Cell::new(0),
         })
     }
 
     fn send(&self, value: T) -> Result<(), ShmError> {
-        self.port
-            .send_copy(value)
-            .map(|_| ())
-            .map_err(transfer_err(&self.name))
+        let mut sample = self.port.loan_uninit().map_err(transfer_err(&self.name))?;
+        sample.user_header_mut().samples = self.sent.get();
+        sample
+            .write_payload(value)
+            .send()
+            .map_err(transfer_err(&self.name))?;
+        self.sent.set(self.sent.get() + 1);
+        Ok(())
     }
 
     /// Hands history to subscribers that connected since the last send.
@@ -345,7 +354,8 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Out<T> {
 struct In<T: Debug + ZeroCopySend + 'static> {
     name: String,
     _factory: Factory<T>,
-    port: Subscriber<ipc::Service, T, ()>,
+    port: Subscriber<ipc::Service, T, SentBefore>,
+    watch: Watch,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
@@ -359,18 +369,93 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> In<T> {
             name,
             _factory: factory,
             port,
+            watch: Watch::default(),
         })
     }
 
-    fn drain(&self, mut each: impl FnMut(T)) -> Result<usize, ShmError> {
+    fn drain(&mut self, mut each: impl FnMut(T)) -> Result<usize, ShmError> {
         let mut n = 0;
+        let now = Instant::now();
         loop {
             let received = self.port.receive().map_err(transfer_err(&self.name))?;
             let Some(sample) = received else { return Ok(n) };
+            let publisher = sample.header().publisher_id();
+            self.watch
+                .saw(publisher, sample.user_header().samples, 1, now);
             each(*sample.payload());
             n += 1;
         }
     }
+}
+
+/// One stream's producers as a subscriber sees them ([`crate::producers`]).
+#[derive(Debug, Default)]
+struct Watch {
+    gaps: Gaps<UniquePublisherId>,
+    who: Alternation<UniquePublisherId>,
+    /// When several producers were last reported: at most once per [`NOTE_EVERY`].
+    noted: Option<Instant>,
+    several: bool,
+}
+
+/// Several producers on one stream are reported at most this often.
+const NOTE_EVERY: Duration = Duration::from_secs(1);
+
+impl Watch {
+    fn saw(&mut self, publisher: UniquePublisherId, before: u64, len: u64, now: Instant) {
+        self.gaps.saw(publisher, before, len);
+        if self.who.saw(publisher, now) {
+            self.several = true;
+        }
+    }
+
+    /// Moves what this stream has to report into `notes`.
+    fn take(&mut self, vehicle: Option<&VehicleId>, stream: MessageKind, now: Instant, notes: &mut Vec<StreamNote>) {
+        let lost = self.gaps.take_lost();
+        if lost > 0 {
+            notes.push(StreamNote {
+                vehicle: vehicle.cloned(),
+                stream,
+                event: StreamEvent::Lost(lost),
+            });
+        }
+        self.take_several(vehicle, stream, now, notes);
+    }
+
+    fn take_several(&mut self, vehicle: Option<&VehicleId>, stream: MessageKind, now: Instant, notes: &mut Vec<StreamNote>) {
+        let due = self
+            .noted
+            .is_none_or(|t| now.saturating_duration_since(t) >= NOTE_EVERY);
+        if self.several && due {
+            self.several = false;
+            self.noted = Some(now);
+            notes.push(StreamNote {
+                vehicle: vehicle.cloned(),
+                stream,
+                event: StreamEvent::SeveralProducers,
+            });
+        }
+    }
+}
+
+/// Something a receiver noticed about one own stream.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StreamNote {
+    /// Whose stream; `None` for a fleet service's losses, which may be any vehicle's.
+    pub vehicle: Option<VehicleId>,
+    /// Which stream.
+    pub stream: MessageKind,
+    /// What happened.
+    pub event: StreamEvent,
+}
+
+/// What a receiver noticed about one own stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StreamEvent {
+    /// This many samples were sent and never received (the subscriber fell behind).
+    Lost(u64),
+    /// More than one producer publishes it (reported at most once a second).
+    SeveralProducers,
 }
 
 /// Publishes one vehicle's own streams and wakes its calibrator.
@@ -480,7 +565,7 @@ impl OwnSubscriber {
 
     /// Hands every waiting sample of one stream, converted and validated, to `each`.
     pub fn drain_stream(
-        &self,
+        &mut self,
         stream: OwnStream,
         mut each: impl FnMut(Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
@@ -498,7 +583,7 @@ impl OwnSubscriber {
     /// Hands every waiting sample, converted and validated, to `each`; returns how many.
     /// Camera and mount come first so that frames find their intrinsics.
     pub fn drain(
-        &self,
+        &mut self,
         mut each: impl FnMut(Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
         let mut n = 0;
@@ -506,6 +591,19 @@ impl OwnSubscriber {
             n += self.drain_stream(stream, &mut each)?;
         }
         Ok(n)
+    }
+
+    /// Moves what the streams have to report since the last call (lost samples, several
+    /// producers) into `notes`.
+    pub fn take_notes(&mut self, notes: &mut Vec<StreamNote>) {
+        let now = Instant::now();
+        let v = Some(&self.vehicle);
+        self.camera.watch.take(v, MessageKind::Camera, now, notes);
+        self.mount.watch.take(v, MessageKind::Mount, now, notes);
+        self.attitude.watch.take(v, MessageKind::Attitude, now, notes);
+        self.gimbal.watch.take(v, MessageKind::Gimbal, now, notes);
+        self.geo.watch.take(v, MessageKind::Geo, now, notes);
+        self.track.watch.take(v, MessageKind::Track, now, notes);
     }
 }
 
@@ -526,6 +624,7 @@ fn open_fleet<T: Debug + ZeroCopySend + 'static>(
 ) -> Result<Factory<[FleetSample<T>]>, ShmError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[FleetSample<T>]>()
+        .user_header::<SentBefore>()
         .max_publishers(settings::MAX_PUBLISHERS)
         .max_subscribers(settings::FLEET_MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(settings::FLEET_BUFFER)
@@ -538,8 +637,9 @@ fn open_fleet<T: Debug + ZeroCopySend + 'static>(
 struct SliceOut<T: Debug + ZeroCopySend + 'static> {
     name: String,
     _factory: Factory<[FleetSample<T>]>,
-    port: Publisher<ipc::Service, [FleetSample<T>], ()>,
+    port: Publisher<ipc::Service, [FleetSample<T>], SentBefore>,
     pending: Vec<FleetSample<T>>,
+    sent: u64,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
@@ -556,6 +656,7 @@ impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
             _factory: factory,
             port,
             pending: Vec::new(),
+            sent: 0,
         })
     }
 
@@ -570,12 +671,14 @@ impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
         if n == 0 {
             return Ok(0);
         }
-        let loan = self
+        let mut loan = self
             .port
             .loan_slice_uninit(n)
             .map_err(transfer_err(&self.name))?;
+        loan.user_header_mut().samples = self.sent;
         let sample = loan.write_from_slice(&self.pending);
         sample.send().map_err(transfer_err(&self.name))?;
+        self.sent += n as u64;
         self.pending.clear();
         Ok(n)
     }
@@ -584,7 +687,10 @@ impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
 struct SliceIn<T: Debug + ZeroCopySend + 'static> {
     name: String,
     _factory: Factory<[FleetSample<T>]>,
-    port: Subscriber<ipc::Service, [FleetSample<T>], ()>,
+    port: Subscriber<ipc::Service, [FleetSample<T>], SentBefore>,
+    /// Losses are the service's (slices carry many vehicles); producers are per vehicle.
+    gaps: Gaps<UniquePublisherId>,
+    owners: HashMap<IdSlot, Watch, foldhash::fast::FixedState>,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
@@ -598,22 +704,40 @@ impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
             name,
             _factory: factory,
             port,
+            gaps: Gaps::default(),
+            owners: HashMap::default(),
         })
     }
 
     fn drain(
-        &self,
+        &mut self,
         ids: &mut FleetIds,
         each: &mut impl FnMut(Option<VehicleId>, Result<Message, SampleError>),
     ) -> Result<usize, ShmError> {
         let mut n = 0;
+        let now = Instant::now();
         loop {
             let received = self.port.receive().map_err(transfer_err(&self.name))?;
             let Some(slice) = received else { return Ok(n) };
+            let publisher = slice.header().publisher_id();
+            let len = slice.payload().len() as u64;
+            self.gaps.saw(publisher, slice.user_header().samples, len);
+            let mut last_slot = None;
             for s in slice.payload() {
                 n += 1;
                 match ids.resolve(&s.vehicle) {
                     Ok(Some(vehicle)) => {
+                        // Consecutive samples of one vehicle in one slice: one check.
+                        if last_slot != Some(s.vehicle) {
+                            last_slot = Some(s.vehicle);
+                            if self.owners.len() >= FLEET_IDS_MAX {
+                                self.owners.clear();
+                            }
+                            self.owners
+                                .entry(s.vehicle)
+                                .or_default()
+                                .saw(publisher, 0, 0, now);
+                        }
                         let message = s.sample.to_message(&vehicle);
                         each(Some(vehicle), message);
                     }
@@ -621,6 +745,23 @@ impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
                     Err(e) if ids.only.is_none() => each(None, Err(e)),
                     Err(_) => {}
                 }
+            }
+        }
+    }
+
+    fn take_notes(&mut self, stream: MessageKind, ids: &FleetIds, now: Instant, notes: &mut Vec<StreamNote>) {
+        let lost = self.gaps.take_lost();
+        if lost > 0 {
+            notes.push(StreamNote {
+                vehicle: None,
+                stream,
+                event: StreamEvent::Lost(lost),
+            });
+        }
+        for (slot, watch) in &mut self.owners {
+            if watch.several {
+                let vehicle = ids.known.get(slot).cloned().flatten();
+                watch.take_several(vehicle.as_ref(), stream, now, notes);
             }
         }
     }
@@ -773,6 +914,19 @@ impl FleetSubscriber {
         n += self.track.drain(ids, &mut each)?;
         Ok(n)
     }
+
+    /// Moves what the streams have to report since the last call into `notes`: lost
+    /// samples (of the service, so with no vehicle) and vehicles with several producers.
+    pub fn take_notes(&mut self, notes: &mut Vec<StreamNote>) {
+        let now = Instant::now();
+        let ids = &self.ids;
+        self.camera.take_notes(MessageKind::Camera, ids, now, notes);
+        self.mount.take_notes(MessageKind::Mount, ids, now, notes);
+        self.attitude.take_notes(MessageKind::Attitude, ids, now, notes);
+        self.gimbal.take_notes(MessageKind::Gimbal, ids, now, notes);
+        self.geo.take_notes(MessageKind::Geo, ids, now, notes);
+        self.track.take_notes(MessageKind::Track, ids, now, notes);
+    }
 }
 
 /// Where a receiver takes its vehicles' own streams from.
@@ -790,6 +944,22 @@ pub enum Inputs {
 /// One received sample: whose it is, and the message or why it is unusable. The vehicle
 /// is `None` when a fleet sample's own id slot is unreadable.
 pub type Received = (Option<VehicleId>, Result<Message, SampleError>);
+
+/// What one wake of [`receive`] drained: the samples, and what the streams reported.
+#[derive(Debug, Default)]
+pub struct Batch {
+    /// The samples, in the order drained.
+    pub samples: Vec<Received>,
+    /// Lost samples and several producers, since the last batch.
+    pub notes: Vec<StreamNote>,
+}
+
+impl Batch {
+    /// True when there is nothing to hand over.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty() && self.notes.is_empty()
+    }
+}
 
 /// How [`receive`] behaves.
 #[derive(Clone, Debug)]
@@ -809,12 +979,15 @@ struct BatchSize {
 }
 
 impl BatchSize {
-    fn batch(&self) -> Vec<Received> {
-        Vec::with_capacity(self.last + self.last / 8)
+    fn batch(&self) -> Batch {
+        Batch {
+            samples: Vec::with_capacity(self.last + self.last / 8),
+            notes: Vec::new(),
+        }
     }
 
-    fn saw(&mut self, batch: &[Received]) {
-        self.last = batch.len();
+    fn saw(&mut self, batch: &Batch) {
+        self.last = batch.samples.len();
     }
 }
 
@@ -828,7 +1001,7 @@ pub fn receive(
     options: &ReceiveOptions,
     stop: &AtomicBool,
     on_ready: impl FnOnce(),
-    mut on_batch: impl FnMut(Vec<Received>) -> bool,
+    mut on_batch: impl FnMut(Batch) -> bool,
 ) -> Result<(), ShmError> {
     let node = node(&options.node_name)?;
     let waitset = WaitSetBuilder::new()
@@ -840,13 +1013,14 @@ pub fn receive(
         .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
     match inputs {
         Inputs::Vehicles(vehicles) => {
-            let mut ports = Vec::with_capacity(vehicles.len());
+            let mut subscribers = Vec::with_capacity(vehicles.len());
+            let mut wakes = Vec::with_capacity(vehicles.len());
             for v in vehicles {
-                let listener = WakeListener::new(&node, &names.own_wake(v))?;
-                ports.push((OwnSubscriber::new(&node, names, v)?, listener));
+                wakes.push(WakeListener::new(&node, &names.own_wake(v))?);
+                subscribers.push(OwnSubscriber::new(&node, names, v)?);
             }
-            let mut guards = Vec::with_capacity(ports.len());
-            for (_, wake) in &ports {
+            let mut guards = Vec::with_capacity(wakes.len());
+            for wake in &wakes {
                 guards.push(
                     waitset
                         .attach_notification(&wake.listener)
@@ -854,7 +1028,7 @@ pub fn receive(
                 );
             }
             on_ready();
-            let mut woken = vec![false; ports.len()];
+            let mut woken = vec![false; subscribers.len()];
             let mut sized = BatchSize::default();
             while !stop.load(Ordering::Relaxed) {
                 let mut all = false;
@@ -872,14 +1046,15 @@ pub fn receive(
                     })
                     .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
                 let mut batch = sized.batch();
-                for (k, (subscriber, wake)) in ports.iter().enumerate() {
+                for (k, (subscriber, wake)) in subscribers.iter_mut().zip(&wakes).enumerate() {
                     if !(all || woken[k]) {
                         continue;
                     }
                     woken[k] = false;
                     wake.clear();
                     let v = subscriber.vehicle().clone();
-                    subscriber.drain(|m| batch.push((Some(v.clone()), m)))?;
+                    subscriber.drain(|m| batch.samples.push((Some(v.clone()), m)))?;
+                    subscriber.take_notes(&mut batch.notes);
                 }
                 sized.saw(&batch);
                 if !batch.is_empty() && !on_batch(batch) {
@@ -901,7 +1076,8 @@ pub fn receive(
                     .map_err(|e| ShmError::WaitSet { source: boxed(e) })?;
                 wake.clear();
                 let mut batch = sized.batch();
-                subscriber.drain(|vehicle, m| batch.push((vehicle, m)))?;
+                subscriber.drain(|vehicle, m| batch.samples.push((vehicle, m)))?;
+                subscriber.take_notes(&mut batch.notes);
                 sized.saw(&batch);
                 if !batch.is_empty() && !on_batch(batch) {
                     break;

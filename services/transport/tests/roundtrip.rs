@@ -6,7 +6,10 @@ use boresight_schemas::jsonl::parse_line;
 use boresight_schemas::wire::{decode_message, encode};
 use boresight_schemas::{Message, VehicleId};
 use boresight_transport::names::Names;
-use boresight_transport::shm::{OwnPublisher, OwnSubscriber, node};
+use boresight_schemas::MessageKind;
+use boresight_transport::shm::{
+    FleetPublisher, FleetSubscriber, OwnPublisher, OwnSubscriber, StreamEvent, StreamNote, node,
+};
 use boresight_transport::zconfig::{ZenohSettings, locators};
 
 fn unique_root(tag: &str) -> Names {
@@ -39,7 +42,7 @@ fn own_streams_round_trip_over_iceoryx2() {
     let names = unique_root("shm");
     let uav = VehicleId::new("uav-1").unwrap();
     let node = node("roundtrip").unwrap();
-    let subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
+    let mut subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
     let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
     let sent = samples();
     for m in &sent {
@@ -55,6 +58,149 @@ fn own_streams_round_trip_over_iceoryx2() {
     subscriber.drain(|m| got.push(m.unwrap())).unwrap();
     got.sort_by_key(|m| m.stamp_ns());
     assert_eq!(got, sent);
+}
+
+/// The `k`-th attitude sample of `vehicle`.
+fn attitude(vehicle: &str, k: u64) -> Message {
+    parse_line(&format!(
+        r#"{{"type":"attitude","vehicle":"{vehicle}","stamp_ns":{},"yaw_rad":0.1,"pitch_rad":0.0,"roll_rad":0.0}}"#,
+        1_700_000_000_000_000_000 + k * 10_000_000
+    ))
+    .unwrap()
+}
+
+fn several(notes: &[StreamNote]) -> Vec<(Option<String>, MessageKind)> {
+    notes
+        .iter()
+        .filter(|n| n.event == StreamEvent::SeveralProducers)
+        .map(|n| (n.vehicle.as_ref().map(|v| v.to_string()), n.stream))
+        .collect()
+}
+
+fn lost(notes: &[StreamNote]) -> u64 {
+    notes
+        .iter()
+        .map(|n| match n.event {
+            StreamEvent::Lost(k) => k,
+            StreamEvent::SeveralProducers => 0,
+        })
+        .sum()
+}
+
+#[test]
+fn a_subscriber_that_falls_behind_counts_exactly_what_it_lost() {
+    let names = unique_root("lost");
+    let uav = VehicleId::new("uav-1").unwrap();
+    let node = node("lost").unwrap();
+    let mut subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
+    let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
+    let mut received = 0u64;
+    let mut notes = Vec::new();
+    // One sample first, so that the publisher is known before the gap.
+    publisher.publish(&attitude("uav-1", 0)).unwrap();
+    subscriber.drain(|_| received += 1).unwrap();
+    // Far more than the subscriber's buffer, unread: safe overflow drops the oldest.
+    let sent = 2_000u64;
+    for k in 1..=sent {
+        publisher.publish(&attitude("uav-1", k)).unwrap();
+    }
+    subscriber.drain(|_| received += 1).unwrap();
+    subscriber.take_notes(&mut notes);
+    let lost = lost(&notes);
+    assert!(lost > 0, "the buffer overflowed, yet nothing counted lost");
+    assert_eq!(received + lost, sent + 1, "every sample is received or counted lost");
+    assert!(notes.iter().all(|n| n.stream == MessageKind::Attitude));
+    assert!(several(&notes).is_empty(), "one producer: {notes:?}");
+    // Read in time, nothing more is lost.
+    notes.clear();
+    for k in 0..100 {
+        publisher.publish(&attitude("uav-1", sent + 1 + k)).unwrap();
+        subscriber.drain(|_| ()).unwrap();
+    }
+    subscriber.take_notes(&mut notes);
+    assert!(notes.is_empty(), "{notes:?}");
+}
+
+#[test]
+fn a_second_producer_is_reported_and_a_restart_is_not() {
+    let names = unique_root("producers");
+    let uav = VehicleId::new("uav-1").unwrap();
+    let node = node("producers").unwrap();
+    let mut subscriber = OwnSubscriber::new(&node, &names, &uav).unwrap();
+    let mut notes = Vec::new();
+    // A producer, then its restart: a new publisher, the old one gone.
+    for round in 0..2 {
+        let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
+        for k in 0..50 {
+            publisher.publish(&attitude("uav-1", round * 100 + k)).unwrap();
+            subscriber.drain(|_| ()).unwrap();
+        }
+    }
+    subscriber.take_notes(&mut notes);
+    assert!(several(&notes).is_empty(), "a restart is not a second producer: {notes:?}");
+    assert_eq!(lost(&notes), 0);
+    // Two at once, interleaved.
+    let first = OwnPublisher::new(&node, &names, &uav).unwrap();
+    let second = OwnPublisher::new(&node, &names, &uav).unwrap();
+    for k in 0..20 {
+        first.publish(&attitude("uav-1", 1_000 + k)).unwrap();
+        second.publish(&attitude("uav-1", 1_000 + k)).unwrap();
+        subscriber.drain(|_| ()).unwrap();
+    }
+    subscriber.take_notes(&mut notes);
+    assert_eq!(
+        several(&notes),
+        vec![(Some("uav-1".to_string()), MessageKind::Attitude)],
+        "reported once, for the attitude stream"
+    );
+}
+
+#[test]
+fn fleet_services_report_a_second_producer_per_vehicle_and_losses_per_service() {
+    let names = unique_root("fleet-producers");
+    let node = node("fleet-producers").unwrap();
+    let mut subscriber = FleetSubscriber::new(&node, &names, None).unwrap();
+    let mut a = FleetPublisher::new(&node, &names).unwrap();
+    let mut b = FleetPublisher::new(&node, &names).unwrap();
+    let mut notes = Vec::new();
+    // Two producers of different vehicles: what a fleet is, nothing to report.
+    for k in 0..20 {
+        a.push(&attitude("uav-1", k));
+        a.flush().unwrap();
+        b.push(&attitude("uav-2", k));
+        b.flush().unwrap();
+        subscriber.drain(|_, _| ()).unwrap();
+    }
+    subscriber.take_notes(&mut notes);
+    assert!(notes.is_empty(), "{notes:?}");
+    // b starts producing uav-1 too.
+    for k in 20..40 {
+        a.push(&attitude("uav-1", k));
+        a.flush().unwrap();
+        b.push(&attitude("uav-1", k));
+        b.flush().unwrap();
+        subscriber.drain(|_, _| ()).unwrap();
+    }
+    subscriber.take_notes(&mut notes);
+    assert_eq!(
+        several(&notes),
+        vec![(Some("uav-1".to_string()), MessageKind::Attitude)]
+    );
+    // Slices unread beyond the buffer: the samples of the dropped slices are counted.
+    notes.clear();
+    let mut received = 0u64;
+    let slices = 1_000u64;
+    for k in 0..slices {
+        a.push(&attitude("uav-1", 100 + 2 * k));
+        a.push(&attitude("uav-1", 101 + 2 * k));
+        a.flush().unwrap();
+    }
+    subscriber.drain(|_, _| received += 1).unwrap();
+    subscriber.take_notes(&mut notes);
+    let lost = lost(&notes);
+    assert!(lost > 0);
+    assert_eq!(received + lost, 2 * slices);
+    assert!(notes.iter().all(|n| n.vehicle.is_none()), "{notes:?}");
 }
 
 #[tokio::test(flavor = "multi_thread")]

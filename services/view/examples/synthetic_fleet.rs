@@ -112,6 +112,8 @@ fn feed(fleet: &SharedFleet, uavs: usize, t_s: f64) {
                 rejected: vec![],
                 suspect_targets: vec![],
                 rejected_samples: vec![],
+                lost_own_samples: 0,
+                multiple_producers: vec![],
             },
             now_ns,
         );

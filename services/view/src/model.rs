@@ -629,6 +629,8 @@ mod tests {
             rejected: vec![],
             suspect_targets: vec![],
             rejected_samples: vec![],
+            lost_own_samples: 0,
+            multiple_producers: vec![],
         }
     }
 
