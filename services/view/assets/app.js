@@ -3,9 +3,9 @@
 // only when their text changes); the map is one canvas redrawn at most once per frame.
 "use strict";
 
-const STATES = ["learning", "held_axis", "converged", "change_detected", "target_lost", "no_calibrator"];
+const STATES = ["conflict", "learning", "held_axis", "converged", "change_detected", "target_lost", "no_calibrator"];
 const STATE_LABEL = {
-  learning: "learning", held_axis: "held axis", converged: "converged",
+  conflict: "conflict", learning: "learning", held_axis: "held axis", converged: "converged",
   change_detected: "change detected", target_lost: "target lost", no_calibrator: "no calibrator",
 };
 const css = getComputedStyle(document.documentElement);
@@ -55,7 +55,10 @@ function cellText(r, col) {
   switch (col) {
     case "id": return r.id;
     case "state": return STATE_LABEL[r.state] || r.state;
-    case "yaw_deg": return fmt(r.estimate_deg && r.estimate_deg[0], 4);
+    case "yaw_deg":
+      // In conflict no answer is the vehicle's: show every answer's yaw.
+      if (r.conflict_answers_deg.length) return r.conflict_answers_deg.map(a => a[0].toFixed(4)).join(" | ");
+      return fmt(r.estimate_deg && r.estimate_deg[0], 4);
     case "pitch_deg": return fmt(r.estimate_deg && r.estimate_deg[1], 4);
     case "roll_deg": return fmt(r.estimate_deg && r.estimate_deg[2], 4);
     case "sigma_yaw_deg": return fmt(r.sigma_deg && r.sigma_deg[0], 4);

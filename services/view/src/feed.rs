@@ -2,6 +2,11 @@
 //! vehicle pinned to subscriptions of its own once heard, `Bus::subscribe_every`), the
 //! target fixes of MAVLink bridges, and liveliness tokens.
 //!
+//! Subscriptions show the newest calibration of a vehicle, whoever put it; so every few
+//! seconds the feed also asks every calibrator (`Bus::query_calibrations`, as `status`
+//! does): a vehicle for which different calibrations answer is shown in conflict, with
+//! none of them as its calibration.
+//!
 //! Nothing a peer sends can stop the feed: payloads that do not decode, do not validate
 //! or name another vehicle than their key are counted and dropped.
 
@@ -59,14 +64,21 @@ pub struct Feed {
     _target_fixes: zenoh::pubsub::Subscriber<()>,
     pinner: tokio::task::JoinHandle<()>,
     pruner: tokio::task::JoinHandle<()>,
+    asker: tokio::task::JoinHandle<()>,
 }
 
 impl Drop for Feed {
     fn drop(&mut self) {
         self.pinner.abort();
         self.pruner.abort();
+        self.asker.abort();
     }
 }
+
+/// How often every calibrator is asked for its calibration (conflicts), and how long
+/// answers are awaited.
+const ASK_EVERY: Duration = Duration::from_secs(3);
+const ASK_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// Nanoseconds since `start` (the model's clock).
 fn since(start: Instant) -> u64 {
@@ -193,11 +205,31 @@ pub async fn start(bus: &Bus, fleet: SharedFleet) -> Result<Feed, FeedError> {
             }
         })
     };
+    let asker = {
+        let (fleet, bus) = (fleet.clone(), bus.clone());
+        tokio::spawn(async move {
+            let mut every = tokio::time::interval(ASK_EVERY);
+            loop {
+                every.tick().await;
+                match bus.query_calibrations(None, ASK_TIMEOUT).await {
+                    Ok(answers) => {
+                        let mut f = lock(&fleet);
+                        for _ in &answers.bad {
+                            f.on_bad_payload();
+                        }
+                        f.on_answers(&answers, since(start));
+                    }
+                    Err(e) => tracing::warn!("cannot ask the calibrators: {e}"),
+                }
+            }
+        })
+    };
     Ok(Feed {
         _presence: presence,
         _target_fixes: target_fixes,
         pinner,
         pruner,
+        asker,
     })
 }
 

@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use boresight_engine::geodesy::{GeodesyModel, Geodetic};
 use boresight_schemas::{Calibration, Geo, Status, VehicleId};
+use boresight_transport::bus::CalibrationAnswers;
 use serde::Serialize;
 
 /// How much the model keeps.
@@ -48,6 +49,9 @@ impl Default for Limits {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum State {
+    /// Different calibrations answered for it (two calibrators, or a forger that got
+    /// through): none is shown as its calibration.
+    Conflict,
     /// A calibrator runs but σ is not yet under the threshold (or nothing published yet).
     Learning,
     /// Not every axis is determined by the flight so far: one is held at the prior.
@@ -64,7 +68,8 @@ pub enum State {
 
 impl State {
     /// Every state, in the order the page lists them.
-    pub const ALL: [State; 6] = [
+    pub const ALL: [State; 7] = [
+        Self::Conflict,
         Self::Learning,
         Self::HeldAxis,
         Self::Converged,
@@ -76,6 +81,7 @@ impl State {
     /// The name on the wire (JSON).
     pub fn as_str(self) -> &'static str {
         match self {
+            Self::Conflict => "conflict",
             Self::Learning => "learning",
             Self::HeldAxis => "held_axis",
             Self::Converged => "converged",
@@ -173,6 +179,31 @@ struct Entry {
     /// The model's change counter when the row last changed.
     changed: u64,
     history: VecDeque<Sample>,
+    /// Different answers to the last query that asked for it.
+    conflict: Option<Conflict>,
+}
+
+/// Different calibrations answered for one vehicle.
+#[derive(Debug, Clone)]
+struct Conflict {
+    /// Each answer's [yaw, pitch, roll], radians.
+    answers_rad: Vec<[f64; 3]>,
+    /// Model time of the query that found it, ns.
+    found_ns: u64,
+}
+
+/// A conflict no query confirmed for this long is forgotten (a calibrator that stopped
+/// answering cannot be told apart from one that stopped conflicting).
+const CONFLICT_HOLD: Duration = Duration::from_secs(30);
+
+impl Entry {
+    fn state(&self) -> State {
+        if self.conflict.is_some() {
+            State::Conflict
+        } else {
+            State::of(self.calibration.as_ref(), self.status.as_ref())
+        }
+    }
 }
 
 /// One vehicle as the page shows it (degrees: the edge).
@@ -182,6 +213,8 @@ pub struct Row {
     pub id: String,
     /// Its state.
     pub state: State,
+    /// In conflict: every answer's [yaw, pitch, roll], degrees (else empty).
+    pub conflict_answers_deg: Vec<[f64; 3]>,
     /// Whether its liveliness token is up (`None`: never heard of one).
     pub alive: Option<bool>,
     /// When the view last heard of it, ms since the Unix epoch.
@@ -331,7 +364,11 @@ impl Fleet {
         let Some(entry) = self.touch(&calibration.vehicle.clone(), now_ns) else {
             return;
         };
-        let state = State::of(Some(&calibration), entry.status.as_ref());
+        let state = if entry.conflict.is_some() {
+            State::Conflict
+        } else {
+            State::of(Some(&calibration), entry.status.as_ref())
+        };
         let sample = Sample {
             stamp_ns: calibration.stamp_ns,
             estimate_rad: [
@@ -424,6 +461,45 @@ impl Fleet {
         }
     }
 
+    /// The answers to a query of every calibration at model time `now_ns`: vehicles
+    /// with different answers are in conflict until a query finds one answer for them
+    /// (or none confirms the conflict for 30 s).
+    pub fn on_answers(&mut self, answers: &CalibrationAnswers, now_ns: u64) {
+        for c in &answers.conflicts {
+            let answers_rad = c
+                .answers
+                .iter()
+                .map(|a| [a.yaw_rad, a.pitch_rad, a.roll_rad])
+                .collect();
+            if let Some(entry) = self.touch(&c.vehicle, now_ns) {
+                if entry.conflict.is_none() {
+                    tracing::warn!(vehicle = %c.vehicle, answers = c.answers.len(), "different calibrations answer for one vehicle: showing none of them");
+                }
+                entry.conflict = Some(Conflict {
+                    answers_rad,
+                    found_ns: now_ns,
+                });
+            }
+        }
+        let hold_ns = u64::try_from(CONFLICT_HOLD.as_nanos()).unwrap_or(u64::MAX);
+        let settled: Vec<VehicleId> = self
+            .vehicles
+            .iter()
+            .filter(|(v, e)| {
+                e.conflict.as_ref().is_some_and(|c| {
+                    answers.calibrations.iter().any(|a| &a.vehicle == *v)
+                        || now_ns.saturating_sub(c.found_ns) >= hold_ns
+                })
+            })
+            .map(|(v, _)| v.clone())
+            .collect();
+        for v in settled {
+            if let Some(entry) = self.touch(&v, now_ns) {
+                entry.conflict = None;
+            }
+        }
+    }
+
     /// A payload did not decode or validate.
     pub fn on_bad_payload(&mut self) {
         self.bad_payloads += 1;
@@ -454,11 +530,18 @@ impl Fleet {
     }
 
     fn row(id: &VehicleId, e: &Entry) -> Row {
-        let c = e.calibration.as_ref();
+        // In conflict, no answer is shown as the vehicle's calibration.
+        let c = e.calibration.as_ref().filter(|_| e.conflict.is_none());
         let s = e.status.as_ref();
         Row {
             id: id.to_string(),
-            state: State::of(c, s),
+            state: e.state(),
+            conflict_answers_deg: e.conflict.as_ref().map_or_else(Vec::new, |c| {
+                c.answers_rad
+                    .iter()
+                    .map(|a| a.map(f64::to_degrees))
+                    .collect()
+            }),
             alive: e.alive,
             heard_unix_ms: e.heard_unix_ms,
             estimate_deg: c.map(|c| [c.yaw_rad, c.pitch_rad, c.roll_rad].map(f64::to_degrees)),
@@ -492,7 +575,7 @@ impl Fleet {
         let (mut calibrators, mut alive) = (0, 0);
         let (mut sum_e, mut sum_n, mut sum_u, mut placed) = (0.0, 0.0, 0.0, 0usize);
         for (id, e) in &self.vehicles {
-            let state = State::of(e.calibration.as_ref(), e.status.as_ref());
+            let state = e.state();
             *by_state.entry(state.as_str()).or_default() += 1;
             if state != State::NoCalibrator {
                 calibrators += 1;
@@ -500,7 +583,7 @@ impl Fleet {
             if e.alive == Some(true) {
                 alive += 1;
             }
-            if let Some(c) = &e.calibration {
+            if let Some(c) = e.calibration.as_ref().filter(|_| e.conflict.is_none()) {
                 for (k, slot) in worst.iter_mut().enumerate() {
                     let sigma_deg = c.sigma_rad[k].to_degrees();
                     if slot.as_ref().is_none_or(|(_, w)| sigma_deg > *w) {
@@ -632,6 +715,64 @@ mod tests {
             lost_own_samples: 0,
             multiple_producers: vec![],
         }
+    }
+
+    #[test]
+    fn different_answers_show_a_conflict_and_no_calibration_until_one_answer_is_left() {
+        use boresight_transport::bus::CalibrationConflict;
+        let mut f = Fleet::new(Limits::default());
+        let real = cal("uav-1", 10, 0.05, true);
+        let mut forged = real.clone();
+        forged.yaw_rad = 30f64.to_radians();
+        f.on_calibration(forged.clone(), 1);
+        let conflict = CalibrationAnswers {
+            calibrations: vec![cal("uav-2", 10, 0.05, true)],
+            conflicts: vec![CalibrationConflict {
+                vehicle: id("uav-1"),
+                answers: vec![real.clone(), forged.clone()],
+            }],
+            bad: vec![],
+        };
+        f.on_answers(&conflict, 2);
+        let row = f.delta(0).rows.into_iter().find(|r| r.id == "uav-1").unwrap();
+        assert_eq!(row.state, State::Conflict);
+        assert_eq!(row.estimate_deg, None, "neither answer is shown as the calibration");
+        assert_eq!(row.sigma_deg, None);
+        let yaws: Vec<f64> = row.conflict_answers_deg.iter().map(|a| a[0]).collect();
+        assert!((yaws[0] - real.yaw_rad.to_degrees()).abs() < 1e-12 && (yaws[1] - 30.0).abs() < 1e-12);
+        let agg = f.aggregates();
+        assert_eq!(agg.by_state["conflict"], 1);
+        assert!(
+            agg.worst_sigma_deg.iter().all(|w| w.as_ref().is_none_or(|(v, _)| v != "uav-1")),
+            "a conflicted vehicle's σ is not the fleet's: {:?}",
+            agg.worst_sigma_deg
+        );
+        // A new put keeps the conflict (puts cannot tell who sent them).
+        f.on_calibration(real.clone(), 3);
+        assert_eq!(f.delta(0).rows[0].state, State::Conflict);
+        // One answer left: the conflict is over.
+        let settled = CalibrationAnswers {
+            calibrations: vec![real.clone()],
+            conflicts: vec![],
+            bad: vec![],
+        };
+        let seq = f.delta(0).seq;
+        f.on_answers(&settled, 4);
+        let delta = f.delta(seq);
+        assert_eq!(delta.rows.len(), 1, "the row changed");
+        assert_eq!(delta.rows[0].state, State::Converged);
+        assert!(delta.rows[0].conflict_answers_deg.is_empty());
+        // A conflict nobody confirms for 30 s is forgotten.
+        f.on_answers(&conflict, 5);
+        let empty = CalibrationAnswers {
+            calibrations: vec![],
+            conflicts: vec![],
+            bad: vec![],
+        };
+        f.on_answers(&empty, 5 + 29_000_000_000);
+        assert_eq!(f.delta(0).rows[0].state, State::Conflict);
+        f.on_answers(&empty, 5 + 30_000_000_000);
+        assert_eq!(f.delta(0).rows[0].state, State::Converged);
     }
 
     fn geo(v: &str, lat: f64, lon: f64) -> Geo {
