@@ -24,7 +24,15 @@ fn replay(config: &std::path::Path, log: &std::path::Path, out: std::path::PathB
     let mut c = Command::new(bin("boresight"));
     c.arg("replay")
         .arg(log)
-        .args(["--speed", "2", "--wait-s", "30", "--vehicle", "uav-1", "--config"])
+        .args([
+            "--speed",
+            "2",
+            "--wait-s",
+            "30",
+            "--vehicle",
+            "uav-1",
+            "--config",
+        ])
         .arg(config);
     Child::spawn(c, out)
 }

@@ -153,7 +153,10 @@ impl VehicleCalibrator {
     /// behind); warns at most every 30 s.
     pub fn on_lost_own(&mut self, samples: u64, now: Instant) {
         self.counters.lost_own_samples += samples;
-        if self.warned_lost.is_none_or(|t| now.duration_since(t) >= WARN_EVERY) {
+        if self
+            .warned_lost
+            .is_none_or(|t| now.duration_since(t) >= WARN_EVERY)
+        {
             self.warned_lost = Some(now);
             tracing::warn!(vehicle = %self.vehicle, lost = samples, total = self.counters.lost_own_samples,
                 "own-stream samples lost before the calibrator read them (it fell behind: stopped, or starved of CPU)");
@@ -164,7 +167,10 @@ impl VehicleCalibrator {
     /// the vehicle): flagged in the status while it lasts; warns at most every 30 s.
     pub fn on_several_producers(&mut self, stream: MessageKind, now: Instant) {
         self.several.insert(stream, now);
-        if self.warned_several.is_none_or(|t| now.duration_since(t) >= WARN_EVERY) {
+        if self
+            .warned_several
+            .is_none_or(|t| now.duration_since(t) >= WARN_EVERY)
+        {
             self.warned_several = Some(now);
             tracing::warn!(vehicle = %self.vehicle, stream = stream.as_str(),
                 "more than one producer publishes this own stream: samples that disagree are rejected, but check what else runs on the vehicle");

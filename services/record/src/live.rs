@@ -293,7 +293,11 @@ async fn subscribe_and_wait(
                             let t = now_ns();
                             for note in &batch.notes {
                                 if let shm::StreamEvent::Lost(n) = note.event {
-                                    tracing::warn!(stream = note.stream.as_str(), lost = n, "own-stream samples lost before the recorder read them");
+                                    tracing::warn!(
+                                        stream = note.stream.as_str(),
+                                        lost = n,
+                                        "own-stream samples lost before the recorder read them"
+                                    );
                                 }
                             }
                             batch.samples.into_iter().all(|(_, m)| {

@@ -108,7 +108,9 @@ impl<P: Copy + Eq> Alternation<P> {
         let previous = self.last.replace(publisher);
         let k = self.seen.iter().position(|(p, _)| *p == publisher);
         let alternated = previous.is_some_and(|p| p != publisher)
-            && k.is_some_and(|k| now.saturating_duration_since(self.seen[k].1) <= ALTERNATION_WINDOW);
+            && k.is_some_and(|k| {
+                now.saturating_duration_since(self.seen[k].1) <= ALTERNATION_WINDOW
+            });
         match k {
             Some(k) => self.seen[k].1 = now,
             None => {

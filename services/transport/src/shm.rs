@@ -410,7 +410,13 @@ impl Watch {
     }
 
     /// Moves what this stream has to report into `notes`.
-    fn take(&mut self, vehicle: Option<&VehicleId>, stream: MessageKind, now: Instant, notes: &mut Vec<StreamNote>) {
+    fn take(
+        &mut self,
+        vehicle: Option<&VehicleId>,
+        stream: MessageKind,
+        now: Instant,
+        notes: &mut Vec<StreamNote>,
+    ) {
         let lost = self.gaps.take_lost();
         if lost > 0 {
             notes.push(StreamNote {
@@ -422,7 +428,13 @@ impl Watch {
         self.take_several(vehicle, stream, now, notes);
     }
 
-    fn take_several(&mut self, vehicle: Option<&VehicleId>, stream: MessageKind, now: Instant, notes: &mut Vec<StreamNote>) {
+    fn take_several(
+        &mut self,
+        vehicle: Option<&VehicleId>,
+        stream: MessageKind,
+        now: Instant,
+        notes: &mut Vec<StreamNote>,
+    ) {
         let due = self
             .noted
             .is_none_or(|t| now.saturating_duration_since(t) >= NOTE_EVERY);
@@ -600,7 +612,9 @@ impl OwnSubscriber {
         let v = Some(&self.vehicle);
         self.camera.watch.take(v, MessageKind::Camera, now, notes);
         self.mount.watch.take(v, MessageKind::Mount, now, notes);
-        self.attitude.watch.take(v, MessageKind::Attitude, now, notes);
+        self.attitude
+            .watch
+            .take(v, MessageKind::Attitude, now, notes);
         self.gimbal.watch.take(v, MessageKind::Gimbal, now, notes);
         self.geo.watch.take(v, MessageKind::Geo, now, notes);
         self.track.watch.take(v, MessageKind::Track, now, notes);
@@ -749,7 +763,13 @@ impl<T: Debug + ZeroCopySend + Copy + ToMessage + 'static> SliceIn<T> {
         }
     }
 
-    fn take_notes(&mut self, stream: MessageKind, ids: &FleetIds, now: Instant, notes: &mut Vec<StreamNote>) {
+    fn take_notes(
+        &mut self,
+        stream: MessageKind,
+        ids: &FleetIds,
+        now: Instant,
+        notes: &mut Vec<StreamNote>,
+    ) {
         let lost = self.gaps.take_lost();
         if lost > 0 {
             notes.push(StreamNote {
@@ -922,7 +942,8 @@ impl FleetSubscriber {
         let ids = &self.ids;
         self.camera.take_notes(MessageKind::Camera, ids, now, notes);
         self.mount.take_notes(MessageKind::Mount, ids, now, notes);
-        self.attitude.take_notes(MessageKind::Attitude, ids, now, notes);
+        self.attitude
+            .take_notes(MessageKind::Attitude, ids, now, notes);
         self.gimbal.take_notes(MessageKind::Gimbal, ids, now, notes);
         self.geo.take_notes(MessageKind::Geo, ids, now, notes);
         self.track.take_notes(MessageKind::Track, ids, now, notes);

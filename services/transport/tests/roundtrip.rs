@@ -2,11 +2,11 @@
 
 use std::time::{Duration, Instant};
 
+use boresight_schemas::MessageKind;
 use boresight_schemas::jsonl::parse_line;
 use boresight_schemas::wire::{decode_message, encode};
 use boresight_schemas::{Message, VehicleId};
 use boresight_transport::names::Names;
-use boresight_schemas::MessageKind;
 use boresight_transport::shm::{
     FleetPublisher, FleetSubscriber, OwnPublisher, OwnSubscriber, StreamEvent, StreamNote, node,
 };
@@ -108,7 +108,11 @@ fn a_subscriber_that_falls_behind_counts_exactly_what_it_lost() {
     subscriber.take_notes(&mut notes);
     let lost = lost(&notes);
     assert!(lost > 0, "the buffer overflowed, yet nothing counted lost");
-    assert_eq!(received + lost, sent + 1, "every sample is received or counted lost");
+    assert_eq!(
+        received + lost,
+        sent + 1,
+        "every sample is received or counted lost"
+    );
     assert!(notes.iter().all(|n| n.stream == MessageKind::Attitude));
     assert!(several(&notes).is_empty(), "one producer: {notes:?}");
     // Read in time, nothing more is lost.
@@ -132,12 +136,17 @@ fn a_second_producer_is_reported_and_a_restart_is_not() {
     for round in 0..2 {
         let publisher = OwnPublisher::new(&node, &names, &uav).unwrap();
         for k in 0..50 {
-            publisher.publish(&attitude("uav-1", round * 100 + k)).unwrap();
+            publisher
+                .publish(&attitude("uav-1", round * 100 + k))
+                .unwrap();
             subscriber.drain(|_| ()).unwrap();
         }
     }
     subscriber.take_notes(&mut notes);
-    assert!(several(&notes).is_empty(), "a restart is not a second producer: {notes:?}");
+    assert!(
+        several(&notes).is_empty(),
+        "a restart is not a second producer: {notes:?}"
+    );
     assert_eq!(lost(&notes), 0);
     // Two at once, interleaved.
     let first = OwnPublisher::new(&node, &names, &uav).unwrap();

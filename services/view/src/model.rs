@@ -734,16 +734,28 @@ mod tests {
             bad: vec![],
         };
         f.on_answers(&conflict, 2);
-        let row = f.delta(0).rows.into_iter().find(|r| r.id == "uav-1").unwrap();
+        let row = f
+            .delta(0)
+            .rows
+            .into_iter()
+            .find(|r| r.id == "uav-1")
+            .unwrap();
         assert_eq!(row.state, State::Conflict);
-        assert_eq!(row.estimate_deg, None, "neither answer is shown as the calibration");
+        assert_eq!(
+            row.estimate_deg, None,
+            "neither answer is shown as the calibration"
+        );
         assert_eq!(row.sigma_deg, None);
         let yaws: Vec<f64> = row.conflict_answers_deg.iter().map(|a| a[0]).collect();
-        assert!((yaws[0] - real.yaw_rad.to_degrees()).abs() < 1e-12 && (yaws[1] - 30.0).abs() < 1e-12);
+        assert!(
+            (yaws[0] - real.yaw_rad.to_degrees()).abs() < 1e-12 && (yaws[1] - 30.0).abs() < 1e-12
+        );
         let agg = f.aggregates();
         assert_eq!(agg.by_state["conflict"], 1);
         assert!(
-            agg.worst_sigma_deg.iter().all(|w| w.as_ref().is_none_or(|(v, _)| v != "uav-1")),
+            agg.worst_sigma_deg
+                .iter()
+                .all(|w| w.as_ref().is_none_or(|(v, _)| v != "uav-1")),
             "a conflicted vehicle's σ is not the fleet's: {:?}",
             agg.worst_sigma_deg
         );
