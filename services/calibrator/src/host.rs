@@ -25,9 +25,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_schemas::{Calibration, Message, Status, VehicleId};
-use boresight_transport::bus::{
-    Answering, Bus, BusError, Every, Latest, PayloadError, Presence, TypedPublisher,
-};
+use boresight_transport::bus::{Answering, Bus, BusError, Every, Latest, Presence, TypedPublisher};
 use boresight_transport::shm::{self, Batch, Inputs, ReceiveOptions, ShmError, StreamEvent};
 use tokio::sync::{mpsc, watch};
 
@@ -72,7 +70,7 @@ pub struct HostReport {
 
 enum Event {
     Own(Batch),
-    Geo(Result<Message, PayloadError>),
+    Geo(Message),
     Presence(VehicleId, bool),
 }
 
@@ -115,6 +113,9 @@ const REPEAT: Duration = Duration::from_millis(100);
 const SHM_START: Duration = Duration::from_secs(20);
 /// Events queued between the transports' callbacks and the event loop.
 const QUEUE: usize = 65_536;
+/// Vehicle keys whose bad geo is counted between two ticks (garbage on ever new keys
+/// is not counted beyond, rather than growing the map).
+const BAD_GEO_KEYS: usize = 4_096;
 
 /// Looked up for every message: foldhash is several times cheaper than SipHash on short
 /// keys, and still seeded afresh in every process.
@@ -134,6 +135,8 @@ struct Loop {
     touched: Vec<usize>,
     /// Every vehicle's geo (`None` only while starting).
     geo_in: Option<Every<Message>>,
+    /// Bad geo payloads per vehicle key since the last tick, counted on zenoh's thread.
+    bad_geo: Arc<Mutex<IdMap<u64>>>,
     processed_at: Instant,
 }
 
@@ -169,14 +172,28 @@ pub async fn run(
         own_messages: 0,
         touched: Vec::new(),
         geo_in: None,
+        bad_geo: Arc::default(),
         processed_at: Instant::now(),
     };
     host.geo_in = Some({
         let tx = tx.clone();
         let dropped = dropped.clone();
-        bus.subscribe_every::<Message>(move |fix| {
-            if tx.try_send(Event::Geo(fix)).is_err() {
-                dropped.fetch_add(1, Ordering::Relaxed);
+        let bad = host.bad_geo.clone();
+        let names = bus.names().clone();
+        bus.subscribe_every::<Message>(move |fix| match fix {
+            Ok(fix) => {
+                if tx.try_send(Event::Geo(fix)).is_err() {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            // Counted here, not queued: a flood of garbage on a target's key must not
+            // take the queue's room (or the loop's time) from that target's good fixes.
+            Err(e) => {
+                if let (Some(v), Ok(mut bad)) = (names.vehicle_of(e.key()), bad.lock()) {
+                    if bad.len() < BAD_GEO_KEYS || bad.contains_key(&v) {
+                        *bad.entry(v).or_default() += 1;
+                    }
+                }
             }
         })
         .await?
@@ -362,50 +379,49 @@ impl Loop {
         Ok(())
     }
 
-    async fn geo(
-        &mut self,
-        fix: Result<Message, PayloadError>,
-        now: Instant,
-    ) -> Result<(), HostError> {
-        let vehicle = match &fix {
-            Ok(m) => Some(m.vehicle().clone()),
-            Err(e) => self.bus.names().vehicle_of(e.key()),
-        };
-        let Some(vehicle) = vehicle else {
-            return Ok(());
-        };
+    async fn geo(&mut self, message: Message, now: Instant) -> Result<(), HostError> {
+        let vehicle = message.vehicle().clone();
         // A vehicle first heard on the wildcard goes on its own key from now on.
         self.pin(&vehicle).await?;
         let known = self.known.entry(vehicle).or_default();
-        if let Ok(message) = &fix
-            && known
-                .recent
-                .back()
-                .is_some_and(|(at, last)| now.duration_since(*at) < REPEAT && last == message)
+        if known
+            .recent
+            .back()
+            .is_some_and(|(at, last)| now.duration_since(*at) < REPEAT && *last == message)
         {
             // The same put through the wildcard and a pin being declared.
             return Ok(());
         }
         for k in &known.followers {
-            let calibrator = &mut self.slots[*k].calibrator;
-            match &fix {
-                Ok(message) => calibrator.on_target_geo(message, now),
-                Err(e) => calibrator.on_bad_payload(e),
-            }
+            self.slots[*k].calibrator.on_target_geo(&message, now);
             touch(&mut self.slots, &mut self.touched, *k);
         }
-        if let Ok(message) = fix {
-            while known
-                .recent
-                .front()
-                .is_some_and(|(at, _)| now.duration_since(*at) > RECENT)
-                || known.recent.len() >= RECENT_MAX
-            {
-                known.recent.pop_front();
-            }
-            known.recent.push_back((now, message));
+        while known
+            .recent
+            .front()
+            .is_some_and(|(at, _)| now.duration_since(*at) > RECENT)
+            || known.recent.len() >= RECENT_MAX
+        {
+            known.recent.pop_front();
         }
+        known.recent.push_back((now, message));
         Ok(())
+    }
+
+    /// Bad geo payloads counted since the last tick, to the calibrators that follow the
+    /// vehicle whose key they came on.
+    fn take_bad_geo(&mut self) {
+        let bad = match self.bad_geo.lock() {
+            Ok(mut bad) => std::mem::take(&mut *bad),
+            Err(_) => return,
+        };
+        for (vehicle, n) in bad {
+            if let Some(known) = self.known.get(&vehicle) {
+                for k in &known.followers {
+                    self.slots[*k].calibrator.on_bad_payloads(n, &vehicle);
+                }
+            }
+        }
     }
 
     async fn pin(&mut self, vehicle: &VehicleId) -> Result<(), HostError> {
@@ -443,6 +459,7 @@ impl Loop {
     }
 
     async fn tick(&mut self) -> Result<(), HostError> {
+        self.take_bad_geo();
         let now = Instant::now();
         let dropped = self.dropped.load(Ordering::Relaxed);
         let persist_period = Duration::from_secs_f64(self.config.serve.persist_period_s.max(0.0));

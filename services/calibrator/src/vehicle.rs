@@ -186,10 +186,10 @@ impl VehicleCalibrator {
         self.calibrator.push(message);
     }
 
-    /// Counts a payload on a followed key that was not believed.
-    pub fn on_bad_payload(&mut self, reason: &dyn std::fmt::Display) {
-        self.counters.bad_payloads += 1;
-        tracing::debug!(vehicle = %self.vehicle, "bad payload: {reason}");
+    /// Counts `n` payloads on a followed target's key that were not believed.
+    pub fn on_bad_payloads(&mut self, n: u64, target: &VehicleId) {
+        self.counters.bad_payloads += n;
+        tracing::debug!(vehicle = %self.vehicle, %target, n, "bad payloads on a followed target's key");
     }
 
     /// A liveliness token appeared or went away.
