@@ -95,6 +95,68 @@ pub struct Status {
     /// each stream has one producer.
     #[serde(default)]
     pub multiple_producers: Vec<MessageKind>,
+    /// State-file writes that failed since start (read-only or full state directory,
+    /// missing permissions): the calibration goes on, but a restart would lose it.
+    #[serde(default)]
+    pub state_write_failures: u64,
+    /// The latest failed write, while writing still fails (`None` once a write works
+    /// again).
+    #[serde(default)]
+    pub state_write_error: Option<StateWriteError>,
+}
+
+/// Why the calibrator's state file could not be written.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StateWriteError {
+    /// The state file.
+    pub path: String,
+    /// What kind of failure.
+    pub kind: StateWriteErrorKind,
+    /// The operating system's message, with the step that failed.
+    pub message: String,
+}
+
+/// Kinds of state-write failure a user can act on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateWriteErrorKind {
+    /// The file system is mounted read-only.
+    ReadOnly,
+    /// No space (or no inodes, or over quota) left.
+    NoSpace,
+    /// The directory or file may not be written by this user.
+    PermissionDenied,
+    /// Anything else (see the message).
+    Other,
+}
+
+impl StateWriteErrorKind {
+    /// The kind of an I/O error.
+    pub fn of(e: &std::io::Error) -> Self {
+        use std::io::ErrorKind as K;
+        match e.kind() {
+            K::ReadOnlyFilesystem => Self::ReadOnly,
+            K::StorageFull | K::QuotaExceeded => Self::NoSpace,
+            K::PermissionDenied => Self::PermissionDenied,
+            _ => Self::Other,
+        }
+    }
+
+    /// Short name, as serialized.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::ReadOnly => "read_only",
+            Self::NoSpace => "no_space",
+            Self::PermissionDenied => "permission_denied",
+            Self::Other => "other",
+        }
+    }
+}
+
+impl std::fmt::Display for StateWriteError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({}): {}", self.path, self.kind.key(), self.message)
+    }
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), ValidationError> {

@@ -21,7 +21,7 @@ pub mod shm;
 pub mod validate;
 pub mod wire;
 
-pub use calibration::{Calibration, Status, TargetCount};
+pub use calibration::{Calibration, StateWriteError, StateWriteErrorKind, Status, TargetCount};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};
 pub use point::{PointReply, PointRequest};

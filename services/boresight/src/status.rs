@@ -1,10 +1,15 @@
 //! `boresight status [--vehicle ID] [--json]`: the latest calibrations, asked over zenoh.
-//! Different answers for one vehicle are shown as a conflict, never one of them.
+//! Different answers for one vehicle are shown as a conflict, never one of them. The
+//! calibrators' status reports heard while asking add their health (failed state
+//! writes) to the answer.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
-use boresight_schemas::Calibration;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use boresight_schemas::{Calibration, Status, VehicleId};
 use boresight_transport::bus::{Bus, CalibrationConflict};
 
 use crate::config::Config;
@@ -33,12 +38,30 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
     let vehicle = args.vehicle.as_deref().map(vehicle_arg).transpose()?;
     runtime()?.block_on(async {
         let bus = Bus::open(&config.zenoh, config.names()).await?;
+        // Calibrators report their status twice a second: one is heard while the query
+        // waits. Checked against its key like every payload; bad ones are dropped.
+        let heard: Arc<Mutex<BTreeMap<VehicleId, Status>>> = Arc::default();
+        let _statuses = {
+            let heard = heard.clone();
+            bus.subscribe::<Status>(vehicle.as_ref(), move |status| {
+                if let (Ok(s), Ok(mut heard)) = (status, heard.lock()) {
+                    heard.insert(s.vehicle.clone(), s);
+                }
+            })
+            .await?
+        };
         let answers = bus
             .query_calibrations(vehicle.as_ref(), Duration::from_secs_f64(args.timeout_s))
             .await?;
+        drop(_statuses);
         bus.close().await.ok();
+        let heard = heard.lock().map(|h| h.clone()).unwrap_or_default();
         if args.json {
-            let mut array: Vec<_> = answers.calibrations.iter().map(to_json).collect();
+            let mut array: Vec<_> = answers
+                .calibrations
+                .iter()
+                .map(|c| with_health(to_json(c), heard.get(&c.vehicle)))
+                .collect();
             array.extend(answers.conflicts.iter().map(conflict_json));
             println!("{}", serde_json::to_string(&array)?);
         } else {
@@ -49,6 +72,15 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
                     c.vehicle.as_str(),
                     c.answers.len()
                 );
+            }
+            for status in heard.values() {
+                if let Some(e) = &status.state_write_error {
+                    println!(
+                        "{:<12} STATE NOT SAVED: {} failed writes, last {e}",
+                        status.vehicle.as_str(),
+                        status.state_write_failures
+                    );
+                }
             }
         }
         for b in &answers.bad {
@@ -89,6 +121,25 @@ pub fn to_json(c: &Calibration) -> serde_json::Value {
         "quaternion_wxyz": c.pod_from_body_wxyz,
         "stamp_ns": c.stamp_ns,
     })
+}
+
+/// Adds a calibrator's health from its `status` report to its calibration's JSON:
+/// `state_write_failures` and `state_write_error` (`{path, kind, message}` or null);
+/// neither when no report was heard.
+pub fn with_health(mut json: serde_json::Value, status: Option<&Status>) -> serde_json::Value {
+    if let Some(object) = json.as_object_mut() {
+        if let Some(s) = status {
+            object.insert(
+                "state_write_failures".into(),
+                s.state_write_failures.into(),
+            );
+            object.insert(
+                "state_write_error".into(),
+                serde_json::to_value(&s.state_write_error).unwrap_or_default(),
+            );
+        }
+    }
+    json
 }
 
 /// A vehicle whose answers conflict, as JSON: `conflict` true and every answer, so a

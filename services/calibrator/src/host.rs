@@ -464,8 +464,11 @@ impl Loop {
         let dropped = self.dropped.load(Ordering::Relaxed);
         let persist_period = Duration::from_secs_f64(self.config.serve.persist_period_s.max(0.0));
         for k in 0..self.slots.len() {
-            let tick = self.slots[k].calibrator.tick(now, dropped);
+            let mut tick = self.slots[k].calibrator.tick(now, dropped);
             let slot = &self.slots[k];
+            let health = self.persister.health(slot.calibrator.state_path());
+            tick.status.state_write_failures = health.failures;
+            tick.status.state_write_error = health.error;
             if let Some(cal) = &tick.calibration {
                 publish_calibration(slot, cal).await?;
             }

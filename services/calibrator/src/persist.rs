@@ -7,9 +7,16 @@ use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use std::time::{Duration, Instant};
+
 use anyhow::Context;
 use boresight_engine::online::{PERSISTED_VERSION, PersistedState};
-use boresight_schemas::VehicleId;
+use boresight_schemas::{StateWriteError, StateWriteErrorKind, VehicleId};
+
+/// A failing state file is warned about at its first failure (and whenever the reason
+/// changes), then at most this often, with the number of failures since: a read-only or
+/// full disk fails every persist period, and a warning at each would bury the log.
+pub const WARN_EVERY: Duration = Duration::from_secs(30);
 
 /// The state file of `vehicle` in `dir`.
 pub fn state_path(dir: &Path, vehicle: &VehicleId) -> PathBuf {
@@ -82,6 +89,23 @@ struct Queue {
     pending: std::collections::BTreeMap<PathBuf, PersistedState>,
     closing: bool,
     failures: u64,
+    health: BTreeMap<PathBuf, FileHealth>,
+}
+
+/// How writing one state file has gone.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct FileHealth {
+    /// Writes of this file that failed since start.
+    pub failures: u64,
+    /// The latest failure, while the file still fails (`None` after a write that worked).
+    pub error: Option<StateWriteError>,
+}
+
+/// What the writer thread remembers of a failing file, to rate-limit its warnings.
+struct Failing {
+    text: String,
+    warned_at: Instant,
+    since_warned: u64,
 }
 
 impl Persister {
@@ -114,6 +138,16 @@ impl Persister {
         self.shared.queue.lock().map_or(0, |q| q.failures)
     }
 
+    /// How writing the state file `path` has gone so far.
+    pub fn health(&self, path: &Path) -> FileHealth {
+        self.shared
+            .queue
+            .lock()
+            .ok()
+            .and_then(|q| q.health.get(path).cloned())
+            .unwrap_or_default()
+    }
+
     /// Writes everything queued, then stops the thread.
     pub fn finish(mut self) -> u64 {
         self.close()
@@ -140,7 +174,7 @@ impl Drop for Persister {
 }
 
 fn write_rounds(shared: &Shared) {
-    let mut last_error: std::collections::BTreeMap<PathBuf, String> = Default::default();
+    let mut failing: BTreeMap<PathBuf, Failing> = BTreeMap::new();
     loop {
         let (round, closing) = {
             let Ok(mut q) = shared.queue.lock() else {
@@ -154,11 +188,19 @@ fn write_rounds(shared: &Shared) {
             }
             (std::mem::take(&mut q.pending), q.closing)
         };
-        let failed = write_round(&round, &mut last_error);
-        if failed > 0
-            && let Ok(mut q) = shared.queue.lock()
-        {
-            q.failures += failed;
+        let outcome = write_round(&round, &mut failing);
+        if let Ok(mut q) = shared.queue.lock() {
+            for (path, result) in outcome {
+                let health = q.health.entry(path).or_default();
+                match result {
+                    Ok(()) => health.error = None,
+                    Err(error) => {
+                        health.failures += 1;
+                        health.error = Some(error);
+                        q.failures += 1;
+                    }
+                }
+            }
         }
         if closing {
             let Ok(q) = shared.queue.lock() else { return };
@@ -171,21 +213,17 @@ fn write_rounds(shared: &Shared) {
 
 /// Writes one round: every file to its temporary, all flushed together, then each
 /// renamed into place and each directory flushed (the renames must reach the disk
-/// too). A crash at any point leaves every state file whole, old or new. Returns the
-/// number of states not persisted.
+/// too). A crash at any point leaves every state file whole, old or new; a failed step
+/// leaves the old file in place. Returns how each file went.
 fn write_round(
     round: &BTreeMap<PathBuf, PersistedState>,
-    last_error: &mut BTreeMap<PathBuf, String>,
-) -> u64 {
-    let mut failed = 0;
-    let mut report = |path: &Path, e: anyhow::Error, failed: &mut u64| {
-        *failed += 1;
-        // Say it once per path and reason, not at every round.
-        let text = format!("{e:#}");
-        if last_error.get(path) != Some(&text) {
-            tracing::warn!(path = %path.display(), "cannot persist the calibration: {text}");
-            last_error.insert(path.to_path_buf(), text);
-        }
+    failing: &mut BTreeMap<PathBuf, Failing>,
+) -> Vec<(PathBuf, Result<(), StateWriteError>)> {
+    let mut outcome = Vec::with_capacity(round.len());
+    let mut fail = |path: &Path, e: anyhow::Error| {
+        let error = describe(path, &e);
+        warn_limited(failing, path, &error, Instant::now());
+        outcome.push((path.to_path_buf(), Err(error)));
     };
     let mut written = Vec::with_capacity(round.len());
     let mut dirs = BTreeSet::new();
@@ -195,27 +233,32 @@ fn write_round(
                 dirs.insert(path.parent().unwrap_or(Path::new(".")).to_path_buf());
                 written.push((tmp, path.clone()));
             }
-            Err(e) => report(path, e, &mut failed),
+            Err(e) => {
+                // A partial temporary (disk full mid-write) is not left behind to fill
+                // the disk further; the state file itself was never touched.
+                let _ = fs::remove_file(path.with_extension("json.tmp"));
+                fail(path, e);
+            }
         }
     }
     if let Err(e) = flush_written(&written, &dirs) {
-        for (_, path) in &written {
-            report(
+        for (tmp, path) in &written {
+            let _ = fs::remove_file(tmp);
+            fail(
                 path,
-                anyhow::anyhow!("cannot flush the state files: {e}"),
-                &mut failed,
+                anyhow::Error::new(std::io::Error::new(e.kind(), e.to_string()))
+                    .context("cannot flush the state files"),
             );
         }
-        return failed;
+        return outcome;
     }
-    let mut recovered = Vec::new();
+    let mut renamed = Vec::new();
     for (tmp, path) in &written {
         match fs::rename(tmp, path) {
-            Ok(()) => recovered.push(path),
-            Err(e) => report(
+            Ok(()) => renamed.push(path),
+            Err(e) => fail(
                 path,
                 anyhow::Error::new(e).context(format!("cannot rename onto {}", path.display())),
-                &mut failed,
             ),
         }
     }
@@ -224,12 +267,64 @@ fn write_round(
             tracing::warn!(dir = %dir.display(), "cannot flush the state directory: {e}");
         }
     }
-    for path in recovered {
-        if last_error.remove(path).is_some() {
-            tracing::info!(path = %path.display(), "persisting works again");
+    for path in renamed {
+        if let Some(f) = failing.remove(path) {
+            tracing::info!(path = %path.display(), failures_since_warned = f.since_warned, "persisting works again");
+        }
+        outcome.push((path.clone(), Ok(())));
+    }
+    outcome
+}
+
+/// A failure as the status reports it: the state file, the kind of the underlying I/O
+/// error (the first in the chain), the whole chain as text.
+fn describe(path: &Path, e: &anyhow::Error) -> StateWriteError {
+    let kind = e
+        .chain()
+        .find_map(|c| c.downcast_ref::<std::io::Error>())
+        .map_or(StateWriteErrorKind::Other, StateWriteErrorKind::of);
+    StateWriteError {
+        path: path.display().to_string(),
+        kind,
+        message: format!("{e:#}"),
+    }
+}
+
+/// Warns about a failed write of `path`: at its first failure, when the reason changes,
+/// and otherwise at most every [`WARN_EVERY`], with the failures since the last warning.
+fn warn_limited(
+    failing: &mut BTreeMap<PathBuf, Failing>,
+    path: &Path,
+    error: &StateWriteError,
+    now: Instant,
+) {
+    let warn = |since: u64| {
+        tracing::warn!(path = %path.display(), kind = error.kind.key(), failures_since_last_warning = since,
+            "cannot persist the calibration (it goes on; a restart would lose what this file misses): {}", error.message);
+    };
+    match failing.get_mut(path) {
+        Some(f) if f.text == error.message && now.duration_since(f.warned_at) < WARN_EVERY => {
+            f.since_warned += 1;
+        }
+        Some(f) => {
+            f.since_warned += 1;
+            warn(f.since_warned);
+            f.text.clone_from(&error.message);
+            f.warned_at = now;
+            f.since_warned = 0;
+        }
+        None => {
+            warn(1);
+            failing.insert(
+                path.to_path_buf(),
+                Failing {
+                    text: error.message.clone(),
+                    warned_at: now,
+                    since_warned: 0,
+                },
+            );
         }
     }
-    failed
 }
 
 /// Reads a state written by [`save`]; `Ok(None)` when there is none.
@@ -305,5 +400,93 @@ mod tests {
             assert_eq!(load(&state_path(&dir, &v), &v).unwrap(), Some(state));
         }
         fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn failed_writes_are_counted_with_their_path_until_a_write_works() {
+        let dir = std::env::temp_dir().join(format!("bs-persist-fail-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        // A state directory that is a regular file: every write fails, as root too.
+        let blocked = dir.join("blocked");
+        fs::write(&blocked, b"not a directory").unwrap();
+        let v = VehicleId::new("uav-1").unwrap();
+        let path = state_path(&blocked, &v);
+        let state = OnlineCalibrator::new(v.clone(), OnlineConfig::default(), Prior::default())
+            .snapshot(None);
+        let persister = Persister::start().unwrap();
+        let wait_for = |wanted: u64| {
+            let start = Instant::now();
+            while persister.health(&path).failures < wanted {
+                assert!(start.elapsed() < Duration::from_secs(10), "no failure counted");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        for k in 1..=3 {
+            persister.save(path.clone(), state.clone());
+            wait_for(k);
+        }
+        let health = persister.health(&path);
+        assert_eq!(health.failures, 3);
+        let error = health.error.expect("the last failure is kept");
+        assert_eq!(error.path, path.display().to_string());
+        assert!(error.message.contains("blocked"), "{}", error.message);
+        assert_eq!(persister.failures(), 3);
+        // The directory comes back: the next write works and clears the error, the
+        // count stays.
+        fs::remove_file(&blocked).unwrap();
+        persister.save(path.clone(), state.clone());
+        let start = Instant::now();
+        while persister.health(&path).error.is_some() {
+            assert!(start.elapsed() < Duration::from_secs(10), "never recovered");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(persister.health(&path).failures, 3);
+        assert_eq!(persister.finish(), 3);
+        assert_eq!(load(&path, &v).unwrap(), Some(state));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn warnings_of_a_failing_file_are_rate_limited() {
+        let path = Path::new("/state/uav-1.calibration.json");
+        let error = StateWriteError {
+            path: path.display().to_string(),
+            kind: StateWriteErrorKind::ReadOnly,
+            message: "cannot write: Read-only file system (os error 30)".into(),
+        };
+        let mut failing = BTreeMap::new();
+        let t0 = Instant::now();
+        warn_limited(&mut failing, path, &error, t0);
+        // Every persist period (0.5 s) for 29 s: no second warning, all counted.
+        for k in 1..=58 {
+            warn_limited(&mut failing, path, &error, t0 + Duration::from_millis(500 * k));
+        }
+        assert_eq!(failing[path].since_warned, 58);
+        assert_eq!(failing[path].warned_at, t0);
+        // Past WARN_EVERY: warned again (with the count), counting restarts.
+        warn_limited(&mut failing, path, &error, t0 + WARN_EVERY);
+        assert_eq!(failing[path].since_warned, 0);
+        assert_eq!(failing[path].warned_at, t0 + WARN_EVERY);
+        // A new reason is warned about at once.
+        let full = StateWriteError {
+            kind: StateWriteErrorKind::NoSpace,
+            message: "No space left on device (os error 28)".into(),
+            ..error
+        };
+        let t1 = t0 + WARN_EVERY + Duration::from_secs(1);
+        warn_limited(&mut failing, path, &full, t1);
+        assert_eq!(failing[path].warned_at, t1);
+        assert_eq!(failing[path].text, full.message);
+    }
+
+    #[test]
+    fn io_error_kinds_map_to_what_a_user_can_act_on() {
+        use std::io::{Error, ErrorKind};
+        let e = anyhow::Error::new(Error::from(ErrorKind::StorageFull)).context("cannot write x");
+        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::NoSpace);
+        let e = anyhow::Error::new(Error::from_raw_os_error(30)).context("cannot write x");
+        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::ReadOnly);
+        let e = anyhow::anyhow!("no io error at all");
+        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::Other);
     }
 }

@@ -307,6 +307,9 @@ impl VehicleCalibrator {
             rejected_samples: self.calibrator.rejected_samples().into_iter().collect(),
             lost_own_samples: self.counters.lost_own_samples,
             multiple_producers: self.several.keys().copied().collect(),
+            // The host fills these from its persistence thread (see `host::Loop::tick`).
+            state_write_failures: 0,
+            state_write_error: None,
         }
     }
 }

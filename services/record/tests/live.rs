@@ -84,6 +84,8 @@ async fn what_a_peer_publishes_is_in_the_finished_file() {
             rejected_samples: vec![],
             lost_own_samples: 0,
             multiple_producers: vec![],
+            state_write_failures: 0,
+            state_write_error: None,
         })
         .await
         .unwrap();

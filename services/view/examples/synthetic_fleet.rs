@@ -114,6 +114,8 @@ fn feed(fleet: &SharedFleet, uavs: usize, t_s: f64) {
                 rejected_samples: vec![],
                 lost_own_samples: 0,
                 multiple_producers: vec![],
+                state_write_failures: 0,
+                state_write_error: None,
             },
             now_ns,
         );

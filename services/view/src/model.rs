@@ -714,6 +714,8 @@ mod tests {
             rejected_samples: vec![],
             lost_own_samples: 0,
             multiple_producers: vec![],
+            state_write_failures: 0,
+            state_write_error: None,
         }
     }
 
