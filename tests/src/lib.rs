@@ -1,6 +1,7 @@
 //! Support for the end-to-end tests: the workspace's binaries, built once, run as real
 //! processes with a timeout.
 
+pub mod impair;
 pub mod pki;
 
 use std::path::{Path, PathBuf};
@@ -382,4 +383,16 @@ impl Drop for Netns {
             }
         }
     }
+}
+
+/// CPU time (user + system) process `pid` used so far, s (from `/proc/PID/stat`; the
+/// kernel's clock tick is 100 Hz on every Linux this runs on).
+pub fn cpu_time_s(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name, which is in parentheses and may hold spaces.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
