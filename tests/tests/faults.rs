@@ -206,7 +206,10 @@ struct Tmpfs {
 impl Tmpfs {
     fn mount(path: &Path, size: &str) -> Self {
         std::fs::create_dir_all(path).expect("mount point");
-        mount(&["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"], path);
+        mount(
+            &["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"],
+            path,
+        );
         Self {
             path: path.to_path_buf(),
         }
@@ -215,7 +218,11 @@ impl Tmpfs {
     /// Remounts read-only or read-write: the superblock's flag, so every mount
     /// namespace (`ip netns exec` makes one per process) sees it.
     fn remount(&self, read_only: bool) {
-        let how = if read_only { "remount,ro" } else { "remount,rw" };
+        let how = if read_only {
+            "remount,ro"
+        } else {
+            "remount,rw"
+        };
         mount(&["-o", how], &self.path);
     }
 }
@@ -483,6 +490,111 @@ fn persist_warnings(log: &str, file: &str) -> Vec<String> {
         .collect()
 }
 
+/// Sleeps until `at_s` of flight.
+fn sleep_until_flight(lab: &Lab, at_s: f64) {
+    let left = at_s - lab.flight_s();
+    if left > 0.0 {
+        std::thread::sleep(Duration::from_secs_f64(left));
+    }
+}
+
+/// e. uav-c2's state directory read-only, uav-a2's full, each for a while: the status
+/// names the file and the reason, the log says it (rate-limited), writing resumes after.
+/// Runs beside the partition (its `status` queries take seconds and must not delay the
+/// heal).
+fn state_dir_faults(lab: &Lab, ro_fs: &Tmpfs, full_fs: &Tmpfs, logs: &BTreeMap<&str, PathBuf>) {
+    // ---- e. uav-c2's state directory read-only, uav-a2's full.
+    sleep_until_flight(lab, READ_ONLY_S.0);
+    let ro_used_before = lab.persisted("uav-c2").map_or(0, |p| p.0);
+    ro_fs.remount(true);
+    sleep_until_flight(lab, FULL_S.0);
+    let full_used_before = lab.persisted("uav-a2").map_or(0, |p| p.0);
+    let filler = fill(&full_fs.path);
+    let ro_error = wait_for_write_error(lab, "uav-c2", "read_only");
+    let full_error = wait_for_write_error(lab, "uav-a2", "no_space");
+    eprintln!(
+        "at {:.1} s of flight, status says\n  uav-c2: {}\n  uav-a2: {}",
+        lab.flight_s(),
+        ro_error["state_write_error"],
+        full_error["state_write_error"]
+    );
+    for (uav, e) in [("uav-c2", &ro_error), ("uav-a2", &full_error)] {
+        let path = e["state_write_error"]["path"].as_str().unwrap_or_default();
+        assert!(
+            path.ends_with(&format!("state-{uav}/{uav}.calibration.json")),
+            "{uav}: the status names {path:?}, not its state file"
+        );
+    }
+    sleep_until_flight(lab, READ_ONLY_S.1);
+    ro_fs.remount(false);
+    sleep_until_flight(lab, FULL_S.1);
+    std::fs::remove_file(&filler).expect("filler removed");
+    let ro_failures = wait_for_write_recovery(lab, "uav-c2");
+    let full_failures = wait_for_write_recovery(lab, "uav-a2");
+    let ro_used_after = lab.persisted("uav-c2").map_or(0, |p| p.0);
+    let full_used_after = lab.persisted("uav-a2").map_or(0, |p| p.0);
+    eprintln!(
+        "state writes work again at {:.1} s: uav-c2 {ro_failures} failed (used {ro_used_before} → {ro_used_after}), uav-a2 {full_failures} failed (used {full_used_before} → {full_used_after})",
+        lab.flight_s()
+    );
+    for (uav, failures, window, before, after) in [
+        (
+            "uav-c2",
+            ro_failures,
+            READ_ONLY_S,
+            ro_used_before,
+            ro_used_after,
+        ),
+        (
+            "uav-a2",
+            full_failures,
+            FULL_S,
+            full_used_before,
+            full_used_after,
+        ),
+    ] {
+        // One failed write per persist period of the window, or per second solve tick
+        // (the 2 Hz ticks and a 0.5 s period beat), less a fifth for the window's
+        // edges; at most one per period, and a few for the edges.
+        let period_writes = (window.1 - window.0) / FAULTY_PERSIST_S;
+        assert!(
+            (failures as f64) > 0.4 * period_writes && (failures as f64) < period_writes + 6.0,
+            "{uav}: {failures} failed writes counted in a {:.0} s window at {FAULTY_PERSIST_S} s",
+            window.1 - window.0
+        );
+        assert!(
+            after > before,
+            "{uav}: its state file did not move on after the fault ({before} → {after})"
+        );
+        // The reason is logged, with the path, and rate-limited: the first failure, then
+        // at most one more per 30 s, or on a change of reason.
+        let log = std::fs::read_to_string(&logs[uav]).unwrap_or_default();
+        let warnings = persist_warnings(&log, &format!("{uav}.calibration.json"));
+        let reason = if uav == "uav-c2" {
+            "Read-only file system"
+        } else {
+            "No space left on device"
+        };
+        assert!(
+            warnings.iter().any(|w| w.contains(reason)),
+            "{uav}: no warning saying {reason:?} with the path: {warnings:#?}"
+        );
+        assert!(
+            warnings.len() <= 3,
+            "{uav}: {} warnings for {failures} failures: {warnings:#?}",
+            warnings.len()
+        );
+        assert!(
+            log.contains("persisting works again"),
+            "{uav}: recovery not logged"
+        );
+        eprintln!(
+            "{uav}: {} warning(s) for {failures} failed writes",
+            warnings.len()
+        );
+    }
+}
+
 #[test]
 fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_steps_and_failing_state_directories()
  {
@@ -687,7 +799,13 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
             } else {
                 String::new()
             };
-            client_config(&config, &root, &dir.join(format!("state-{uav}")), &connect, &extra);
+            client_config(
+                &config,
+                &root,
+                &dir.join(format!("state-{uav}")),
+                &connect,
+                &extra,
+            );
             let mut c = Netns::exec(&site_ns[i], &bin("boresight"));
             c.args(["serve", "--vehicle", uav, "--config"]).arg(&config);
             c.env("RUST_LOG", "info,zenoh=warn");
@@ -701,7 +819,11 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
         wait_for(
             &format!("{uav}'s calibrator to run"),
             Duration::from_secs(30),
-            || c.log_text().contains("calibrator host running").then_some(()),
+            || {
+                c.log_text()
+                    .contains("calibrator host running")
+                    .then_some(())
+            },
         );
     }
     let mut producers = Producers {
@@ -834,6 +956,14 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
         ),
     );
     let restarted_at_s = lab.flight_s();
+    // Past zenoh's 10 s lease the partition is real: the ground station no longer sees
+    // site B (its answers would come from a stale route otherwise).
+    let during = lab.ground_status(None, 2.0);
+    assert!(
+        SITES[1].uavs.iter().all(|u| !during.contains_key(*u)),
+        "the ground station still sees site b through the partition: {:?}",
+        during.keys().collect::<Vec<_>>()
+    );
     eprintln!(
         "site c's replay SIGKILLed at {killed_at_s:.1} s of flight, restarted at {restarted_at_s:.1} s from log time {:.1} s",
         (resume_ns - t0) as f64 * 1e-9
@@ -852,141 +982,115 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
     eprintln!(
         "site a's impairment ended at {:.1} s: {} chunks held, {} of them for a retransmission, longest hold {:.0} ms, {} connections; frames calibrated meanwhile {impaired_gain:?}",
         lab.flight_s(),
-        relay_stats.impaired_chunks.load(std::sync::atomic::Ordering::Relaxed),
-        relay_stats.retransmitted_chunks.load(std::sync::atomic::Ordering::Relaxed),
-        relay_stats.max_hold_us.load(std::sync::atomic::Ordering::Relaxed) as f64 * 1e-3,
-        relay_stats.connections.load(std::sync::atomic::Ordering::Relaxed),
+        relay_stats
+            .impaired_chunks
+            .load(std::sync::atomic::Ordering::Relaxed),
+        relay_stats
+            .retransmitted_chunks
+            .load(std::sync::atomic::Ordering::Relaxed),
+        relay_stats
+            .max_hold_us
+            .load(std::sync::atomic::Ordering::Relaxed) as f64
+            * 1e-3,
+        relay_stats
+            .connections
+            .load(std::sync::atomic::Ordering::Relaxed),
     );
     for (u, gain) in SITES[0].uavs.iter().zip(&impaired_gain) {
         // 30 s of a ~57 frames/s tracker: calibrating goes on through the impairment.
         if *gain < 300 {
-            fail(&format!("{u} calibrated only {gain} frames while its link was impaired"));
+            fail(&format!(
+                "{u} calibrated only {gain} frames while its link was impaired"
+            ));
         }
     }
     for uav in STEPS.map(|(u, _)| u) {
         if !producers.stepped.contains_key(uav) {
-            fail(&format!("{uav}'s clock step did not happen by {:.1} s", lab.flight_s()));
+            fail(&format!(
+                "{uav}'s clock step did not happen by {:.1} s",
+                lab.flight_s()
+            ));
         }
     }
 
-    // ---- e. uav-c2's state directory read-only, uav-a2's full.
-    producers.sleep_until(&lab, READ_ONLY_S.0);
-    let ro_used_before = lab.persisted("uav-c2").map_or(0, |p| p.0);
-    ro_fs.remount(true);
-    producers.sleep_until(&lab, FULL_S.0);
-    let full_used_before = lab.persisted("uav-a2").map_or(0, |p| p.0);
-    let filler = fill(&full_fs.path);
-    let ro_error = wait_for_write_error(&lab, "uav-c2", "read_only");
-    let full_error = wait_for_write_error(&lab, "uav-a2", "no_space");
-    eprintln!(
-        "at {:.1} s of flight, status says\n  uav-c2: {}\n  uav-a2: {}",
-        lab.flight_s(),
-        ro_error["state_write_error"],
-        full_error["state_write_error"]
-    );
-    for (uav, e) in [("uav-c2", &ro_error), ("uav-a2", &full_error)] {
-        let path = e["state_write_error"]["path"].as_str().unwrap_or_default();
-        assert!(
-            path.ends_with(&format!("state-{uav}/{uav}.calibration.json")),
-            "{uav}: the status names {path:?}, not its state file"
-        );
-    }
-    producers.sleep_until(&lab, READ_ONLY_S.1);
-    ro_fs.remount(false);
-    producers.sleep_until(&lab, FULL_S.1);
-    std::fs::remove_file(&filler).expect("filler removed");
-    let ro_failures = wait_for_write_recovery(&lab, "uav-c2");
-    let full_failures = wait_for_write_recovery(&lab, "uav-a2");
-    let ro_used_after = lab.persisted("uav-c2").map_or(0, |p| p.0);
-    let full_used_after = lab.persisted("uav-a2").map_or(0, |p| p.0);
-    eprintln!(
-        "state writes work again at {:.1} s: uav-c2 {ro_failures} failed (used {ro_used_before} → {ro_used_after}), uav-a2 {full_failures} failed (used {full_used_before} → {full_used_after})",
-        lab.flight_s()
-    );
-    for (uav, failures, window, before, after) in [
-        ("uav-c2", ro_failures, READ_ONLY_S, ro_used_before, ro_used_after),
-        ("uav-a2", full_failures, FULL_S, full_used_before, full_used_after),
-    ] {
-        // One failed write per persist period of the window (±2 for its edges).
-        let expected = (window.1 - window.0) / FAULTY_PERSIST_S;
-        assert!(
-            (failures as f64) > 0.5 * expected && (failures as f64) < expected + 6.0,
-            "{uav}: {failures} failed writes counted in a {:.0} s window at {FAULTY_PERSIST_S} s",
-            window.1 - window.0
-        );
-        assert!(
-            after > before,
-            "{uav}: its state file did not move on after the fault ({before} → {after})"
-        );
-        // The reason is logged, with the path, and rate-limited: the first failure, then
-        // at most one more per 30 s, or on a change of reason.
-        let log = calibrators[uav].log_text();
-        let warnings = persist_warnings(&log, &format!("{uav}.calibration.json"));
-        let reason = if uav == "uav-c2" {
-            "Read-only file system"
-        } else {
-            "No space left on device"
-        };
-        assert!(
-            warnings.iter().any(|w| w.contains(reason)),
-            "{uav}: no warning saying {reason:?} with the path: {warnings:#?}"
-        );
-        assert!(
-            warnings.len() <= 3,
-            "{uav}: {} warnings for {failures} failures: {warnings:#?}",
-            warnings.len()
-        );
-        assert!(
-            log.contains("persisting works again"),
-            "{uav}: recovery not logged"
-        );
-        eprintln!("{uav}: {} warning(s) for {failures} failed writes", warnings.len());
-    }
-
-    // ---- b. Heal the partition.
-    producers.sleep_until(&lab, PARTITION_S.1);
-    let partition_s = cut_at.elapsed().as_secs_f64();
-    let cpu_partition: BTreeMap<&str, f64> = all_uavs
+    // ---- e. Failing state directories, on a thread of their own; meanwhile b's heal.
+    let serve_logs: BTreeMap<&str, PathBuf> = calibrators
         .iter()
-        .map(|u| (*u, (cpu(u, &calibrators) - cpu_at_cut[u]) / partition_s))
+        .map(|(u, c)| (*u, c.log.clone()))
         .collect();
-    let router_b_cpu =
-        (cpu_time_s(routers[2].process.id()).unwrap_or(f64::NAN) - router_b_cpu_at_cut)
+    std::thread::scope(|scope| {
+        let state_faults = scope.spawn(|| state_dir_faults(&lab, &ro_fs, &full_fs, &serve_logs));
+        // ---- b. Heal the partition.
+        producers.sleep_until(&lab, PARTITION_S.1);
+        let partition_s = cut_at.elapsed().as_secs_f64();
+        let cpu_partition: BTreeMap<&str, f64> = all_uavs
+            .iter()
+            .map(|u| (*u, (cpu(u, &calibrators) - cpu_at_cut[u]) / partition_s))
+            .collect();
+        let router_b_cpu = (cpu_time_s(routers[2].process.id()).unwrap_or(f64::NAN)
+            - router_b_cpu_at_cut)
             / partition_s;
-    ip(&["-n", &site_ns[1], "link", "set", "dev", "wan0", "up"]);
-    let healed_at = Instant::now();
-    eprintln!(
-        "site b healed after {partition_s:.1} s; CPU share during it: calibrators {cpu_partition:.3?}, site b's router {router_b_cpu:.3}"
-    );
-    for (u, share) in &cpu_partition {
-        // A spinning process takes a whole core (1.0); these calibrators took < 0.1 of one
-        // on an idle machine and the debug build, so 0.5 leaves room for a loaded CI.
-        if !(*share < 0.5) {
-            fail(&format!("{u} used {share:.2} of a core during the partition"));
+        // Cut off, site B kept calibrating from its own streams and its own router (its
+        // state files say so, without any network): b2 had the whole 60 s (~3 400 frames at
+        // its tracker's 57/s), b1 the 22 s before its clock step (~1 250); half the smaller
+        // leaves room for a slow machine.
+        let partition_gain: Vec<u64> = partitioned
+            .uavs
+            .iter()
+            .zip(&cut_used)
+            .map(|(u, n0)| lab.persisted(u).map_or(0, |p| p.0).saturating_sub(*n0))
+            .collect();
+        eprintln!("frames calibrated by site b during the partition: {partition_gain:?}");
+        for (u, gain) in partitioned.uavs.iter().zip(&partition_gain) {
+            if *gain < 600 {
+                fail(&format!(
+                    "{u} calibrated only {gain} frames while partitioned"
+                ));
+            }
         }
-    }
-    if !(router_b_cpu < 0.5) {
-        fail(&format!("site b's router used {router_b_cpu:.2} of a core during the partition"));
-    }
-    let after_heal = wait_for(
-        "site B at the ground station after the partition heals",
-        Duration::from_secs(45),
-        || {
-            let seen = lab.ground_status(None, 2.0);
-            partitioned
-                .uavs
-                .iter()
-                .zip(&cut_used)
-                .all(|(u, n)| seen.get(*u).is_some_and(|c| used(c) > *n))
-                .then_some(seen)
-        },
-    );
-    eprintln!(
-        "the ground station saw site b again {:.1} s after healing (used {:?}, {:?} at the cut)",
-        healed_at.elapsed().as_secs_f64(),
-        partitioned.uavs.map(|u| used(&after_heal[u])),
-        cut_used
-    );
+        ip(&["-n", &site_ns[1], "link", "set", "dev", "wan0", "up"]);
+        let healed_at = Instant::now();
+        eprintln!(
+            "site b healed after {partition_s:.1} s; CPU share during it: calibrators {cpu_partition:.3?}, site b's router {router_b_cpu:.3}"
+        );
+        for (u, share) in &cpu_partition {
+            // A spinning process takes a whole core (1.0); these calibrators took < 0.1 of one
+            // on an idle machine and the debug build, so 0.5 leaves room for a loaded CI.
+            if share.is_nan() || *share >= 0.5 {
+                fail(&format!(
+                    "{u} used {share:.2} of a core during the partition"
+                ));
+            }
+        }
+        if router_b_cpu.is_nan() || router_b_cpu >= 0.5 {
+            fail(&format!(
+                "site b's router used {router_b_cpu:.2} of a core during the partition"
+            ));
+        }
+        let after_heal = wait_for(
+            "site B at the ground station after the partition heals",
+            Duration::from_secs(45),
+            || {
+                let seen = lab.ground_status(None, 2.0);
+                partitioned
+                    .uavs
+                    .iter()
+                    .zip(&cut_used)
+                    .all(|(u, n)| seen.get(*u).is_some_and(|c| used(c) > *n))
+                    .then_some(seen)
+            },
+        );
+        eprintln!(
+            "the ground station saw site b again {:.1} s after healing (used {:?}, {:?} at the cut)",
+            healed_at.elapsed().as_secs_f64(),
+            partitioned.uavs.map(|u| used(&after_heal[u])),
+            cut_used
+        );
+
+        if let Err(panic) = state_faults.join() {
+            std::panic::resume_unwind(panic);
+        }
+    });
 
     // ---- The end of the flight.
     let deadline = Instant::now() + Duration::from_secs_f64(FLIGHT_S + 90.0);
@@ -1022,9 +1126,11 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
     }
     let mut summary = Vec::new();
     for uav in &all_uavs {
-        let c = live
-            .get(*uav)
-            .unwrap_or_else(|| fail(&format!("the ground station has no final calibration of {uav}")));
+        let c = live.get(*uav).unwrap_or_else(|| {
+            fail(&format!(
+                "the ground station has no final calibration of {uav}"
+            ))
+        });
         assert!(
             c["converged"].as_bool() == Some(true) && c["observable"].as_bool() == Some(true),
             "{uav} not converged/observable at the end: {c}"
@@ -1065,6 +1171,22 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
         let (_, rejected) = lab
             .persisted(uav)
             .unwrap_or_else(|| fail(&format!("{uav} has no state file")));
+        // Frames lost live: none beyond 3 % where only the network was disturbed (the
+        // impaired link's fixes come late, not never; frame_wait_s covers the
+        // partition's router stall); for site C, what its producer did not publish while
+        // down (and the gap that left in ugv-c's fixes for uav-c1): the downtime plus
+        // 2 s (the restarted replay's start-up, the fixes' spacing) of frames.
+        let off_used = used(&offline[*uav]);
+        let lost = off_used.saturating_sub(used(c));
+        let allowed = if site_of(uav) == 2 {
+            off_used as f64 / FLIGHT_S * (restarted_at_s - killed_at_s + 2.0)
+        } else {
+            0.03 * off_used as f64
+        };
+        assert!(
+            (lost as f64) <= allowed,
+            "{uav}: {lost} frames fewer than offline's {off_used}, more than {allowed:.0}; rejected {rejected:?}"
+        );
         summary.push(format!(
             "{uav}: used {} (offline {}), {err:.3}° from truth, σ {sigma_deg:.3?}; rejected {rejected:?}",
             used(c),
@@ -1076,13 +1198,21 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
     }
     // The stepped vehicles: their frames after the step are left out for a stated
     // reason (offline and live alike), not silently mixed into the estimate.
+    // Paired with fixes 2 s off, they disagree with the targets' broadcast positions:
+    // the target is judged suspect (logged) and its frames counted `suspect_target`.
     for (uav, _) in STEPS {
         let (_, rejected) = lab.persisted(uav).expect("state file");
-        let after_step: u64 = rejected.values().sum();
-        let offline_rejected = offline[uav]["observations"]["rejected"].as_u64().unwrap_or(0);
+        let suspect = rejected.get("suspect_target").copied().unwrap_or(0);
+        let offline_suspect = offline[uav]["observations"]["rejected_frames"]["suspect_target"]
+            .as_u64()
+            .unwrap_or(0);
         assert!(
-            after_step as f64 > 0.5 * offline_rejected as f64,
-            "{uav}: {after_step} frames rejected live, {offline_rejected} offline: {rejected:?}"
+            offline_suspect > 1000 && suspect as f64 > 0.5 * offline_suspect as f64,
+            "{uav}: {suspect} frames rejected as suspect_target live, {offline_suspect} offline: {rejected:?}"
+        );
+        assert!(
+            calibrators[uav].log_text().contains("suspect target"),
+            "{uav}: the step's rejections are not logged"
         );
     }
 

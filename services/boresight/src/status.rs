@@ -127,17 +127,12 @@ pub fn to_json(c: &Calibration) -> serde_json::Value {
 /// `state_write_failures` and `state_write_error` (`{path, kind, message}` or null);
 /// neither when no report was heard.
 pub fn with_health(mut json: serde_json::Value, status: Option<&Status>) -> serde_json::Value {
-    if let Some(object) = json.as_object_mut() {
-        if let Some(s) = status {
-            object.insert(
-                "state_write_failures".into(),
-                s.state_write_failures.into(),
-            );
-            object.insert(
-                "state_write_error".into(),
-                serde_json::to_value(&s.state_write_error).unwrap_or_default(),
-            );
-        }
+    if let (Some(object), Some(s)) = (json.as_object_mut(), status) {
+        object.insert("state_write_failures".into(), s.state_write_failures.into());
+        object.insert(
+            "state_write_error".into(),
+            serde_json::to_value(&s.state_write_error).unwrap_or_default(),
+        );
     }
     json
 }

@@ -417,7 +417,10 @@ mod tests {
         let wait_for = |wanted: u64| {
             let start = Instant::now();
             while persister.health(&path).failures < wanted {
-                assert!(start.elapsed() < Duration::from_secs(10), "no failure counted");
+                assert!(
+                    start.elapsed() < Duration::from_secs(10),
+                    "no failure counted"
+                );
                 std::thread::sleep(Duration::from_millis(5));
             }
         };
@@ -459,7 +462,12 @@ mod tests {
         warn_limited(&mut failing, path, &error, t0);
         // Every persist period (0.5 s) for 29 s: no second warning, all counted.
         for k in 1..=58 {
-            warn_limited(&mut failing, path, &error, t0 + Duration::from_millis(500 * k));
+            warn_limited(
+                &mut failing,
+                path,
+                &error,
+                t0 + Duration::from_millis(500 * k),
+            );
         }
         assert_eq!(failing[path].since_warned, 58);
         assert_eq!(failing[path].warned_at, t0);
@@ -483,10 +491,19 @@ mod tests {
     fn io_error_kinds_map_to_what_a_user_can_act_on() {
         use std::io::{Error, ErrorKind};
         let e = anyhow::Error::new(Error::from(ErrorKind::StorageFull)).context("cannot write x");
-        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::NoSpace);
+        assert_eq!(
+            describe(Path::new("x"), &e).kind,
+            StateWriteErrorKind::NoSpace
+        );
         let e = anyhow::Error::new(Error::from_raw_os_error(30)).context("cannot write x");
-        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::ReadOnly);
+        assert_eq!(
+            describe(Path::new("x"), &e).kind,
+            StateWriteErrorKind::ReadOnly
+        );
         let e = anyhow::anyhow!("no io error at all");
-        assert_eq!(describe(Path::new("x"), &e).kind, StateWriteErrorKind::Other);
+        assert_eq!(
+            describe(Path::new("x"), &e).kind,
+            StateWriteErrorKind::Other
+        );
     }
 }
