@@ -189,10 +189,10 @@ pub async fn run(
             // Counted here, not queued: a flood of garbage on a target's key must not
             // take the queue's room (or the loop's time) from that target's good fixes.
             Err(e) => {
-                if let (Some(v), Ok(mut bad)) = (names.vehicle_of(e.key()), bad.lock()) {
-                    if bad.len() < BAD_GEO_KEYS || bad.contains_key(&v) {
-                        *bad.entry(v).or_default() += 1;
-                    }
+                if let (Some(v), Ok(mut bad)) = (names.vehicle_of(e.key()), bad.lock())
+                    && (bad.len() < BAD_GEO_KEYS || bad.contains_key(&v))
+                {
+                    *bad.entry(v).or_default() += 1;
                 }
             }
         })
