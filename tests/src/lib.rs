@@ -1,6 +1,7 @@
 //! Support for the end-to-end tests: the workspace's binaries, built once, run as real
 //! processes with a timeout.
 
+pub mod impair;
 pub mod pki;
 
 use std::path::{Path, PathBuf};
@@ -18,7 +19,28 @@ pub fn workspace() -> PathBuf {
 pub fn bin(name: &str) -> PathBuf {
     static BUILT: OnceLock<()> = OnceLock::new();
     BUILT.get_or_init(|| {
-        let status = Command::new(env!("CARGO"))
+        let mut cargo = Command::new(env!("CARGO"));
+        // Not the variables cargo sets for this test process: build scripts that watch
+        // them (ring's `rerun-if-env-changed=CARGO_MANIFEST_DIR`) would otherwise see them
+        // change between `cargo test` and this build, and rebuild ring, rustls and zenoh
+        // on every switch (a minute and a half here).
+        for (name, _) in std::env::vars_os() {
+            let name = name.to_string_lossy();
+            if name.starts_with("CARGO_PKG_")
+                || matches!(
+                    name.as_ref(),
+                    "CARGO_MANIFEST_DIR"
+                        | "CARGO_MANIFEST_PATH"
+                        | "CARGO_CRATE_NAME"
+                        | "CARGO_PRIMARY_PACKAGE"
+                        | "CARGO_TARGET_TMPDIR"
+                        | "CARGO_RUSTC_CURRENT_DIR"
+                )
+            {
+                cargo.env_remove(name.as_ref());
+            }
+        }
+        let status = cargo
             .args([
                 "build",
                 "--quiet",
@@ -382,4 +404,16 @@ impl Drop for Netns {
             }
         }
     }
+}
+
+/// CPU time (user + system) process `pid` used so far, s (from `/proc/PID/stat`; the
+/// kernel's clock tick is 100 Hz on every Linux this runs on).
+pub fn cpu_time_s(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name, which is in parentheses and may hold spaces.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
