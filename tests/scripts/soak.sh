@@ -62,10 +62,11 @@ wait "$pid" && rc=0 || rc=$?
 kill "$poller" 2>/dev/null || true
 poller=""
 
-python3 - "$out" "$rc" <<'EOF'
+python3 - "$out" "$rc" "$(python3 -c "print($sim_s / $speed)")" <<'EOF'
 import csv, json, statistics, sys
-out, rc = sys.argv[1], int(sys.argv[2])
-rows = list(csv.DictReader(open(f"{out}/samples.csv")))
+out, rc, flight_s = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+# While it flies (the shutdown's last sample, its ports closed, says nothing of a leak).
+rows = [r for r in csv.DictReader(open(f"{out}/samples.csv")) if float(r["t_s"]) <= flight_s - 5]
 n = max(1, len(rows) // 10)
 def med(part, key):
     return statistics.median(float(r[key]) for r in part)
@@ -75,6 +76,8 @@ for key, unit in (("rss_kb", "kB"), ("fds", ""), ("threads", "")):
     a, b = med(first, key), med(last, key)
     mx = max(float(r[key]) for r in rows)
     print(f"{key}: 10-20 % of the run {a:.0f}{unit}, last 10 % {b:.0f}{unit}, max {mx:.0f}{unit}, growth {100 * (b - a) / max(a, 1):+.1f} %")
+step = max(1, len(rows) // 10)
+print("rss over time (s: MB): " + ", ".join(f"{r['t_s']}: {float(r['rss_kb']) / 1e3:.0f}" for r in rows[::step]))
 polls = [l.strip() for l in open(f"{out}/poll.txt")]
 print(f"view polls: {len(polls)}, HTTP 200: {polls.count('200')}")
 try:

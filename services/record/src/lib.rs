@@ -7,11 +7,12 @@
 //!   killed recorder leaves a readable file.
 //! * [`read`]: the boresight messages of a recording, for `calibrate` and `replay`;
 //!   tolerant of a file cut short.
-//! * [`live`]: recording what flows on zenoh, and the own iceoryx2 streams of vehicles
-//!   hosted on this machine, until told to stop.
+//! * [`live`] (feature `live`, default): recording what flows on zenoh, and the own
+//!   iceoryx2 streams of vehicles hosted on this machine, until told to stop.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod encode;
+#[cfg(feature = "live")]
 pub mod live;
 pub mod read;
 pub mod write;
