@@ -16,7 +16,9 @@ use anyhow::{Context, bail};
 use boresight_engine::calibrate::CalibrationReport;
 use boresight_engine::diagnose::{MisfitCause, OffsetStream};
 use boresight_engine::rotation::from_euler_321;
-use boresight_engine::streaming::{LogCalibration, Selection, StreamConfig, calibrate_log};
+use boresight_engine::streaming::{
+    LogCalibration, LogError, Selection, StreamConfig, calibrate_log_each,
+};
 use boresight_engine::wahba::Prior;
 use serde::{Deserialize, Serialize};
 
@@ -210,8 +212,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .map(boresight_report::ReportDir::create);
     let report_dir = report_dir.transpose()?;
 
-    let (results, bad) = calibrate_file(args, selection, &config, &prior)?;
     if single {
+        let mut results = Vec::new();
+        let bad = calibrate_file(args, selection, &config, &prior, |r, _| results.push(r))?;
         let LogCalibration {
             vehicle, result, ..
         } = results
@@ -248,26 +251,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    if results.is_empty() {
-        bail!(
-            "no vehicle in {} has tracks{}",
-            args.log.display(),
-            skipped(bad)
-        );
-    }
-    let mut failed = 0;
-    for (
-        i,
-        LogCalibration {
+    // Each vehicle is printed as its report arrives (in id order) and then dropped: the
+    // reports hold every frame they used.
+    let mut emitted = 0usize;
+    let mut failed = 0usize;
+    let mut written: anyhow::Result<()> = Ok(());
+    let bad = calibrate_file(args, selection, &config, &prior, |r, bad| {
+        let LogCalibration {
             vehicle, result, ..
-        },
-    ) in results.iter().enumerate()
-    {
+        } = r;
+        let i = emitted;
+        emitted += 1;
+        if written.is_err() {
+            return;
+        }
         match result {
             Ok(report) => {
-                let output = to_output(report, bad);
+                let output = to_output(&report, bad);
                 if args.json {
-                    println!("{}", serde_json::to_string(&output)?);
+                    written = serde_json::to_string(&output)
+                        .map(|line| println!("{line}"))
+                        .map_err(Into::into);
                 } else {
                     if i > 0 {
                         println!();
@@ -287,11 +291,18 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 eprintln!("{text}");
             }
         }
+    })?;
+    written?;
+    if emitted == 0 {
+        bail!(
+            "no vehicle in {} has tracks{}",
+            args.log.display(),
+            skipped(bad)
+        );
     }
     if failed > 0 {
         bail!(
-            "{failed} of {} vehicles could not be calibrated from {}{}",
-            results.len(),
+            "{failed} of {emitted} vehicles could not be calibrated from {}{}",
             args.log.display(),
             skipped(bad)
         );
@@ -308,43 +319,54 @@ fn skipped(bad: usize) -> String {
 }
 
 /// Reads the log (once, or twice for vehicles that need their whole streams) and
-/// calibrates the selected vehicles; bad records reported on stderr, their count returned.
+/// calibrates the selected vehicles, handing each result (with the count of bad records)
+/// to `emit` in id order as soon as it is ready; the aligned frames wait in a temporary
+/// file ([`crate::spill`]). Bad records reported on stderr, their count returned.
 fn calibrate_file(
     args: &Args,
     selection: Selection,
     config: &Config,
     prior: &Prior,
-) -> anyhow::Result<(Vec<LogCalibration>, usize)> {
-    let mut bad = None;
-    let results = calibrate_log(
+    mut emit: impl FnMut(LogCalibration, usize),
+) -> anyhow::Result<usize> {
+    let bad = std::cell::Cell::new(None);
+    let spill = crate::spill::FileSpill::new()
+        .context("cannot make a temporary file for the aligned frames (TMPDIR)")?;
+    calibrate_log_each(
         selection,
         &config.calibration,
         StreamConfig::default(),
         prior,
+        Some(Box::new(spill)),
         |sink| {
             let read = crate::input::stream(&args.log, args.mavlink_config.as_deref(), sink)?;
             // The second reading (if any) finds the same bad records: report them once.
-            if bad.is_none() {
+            if bad.get().is_none() {
                 for line in &read.report {
                     eprintln!("{line}");
                 }
-                bad = Some(read.bad);
+                bad.set(Some(read.bad));
             }
             anyhow::Ok(())
         },
-    )?;
-    for r in &results {
-        if let Some(reason) = &r.full_pass
-            && *reason != boresight_engine::streaming::FullPassReason::Misfit
-        {
-            eprintln!(
-                "{}: {} calibrated from a second reading of its whole streams: {reason}",
-                args.log.display(),
-                r.vehicle
-            );
-        }
-    }
-    Ok((results, bad.unwrap_or(0)))
+        |r| {
+            if let Some(reason) = &r.full_pass
+                && *reason != boresight_engine::streaming::FullPassReason::Misfit
+            {
+                eprintln!(
+                    "{}: {} calibrated from a second reading of its whole streams: {reason}",
+                    args.log.display(),
+                    r.vehicle
+                );
+            }
+            emit(r, bad.get().unwrap_or(0));
+        },
+    )
+    .map_err(|e| match e {
+        LogError::Read(e) => e,
+        LogError::Spill(e) => anyhow::Error::new(e),
+    })?;
+    Ok(bad.get().unwrap_or(0))
 }
 
 fn prior_from_output(path: &PathBuf, sigma_deg: f64) -> anyhow::Result<Prior> {

@@ -15,6 +15,7 @@ pub mod record;
 pub mod replay;
 pub mod router;
 pub mod serve;
+pub mod spill;
 pub mod status;
 pub mod view;
 

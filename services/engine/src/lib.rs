@@ -30,6 +30,7 @@ pub mod predict;
 pub mod residual;
 pub mod robust;
 pub mod rotation;
+pub mod spill;
 pub mod statistical;
 pub mod streaming;
 pub mod suspect;

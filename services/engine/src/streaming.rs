@@ -5,8 +5,13 @@
 //! against whole streams. Here each message is taken in as it is read: a frame is aligned
 //! as soon as nothing later in the log can change its alignment, and every stream sample
 //! older than what the frames still waiting need is dropped. What is kept per vehicle: a
-//! few seconds of its streams, the frames still waiting, and one [`Observation`] per
-//! aligned frame (the robust solve iterates over all of them).
+//! few seconds of its streams, the frames still waiting, and its aligned frames (the
+//! robust solve iterates over all of them). Given a [`Spill`] ([`calibrate_log_each`]),
+//! the aligned frames go there in blocks of [`StreamConfig::spill_frames`] and are read
+//! back, one vehicle at a time, by the final solves, which run as many at once as
+//! [`StreamConfig::solve_frames`] allows and hand their reports over in id order: memory
+//! then grows with the number of vehicles and the largest vehicle's frames, not with the
+//! log's length and the sum of every vehicle's frames.
 //!
 //! The answer is the batch one, exactly: a frame is aligned only when its result is final
 //! under an order the log is checked to have, and a vehicle whose log breaks that order,
@@ -30,7 +35,8 @@ use crate::align::{Aligner, OwnInputs};
 use crate::calibrate::{
     CalibrateError, CalibrationConfig, CalibrationReport, calibrate_candidates,
 };
-use crate::observation::{Observation, build_observation};
+use crate::observation::build_observation;
+use crate::spill::{FrameRecord, RECORD_BYTES, Spill, SpillError};
 use crate::wahba::Prior;
 
 /// Limits of the streaming pass.
@@ -40,12 +46,21 @@ pub struct StreamConfig {
     /// horizon before which stream samples are dropped. A log's streams interleave within
     /// milliseconds; a tracker's latency is well under a second.
     pub window_ns: u64,
+    /// With a [`Spill`]: aligned frames a vehicle holds before they are written to it as
+    /// one block (default 1024, 120 kB; also the read-back block).
+    pub spill_frames: usize,
+    /// Aligned frames the final solves may hold at once, counted from a solve's start
+    /// until its report is handed over (default 200 000, ≈ 120 MB at the ~600 B a frame
+    /// costs in the robust solve). A vehicle with more is solved alone.
+    pub solve_frames: usize,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
         Self {
             window_ns: 10_000_000_000,
+            spill_frames: 1024,
+            solve_frames: 200_000,
         }
     }
 }
@@ -112,17 +127,11 @@ struct Pending {
     seq: u32,
 }
 
-/// An aligned frame's observation.
-#[derive(Clone, Copy, Debug)]
-struct Candidate {
-    observation: Observation,
-    seq: u32,
-    /// Index into the vehicle's targets.
-    target: u32,
-}
+/// An aligned frame's observation (`target`: index into the vehicle's targets).
+type Candidate = FrameRecord;
 
-/// Observations are kept in chunks of this many: a growing vector would hold up to twice
-/// what it needs, per vehicle.
+/// Without a spill, observations are kept in chunks of this many: a growing vector would
+/// hold up to twice what it needs, per vehicle.
 const CHUNK: usize = 4096;
 
 /// A target that the vehicle's frames named, and its frames waiting for its geo.
@@ -144,6 +153,12 @@ struct Streamer {
     targets: Vec<TargetFrames>,
     target_index: HashMap<VehicleId, u32>,
     candidates: Vec<Vec<Candidate>>,
+    /// Frames per chunk of `candidates`.
+    chunk: usize,
+    /// Blocks written to the spill: offset and frames.
+    spilled: Vec<(u64, usize)>,
+    /// Frames in `spilled`.
+    spilled_frames: usize,
     rejected: BTreeMap<String, usize>,
     /// Latest stamp of a frame whose own streams were aligned.
     own_aligned_max_ns: Option<u64>,
@@ -170,6 +185,11 @@ pub struct StreamingCalibration {
     /// Target → the vehicles whose frames named it, with its index among their targets.
     subscribers: HashMap<VehicleId, Vec<(usize, u32)>>,
     geo_disorder: Option<FullPassReason>,
+    spill: Option<Box<dyn Spill>>,
+    /// The first failure to spill (the pass then fails).
+    spill_error: Option<SpillError>,
+    /// Encoding buffer of one block.
+    block: Vec<u8>,
 }
 
 impl StreamingCalibration {
@@ -187,6 +207,49 @@ impl StreamingCalibration {
             index: HashMap::new(),
             subscribers: HashMap::new(),
             geo_disorder: None,
+            spill: None,
+            spill_error: None,
+            block: Vec::new(),
+        }
+    }
+
+    /// Aligned frames go to `spill` in blocks of [`StreamConfig::spill_frames`].
+    pub fn with_spill(mut self, spill: Box<dyn Spill>) -> Self {
+        self.spill = Some(spill);
+        self
+    }
+
+    /// Writes vehicle `i`'s full chunks to the spill, if there is one.
+    fn spill_full(&mut self, i: usize) {
+        let Some(spill) = self.spill.as_mut() else {
+            return;
+        };
+        let streamer = &mut self.vehicles[i].1;
+        let full = streamer.candidates.len()
+            - usize::from(
+                streamer
+                    .candidates
+                    .last()
+                    .is_some_and(|c| c.len() < streamer.chunk),
+            );
+        if full == 0 || self.spill_error.is_some() {
+            return;
+        }
+        for chunk in streamer.candidates.drain(..full) {
+            self.block.clear();
+            for c in &chunk {
+                c.encode(&mut self.block);
+            }
+            match spill.append(&self.block) {
+                Ok(offset) => {
+                    streamer.spilled.push((offset, chunk.len()));
+                    streamer.spilled_frames += chunk.len();
+                }
+                Err(e) => {
+                    self.spill_error = Some(e);
+                    return;
+                }
+            }
         }
     }
 
@@ -234,6 +297,7 @@ impl StreamingCalibration {
         self.vehicles[i]
             .1
             .push_own(message, &self.config, self.newest_ns, &self.stream);
+        self.spill_full(i);
     }
 
     fn add_vehicle(&mut self, vehicle: &VehicleId) -> usize {
@@ -247,6 +311,13 @@ impl StreamingCalibration {
             targets: Vec::new(),
             target_index: HashMap::new(),
             candidates: Vec::new(),
+            chunk: if self.spill.is_some() {
+                self.stream.spill_frames.max(1)
+            } else {
+                CHUNK
+            },
+            spilled: Vec::new(),
+            spilled_frames: 0,
             rejected: BTreeMap::new(),
             own_aligned_max_ns: None,
             floor_ns: self.seed_floor_ns,
@@ -283,6 +354,7 @@ impl StreamingCalibration {
             self.vehicles[i]
                 .1
                 .push_geo(message, None, &self.config, self.newest_ns, &self.stream);
+            self.spill_full(i);
         }
         if let Some(list) = self.subscribers.get(&g.vehicle) {
             for &(i, k) in list {
@@ -294,29 +366,60 @@ impl StreamingCalibration {
                     &self.stream,
                 );
             }
+            if self.spill.is_some() {
+                for n in 0..list.len() {
+                    let i = self.subscribers[&g.vehicle][n].0;
+                    self.spill_full(i);
+                }
+            }
         }
     }
 
-    /// Every selected vehicle's outcome (for [`Selection::All`], every vehicle with
-    /// tracks), in the order of their ids. The vehicles' final solves run on every core.
-    pub fn finish(self, prior: &Prior) -> Vec<(VehicleId, Streamed)> {
+    /// Hands every selected vehicle's outcome (for [`Selection::All`], every vehicle with
+    /// tracks) to `emit`, in the order of their ids, each as soon as it and those before
+    /// it are done. The final solves run on every core, within
+    /// [`StreamConfig::solve_frames`]. Fails if the spill did (nothing is emitted after
+    /// the failure).
+    pub fn finish(
+        mut self,
+        prior: &Prior,
+        mut emit: impl FnMut(VehicleId, Streamed),
+    ) -> Result<(), SpillError> {
+        if let Some(e) = self.spill_error.take() {
+            return Err(e);
+        }
         let config = self.config;
-        let mut work: Vec<(VehicleId, Streamer)> = self
-            .vehicles
+        let budget = self.stream.solve_frames.max(1);
+        let mut jobs: BTreeMap<VehicleId, Option<Streamer>> = BTreeMap::new();
+        for (vehicle, streamer) in self.vehicles.drain(..) {
+            if streamer.tracks > 0 {
+                jobs.insert(vehicle, Some(streamer));
+            }
+        }
+        if let Selection::Only(set) = &self.selection {
+            for vehicle in set {
+                jobs.entry(vehicle.clone()).or_insert(None);
+            }
+        }
+        let frames: Vec<usize> = jobs
+            .values()
+            .map(|s| s.as_ref().map_or(0, Streamer::frames))
+            .collect();
+        let slots: Vec<std::sync::Mutex<Option<(VehicleId, Option<Streamer>)>>> = jobs
             .into_iter()
-            .filter(|(_, s)| s.tracks > 0)
+            .map(|job| std::sync::Mutex::new(Some(job)))
             .collect();
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
-            .min(work.len())
+            .min(slots.len())
             .max(1);
+        let spill = self.spill.as_deref();
         let next = std::sync::atomic::AtomicUsize::new(0);
-        let slots: Vec<std::sync::Mutex<Option<(VehicleId, Streamer)>>> = work
-            .drain(..)
-            .map(|w| std::sync::Mutex::new(Some(w)))
-            .collect();
-        let done = std::sync::Mutex::new(BTreeMap::new());
+        let abort = std::sync::atomic::AtomicBool::new(false);
+        let board = std::sync::Mutex::new(Board::default());
+        let changed = std::sync::Condvar::new();
+        let mut failure = None;
         std::thread::scope(|scope| {
             for _ in 0..threads {
                 scope.spawn(|| {
@@ -325,37 +428,103 @@ impl StreamingCalibration {
                         let Some(slot) = slots.get(i) else {
                             break;
                         };
+                        // Admitted in id order (so the report awaited next is never stuck
+                        // behind a later one), when the budget allows or nothing else is
+                        // in flight.
+                        if let Ok(mut b) = board.lock() {
+                            while !(b.admitted == i
+                                && (b.in_flight == 0 || b.in_flight + frames[i] <= budget))
+                            {
+                                b = match changed.wait(b) {
+                                    Ok(b) => b,
+                                    Err(_) => return,
+                                };
+                            }
+                            b.admitted += 1;
+                            b.in_flight += frames[i];
+                            changed.notify_all();
+                        }
                         let taken = slot.lock().map(|mut s| s.take()).ok().flatten();
-                        let Some((vehicle, mut streamer)) = taken else {
+                        let Some((vehicle, streamer)) = taken else {
                             continue;
                         };
-                        let streamed = match streamer.full_pass.take() {
-                            Some(reason) => Streamed::NeedsFullPass(reason),
-                            None => match streamer.finish(&vehicle, &config, prior) {
-                                Ok(report) if crate::diagnose::misfit(&report) => {
-                                    Streamed::NeedsFullPass(FullPassReason::Misfit)
-                                }
-                                other => Streamed::Done(other),
-                            },
+                        let outcome = if abort.load(std::sync::atomic::Ordering::Relaxed) {
+                            Err(None)
+                        } else {
+                            solve(&vehicle, streamer, &config, prior, spill).map_err(Some)
                         };
-                        drop(streamer);
-                        if let Ok(mut done) = done.lock() {
-                            done.insert(vehicle, streamed);
+                        if let Ok(mut b) = board.lock() {
+                            b.done.insert(i, (vehicle, outcome));
+                            changed.notify_all();
                         }
                     }
                 });
             }
-        });
-        let mut out = done.into_inner().unwrap_or_default();
-        if let Selection::Only(set) = &self.selection {
-            for vehicle in set {
-                out.entry(vehicle.clone()).or_insert_with(|| {
-                    Streamed::Done(Err(CalibrateError::NoTracks(vehicle.clone())))
-                });
+            for (i, n) in frames.iter().enumerate() {
+                let Ok(mut b) = board.lock() else {
+                    break;
+                };
+                let (vehicle, outcome) = loop {
+                    if let Some(done) = b.done.remove(&i) {
+                        break done;
+                    }
+                    b = match changed.wait(b) {
+                        Ok(b) => b,
+                        Err(_) => return,
+                    };
+                };
+                drop(b);
+                match outcome {
+                    Ok(streamed) if failure.is_none() => emit(vehicle, streamed),
+                    Ok(_) | Err(None) => {}
+                    Err(Some(e)) => {
+                        abort.store(true, std::sync::atomic::Ordering::Relaxed);
+                        failure.get_or_insert(e);
+                    }
+                }
+                if let Ok(mut b) = board.lock() {
+                    b.in_flight -= n;
+                    changed.notify_all();
+                }
             }
-        }
-        out.into_iter().collect()
+        });
+        failure.map_or(Ok(()), Err)
     }
+}
+
+/// The final solves' shared state.
+#[derive(Default)]
+struct Board {
+    /// Vehicles admitted to a solve so far (in id order).
+    admitted: usize,
+    /// Frames of the vehicles admitted and not yet handed over.
+    in_flight: usize,
+    /// Outcomes not handed over yet, by position in id order.
+    done: BTreeMap<usize, (VehicleId, Result<Streamed, Option<SpillError>>)>,
+}
+
+/// One vehicle's final solve (`None`: selected, without tracks).
+fn solve(
+    vehicle: &VehicleId,
+    streamer: Option<Streamer>,
+    config: &CalibrationConfig,
+    prior: &Prior,
+    spill: Option<&dyn Spill>,
+) -> Result<Streamed, SpillError> {
+    let Some(mut streamer) = streamer else {
+        return Ok(Streamed::Done(Err(CalibrateError::NoTracks(
+            vehicle.clone(),
+        ))));
+    };
+    Ok(match streamer.full_pass.take() {
+        Some(reason) => Streamed::NeedsFullPass(reason),
+        None => match streamer.finish(vehicle, config, prior, spill)? {
+            Ok(report) if crate::diagnose::misfit(&report) => {
+                Streamed::NeedsFullPass(FullPassReason::Misfit)
+            }
+            other => Streamed::Done(other),
+        },
+    })
 }
 
 impl Streamer {
@@ -369,7 +538,14 @@ impl Streamer {
                 t.waiting = Vec::new();
             }
             self.candidates = Vec::new();
+            self.spilled = Vec::new();
+            self.spilled_frames = 0;
         }
+    }
+
+    /// Aligned frames held and spilled.
+    fn frames(&self) -> usize {
+        self.spilled_frames + self.candidates.iter().map(Vec::len).sum::<usize>()
     }
 
     /// Records a sample of bracketed stream `k`; false if it goes back in time.
@@ -560,8 +736,8 @@ impl Streamer {
                 });
             match result {
                 Ok(observation) => {
-                    if self.candidates.last().is_none_or(|c| c.len() == CHUNK) {
-                        self.candidates.push(Vec::with_capacity(CHUNK));
+                    if self.candidates.last().is_none_or(|c| c.len() == self.chunk) {
+                        self.candidates.push(Vec::with_capacity(self.chunk));
                     }
                     if let Some(chunk) = self.candidates.last_mut() {
                         chunk.push(Candidate {
@@ -613,7 +789,8 @@ impl Streamer {
         vehicle: &VehicleId,
         config: &CalibrationConfig,
         prior: &Prior,
-    ) -> Result<CalibrationReport, CalibrateError> {
+        spill: Option<&dyn Spill>,
+    ) -> Result<Result<CalibrationReport, CalibrateError>, SpillError> {
         let mut pending = std::mem::take(&mut self.own_pending);
         pending.sort_by_key(|p| p.seq);
         for p in pending {
@@ -623,24 +800,34 @@ impl Streamer {
             self.resolve_target(k, config, true);
         }
         let chunks = std::mem::take(&mut self.candidates);
-        let mut candidates: Vec<Candidate> = Vec::with_capacity(chunks.iter().map(Vec::len).sum());
+        let mut candidates: Vec<Candidate> =
+            Vec::with_capacity(self.spilled_frames + chunks.iter().map(Vec::len).sum::<usize>());
+        if let Some(spill) = spill {
+            let mut block = Vec::new();
+            for &(offset, n) in &std::mem::take(&mut self.spilled) {
+                block.resize(n * RECORD_BYTES, 0);
+                spill.read_at(offset, &mut block)?;
+                candidates.extend(block.chunks_exact(RECORD_BYTES).map(FrameRecord::decode));
+            }
+        }
         for chunk in chunks {
             candidates.extend(chunk);
         }
-        // The batch order: tracks by stamp, as read among equal stamps.
+        // The batch order: tracks by stamp, as read among equal stamps (`seq` is unique,
+        // so the order does not depend on the order frames were spilled in).
         candidates.sort_by_key(|c| (c.observation.stamp_ns, c.seq));
         let targets = &self.targets;
         let tagged = candidates
-            .iter()
+            .into_iter()
             .map(|c| (c.observation, &targets[c.target as usize].id))
             .collect();
-        calibrate_candidates(
+        Ok(calibrate_candidates(
             vehicle,
             tagged,
             std::mem::take(&mut self.rejected),
             config,
             prior,
-        )
+        ))
     }
 }
 
@@ -655,36 +842,82 @@ pub struct LogCalibration {
     pub full_pass: Option<FullPassReason>,
 }
 
+/// Why [`calibrate_log`] or [`calibrate_log_each`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError<E> {
+    /// Reading the log failed.
+    #[error("{0}")]
+    Read(E),
+    /// The spill failed.
+    #[error(transparent)]
+    Spill(#[from] SpillError),
+}
+
 /// Calibrates the selected vehicles of a log that `read` hands over message by message
-/// (each call reads the whole log once, in the same order). One reading, unless a vehicle
-/// needs its whole streams ([`Streamed::NeedsFullPass`]): then a second one keeps every
-/// geo message and those vehicles' messages, and calibrates each of them from those.
+/// (each call reads the whole log once, in the same order), holding every aligned frame
+/// in memory; the results in id order. [`calibrate_log_each`] with no spill.
 pub fn calibrate_log<E>(
     selection: Selection,
     config: &CalibrationConfig,
     stream: StreamConfig,
     prior: &Prior,
+    read: impl FnMut(&mut dyn FnMut(&Message)) -> Result<(), E>,
+) -> Result<Vec<LogCalibration>, LogError<E>> {
+    let mut out = Vec::new();
+    calibrate_log_each(selection, config, stream, prior, None, read, |r| {
+        out.push(r)
+    })?;
+    Ok(out)
+}
+
+/// Calibrates the selected vehicles of a log that `read` hands over message by message
+/// (each call reads the whole log once, in the same order), and hands each result to
+/// `emit`, in id order, as soon as it is ready. With a `spill`, the aligned frames are
+/// kept there rather than in memory. One reading, unless a vehicle needs its whole
+/// streams ([`Streamed::NeedsFullPass`]): then a second one keeps every geo message and
+/// those vehicles' messages (in memory), calibrates each of them from those, and the
+/// results after the first such vehicle wait for it.
+pub fn calibrate_log_each<E>(
+    selection: Selection,
+    config: &CalibrationConfig,
+    stream: StreamConfig,
+    prior: &Prior,
+    spill: Option<Box<dyn Spill>>,
     mut read: impl FnMut(&mut dyn FnMut(&Message)) -> Result<(), E>,
-) -> Result<Vec<LogCalibration>, E> {
+    mut emit: impl FnMut(LogCalibration),
+) -> Result<(), LogError<E>> {
     let mut pass = StreamingCalibration::new(selection, *config, stream);
-    read(&mut |m| pass.push(m))?;
-    let outcomes = pass.finish(prior);
-    let again: BTreeSet<VehicleId> = outcomes
+    if let Some(spill) = spill {
+        pass = pass.with_spill(spill);
+    }
+    read(&mut |m| pass.push(m)).map_err(LogError::Read)?;
+    // Once one vehicle waits for the second reading, the ones after it wait too (id order).
+    let mut waiting: Vec<(VehicleId, Streamed)> = Vec::new();
+    pass.finish(prior, |vehicle, outcome| match outcome {
+        Streamed::Done(result) if waiting.is_empty() => emit(LogCalibration {
+            vehicle,
+            result,
+            full_pass: None,
+        }),
+        other => waiting.push((vehicle, other)),
+    })?;
+    if waiting.is_empty() {
+        return Ok(());
+    }
+    let again: BTreeSet<VehicleId> = waiting
         .iter()
         .filter(|(_, o)| matches!(o, Streamed::NeedsFullPass(_)))
         .map(|(v, _)| v.clone())
         .collect();
     let mut kept: Vec<Message> = Vec::new();
-    if !again.is_empty() {
-        read(&mut |m| {
-            if matches!(m, Message::Geo(_)) || again.contains(m.vehicle()) {
-                kept.push(m.clone());
-            }
-        })?;
-    }
-    Ok(outcomes
-        .into_iter()
-        .map(|(vehicle, outcome)| match outcome {
+    read(&mut |m| {
+        if matches!(m, Message::Geo(_)) || again.contains(m.vehicle()) {
+            kept.push(m.clone());
+        }
+    })
+    .map_err(LogError::Read)?;
+    for (vehicle, outcome) in waiting {
+        emit(match outcome {
             Streamed::Done(result) => LogCalibration {
                 vehicle,
                 result,
@@ -695,6 +928,7 @@ pub fn calibrate_log<E>(
                 vehicle,
                 full_pass: Some(reason),
             },
-        })
-        .collect())
+        });
+    }
+    Ok(())
 }
