@@ -1,7 +1,8 @@
 //! Log lines per second of the offline reading and calibration (`calibrate --all`):
 //! a generated 12-UAV swarm of 60 s, written as log format v1, then (1) read and parsed
 //! only ([`boresight_schemas::jsonl::LogReader`] from the file), (2) read, parsed and
-//! calibrated, every vehicle in one streaming pass. The large-log numbers (a many-UAV log
+//! calibrated, every vehicle in one streaming pass, aligned frames in memory, (3) the same
+//! with the frames spilled to a temporary file as `calibrate` does. The large-log numbers (a many-UAV log
 //! of over 1 GB, lines/s and peak RSS) are in docs/PERFORMANCE.md with their commands.
 #![allow(missing_docs)]
 
@@ -11,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use boresight_engine::calibrate::CalibrationConfig;
-use boresight_engine::streaming::{Selection, StreamConfig, calibrate_log};
+use boresight_engine::streaming::{Selection, StreamConfig, calibrate_log, calibrate_log_each};
 use boresight_engine::wahba::Prior;
 use boresight_schemas::jsonl::{LogReader, to_line};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -77,6 +78,26 @@ fn bench(c: &mut Criterion) {
             )
             .expect("reads");
             assert_eq!(results.len(), 12);
+        })
+    });
+    group.bench_function("read_parse_calibrate_all_spilled", |b| {
+        b.iter(|| {
+            let spill = boresight::spill::FileSpill::new().expect("temp file");
+            let mut results = 0;
+            calibrate_log_each(
+                Selection::All,
+                &CalibrationConfig::default(),
+                StreamConfig::default(),
+                &Prior::default(),
+                Some(Box::new(spill)),
+                |sink| {
+                    read(&path, sink);
+                    Ok::<(), ()>(())
+                },
+                |_| results += 1,
+            )
+            .expect("reads");
+            assert_eq!(results, 12);
         })
     });
     group.finish();

@@ -568,7 +568,14 @@ impl Aligner {
                 return false;
             }
             let sample = GeoSample::from_message(g);
-            let stream = self.geo.entry(g.vehicle.clone()).or_default();
+            // Looked up before inserting: cloning the id for `entry` would allocate on
+            // every fix.
+            if !self.geo.contains_key(&g.vehicle) {
+                self.geo.insert(g.vehicle.clone(), GeoStream::default());
+            }
+            let Some(stream) = self.geo.get_mut(&g.vehicle) else {
+                return false;
+            };
             if stream.jumps(g.stamp_ns, &sample, self.config.max_geo_speed_mps) {
                 *self
                     .rejected_geo

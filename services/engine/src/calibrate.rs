@@ -329,7 +329,9 @@ pub(crate) fn calibrate_candidates(
             .or_default() += before - candidates.len();
     }
 
-    let (solution, kept) = solve_with_gating(candidates, config, prior, &mut rejected)?;
+    let (solution, kept) = solve_with_gating(&candidates, config, prior, &mut rejected)?;
+    // The frames kept are a copy: the candidates' memory is not needed any more.
+    drop(candidates);
     if kept.len() < config.min_observations.max(2) {
         return Err(too_few(kept.len(), &rejected));
     }
@@ -399,7 +401,7 @@ pub(crate) type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
 /// Each round then re-judges every frame against the latest solution, so a good frame left
 /// out of the consensus (a block that straddles a wrong-lock stretch) comes back.
 pub(crate) fn solve_with_gating<'t>(
-    candidates: Tagged<'t>,
+    candidates: &[(Observation, &'t VehicleId)],
     config: &CalibrationConfig,
     prior: &Prior,
     rejected: &mut BTreeMap<String, usize>,
@@ -464,10 +466,10 @@ pub(crate) fn solve_with_gating<'t>(
     }
     let before = candidates.len();
     let kept: Tagged<'t> = candidates
-        .into_iter()
+        .iter()
         .zip(&members)
         .filter(|(_, m)| **m)
-        .map(|(c, _)| c)
+        .map(|(c, _)| *c)
         .collect();
     let dropped = before - kept.len();
     if dropped > 0 {

@@ -27,7 +27,11 @@
 //! * a target whose fixes were all one point when a frame used it as such (a surveyed
 //!   point) stays one point.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Looked up once per message or per geo fix: a fast hash (ids are not adversarial keys
+/// worth SipHash here: a log is the user's own file, and its vehicles are few).
+type HashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::RandomState>;
 
 use boresight_schemas::{Message, Track, VehicleId};
 
@@ -50,8 +54,8 @@ pub struct StreamConfig {
     /// one block (default 1024, 120 kB; also the read-back block).
     pub spill_frames: usize,
     /// Aligned frames the final solves may hold at once, counted from a solve's start
-    /// until its report is handed over (default 200 000, ≈ 120 MB at the ~600 B a frame
-    /// costs in the robust solve). A vehicle with more is solved alone.
+    /// until its report is handed over (default 200 000). A vehicle with more is solved
+    /// alone.
     pub solve_frames: usize,
 }
 
@@ -204,8 +208,8 @@ impl StreamingCalibration {
             seed_floor_ns: 0,
             newest_ns: 0,
             vehicles: Vec::new(),
-            index: HashMap::new(),
-            subscribers: HashMap::new(),
+            index: HashMap::default(),
+            subscribers: HashMap::default(),
             geo_disorder: None,
             spill: None,
             spill_error: None,
@@ -221,35 +225,13 @@ impl StreamingCalibration {
 
     /// Writes vehicle `i`'s full chunks to the spill, if there is one.
     fn spill_full(&mut self, i: usize) {
-        let Some(spill) = self.spill.as_mut() else {
-            return;
-        };
-        let streamer = &mut self.vehicles[i].1;
-        let full = streamer.candidates.len()
-            - usize::from(
-                streamer
-                    .candidates
-                    .last()
-                    .is_some_and(|c| c.len() < streamer.chunk),
+        if let Some(spill) = self.spill.as_mut() {
+            spill_chunks(
+                spill.as_mut(),
+                &mut self.spill_error,
+                &mut self.block,
+                &mut self.vehicles[i].1,
             );
-        if full == 0 || self.spill_error.is_some() {
-            return;
-        }
-        for chunk in streamer.candidates.drain(..full) {
-            self.block.clear();
-            for c in &chunk {
-                c.encode(&mut self.block);
-            }
-            match spill.append(&self.block) {
-                Ok(offset) => {
-                    streamer.spilled.push((offset, chunk.len()));
-                    streamer.spilled_frames += chunk.len();
-                }
-                Err(e) => {
-                    self.spill_error = Some(e);
-                    return;
-                }
-            }
         }
     }
 
@@ -309,7 +291,7 @@ impl StreamingCalibration {
             newest: [None, None, own_geo_newest],
             own_pending: Vec::new(),
             targets: Vec::new(),
-            target_index: HashMap::new(),
+            target_index: HashMap::default(),
             candidates: Vec::new(),
             chunk: if self.spill.is_some() {
                 self.stream.spill_frames.max(1)
@@ -358,18 +340,21 @@ impl StreamingCalibration {
         }
         if let Some(list) = self.subscribers.get(&g.vehicle) {
             for &(i, k) in list {
-                self.vehicles[i].1.push_geo(
+                let streamer = &mut self.vehicles[i].1;
+                streamer.push_geo(
                     message,
                     Some(k),
                     &self.config,
                     self.newest_ns,
                     &self.stream,
                 );
-            }
-            if self.spill.is_some() {
-                for n in 0..list.len() {
-                    let i = self.subscribers[&g.vehicle][n].0;
-                    self.spill_full(i);
+                if let Some(spill) = self.spill.as_mut() {
+                    spill_chunks(
+                        spill.as_mut(),
+                        &mut self.spill_error,
+                        &mut self.block,
+                        streamer,
+                    );
                 }
             }
         }
@@ -489,6 +474,42 @@ impl StreamingCalibration {
             }
         });
         failure.map_or(Ok(()), Err)
+    }
+}
+
+/// Writes `streamer`'s full chunks to `spill` as blocks (`error`: the first failure,
+/// after which nothing more is written).
+fn spill_chunks(
+    spill: &mut dyn Spill,
+    error: &mut Option<SpillError>,
+    block: &mut Vec<u8>,
+    streamer: &mut Streamer,
+) {
+    let full = streamer.candidates.len()
+        - usize::from(
+            streamer
+                .candidates
+                .last()
+                .is_some_and(|c| c.len() < streamer.chunk),
+        );
+    if full == 0 || error.is_some() {
+        return;
+    }
+    for chunk in streamer.candidates.drain(..full) {
+        block.clear();
+        for c in &chunk {
+            c.encode(block);
+        }
+        match spill.append(block) {
+            Ok(offset) => {
+                streamer.spilled.push((offset, chunk.len()));
+                streamer.spilled_frames += chunk.len();
+            }
+            Err(e) => {
+                *error = Some(e);
+                return;
+            }
+        }
     }
 }
 

@@ -125,21 +125,29 @@ pub(crate) fn find_suspects(
 ) -> Vec<SuspectTarget> {
     let mut suspects: Vec<SuspectTarget> = Vec::new();
     loop {
-        let pool: Tagged<'_> = candidates
-            .iter()
-            .filter(|(_, t)| !suspects.iter().any(|s| &s.target == *t))
-            .copied()
-            .collect();
+        // Borrowed while no target is suspect (the first round, and the only one of most
+        // logs): a copy of every frame would double what the solve holds.
+        let pool: std::borrow::Cow<'_, [(Observation, &VehicleId)]> = if suspects.is_empty() {
+            std::borrow::Cow::Borrowed(candidates.as_slice())
+        } else {
+            candidates
+                .iter()
+                .filter(|(_, t)| !suspects.iter().any(|s| &s.target == *t))
+                .copied()
+                .collect::<Vec<_>>()
+                .into()
+        };
         let targets: BTreeSet<&VehicleId> = pool.iter().map(|(_, t)| *t).collect();
         if targets.len() < 2 || pool.len() < config.min_observations.max(2) {
             break;
         }
         let mut scratch = BTreeMap::new();
-        let Ok((solution, kept)) = solve_with_gating(pool.clone(), config, prior, &mut scratch)
+        let Ok((solution, kept)) = solve_with_gating(&pool, config, prior, &mut scratch)
         else {
             break;
         };
         let solution = with_sigma_layers(&kept, solution, config, prior);
+        drop(kept);
         if !solution.observable {
             break;
         }
