@@ -204,10 +204,14 @@ fn spilled_frames_give_the_in_memory_and_batch_answer() {
     // solve at a time, through a real temporary file.
     let file = boresight::spill::FileSpill::new().expect("temp file");
     let on_file = spilled(&messages, Box::new(file), 7, 1).expect("spills");
-    assert_same(&on_file, &in_memory, "file, 7-frame blocks, one solve at a time");
+    assert_same(
+        &on_file,
+        &in_memory,
+        "file, 7-frame blocks, one solve at a time",
+    );
     // Blocks of one frame, every solve admitted together (the budget never binding).
-    let in_ram = spilled(&messages, Box::new(MemorySpill::default()), 1, usize::MAX)
-        .expect("spills");
+    let in_ram =
+        spilled(&messages, Box::new(MemorySpill::default()), 1, usize::MAX).expect("spills");
     assert_same(&in_ram, &in_memory, "1-frame blocks");
 }
 
@@ -216,7 +220,10 @@ fn a_spilled_disordered_log_waits_for_its_second_reading_in_id_order() {
     let mut messages = flight("swarm-sim/scenarios/swarm-demo.toml", 3);
     // The first vehicle in id order goes back in time: every later one waits for the
     // second reading to be handed over in order.
-    let first = with_tracks(&messages).into_iter().next().expect("a vehicle");
+    let first = with_tracks(&messages)
+        .into_iter()
+        .next()
+        .expect("a vehicle");
     let attitude: Vec<usize> = messages
         .iter()
         .enumerate()

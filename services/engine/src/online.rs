@@ -329,8 +329,12 @@ impl Gated {
         let warmup = std::mem::take(&mut self.warmup);
         let mut rejected = BTreeMap::new();
         let tagged: Vec<(Observation, &VehicleId)> = warmup.iter().map(|(o, t)| (*o, t)).collect();
-        match crate::calibrate::solve_with_gating(&tagged, &config.calibration, prior, &mut rejected)
-        {
+        match crate::calibrate::solve_with_gating(
+            &tagged,
+            &config.calibration,
+            prior,
+            &mut rejected,
+        ) {
             Ok((solution, kept)) => {
                 let newest_ns = kept.iter().map(|(o, _)| o.stamp_ns).max().unwrap_or(0);
                 for (obs, target) in kept {

@@ -150,7 +150,7 @@ mod tests {
                 stamp_ns: 1_700_000_000_123_456_789,
                 p_pod: Vector3::new(0.1, -0.2, 0.97).normalize(),
                 l_body: Vector3::new(-0.5, 0.6, 0.62).normalize(),
-                range_m: 1234.567_891,
+                range_m: 1_234.567_891,
                 weight: 1.0 / 3.3e-7,
                 body_from_ned: q,
                 relative_position_sigma_m: f64::MIN_POSITIVE,
@@ -164,10 +164,17 @@ mod tests {
         let back = FrameRecord::decode(&bytes);
         assert_eq!(back, record);
         assert_eq!(
-            back.observation.body_from_ned.as_ref().coords.map(f64::to_bits),
+            back.observation
+                .body_from_ned
+                .as_ref()
+                .coords
+                .map(f64::to_bits),
             q.as_ref().coords.map(f64::to_bits)
         );
-        assert_eq!(back.observation.weight.to_bits(), record.observation.weight.to_bits());
+        assert_eq!(
+            back.observation.weight.to_bits(),
+            record.observation.weight.to_bits()
+        );
     }
 
     #[test]

@@ -29,10 +29,6 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-/// Looked up once per message or per geo fix: a fast hash (ids are not adversarial keys
-/// worth SipHash here: a log is the user's own file, and its vehicles are few).
-type HashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::RandomState>;
-
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, OwnInputs};
@@ -42,6 +38,10 @@ use crate::calibrate::{
 use crate::observation::build_observation;
 use crate::spill::{FrameRecord, RECORD_BYTES, Spill, SpillError};
 use crate::wahba::Prior;
+
+/// Looked up once per message or per geo fix: a fast hash (ids are not adversarial keys
+/// worth SipHash here: a log is the user's own file, and its vehicles are few).
+type HashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::RandomState>;
 
 /// Limits of the streaming pass.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -55,7 +55,7 @@ pub struct StreamConfig {
     pub spill_frames: usize,
     /// Aligned frames the final solves may hold at once, counted from a solve's start
     /// until its report is handed over (default 200 000). A vehicle with more is solved
-    /// alone.
+    /// alone; when any vehicle has more than half of it, the solves run one at a time.
     pub solve_frames: usize,
 }
 
@@ -341,13 +341,7 @@ impl StreamingCalibration {
         if let Some(list) = self.subscribers.get(&g.vehicle) {
             for &(i, k) in list {
                 let streamer = &mut self.vehicles[i].1;
-                streamer.push_geo(
-                    message,
-                    Some(k),
-                    &self.config,
-                    self.newest_ns,
-                    &self.stream,
-                );
+                streamer.push_geo(message, Some(k), &self.config, self.newest_ns, &self.stream);
                 if let Some(spill) = self.spill.as_mut() {
                     spill_chunks(
                         spill.as_mut(),
@@ -390,15 +384,24 @@ impl StreamingCalibration {
             .values()
             .map(|s| s.as_ref().map_or(0, Streamer::frames))
             .collect();
-        let slots: Vec<std::sync::Mutex<Option<(VehicleId, Option<Streamer>)>>> = jobs
+        let slots: Vec<std::sync::Mutex<Option<Job>>> = jobs
             .into_iter()
             .map(|job| std::sync::Mutex::new(Some(job)))
             .collect();
-        let threads = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-            .min(slots.len())
-            .max(1);
+        // A vehicle with more than half the budget is solved alone anyway; solving every
+        // vehicle on one thread then lets each solve reuse the memory the previous one
+        // freed (each thread's allocations come from its own arena, which keeps what it
+        // once held: two threads taking turns at the largest solves held twice as much).
+        let largest = frames.iter().copied().max().unwrap_or(0);
+        let threads = if largest > budget / 2 {
+            1
+        } else {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+                .min(slots.len())
+                .max(1)
+        };
         let spill = self.spill.as_deref();
         let next = std::sync::atomic::AtomicUsize::new(0);
         let abort = std::sync::atomic::AtomicBool::new(false);
@@ -512,6 +515,9 @@ fn spill_chunks(
         }
     }
 }
+
+/// A vehicle waiting for its final solve (no streamer: selected, without tracks).
+type Job = (VehicleId, Option<Streamer>);
 
 /// The final solves' shared state.
 #[derive(Default)]

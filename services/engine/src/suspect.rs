@@ -142,8 +142,7 @@ pub(crate) fn find_suspects(
             break;
         }
         let mut scratch = BTreeMap::new();
-        let Ok((solution, kept)) = solve_with_gating(&pool, config, prior, &mut scratch)
-        else {
+        let Ok((solution, kept)) = solve_with_gating(&pool, config, prior, &mut scratch) else {
             break;
         };
         let solution = with_sigma_layers(&kept, solution, config, prior);
