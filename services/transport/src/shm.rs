@@ -93,8 +93,12 @@ mod settings {
     /// Fleet: camera and mount slices kept for late hosts (a producer announces all its
     /// vehicles in one slice).
     pub const FLEET_STATIC_HISTORY: usize = 16;
-    /// Fleet: the first slice's room, in samples; slices grow by powers of two.
-    pub const FLEET_INITIAL_SLICE: usize = 1024;
+    /// Fleet: the most samples in one slice; a larger batch goes as several slices. A
+    /// publisher's shared memory holds room for every slice its subscribers may still
+    /// hold (buffer and history) at the largest slice length ever loaned: letting slices
+    /// grow with a producer's largest batch made that memory double with each backlog
+    /// (a one-hour soak at 20× reached 500 MB of RSS, heap 23 MB).
+    pub const FLEET_MAX_SLICE: usize = 1024;
 }
 
 type Source = Box<dyn StdError + Send + Sync + 'static>;
@@ -661,8 +665,8 @@ impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
         let factory = open_fleet::<T>(node, &name, history)?;
         let port = factory
             .publisher_builder()
-            .initial_max_slice_len(settings::FLEET_INITIAL_SLICE)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .initial_max_slice_len(settings::FLEET_MAX_SLICE)
+            .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(port_err(&name))?;
         Ok(Self {
@@ -678,21 +682,32 @@ impl<T: Debug + ZeroCopySend + Copy + Default + 'static> SliceOut<T> {
         self.pending.push(FleetSample { vehicle, sample });
     }
 
-    /// Sends what is pending as one slice; returns how many samples.
+    /// Sends what is pending, in slices of at most [`settings::FLEET_MAX_SLICE`]
+    /// samples; returns how many samples.
     fn flush(&mut self) -> Result<usize, ShmError> {
         self.port.update_connections().ok();
         let n = self.pending.len();
-        if n == 0 {
-            return Ok(0);
+        let mut done = 0;
+        while done < n {
+            let chunk = &self.pending[done..n.min(done + settings::FLEET_MAX_SLICE)];
+            let sent = match self.port.loan_slice_uninit(chunk.len()) {
+                Ok(mut loan) => {
+                    loan.user_header_mut().samples = self.sent;
+                    loan.write_from_slice(chunk)
+                        .send()
+                        .map(|_| ())
+                        .map_err(transfer_err(&self.name))
+                }
+                Err(e) => Err(transfer_err(&self.name)(e)),
+            };
+            if let Err(e) = sent {
+                // What went out is not sent again.
+                self.pending.drain(..done);
+                return Err(e);
+            }
+            self.sent += chunk.len() as u64;
+            done += chunk.len();
         }
-        let mut loan = self
-            .port
-            .loan_slice_uninit(n)
-            .map_err(transfer_err(&self.name))?;
-        loan.user_header_mut().samples = self.sent;
-        let sample = loan.write_from_slice(&self.pending);
-        sample.send().map_err(transfer_err(&self.name))?;
-        self.sent += n as u64;
         self.pending.clear();
         Ok(n)
     }

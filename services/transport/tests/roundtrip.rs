@@ -212,6 +212,27 @@ fn fleet_services_report_a_second_producer_per_vehicle_and_losses_per_service() 
     assert!(notes.iter().all(|n| n.vehicle.is_none()), "{notes:?}");
 }
 
+#[test]
+fn a_fleet_batch_larger_than_one_slice_arrives_whole_and_in_order() {
+    let names = unique_root("fleet-big");
+    let node = node("fleet-big").unwrap();
+    let mut subscriber = FleetSubscriber::new(&node, &names, None).unwrap();
+    let mut publisher = FleetPublisher::new(&node, &names).unwrap();
+    let sent: Vec<Message> = (0..5_000)
+        .map(|k| attitude(&format!("uav-{}", k % 7), k))
+        .collect();
+    for m in &sent {
+        publisher.push(m);
+    }
+    assert_eq!(publisher.flush().unwrap(), sent.len());
+    let mut got = Vec::new();
+    subscriber.drain(|_, m| got.push(m.unwrap())).unwrap();
+    assert_eq!(got, sent);
+    let mut notes = Vec::new();
+    subscriber.take_notes(&mut notes);
+    assert!(notes.is_empty(), "{notes:?}");
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn geo_crosses_two_zenoh_sessions_on_loopback() {
     let names = unique_root("zenoh");
