@@ -145,6 +145,10 @@ pub enum CalibrateError {
         /// Rejections by reason.
         rejected: BTreeMap<String, usize>,
     },
+    /// The solve of this vehicle panicked (a bug): reported for it, the other vehicles
+    /// of the pass go on.
+    #[error("the calibration of {0} failed internally (a bug: please report it with the log)")]
+    Panicked(VehicleId),
     /// The solver failed.
     #[error(transparent)]
     Solve(#[from] SolveError),

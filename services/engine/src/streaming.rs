@@ -439,7 +439,17 @@ impl StreamingCalibration {
                         let outcome = if abort.load(std::sync::atomic::Ordering::Relaxed) {
                             Err(None)
                         } else {
-                            solve(&vehicle, streamer, &config, prior, spill).map_err(Some)
+                            // A panic here would leave the report awaited forever: it
+                            // becomes this vehicle's error instead.
+                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                solve(&vehicle, streamer, &config, prior, spill)
+                            }))
+                            .unwrap_or_else(|_| {
+                                Ok(Streamed::Done(Err(CalibrateError::Panicked(
+                                    vehicle.clone(),
+                                ))))
+                            })
+                            .map_err(Some)
                         };
                         if let Ok(mut b) = board.lock() {
                             b.done.insert(i, (vehicle, outcome));
