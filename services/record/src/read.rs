@@ -1,43 +1,77 @@
 //! Reading a recording back: the boresight messages of its `boresight.Message`
 //! channels, each parsed and validated like a log line.
 //!
+//! The file is streamed ([`Messages`]): memory holds one record (or one decompressed
+//! chunk) at a time, never the file. Every length the file claims is checked before
+//! anything is allocated for it: a record or chunk over [`RECORD_LIMIT`] is refused, and
+//! the strings and maps inside a record must fit in it (the mcap crate allocates a
+//! string's claimed length before reading it).
+//!
 //! A file that ends early (a recorder killed without finishing) is read up to its last
 //! whole chunk and reported as such; it is not an error.
+//!
+//! # Examples
+//!
+//! ```
+//! use boresight_record::read::{MAGIC, read_bytes};
+//!
+//! // The magic and nothing else: a recording cut off before its header.
+//! let got = read_bytes(MAGIC).unwrap();
+//! assert!(got.messages.is_empty() && !got.finished);
+//! assert!(got.cut_short.is_some());
+//! ```
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
 use std::path::Path;
 
 use boresight_schemas::Message;
 use boresight_schemas::jsonl::parse_line;
-use mcap::read::Options;
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::encode;
 
 /// The 8 bytes every MCAP file starts (and a finished one ends) with.
 pub const MAGIC: &[u8] = mcap::MAGIC;
 
+/// The largest record, and the largest chunk compressed or decompressed, that is read
+/// (64 MiB: boresight's own chunks are a few hundred kB, other tools' a few MB). A larger
+/// claim ends the reading there, with the reason.
+pub const RECORD_LIMIT: usize = 64 << 20;
+
+/// Bytes asked of the file at a time when the reader needs fewer.
+const READ_SIZE: usize = 64 << 10;
+
 /// Whether `path` starts with the MCAP magic.
 pub fn is_mcap(path: &Path) -> std::io::Result<bool> {
     let mut head = [0u8; 8];
-    let mut file = std::fs::File::open(path)?;
+    let file = std::fs::File::open(path)?;
+    let got = read_full(file, &mut head)?;
+    Ok(got == head.len() && head[..] == *MAGIC)
+}
+
+/// Reads until `buf` is full or the source ends; how much was read.
+fn read_full(mut source: impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut got = 0;
-    while got < head.len() {
-        match file.read(&mut head[got..])? {
-            0 => break,
-            n => got += n,
+    while got < buf.len() {
+        match source.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
         }
     }
-    Ok(got == head.len() && head[..] == *MAGIC)
+    Ok(got)
 }
 
 /// Why a recording could not be read at all.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    /// The file could not be read.
+    /// The file could not be opened or read.
     #[error("cannot read {path}")]
     Io {
-        /// The path.
+        /// The path (empty for an in-memory or other source).
         path: String,
         /// The OS error.
         #[source]
@@ -46,12 +80,6 @@ pub enum ReadError {
     /// It does not start with the MCAP magic.
     #[error("not an MCAP file (no magic)")]
     NotMcap,
-    /// It starts like one but its header cannot be read.
-    #[error("unreadable MCAP header")]
-    Header(#[source] mcap::McapError),
-    /// The mcap reader gave up on a corrupt record by panicking (caught here).
-    #[error("corrupt MCAP file: the reader gave up")]
-    Corrupt,
 }
 
 /// What a recording gave.
@@ -64,9 +92,10 @@ pub struct Recording {
     pub rejected: BTreeMap<String, usize>,
     /// Messages on other channels (the Foxglove views, calibrations, status).
     pub other_messages: u64,
-    /// The file has its summary and footer (the recorder finished it).
+    /// The file has its footer and end magic (the recorder finished it).
     pub finished: bool,
-    /// Why reading stopped before the end of the file, for a file that was cut short.
+    /// Why reading stopped before the end of the file, for a file that was cut short
+    /// or is corrupt from some point on.
     pub cut_short: Option<String>,
 }
 
@@ -77,112 +106,331 @@ impl Recording {
     }
 }
 
-/// Reads the recording at `path`.
+/// Reads the recording at `path` (streamed; the messages are kept).
 pub fn read_file(path: &Path) -> Result<Recording, ReadError> {
-    let bytes = std::fs::read(path).map_err(|source| ReadError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    read_bytes(&bytes)
-}
-
-/// Reads a recording held in memory. Never panics on bad input: lengths that run past
-/// the end are cut off before the mcap reader sees them, and a panic of the reader on
-/// anything else corrupt is caught and reported as [`ReadError::Corrupt`].
-pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
-    std::panic::catch_unwind(|| read_unguarded(bytes)).unwrap_or(Err(ReadError::Corrupt))
-}
-
-/// The length of the longest prefix of whole top-level records (opcode, u64 length,
-/// body) after the magic, and why it stops short of the file if it does. A length that
-/// runs past the end is where a cut (or corrupt) file ends: the mcap reader is given only
-/// what precedes it (its own length check overflows on lengths near `u64::MAX`).
-fn whole_records(bytes: &[u8]) -> (usize, Option<String>) {
-    const OPCODE_AND_LENGTH: usize = 9;
-    const FOOTER: u8 = 0x02;
-    let mut at = MAGIC.len();
-    while bytes.len() - at >= OPCODE_AND_LENGTH {
-        let opcode = bytes[at];
-        let mut length = [0u8; 8];
-        length.copy_from_slice(&bytes[at + 1..at + OPCODE_AND_LENGTH]);
-        let length = u64::from_le_bytes(length);
-        let left = (bytes.len() - at - OPCODE_AND_LENGTH) as u64;
-        if length > left {
-            return (
-                at,
-                Some(format!(
-                    "the record at byte {at} claims {length} bytes, {left} are left"
-                )),
-            );
-        }
-        // Both fit in usize: length <= left < bytes.len().
-        at += OPCODE_AND_LENGTH + length as usize;
-        if opcode == FOOTER {
-            return (at, None);
-        }
-    }
-    (
-        at,
-        Some(format!("no footer: the file ends at byte {}", bytes.len())),
-    )
-}
-
-fn read_unguarded(bytes: &[u8]) -> Result<Recording, ReadError> {
-    if !bytes.starts_with(MAGIC) {
-        return Err(ReadError::NotMcap);
-    }
-    let (whole, cut) = whole_records(bytes);
-    // The end magic and summary are absent from a cut file: read linearly without them.
-    // Chunk CRCs are checked, so a corrupt chunk is refused before it is parsed.
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes[..whole],
-        Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
-    )
-    .map_err(ReadError::Header)?;
-    let mut out = Recording {
-        finished: cut.is_none()
-            && bytes.ends_with(MAGIC)
-            && matches!(mcap::Summary::read(bytes), Ok(Some(_))),
-        cut_short: cut,
-        ..Recording::default()
+    let named = |e: ReadError| match e {
+        ReadError::Io { source, .. } => ReadError::Io {
+            path: path.display().to_string(),
+            source,
+        },
+        other => other,
     };
-    for item in stream {
-        let message = match item {
-            Ok(m) => m,
-            Err(e) => {
-                out.cut_short.get_or_insert_with(|| e.to_string());
-                break;
-            }
-        };
-        let channel = &message.channel;
-        let is_boresight = channel
-            .schema
-            .as_ref()
-            .is_some_and(|s| s.name == encode::MESSAGE.name)
-            && channel.message_encoding == "json";
-        if !is_boresight {
-            out.other_messages += 1;
-            continue;
+    let file = std::fs::File::open(path).map_err(|source| {
+        named(ReadError::Io {
+            path: String::new(),
+            source,
+        })
+    })?;
+    Messages::new(std::io::BufReader::new(file))
+        .and_then(collect)
+        .map_err(named)
+}
+
+/// Reads a recording held in memory. Never panics on bad input: lengths are checked
+/// before anything is allocated for them, and a panic of the mcap reader on anything
+/// else corrupt ends the reading there, said in `cut_short`.
+pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
+    Messages::new(bytes).and_then(collect)
+}
+
+fn collect<R: Read>(mut messages: Messages<R>) -> Result<Recording, ReadError> {
+    let mut got = Vec::new();
+    for m in messages.by_ref() {
+        got.push(m?);
+    }
+    let mut out = messages.into_summary();
+    out.messages = got;
+    Ok(out)
+}
+
+/// What a channel's messages are, from its channel and schema records.
+struct Channel {
+    topic: String,
+    /// A `boresight.Message` channel in JSON.
+    boresight: bool,
+    /// The vehicle its metadata names: every message on it must be that vehicle's.
+    vehicle: Option<String>,
+}
+
+/// The boresight messages of a recording, one at a time, as the file is read. The
+/// counts of what was refused or skipped are in [`Messages::into_summary`] at the end.
+/// An I/O error ends the iteration with that error; a corrupt or cut file ends it
+/// quietly, with the reason in the summary's `cut_short`.
+pub struct Messages<R: Read> {
+    source: R,
+    reader: LinearReader,
+    schemas: HashMap<u16, bool>,
+    channels: HashMap<u16, Channel>,
+    /// Bytes handed to the reader so far (where a cut or corruption is).
+    read_bytes: u64,
+    summary: Recording,
+    saw_footer: bool,
+    done: bool,
+}
+
+impl<R: Read> Messages<R> {
+    /// Starts reading `source`, which must begin with the MCAP magic.
+    pub fn new(mut source: R) -> Result<Self, ReadError> {
+        let mut head = [0u8; 8];
+        let got = read_full(&mut source, &mut head).map_err(|source| ReadError::Io {
+            path: String::new(),
+            source,
+        })?;
+        if got < head.len() || head[..] != *MAGIC {
+            return Err(ReadError::NotMcap);
         }
-        let parsed = std::str::from_utf8(&message.data)
-            .map_err(|_| "not UTF-8".to_string())
-            .and_then(|text| parse_line(text).map_err(|e| e.to_string()))
-            .and_then(|m| match channel.metadata.get("vehicle") {
-                Some(v) if v != m.vehicle().as_str() => {
-                    Err(format!("a message of {} on this channel", m.vehicle()))
+        let options = LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LIMIT);
+        Ok(Self {
+            source,
+            reader: LinearReader::new_with_options(options),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            read_bytes: head.len() as u64,
+            summary: Recording::default(),
+            saw_footer: false,
+            done: false,
+        })
+    }
+
+    /// What was refused, skipped and how the file ended (its `messages` empty: they were
+    /// given out one by one).
+    pub fn into_summary(self) -> Recording {
+        self.summary
+    }
+
+    fn stop(&mut self, why: String) {
+        self.done = true;
+        self.summary.cut_short.get_or_insert(why);
+    }
+
+    /// The next event of the file, made into a message, a skip, or the end.
+    fn step(&mut self) -> Step {
+        let event = match self.reader.next_event() {
+            None => {
+                self.summary.finished = self.saw_footer;
+                return Step::End;
+            }
+            Some(Err(mcap::McapError::UnexpectedEof)) => {
+                return Step::Cut(if self.saw_footer {
+                    format!(
+                        "the file ends at byte {} after its footer, without the end magic",
+                        self.read_bytes
+                    )
+                } else {
+                    format!(
+                        "no footer: the file ends at byte {} (the recorder did not finish)",
+                        self.read_bytes
+                    )
+                });
+            }
+            Some(Err(e)) => {
+                return Step::Cut(format!("{e} (at or before byte {})", self.read_bytes));
+            }
+            Some(Ok(event)) => event,
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = self.reader.insert(need.max(READ_SIZE));
+                match read_some(&mut self.source, buf) {
+                    Ok(n) => {
+                        self.reader.notify_read(n);
+                        self.read_bytes += n as u64;
+                        Step::Skip
+                    }
+                    Err(e) => {
+                        self.reader.notify_read(0);
+                        Step::Io(e)
+                    }
                 }
-                _ => Ok(m),
-            });
-        match parsed {
-            Ok(m) => out.messages.push(m),
-            Err(reason) => {
-                *out.rejected
-                    .entry(format!("{}: {reason}", channel.topic))
-                    .or_default() += 1
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                if let Err(field) = fields_fit(opcode, data) {
+                    return Step::Cut(format!(
+                        "a record (opcode {opcode:#04x}) whose {field} runs past its end \
+                         (at or before byte {})",
+                        self.read_bytes
+                    ));
+                }
+                let record = match opcode {
+                    op::SCHEMA | op::CHANNEL | op::MESSAGE => mcap::parse_record(opcode, data),
+                    op::FOOTER => {
+                        self.saw_footer = true;
+                        return Step::Skip;
+                    }
+                    // Headers, indexes, statistics, attachments, metadata: nothing a
+                    // calibration needs, so never parsed.
+                    _ => return Step::Skip,
+                };
+                match record {
+                    Ok(Record::Schema { header, .. }) => {
+                        self.schemas
+                            .insert(header.id, header.name == encode::MESSAGE.name);
+                        Step::Skip
+                    }
+                    Ok(Record::Channel(c)) => {
+                        let boresight = self.schemas.get(&c.schema_id).copied().unwrap_or(false)
+                            && c.message_encoding == "json";
+                        let channel = Channel {
+                            vehicle: c.metadata.get("vehicle").cloned(),
+                            topic: c.topic,
+                            boresight,
+                        };
+                        self.channels.insert(c.id, channel);
+                        Step::Skip
+                    }
+                    Ok(Record::Message { header, data }) => {
+                        match self.channels.get(&header.channel_id) {
+                            None => {
+                                *self
+                                    .summary
+                                    .rejected
+                                    .entry(format!("channel {}: never declared", header.channel_id))
+                                    .or_default() += 1;
+                                Step::Skip
+                            }
+                            Some(channel) if !channel.boresight => {
+                                self.summary.other_messages += 1;
+                                Step::Skip
+                            }
+                            Some(channel) => match parse_message(channel, &data) {
+                                Ok(m) => Step::Message(Box::new(m)),
+                                Err(reason) => {
+                                    *self
+                                        .summary
+                                        .rejected
+                                        .entry(format!("{}: {reason}", channel.topic))
+                                        .or_default() += 1;
+                                    Step::Skip
+                                }
+                            },
+                        }
+                    }
+                    Ok(_) => Step::Skip,
+                    Err(e) => Step::Cut(format!(
+                        "an unreadable record (opcode {opcode:#04x}: {e}) at or before byte {}",
+                        self.read_bytes
+                    )),
+                }
             }
         }
     }
-    Ok(out)
+}
+
+/// What one step of the reader gave.
+enum Step {
+    Message(Box<Message>),
+    Skip,
+    Cut(String),
+    Io(std::io::Error),
+    End,
+}
+
+impl<R: Read> Iterator for Messages<R> {
+    type Item = Result<Message, ReadError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.done {
+            // A panic of the mcap crate on a corrupt record is that file's end, not ours.
+            let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step()))
+                .unwrap_or(Step::Cut("corrupt MCAP file: the reader gave up".into()));
+            match step {
+                Step::Message(m) => return Some(Ok(*m)),
+                Step::Skip => {}
+                Step::Cut(why) => self.stop(why),
+                Step::End => self.done = true,
+                Step::Io(source) => {
+                    self.done = true;
+                    return Some(Err(ReadError::Io {
+                        path: String::new(),
+                        source,
+                    }));
+                }
+            }
+        }
+        None
+    }
+}
+
+fn read_some(source: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    loop {
+        match source.read(buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            other => return other,
+        }
+    }
+}
+
+fn parse_message(channel: &Channel, data: &[u8]) -> Result<Message, String> {
+    let text = std::str::from_utf8(data).map_err(|_| "not UTF-8".to_string())?;
+    let m = parse_line(text).map_err(|e| e.to_string())?;
+    match &channel.vehicle {
+        Some(v) if v != m.vehicle().as_str() => {
+            Err(format!("a message of {} on this channel", m.vehicle()))
+        }
+        _ => Ok(m),
+    }
+}
+
+/// Checks that every length-prefixed field of a record that is parsed (schema,
+/// channel) fits inside the record; the name of the first that does not.
+fn fields_fit(opcode: u8, body: &[u8]) -> Result<(), &'static str> {
+    let mut f = Fields(body);
+    match opcode {
+        op::SCHEMA => {
+            f.skip(2).ok_or("id")?;
+            f.string().ok_or("name")?;
+            f.string().ok_or("encoding")?;
+            f.bytes_u32().ok_or("data")?;
+        }
+        op::CHANNEL => {
+            f.skip(4).ok_or("ids")?;
+            f.string().ok_or("topic")?;
+            f.string().ok_or("message encoding")?;
+            f.string_map().ok_or("metadata")?;
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// The unread rest of a record's body.
+struct Fields<'a>(&'a [u8]);
+
+impl Fields<'_> {
+    fn skip(&mut self, n: usize) -> Option<()> {
+        self.0 = self.0.get(n..)?;
+        Some(())
+    }
+
+    fn u32(&mut self) -> Option<usize> {
+        let (len, rest) = self.0.split_first_chunk::<4>()?;
+        self.0 = rest;
+        usize::try_from(u32::from_le_bytes(*len)).ok()
+    }
+
+    fn bytes_u32(&mut self) -> Option<()> {
+        let len = self.u32()?;
+        self.skip(len)
+    }
+
+    fn string(&mut self) -> Option<()> {
+        self.bytes_u32()
+    }
+
+    /// A map of strings: its byte length, then key and value strings inside it.
+    fn string_map(&mut self) -> Option<()> {
+        let len = self.u32()?;
+        let mut inside = Fields(self.0.get(..len)?);
+        self.skip(len)?;
+        while !inside.0.is_empty() {
+            inside.string()?;
+            inside.string()?;
+        }
+        Some(())
+    }
 }
 
 #[cfg(test)]
@@ -344,7 +592,7 @@ mod tests {
         let (_, sink) = record(&flight(20)).finish().unwrap();
         let clean = sink.into_inner();
         // Flip 32 bytes at each sixteenth of the file in turn: refused by a length, a chunk
-        // CRC or a parse, never by the reader panicking (caught as Corrupt).
+        // CRC or a parse, never by the reader panicking (caught, and said so).
         for k in 1..16 {
             let mut bytes = clean.clone();
             let at = clean.len() * k / 16;
@@ -353,8 +601,9 @@ mod tests {
                 *b ^= 0x5a;
             }
             let got = read_bytes(&bytes);
+            let got = got.unwrap();
             assert!(
-                !matches!(got, Err(ReadError::Corrupt)),
+                !got.cut_short.as_deref().unwrap_or("").contains("gave up"),
                 "flip at {at}: {got:?}"
             );
         }
