@@ -40,7 +40,9 @@ pub const MAGIC: &[u8] = mcap::MAGIC;
 /// claim ends the reading there, with the reason.
 pub const RECORD_LIMIT: usize = 64 << 20;
 
-/// Bytes asked of the file at a time when the reader needs fewer.
+/// Bytes asked of the file at a time, at most: the reader's need is a record's claimed
+/// length, which is not believed until the bytes are there (a 33-byte file claiming a
+/// 60 MiB record must not cost a 60 MiB buffer). Reads start at 4 KiB and double.
 const READ_SIZE: usize = 64 << 10;
 
 /// Whether `path` starts with the MCAP magic.
@@ -163,6 +165,8 @@ pub struct Messages<R: Read> {
     channels: HashMap<u16, Channel>,
     /// Bytes handed to the reader so far (where a cut or corruption is).
     read_bytes: u64,
+    /// The size of the next read of the file.
+    read_size: usize,
     summary: Recording,
     saw_footer: bool,
     done: bool,
@@ -189,6 +193,7 @@ impl<R: Read> Messages<R> {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             read_bytes: head.len() as u64,
+            read_size: 4 << 10,
             summary: Recording::default(),
             saw_footer: false,
             done: false,
@@ -232,8 +237,9 @@ impl<R: Read> Messages<R> {
             Some(Ok(event)) => event,
         };
         match event {
-            LinearReadEvent::ReadRequest(need) => {
-                let buf = self.reader.insert(need.max(READ_SIZE));
+            LinearReadEvent::ReadRequest(_need) => {
+                let buf = self.reader.insert(self.read_size);
+                self.read_size = (self.read_size * 2).min(READ_SIZE);
                 match read_some(&mut self.source, buf) {
                     Ok(n) => {
                         self.reader.notify_read(n);

@@ -40,9 +40,11 @@ unsafe impl GlobalAlloc for Largest {
 #[global_allocator]
 static ALLOCATOR: Largest = Largest;
 
-/// No allocation of the reader may exceed the record limit (the reader's buffer holds at
-/// most one record, plus what one read of the file adds).
-const ALLOWED: usize = RECORD_LIMIT + (1 << 20);
+/// No allocation of the reader may exceed a few reads of the file: no length is believed
+/// before its bytes are there, and these files are small. (A real record may still be up
+/// to `RECORD_LIMIT`.)
+const ALLOWED: usize = 1 << 20;
+const _: () = assert!(ALLOWED < RECORD_LIMIT);
 
 fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
     let mut out = vec![opcode];
