@@ -46,7 +46,19 @@ done
 poller=$!
 
 ticks=$(getconf CLK_TCK)
-echo "t_s,rss_kb,fds,threads,cpu_s" >"$out/samples.csv"
+echo "t_s,rss_kb,fds,threads,cpu_s,anon_kb,shmem_kb,shm_mapped_kb" >"$out/samples.csv"
+# Shared memory mapped (iceoryx2's segments, under /dev/shm): RSS in shared memory can
+# grow only up to this, as the segments' pages are first written.
+shm_mapped_kb() {
+  python3 -c 'import sys
+t = 0
+for line in open(f"/proc/{sys.argv[1]}/maps"):
+    f = line.split()
+    if len(f) >= 6 and f[5].startswith("/dev/shm/"):
+        a, b = f[0].split("-")
+        t += int(b, 16) - int(a, 16)
+print(t // 1024)' "$1" 2>/dev/null || echo ""
+}
 t0=$(date +%s)
 while kill -0 "$pid" 2>/dev/null; do
   if [ -r "/proc/$pid/status" ]; then
@@ -54,7 +66,10 @@ while kill -0 "$pid" 2>/dev/null; do
     thr=$(awk '/^Threads/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo "")
     fds=$(ls "/proc/$pid/fd" 2>/dev/null | wc -l)
     cpu=$(awk -v t="$ticks" '{sub(/.*\) /, ""); split($0, f, " "); printf "%.2f", (f[12] + f[13]) / t}' "/proc/$pid/stat" 2>/dev/null || echo "")
-    [ -n "$rss" ] && echo "$(( $(date +%s) - t0 )),$rss,$fds,$thr,$cpu" >>"$out/samples.csv"
+    anon=$(awk '/^RssAnon/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo "")
+    shmem=$(awk '/^RssShmem/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo "")
+    mapped=$(shm_mapped_kb "$pid")
+    [ -n "$rss" ] && echo "$(( $(date +%s) - t0 )),$rss,$fds,$thr,$cpu,$anon,$shmem,$mapped" >>"$out/samples.csv"
   fi
   sleep 10
 done
@@ -72,12 +87,13 @@ def med(part, key):
     return statistics.median(float(r[key]) for r in part)
 first, last = rows[n:2 * n] or rows[:n], rows[-n:]
 print(f"samples: {len(rows)} over {rows[-1]['t_s']} s; demo exit {rc}")
-for key, unit in (("rss_kb", "kB"), ("fds", ""), ("threads", "")):
+for key, unit in (("rss_kb", "kB"), ("anon_kb", "kB"), ("shmem_kb", "kB"), ("shm_mapped_kb", "kB"), ("fds", ""), ("threads", "")):
     a, b = med(first, key), med(last, key)
     mx = max(float(r[key]) for r in rows)
     print(f"{key}: 10-20 % of the run {a:.0f}{unit}, last 10 % {b:.0f}{unit}, max {mx:.0f}{unit}, growth {100 * (b - a) / max(a, 1):+.1f} %")
 step = max(1, len(rows) // 10)
-print("rss over time (s: MB): " + ", ".join(f"{r['t_s']}: {float(r['rss_kb']) / 1e3:.0f}" for r in rows[::step]))
+for key in ("rss_kb", "anon_kb", "shmem_kb"):
+    print(f"{key} over time (s: MB): " + ", ".join(f"{r['t_s']}: {float(r[key]) / 1e3:.0f}" for r in rows[::step]))
 polls = [l.strip() for l in open(f"{out}/poll.txt")]
 print(f"view polls: {len(polls)}, HTTP 200: {polls.count('200')}")
 try:

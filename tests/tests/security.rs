@@ -15,8 +15,9 @@
 //!   never sees one, and uav-1's calibration equals offline `calibrate` of the same log.
 //!
 //! Also checked on the same swarm: only the ground station's identity gets an answer from
-//! a vehicle's `point` queryable (here a stand-in queryable with uav-1's identity; the
-//! bridge's own checks are `tests/tests/mavlink.rs`'s).
+//! uav-1's `point` queryable, served by the real `boresight mavlink` bridge under uav-1's
+//! identity (on a link without an autopilot, so its answer is its refusal; aiming itself
+//! is `tests/tests/mavlink.rs`'s).
 //!
 //! `BORESIGHT_SECURITY_WITHOUT_ACL=1` drops `[zenoh.access]` from the honest processes:
 //! the control run, which must fail (docs/RELIABILITY.md records what it showed).
@@ -479,38 +480,99 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     );
     std::thread::sleep(Duration::from_secs(4));
 
-    // `point`: a stand-in queryable with uav-1's identity; uav-2 asks, then the ground.
-    let bridge = open(&with_root(honest(client(&uav1_id, &ca.ca, &locator))));
+    // `point`: uav-1's real MAVLink bridge, under uav-1's identity, on a UDP link that no
+    // autopilot has spoken on yet. It evaluates every request that reaches it and, with
+    // no peer or pose to aim from, answers with its refusal: an answer of any kind is a
+    // request that got through. uav-2 asks, then the ground station.
+    let bridge_toml = d.join("mavlink.toml");
+    std::fs::write(
+        &bridge_toml,
+        r#"[[systems]]
+system_id = 1
+vehicle = "uav-1"
+lever_arm_body_m = [0.0, 0.0, 0.0]
+camera = { focal_length_m = 0.025, pixel_pitch_m = [2.9e-6, 2.9e-6], resolution_px = [1920, 1080] }
+
+[[systems.gimbals]]
+component_id = 154
+kind = { type = "joint_angles" }
+"#,
+    )
+    .unwrap();
+    let bridge_config = write_config(
+        &d.join("bridge.toml"),
+        &root,
+        &state,
+        &honest(client(&uav1_id, &ca.ca, &locator)),
+    );
+    let mut c = Command::new(bin("boresight"));
+    c.args([
+        "mavlink",
+        "--connect",
+        "udpin:127.0.0.1:0",
+        "--vehicle",
+        "uav-1",
+    ])
+    .arg("--config")
+    .arg(&bridge_config)
+    .arg("--mavlink-config")
+    .arg(&bridge_toml)
+    .env("RUST_LOG", "info,zenoh=warn");
+    let mut bridge = Child::spawn(c, d.join("mavlink.log"));
+    wait_for("the bridge to come up", Duration::from_secs(60), || {
+        bridge
+            .log_text()
+            .contains("MAVLink bridge up")
+            .then_some(())
+    });
     let point_key = names.point_request(&VehicleId::new("uav-1").unwrap());
-    let _point = bridge
-        .declare_queryable(point_key.clone())
-        .callback(|q| {
-            let key = q.key_expr().clone();
-            q.reply(key, "aimed").wait().ok();
-        })
-        .wait()
-        .unwrap();
-    let answers = |session: &zenoh::Session| {
+    let request = r#"{"lat_deg": 31.46, "lon_deg": 104.68, "alt_m": 480.0}"#;
+    // Every reply, as the bridge's words: its answer or its refusal.
+    let answers = |session: &zenoh::Session| -> Vec<String> {
         let replies = session
             .get(point_key.clone())
+            .payload(request)
             .timeout(Duration::from_secs(2))
             .wait()
             .unwrap();
-        let mut n = 0;
+        let mut got = Vec::new();
         while let Ok(r) = replies.recv() {
-            n += usize::from(r.result().is_ok());
+            got.push(match r.result() {
+                Ok(sample) => sample
+                    .payload()
+                    .try_to_string()
+                    .unwrap_or_default()
+                    .into_owned(),
+                Err(e) => e.payload().try_to_string().unwrap_or_default().into_owned(),
+            });
         }
-        n
+        got
     };
-    let ground_answers = wait_for(
+    // Asked until the bridge's queryable is known (a request before that reaches nobody).
+    let ground_replies = wait_for(
         "the ground station's point answer",
-        Duration::from_secs(20),
+        Duration::from_secs(30),
         || {
-            let n = answers(&ground);
-            (n > 0).then_some(n)
+            let got = answers(&ground);
+            (!got.is_empty()).then_some(got)
         },
     );
-    let uav2_answers = answers(&uav2);
+    // Now that the ground's request got through, uav-2 asks three times.
+    let uav2_replies: Vec<String> = (0..3).flat_map(|_| answers(&uav2)).collect();
+    std::thread::sleep(Duration::from_millis(500));
+    // Every request that reaches the bridge is logged with its refusal.
+    let bridge_saw = bridge.log_text().matches("point request refused").count();
+    assert!(
+        bridge.terminate(Duration::from_secs(10)),
+        "the bridge did not exit cleanly:\n{}",
+        bridge.log_text()
+    );
+    let ground_answers = ground_replies.len();
+    let uav2_answers = uav2_replies.len();
+    eprintln!(
+        "point: the ground got {ground_replies:?}; uav-2 got {uav2_replies:?}; the bridge \
+         logged {bridge_saw} requests"
+    );
     // Whether gossip linked uav-2 to the calibrator directly (then the calibrator's own
     // table refused it; else the router's did).
     let uav2_peers = uav2.info().peers_zid().wait().count();
@@ -602,6 +664,22 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     check(
         ground_answers == 1,
         "the ground station got no single point answer",
+    );
+    // The ground's answer is the real bridge's own refusal: uav-1's genuine calibration
+    // of this orbit holds an axis, so it has not converged (and there is no autopilot on
+    // the link to aim with)...
+    check(
+        ground_replies.iter().all(|r| {
+            r.contains("the calibration of uav-1 has not converged")
+                || r.contains("the link has no peer")
+                || r.contains("no pose to aim from")
+        }),
+        "the ground's point answer is not the bridge's refusal",
+    );
+    // ...and the bridge saw the ground's requests only (uav-2's stopped before it).
+    check(
+        bridge_saw == ground_answers,
+        "the bridge saw other requests than the ground station's",
     );
 
     // The victim's estimate did not move: the calibration it persisted at shutdown equals
