@@ -91,6 +91,12 @@ for key, unit in (("rss_kb", "kB"), ("anon_kb", "kB"), ("shmem_kb", "kB"), ("shm
     a, b = med(first, key), med(last, key)
     mx = max(float(r[key]) for r in rows)
     print(f"{key}: 10-20 % of the run {a:.0f}{unit}, last 10 % {b:.0f}{unit}, max {mx:.0f}{unit}, growth {100 * (b - a) / max(a, 1):+.1f} %")
+# A leak grows to the end; warm-up (per-vehicle histories and the view's rings filling,
+# code and shared-memory pages first touched) is over by half-way.
+half = rows[len(rows) // 2:len(rows) // 2 + n]
+for key in ("rss_kb", "anon_kb"):
+    a, b = med(half, key), med(last, key)
+    print(f"{key}, second half of the run: {a:.0f} kB -> {b:.0f} kB, growth {100 * (b - a) / max(a, 1):+.1f} %")
 step = max(1, len(rows) // 10)
 for key in ("rss_kb", "anon_kb", "shmem_kb"):
     print(f"{key} over time (s: MB): " + ", ".join(f"{r['t_s']}: {float(r[key]) / 1e3:.0f}" for r in rows[::step]))

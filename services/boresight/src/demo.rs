@@ -367,6 +367,9 @@ struct Flown {
     wall_s: f64,
 }
 
+/// The most simulated time one batch of the live flight covers, ns.
+const MAX_STEP_NS: u64 = 1_000_000_000;
+
 /// Streams the flight into the transports in real time (scaled by `speed`): the UAVs'
 /// own streams on the iceoryx2 fleet services, everyone else's GNSS on zenoh.
 fn fly_live(
@@ -394,8 +397,15 @@ fn fly_live(
     let started = Instant::now();
     let mut batch = Vec::new();
     let mut messages = 0u64;
+    let mut flown_to_ns = start_ns;
     while !stream.is_done() && !stop.load(Ordering::Relaxed) {
-        let due_ns = start_ns + (started.elapsed().as_secs_f64() * speed * 1e9) as u64;
+        // Behind real time (a machine too busy for this speed), the flight falls further
+        // behind instead of catching up in ever larger batches: one batch holds at most
+        // MAX_STEP_NS of the swarm's messages. (Uncapped, a soak at 20× on a loaded
+        // machine built batches of minutes of flight and grew to 3 GB.)
+        let due_ns = (start_ns + (started.elapsed().as_secs_f64() * speed * 1e9) as u64)
+            .min(flown_to_ns.saturating_add(MAX_STEP_NS));
+        flown_to_ns = due_ns;
         batch.clear();
         stream.advance_to(due_ns.saturating_add(1), &mut batch);
         for message in &batch {
