@@ -3,6 +3,7 @@
 
 pub mod impair;
 pub mod pki;
+pub mod sites;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};

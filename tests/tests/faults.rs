@@ -28,44 +28,15 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use boresight_e2e::impair::{self, Impairment};
+use boresight_e2e::sites::{
+    self, GROUND_ADDR, ROUTER_PORT, SITES, Site, dump_logs, router, skip_or_fail_without_netns,
+    truth_angle_deg, used,
+};
 use boresight_e2e::{
-    Child, Netns, bin, boresight, cpu_time_s, ip, netns_support, run, simulate, unique_root,
-    wait_for, workspace,
+    Child, Netns, bin, boresight, cpu_time_s, ip, simulate, unique_root, wait_for, workspace,
 };
 use serde_json::Value;
 
-/// One site: its namespace tag, vehicles and WAN address.
-struct Site {
-    tag: &'static str,
-    uavs: [&'static str; 2],
-    ugv: &'static str,
-    wan_addr: &'static str,
-}
-
-const SITES: [Site; 3] = [
-    Site {
-        tag: "a",
-        uavs: ["uav-a1", "uav-a2"],
-        ugv: "ugv-a",
-        wan_addr: "10.78.0.1",
-    },
-    Site {
-        tag: "b",
-        uavs: ["uav-b1", "uav-b2"],
-        ugv: "ugv-b",
-        wan_addr: "10.78.0.2",
-    },
-    Site {
-        tag: "c",
-        uavs: ["uav-c1", "uav-c2"],
-        ugv: "ugv-c",
-        wan_addr: "10.78.0.3",
-    },
-];
-const GROUND_ADDR: &str = "10.78.0.4";
-/// Every router listens on this port in its own namespace (namespaces do not share
-/// ports, so a fixed one is safe).
-const ROUTER_PORT: u16 = 7447;
 /// Site A's calibrators reach their router through the impairing relay on this port.
 const RELAY_PORT: u16 = 7448;
 /// The scenario's flight, s. Replayed at 1×: zenoh's leases are wall-clock, and a 60 s
@@ -99,22 +70,6 @@ const FAULTY_PERSIST_S: f64 = 0.5;
 /// As multisite.rs: a router pruning a dead link may stall its forwarding for ~10 s
 /// (zenoh issue 2718); frames may wait 15 s of stream time for their targets' fixes.
 const CALIBRATOR_ONLINE: &str = "\n[online]\nframe_wait_s = 15.0\n";
-
-fn skip_or_fail_without_netns() -> bool {
-    match netns_support() {
-        Ok(()) => false,
-        Err(why) => {
-            assert!(
-                std::env::var_os("BORESIGHT_REQUIRE_NETNS").is_none(),
-                "BORESIGHT_REQUIRE_NETNS is set but network namespaces are unavailable: {why}"
-            );
-            eprintln!(
-                "SKIPPED faults: {why} (run as root with iproute2; set BORESIGHT_REQUIRE_NETNS=1 to make this a failure)"
-            );
-            true
-        }
-    }
-}
 
 /// A parsed log line and its text.
 struct Line {
@@ -173,28 +128,6 @@ fn stepped_stamp(l: &Line, t0: u64, vehicle: &str, step_s: f64) -> u64 {
 
 fn secs_ns(s: f64) -> u64 {
     (s * 1e9) as u64
-}
-
-/// The angle between a calibration (`quaternion_wxyz` of `status --json`) and the truth's
-/// yaw/pitch/roll, degrees.
-fn truth_angle_deg(c: &Value, truth_deg: [f64; 3]) -> f64 {
-    let q: Vec<f64> = c["quaternion_wxyz"]
-        .as_array()
-        .expect("quaternion_wxyz")
-        .iter()
-        .map(|x| x.as_f64().expect("number"))
-        .collect();
-    let est = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q[0], q[1], q[2], q[3],
-    ));
-    let [ty, tp, tr] = truth_deg.map(f64::to_radians);
-    // MODEL.md: R_pod_body = Rx(roll)·Ry(pitch)·Rz(yaw), nalgebra's active Rz·Ry·Rx inverted.
-    let truth = nalgebra::UnitQuaternion::from_euler_angles(tr, tp, ty).inverse();
-    est.angle_to(&truth).to_degrees()
-}
-
-fn used(c: &Value) -> u64 {
-    c["observations"]["used"].as_u64().unwrap_or(0)
 }
 
 /// A tmpfs mounted for one calibrator's state directory, unmounted (lazily: a killed
@@ -282,72 +215,23 @@ struct Lab {
 }
 
 impl Lab {
-    /// `boresight status --json` in the ground station's namespace, through its router:
-    /// the calibrations that answered within `timeout_s`, by vehicle.
+    /// `boresight status --json` in the ground station's namespace, through its router.
     fn ground_status(&self, vehicle: Option<&str>, timeout_s: f64) -> BTreeMap<String, Value> {
-        let mut c = Netns::exec(&self.ground_ns, &bin("boresight"));
-        c.args(["status", "--json", "--timeout-s", &timeout_s.to_string()])
-            .arg("--config")
-            .arg(&self.ground_config);
-        if let Some(v) = vehicle {
-            c.args(["--vehicle", v]);
-        }
-        let out = run(c, Duration::from_secs_f64(timeout_s + 30.0));
-        if !out.status.success() {
-            return BTreeMap::new();
-        }
-        let list: Value = serde_json::from_slice(&out.stdout).expect("status --json is JSON");
-        list.as_array()
-            .expect("status --json is an array")
-            .iter()
-            .map(|c| (c["vehicle"].as_str().unwrap_or("?").to_string(), c.clone()))
-            .collect()
+        sites::ground_status(&self.ground_ns, &self.ground_config, vehicle, timeout_s)
     }
 
     fn state_dir(&self, uav: &str) -> PathBuf {
         self.dir.join(format!("state-{uav}"))
     }
 
-    /// A calibrator's persisted state: frames used and rejected by reason, read without
-    /// zenoh. Panics on a state file that does not parse: never left corrupt.
+    /// A calibrator's persisted state (panics on a corrupt one: never left so).
     fn persisted(&self, uav: &str) -> Option<(u64, BTreeMap<String, u64>)> {
-        let path = self.state_dir(uav).join(format!("{uav}.calibration.json"));
-        let text = std::fs::read_to_string(&path).ok()?;
-        let v: Value = serde_json::from_str(&text)
-            .unwrap_or_else(|e| panic!("{} is corrupt: {e}", path.display()));
-        let used = v["segment"]["used"].as_u64()?;
-        let rejected = v["rejected"]
-            .as_object()
-            .map(|m| {
-                m.iter()
-                    .map(|(k, n)| (k.clone(), n.as_u64().unwrap_or(0)))
-                    .collect()
-            })
-            .unwrap_or_default();
-        Some((used, rejected))
+        sites::persisted(&self.state_dir(uav).join(format!("{uav}.calibration.json")))
     }
 
     fn flight_s(&self) -> f64 {
         self.flight_start.elapsed().as_secs_f64()
     }
-}
-
-fn router(netns: &str, dir: &Path, connect: &[&str], log: &str) -> Child {
-    let mut c = Netns::exec(netns, &bin("boresight"));
-    c.args(["router", "--config"])
-        .arg(dir.join("router.toml"))
-        .args(["--listen", &format!("tcp/0.0.0.0:{ROUTER_PORT}")]);
-    for addr in connect {
-        c.args(["--connect", &format!("tcp/{addr}:{ROUTER_PORT}")]);
-    }
-    c.env("RUST_LOG", "info,zenoh=warn");
-    let child = Child::spawn(c, dir.join(log));
-    wait_for(
-        &format!("router in {netns} to listen"),
-        Duration::from_secs(30),
-        || child.log_text().contains("router listening").then_some(()),
-    );
-    child
 }
 
 /// A client config: namespace `root`, state in `state_dir`, through `connect`.
@@ -429,28 +313,6 @@ impl Producers {
     }
 }
 
-fn dump_logs(dir: &Path) -> String {
-    let mut out = String::new();
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    let mut paths: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "log"))
-        .collect();
-    paths.sort();
-    for p in paths {
-        let text = std::fs::read_to_string(&p).unwrap_or_default();
-        let tail: Vec<&str> = text.lines().rev().take(12).collect();
-        out.push_str(&format!("--- {} (last lines)\n", p.display()));
-        for l in tail.into_iter().rev() {
-            out.push_str(l);
-            out.push('\n');
-        }
-    }
-    out
-}
-
 /// The `state_write_error` of `vehicle` in `boresight status --json`, once its status
 /// report says writing fails with `kind`.
 fn wait_for_write_error(lab: &Lab, vehicle: &str, kind: &str) -> Value {
@@ -471,7 +333,8 @@ fn wait_for_write_error(lab: &Lab, vehicle: &str, kind: &str) -> Value {
 fn wait_for_write_recovery(lab: &Lab, vehicle: &str) -> u64 {
     wait_for(
         &format!("{vehicle}'s state writes to work again"),
-        Duration::from_secs(20),
+        // A `status` round trip across the WAN takes ~2.5 s, more on a loaded machine.
+        Duration::from_secs(45),
         || {
             let seen = lab.ground_status(Some(vehicle), 2.0);
             let c = seen.get(vehicle)?;
@@ -598,7 +461,7 @@ fn state_dir_faults(lab: &Lab, ro_fs: &Tmpfs, full_fs: &Tmpfs, logs: &BTreeMap<&
 #[test]
 fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_steps_and_failing_state_directories()
  {
-    if skip_or_fail_without_netns() {
+    if skip_or_fail_without_netns("faults") {
         return;
     }
     let test_start = Instant::now();
@@ -706,43 +569,13 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
     // ---- The network, as multisite.rs: a bridge in a "wan" namespace, a veth from it
     // into each site and the ground station.
     let mut netns = Netns::new("bsft");
-    let wan = netns.add("wan");
-    ip(&["-n", &wan, "link", "add", "br0", "type", "bridge"]);
-    ip(&["-n", &wan, "link", "set", "dev", "br0", "up"]);
-    let mut site_ns = Vec::new();
-    for (tag, addr) in SITES
-        .iter()
-        .map(|s| (s.tag, s.wan_addr))
-        .chain([("g", GROUND_ADDR)])
-    {
-        let ns = netns.add(tag);
-        let port = format!("site-{tag}");
-        ip(&[
-            "-n", &ns, "link", "add", "wan0", "type", "veth", "peer", "name", &port, "netns", &wan,
-        ]);
-        ip(&[
-            "-n",
-            &ns,
-            "addr",
-            "add",
-            &format!("{addr}/24"),
-            "dev",
-            "wan0",
-        ]);
-        ip(&["-n", &ns, "link", "set", "dev", "wan0", "up"]);
-        ip(&[
-            "-n", &wan, "link", "set", "dev", &port, "master", "br0", "up",
-        ]);
-        site_ns.push(ns);
-    }
-    let ground_ns = site_ns.pop().expect("ground namespace");
+    let sites::Wan {
+        sites: site_ns,
+        ground: ground_ns,
+    } = sites::wan(&mut netns);
 
     let root = unique_root("faults");
-    std::fs::write(
-        dir.join("router.toml"),
-        "[zenoh]\nmulticast_scouting = false\ngossip_scouting = false\n",
-    )
-    .unwrap();
+    sites::write_router_config(&dir);
     let local_router = format!("tcp/127.0.0.1:{ROUTER_PORT}");
     let ground_config = dir.join("ground.toml");
     client_config(
@@ -1240,6 +1073,20 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
                 assert_eq!(v["vehicle"].as_str(), Some(*uav), "{}", path.display());
             }
         }
+    }
+    // No calibrator takes a fault here for a step of its own clock
+    // (`boresight_engine::clock_step`): not the producer crash and restart, the partition
+    // or the impairment. Nor the two clock steps: `replay` sends each sample when its
+    // stamp is due, so the restamped samples arrive 2 s late with stamps that agree with
+    // the GNSS again, which no comparison of arrival can see (their frames do not fit
+    // and are rejected, as the table in docs/RELIABILITY.md says).
+    for uav in &all_uavs {
+        let log = std::fs::read_to_string(dir.join(format!("serve-{uav}.log"))).unwrap_or_default();
+        let named: Vec<&str> = log
+            .lines()
+            .filter(|l| l.contains("stepped") && l.contains("against its GNSS"))
+            .collect();
+        assert!(named.is_empty(), "{uav} named a clock step: {named:?}");
     }
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();

@@ -16,44 +16,16 @@ use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use boresight_e2e::sites::{
+    self, GROUND_ADDR, ROUTER_PORT, SITES, Site, dump_logs, router, skip_or_fail_without_netns,
+    truth_angle_deg, used,
+};
 use boresight_e2e::{
-    Child, Netns, bin, boresight, ip, netns_support, run, simulate, unique_root, wait_for,
-    workspace, write_client_config,
+    Child, Netns, bin, boresight, ip, simulate, unique_root, wait_for, workspace,
+    write_client_config,
 };
 use serde_json::Value;
 
-/// One site: its namespace tag, vehicles and WAN address.
-struct Site {
-    tag: &'static str,
-    uavs: [&'static str; 2],
-    ugv: &'static str,
-    wan_addr: &'static str,
-}
-
-const SITES: [Site; 3] = [
-    Site {
-        tag: "a",
-        uavs: ["uav-a1", "uav-a2"],
-        ugv: "ugv-a",
-        wan_addr: "10.77.0.1",
-    },
-    Site {
-        tag: "b",
-        uavs: ["uav-b1", "uav-b2"],
-        ugv: "ugv-b",
-        wan_addr: "10.77.0.2",
-    },
-    Site {
-        tag: "c",
-        uavs: ["uav-c1", "uav-c2"],
-        ugv: "ugv-c",
-        wan_addr: "10.77.0.3",
-    },
-];
-const GROUND_ADDR: &str = "10.77.0.4";
-/// Every router listens on this port in its own namespace (namespaces do not share ports,
-/// so a fixed one is safe, and a restarted router comes back where its clients redial).
-const ROUTER_PORT: u16 = 7447;
 /// The site whose router is SIGKILLed and restarted.
 const ROUTER_KILLED: usize = 0;
 /// The site whose WAN link is cut.
@@ -81,22 +53,6 @@ fn append(path: &Path, text: &str) {
     std::fs::write(path, all).expect("config appended");
 }
 
-fn skip_or_fail_without_netns() -> bool {
-    match netns_support() {
-        Ok(()) => false,
-        Err(why) => {
-            assert!(
-                std::env::var_os("BORESIGHT_REQUIRE_NETNS").is_none(),
-                "BORESIGHT_REQUIRE_NETNS is set but network namespaces are unavailable: {why}"
-            );
-            eprintln!(
-                "SKIPPED multisite: {why} (run as root with iproute2; set BORESIGHT_REQUIRE_NETNS=1 to make this a failure)"
-            );
-            true
-        }
-    }
-}
-
 /// The lines of `log` whose vehicle is one of `vehicles`: what that site flies.
 fn split_log(log: &Path, vehicles: &[&str], out: &Path) {
     let text = std::fs::read_to_string(log).expect("simulated log");
@@ -114,28 +70,6 @@ fn split_log(log: &Path, vehicles: &[&str], out: &Path) {
     std::fs::write(out, kept).expect("site log written");
 }
 
-/// The angle between a calibration (`quaternion_wxyz` of `status --json`) and the truth's
-/// yaw/pitch/roll, degrees.
-fn truth_angle_deg(c: &Value, truth_deg: [f64; 3]) -> f64 {
-    let q: Vec<f64> = c["quaternion_wxyz"]
-        .as_array()
-        .expect("quaternion_wxyz")
-        .iter()
-        .map(|x| x.as_f64().expect("number"))
-        .collect();
-    let est = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q[0], q[1], q[2], q[3],
-    ));
-    let [ty, tp, tr] = truth_deg.map(f64::to_radians);
-    // MODEL.md: R_pod_body = Rx(roll)·Ry(pitch)·Rz(yaw), nalgebra's active Rz·Ry·Rx inverted.
-    let truth = nalgebra::UnitQuaternion::from_euler_angles(tr, tp, ty).inverse();
-    est.angle_to(&truth).to_degrees()
-}
-
-fn used(c: &Value) -> u64 {
-    c["observations"]["used"].as_u64().unwrap_or(0)
-}
-
 /// Everything the test started, and where it writes.
 struct Lab {
     dir: PathBuf,
@@ -144,96 +78,24 @@ struct Lab {
 }
 
 impl Lab {
-    /// `boresight status --json` in the ground station's namespace, through its router:
-    /// the calibrations that answered within `timeout_s`, by vehicle (empty if none did).
+    /// `boresight status --json` in the ground station's namespace, through its router.
     fn ground_status(&self, vehicle: Option<&str>, timeout_s: f64) -> BTreeMap<String, Value> {
-        let mut c = Netns::exec(&self.ground_ns, &bin("boresight"));
-        c.args(["status", "--json", "--timeout-s", &timeout_s.to_string()])
-            .arg("--config")
-            .arg(&self.ground_config);
-        if let Some(v) = vehicle {
-            c.args(["--vehicle", v]);
-        }
-        // Start-up and query are bounded by --timeout-s; the rest is process start.
-        let out = run(c, Duration::from_secs_f64(timeout_s + 30.0));
-        if !out.status.success() {
-            return BTreeMap::new();
-        }
-        let list: Value = serde_json::from_slice(&out.stdout).expect("status --json is JSON");
-        list.as_array()
-            .expect("status --json is an array")
-            .iter()
-            .map(|c| (c["vehicle"].as_str().unwrap_or("?").to_string(), c.clone()))
-            .collect()
+        sites::ground_status(&self.ground_ns, &self.ground_config, vehicle, timeout_s)
     }
 
     fn state_dir(&self, site: &Site) -> PathBuf {
         self.dir.join(format!("state-{}", site.tag))
     }
 
-    /// A calibrator's persisted state (written at each solve): frames used and rejected
-    /// by reason, read without zenoh.
+    /// A calibrator's persisted state (panics on a corrupt one: never left so).
     fn persisted(&self, site: &Site, uav: &str) -> Option<(u64, BTreeMap<String, u64>)> {
-        let text =
-            std::fs::read_to_string(self.state_dir(site).join(format!("{uav}.calibration.json")))
-                .ok()?;
-        let v: Value = serde_json::from_str(&text).ok()?;
-        let used = v["segment"]["used"].as_u64()?;
-        let rejected = v["rejected"]
-            .as_object()
-            .map(|m| {
-                m.iter()
-                    .map(|(k, n)| (k.clone(), n.as_u64().unwrap_or(0)))
-                    .collect()
-            })
-            .unwrap_or_default();
-        Some((used, rejected))
+        sites::persisted(&self.state_dir(site).join(format!("{uav}.calibration.json")))
     }
-}
-
-fn router(netns: &str, lab: &Lab, index: usize, connect: &[&str], log: &str) -> Child {
-    let mut c = Netns::exec(netns, &bin("boresight"));
-    c.args(["router", "--config"])
-        .arg(lab.dir.join("router.toml"))
-        .args(["--listen", &format!("tcp/0.0.0.0:{ROUTER_PORT}")]);
-    for addr in connect {
-        c.args(["--connect", &format!("tcp/{addr}:{ROUTER_PORT}")]);
-    }
-    c.env("RUST_LOG", "info,zenoh=warn");
-    let child = Child::spawn(c, lab.dir.join(log));
-    wait_for(
-        &format!("router {index} ({netns}) to listen"),
-        Duration::from_secs(30),
-        || child.log_text().contains("router listening").then_some(()),
-    );
-    child
-}
-
-fn dump_logs(dir: &Path) -> String {
-    let mut out = String::new();
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    let mut paths: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "log"))
-        .collect();
-    paths.sort();
-    for p in paths {
-        let text = std::fs::read_to_string(&p).unwrap_or_default();
-        let tail: Vec<&str> = text.lines().rev().take(15).collect();
-        out.push_str(&format!("--- {} (last lines)\n", p.display()));
-        for l in tail.into_iter().rev() {
-            out.push_str(l);
-            out.push('\n');
-        }
-    }
-    out
 }
 
 #[test]
 fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_and_a_link_cut() {
-    if skip_or_fail_without_netns() {
+    if skip_or_fail_without_netns("multisite") {
         return;
     }
     let test_start = Instant::now();
@@ -291,46 +153,13 @@ fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_an
     // The network: a bridge in a "wan" namespace, one veth from it into each site and the
     // ground station. Declared before any process, so dropped (deleted) after them all.
     let mut netns = Netns::new("bsms");
-    let wan = netns.add("wan");
-    ip(&["-n", &wan, "link", "add", "br0", "type", "bridge"]);
-    ip(&["-n", &wan, "link", "set", "dev", "br0", "up"]);
-    let mut site_ns = Vec::new();
-    for (tag, addr) in SITES
-        .iter()
-        .map(|s| (s.tag, s.wan_addr))
-        .chain([("g", GROUND_ADDR)])
-    {
-        let ns = netns.add(tag);
-        // The WAN end of the veth is named after its site; `dev` keeps `ip` from reading
-        // a short name as a keyword.
-        let port = format!("site-{tag}");
-        ip(&[
-            "-n", &ns, "link", "add", "wan0", "type", "veth", "peer", "name", &port, "netns", &wan,
-        ]);
-        ip(&[
-            "-n",
-            &ns,
-            "addr",
-            "add",
-            &format!("{addr}/24"),
-            "dev",
-            "wan0",
-        ]);
-        ip(&["-n", &ns, "link", "set", "dev", "wan0", "up"]);
-        ip(&[
-            "-n", &wan, "link", "set", "dev", &port, "master", "br0", "up",
-        ]);
-        site_ns.push(ns);
-    }
-    let ground_ns = site_ns.pop().expect("ground namespace");
+    let sites::Wan {
+        sites: site_ns,
+        ground: ground_ns,
+    } = sites::wan(&mut netns);
 
     let root = unique_root("multisite");
-    std::fs::write(
-        dir.join("router.toml"),
-        // Routers link only where told to: no multicast, no gossip.
-        "[zenoh]\nmulticast_scouting = false\ngossip_scouting = false\n",
-    )
-    .unwrap();
+    sites::write_router_config(&dir);
     let local_router = format!("tcp/127.0.0.1:{ROUTER_PORT}");
     let ground_config = dir.join("ground.toml");
     write_client_config(&ground_config, &root, &dir.join("state-g"), &local_router);
@@ -343,13 +172,12 @@ fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_an
     // Routers: each dials the ones started before it (ground, then sites in order), so
     // every pair has one link and the side that dialled redials it.
     let mut routers: Vec<Child> = Vec::new();
-    routers.push(router(&ground_ns, &lab, 0, &[], "router-g.log"));
+    routers.push(router(&ground_ns, &dir, &[], "router-g.log"));
     let mut dialled = vec![GROUND_ADDR];
     for (i, site) in SITES.iter().enumerate() {
         routers.push(router(
             &site_ns[i],
-            &lab,
-            i + 1,
+            &dir,
             &dialled,
             &format!("router-{}.log", site.tag),
         ));
@@ -424,8 +252,7 @@ fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_an
     std::thread::sleep(Duration::from_secs_f64(ROUTER_DOWN_S));
     routers[ROUTER_KILLED + 1] = router(
         &site_ns[ROUTER_KILLED],
-        &lab,
-        ROUTER_KILLED + 1,
+        &dir,
         &dialled[..=ROUTER_KILLED],
         &format!("router-{}-restarted.log", killed.tag),
     );

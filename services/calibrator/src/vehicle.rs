@@ -8,6 +8,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use boresight_engine::clock_step::ClockStepWatch;
 use boresight_engine::online::{OnlineCalibrator, PersistedState};
 use boresight_schemas::{Calibration, Message, MessageKind, Status, VehicleId};
 
@@ -67,6 +68,10 @@ pub struct VehicleCalibrator {
     several: BTreeMap<MessageKind, Instant>,
     warned_several: Option<Instant>,
     warned_lost: Option<Instant>,
+    /// The own streams' stamps against the vehicle's GNSS: a step of its clock.
+    clock: ClockStepWatch,
+    /// The origin of the arrival times the clock watch is given.
+    started: Instant,
 }
 
 impl VehicleCalibrator {
@@ -103,6 +108,8 @@ impl VehicleCalibrator {
             several: BTreeMap::new(),
             warned_several: None,
             warned_lost: None,
+            clock: ClockStepWatch::default(),
+            started: now,
         }
     }
 
@@ -121,6 +128,7 @@ impl VehicleCalibrator {
     pub fn on_own(&mut self, message: &Message, now: Instant) -> Option<VehicleId> {
         self.counters.own_messages += 1;
         self.last_own = now;
+        self.watch_clock(message, now);
         let mut new_target = None;
         if let Message::Track(t) = message {
             match self.targets.get_mut(&t.target) {
@@ -141,6 +149,25 @@ impl VehicleCalibrator {
         }
         self.calibrator.push(message);
         new_target
+    }
+
+    /// Names a step of the vehicle's clock (its frames after it are rejected as outliers
+    /// or suspect targets, which alone would blame the targets).
+    fn watch_clock(&mut self, message: &Message, now: Instant) {
+        let arrived_ns =
+            u64::try_from(now.duration_since(self.started).as_nanos()).unwrap_or(u64::MAX);
+        match message {
+            Message::Attitude(a) => self.clock.attitude(a.stamp_ns, arrived_ns),
+            Message::Geo(g) if g.vehicle == self.vehicle => {
+                if let Some(step) = self.clock.gnss(g.stamp_ns, arrived_ns) {
+                    tracing::warn!(vehicle = %self.vehicle, step_s = step.step_s, at_gnss_ns = step.at_gnss_ns,
+                        "the vehicle's own streams stepped {:+.2} s against its GNSS (its clock stepped?): \
+                         frames from here on do not fit and are rejected until they agree again",
+                        step.step_s);
+                }
+            }
+            _ => {}
+        }
     }
 
     /// Counts a sample of the own streams that did not convert or validate.

@@ -13,6 +13,7 @@
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE;
 //!   [`robust`]: the consensus that outlier gating starts from; [`suspect`]: targets whose
 //!   broadcast positions disagree with the pod.
+//! * [`clock_step`]: a step of a vehicle's own clock, seen against its GNSS.
 //! * [`calibrate`]: the offline pipeline ([`diagnose`]: why, when the model does not
 //!   fit); [`online`]: the same, one message at a time;
 //!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
@@ -21,6 +22,7 @@
 pub mod align;
 pub mod calibrate;
 pub mod camera;
+pub mod clock_step;
 pub mod compensate;
 pub mod diagnose;
 pub mod geodesy;
