@@ -113,6 +113,45 @@ pub fn boresight(args: &[&std::ffi::OsStr]) -> Output {
     run(c, Duration::from_secs(120))
 }
 
+/// `boresight calibrate LOG --vehicle VEHICLE --json`: its report (panics, with its
+/// stderr, if it failed).
+pub fn calibrate_json(log: &Path, vehicle: &str) -> serde_json::Value {
+    let out = boresight(&[
+        std::ffi::OsStr::new("calibrate"),
+        log.as_os_str(),
+        std::ffi::OsStr::new("--vehicle"),
+        std::ffi::OsStr::new(vehicle),
+        std::ffi::OsStr::new("--json"),
+    ]);
+    assert!(
+        out.status.success(),
+        "calibrate {} --vehicle {vehicle}: {}",
+        log.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("calibrate --json prints JSON")
+}
+
+/// `boresight status --json --config CONFIG`: the rows it printed (panics, with its
+/// stderr, if it failed).
+pub fn status_json(config: &Path) -> Vec<serde_json::Value> {
+    let out = boresight(&[
+        std::ffi::OsStr::new("status"),
+        std::ffi::OsStr::new("--json"),
+        std::ffi::OsStr::new("--config"),
+        config.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "status: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    match serde_json::from_slice(&out.stdout).expect("status --json prints JSON") {
+        serde_json::Value::Array(rows) => rows,
+        other => panic!("status --json printed {other}, not an array"),
+    }
+}
+
 /// A child process killed (SIGKILL) when dropped, with its stderr captured to a file.
 pub struct Child {
     /// The process.

@@ -21,7 +21,6 @@
 //! unless `BORESIGHT_REQUIRE_NETNS` is set (CI sets it), in which case it fails.
 
 use std::collections::BTreeMap;
-use std::ffi::OsStr;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,7 +32,7 @@ use boresight_e2e::sites::{
     truth_angle_deg, used,
 };
 use boresight_e2e::{
-    Child, Netns, bin, boresight, cpu_time_s, ip, simulate, unique_root, wait_for, workspace,
+    Child, Netns, bin, calibrate_json, cpu_time_s, ip, simulate, unique_root, wait_for, workspace,
 };
 use serde_json::Value;
 
@@ -535,19 +534,7 @@ fn calibrations_survive_link_impairment_a_60_s_partition_a_producer_crash_clock_
     let mut offline: BTreeMap<&str, Value> = BTreeMap::new();
     for (site, log) in SITES.iter().zip(&offline_logs) {
         for uav in site.uavs {
-            let out = boresight(&[
-                OsStr::new("calibrate"),
-                log.as_os_str(),
-                OsStr::new("--vehicle"),
-                OsStr::new(uav),
-                OsStr::new("--json"),
-            ]);
-            assert!(
-                out.status.success(),
-                "offline calibrate {uav}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+            let report = calibrate_json(log, uav);
             eprintln!(
                 "offline {uav}: {} used, rejected {}",
                 used(&report),

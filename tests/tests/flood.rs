@@ -6,20 +6,19 @@
 //! more than one solve period; the calibration ends where offline `calibrate` of the same
 //! log ends.
 
-use std::ffi::OsStr;
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, seed_session, serve, simulate, unique_root, wait_for, wait_for_tokens,
-    workspace, write_config,
+    Child, bin, calibrate_json, cpu_time_s, seed_session, serve, simulate, unique_root, wait_for,
+    wait_for_tokens, workspace, write_config,
 };
+
 use boresight_schemas::wire::decode;
 use boresight_schemas::{Calibration, Status};
 use boresight_transport::names::Names;
-use serde_json::Value;
 use zenoh::Wait;
 
 const SPEED: f64 = 2.0;
@@ -29,14 +28,9 @@ const FLOOD_S: f64 = 8.0;
 /// The calibrator solves (and publishes) at 2 Hz.
 const SOLVE_PERIOD_S: f64 = 0.5;
 
-/// The calibrator's CPU time so far, s (utime + stime of /proc/PID/stat, 100 ticks/s).
-fn cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc stat");
-    // Fields after the command name, which is in parentheses and may hold spaces.
-    let rest = &stat[stat.rfind(')').expect("comm") + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
-    ticks / 100.0
+/// The calibrator's CPU time so far, s (it runs until the test stops it).
+fn cpu(pid: u32) -> f64 {
+    cpu_time_s(pid).expect("the calibrator's /proc stat")
 }
 
 /// How far the calibration's newest frame lags the flight, s of wall time: for each
@@ -66,15 +60,7 @@ fn a_garbage_flood_on_a_subscribed_key_costs_bounded_cpu_and_delays_nothing() {
         5,
         &dir.path().join("sim"),
     );
-    let offline = boresight(&[
-        OsStr::new("calibrate"),
-        log.as_os_str(),
-        OsStr::new("--vehicle"),
-        OsStr::new("uav-1"),
-        OsStr::new("--json"),
-    ]);
-    assert!(offline.status.success());
-    let offline: Value = serde_json::from_slice(&offline.stdout).unwrap();
+    let offline = calibrate_json(&log, "uav-1");
 
     let root = unique_root("flood");
     let names = Names::new(root.clone());
@@ -151,12 +137,12 @@ fn a_garbage_flood_on_a_subscribed_key_costs_bounded_cpu_and_delays_nothing() {
         (st.bad_payloads, target)
     };
     let quiet_from = start.elapsed().as_secs_f64() - 4.0;
-    let cpu_quiet_0 = cpu_s(pid);
+    let cpu_quiet_0 = cpu(pid);
     std::thread::sleep(Duration::from_secs(2));
-    let cpu_quiet_s = (cpu_s(pid) - cpu_quiet_0) / 2.0;
+    let cpu_quiet_s = (cpu(pid) - cpu_quiet_0) / 2.0;
 
     let flood_from = start.elapsed().as_secs_f64();
-    let cpu_flood_0 = cpu_s(pid);
+    let cpu_flood_0 = cpu(pid);
     let sent = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let flooder = {
@@ -185,7 +171,7 @@ fn a_garbage_flood_on_a_subscribed_key_costs_bounded_cpu_and_delays_nothing() {
     stop.store(true, Ordering::Relaxed);
     flooder.join().unwrap();
     let flood_to = start.elapsed().as_secs_f64();
-    let cpu_flood_s = (cpu_s(pid) - cpu_flood_0) / (flood_to - flood_from);
+    let cpu_flood_s = (cpu(pid) - cpu_flood_0) / (flood_to - flood_from);
     let sent = sent.load(Ordering::Relaxed);
 
     let done = wait_for("the replay to finish", Duration::from_secs(120), || {

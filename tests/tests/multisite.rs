@@ -12,7 +12,6 @@
 //! `BORESIGHT_REQUIRE_NETNS` is set (CI sets it), in which case it fails.
 
 use std::collections::BTreeMap;
-use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -21,7 +20,7 @@ use boresight_e2e::sites::{
     truth_angle_deg, used,
 };
 use boresight_e2e::{
-    Child, Netns, bin, boresight, ip, simulate, unique_root, wait_for, workspace,
+    Child, Netns, bin, calibrate_json, ip, simulate, unique_root, wait_for, workspace,
     write_client_config,
 };
 use serde_json::Value;
@@ -130,19 +129,7 @@ fn three_sites_and_a_ground_station_on_zenoh_routers_survive_a_router_restart_an
     let mut offline: BTreeMap<&str, Value> = BTreeMap::new();
     for (site, site_log) in SITES.iter().zip(&site_logs) {
         for uav in site.uavs {
-            let out = boresight(&[
-                OsStr::new("calibrate"),
-                site_log.as_os_str(),
-                OsStr::new("--vehicle"),
-                OsStr::new(uav),
-                OsStr::new("--json"),
-            ]);
-            assert!(
-                out.status.success(),
-                "offline calibrate {uav}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            offline.insert(uav, serde_json::from_slice(&out.stdout).unwrap());
+            offline.insert(uav, calibrate_json(site_log, uav));
         }
     }
     eprintln!(

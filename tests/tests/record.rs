@@ -13,13 +13,12 @@
 //! Without a `.venv` holding `mcap`, (a) prints SKIPPED and (b) still runs, unless
 //! `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when (a) fails instead.
 
-use std::ffi::OsStr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, run, seed_session, serve, simulate, unique_root, wait_for,
+    Child, bin, calibrate_json, run, seed_session, serve, simulate, unique_root, wait_for,
     wait_for_tokens, workspace, write_config,
 };
 use boresight_schemas::wire::encode;
@@ -46,23 +45,6 @@ fn python_with_mcap() -> Option<PathBuf> {
         workspace().display()
     );
     ok.then_some(python)
-}
-
-fn calibrate_json(input: &Path, vehicle: &str) -> Value {
-    let out = boresight(&[
-        OsStr::new("calibrate"),
-        input.as_os_str(),
-        OsStr::new("--vehicle"),
-        OsStr::new(vehicle),
-        OsStr::new("--json"),
-    ]);
-    assert!(
-        out.status.success(),
-        "calibrate {} --vehicle {vehicle}: {}",
-        input.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 /// Target fixes the test publishes itself, as `boresight mavlink` would: `uav-1` locates

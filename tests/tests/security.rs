@@ -22,7 +22,6 @@
 //! `BORESIGHT_SECURITY_WITHOUT_ACL=1` drops `[zenoh.access]` from the honest processes:
 //! the control run, which must fail (docs/RELIABILITY.md records what it showed).
 
-use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Arc;
@@ -30,7 +29,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::pki::{Authority, Identity};
-use boresight_e2e::{Child, bin, boresight, run, simulate, unique_root, wait_for, workspace};
+use boresight_e2e::{Child, bin, calibrate_json, run, simulate, unique_root, wait_for, workspace};
 use boresight_schemas::wire::{decode, decode_message, encode};
 use boresight_schemas::{Calibration, Message, VehicleId};
 use boresight_transport::access::AccessSettings;
@@ -324,19 +323,7 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
         12,
         &d.join("sim"),
     );
-    let offline = boresight(&[
-        OsStr::new("calibrate"),
-        log.as_os_str(),
-        OsStr::new("--vehicle"),
-        OsStr::new("uav-1"),
-        OsStr::new("--json"),
-    ]);
-    assert!(
-        offline.status.success(),
-        "offline calibrate: {}",
-        String::from_utf8_lossy(&offline.stderr)
-    );
-    let offline: Value = serde_json::from_slice(&offline.stdout).unwrap();
+    let offline = calibrate_json(&log, "uav-1");
 
     let ca = Authority::new(&d.join("pki"), "boresight-test-ca");
     let rogue_ca = Authority::new(&d.join("rogue"), "rogue-ca");

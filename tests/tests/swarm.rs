@@ -12,8 +12,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, seed_session, simulate, unique_root, wait_for, wait_for_tokens,
-    workspace, write_config,
+    Child, bin, boresight, calibrate_json, seed_session, simulate, status_json, unique_root,
+    wait_for, wait_for_tokens, workspace, write_config,
 };
 use boresight_schemas::wire::decode;
 use boresight_schemas::{Calibration, Status, VehicleId};
@@ -75,19 +75,7 @@ fn a_simulated_swarm_calibrates_itself_over_zenoh_and_iceoryx2() {
     // Offline references: the same engine through `calibrate`.
     let mut offline = BTreeMap::new();
     for uav in UAVS {
-        let out = boresight(&[
-            OsStr::new("calibrate"),
-            log.as_os_str(),
-            OsStr::new("--vehicle"),
-            OsStr::new(uav),
-            OsStr::new("--json"),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        offline.insert(uav, serde_json::from_slice::<Value>(&out.stdout).unwrap());
+        offline.insert(uav, calibrate_json(&log, uav));
     }
 
     // The test's own zenoh session is the seed every process connects to.
@@ -260,21 +248,8 @@ fn a_simulated_swarm_calibrates_itself_over_zenoh_and_iceoryx2() {
     );
 
     // `boresight status` (a process of its own) lists every calibrator.
-    let out = boresight(&[
-        OsStr::new("status"),
-        OsStr::new("--json"),
-        OsStr::new("--config"),
-        config.as_os_str(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let listed: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let listed = status_json(&config);
     let listed: Vec<&str> = listed
-        .as_array()
-        .unwrap()
         .iter()
         .map(|c| c["vehicle"].as_str().unwrap())
         .collect();

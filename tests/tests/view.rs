@@ -25,7 +25,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, boresight, seed_session, serve, simulate, unique_root, wait_for, wait_for_tokens,
+    Child, bin, seed_session, serve, simulate, status_json, unique_root, wait_for, wait_for_tokens,
     workspace, write_config,
 };
 use boresight_transport::names::Names;
@@ -333,24 +333,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     assert!(status.success(), "replay failed:\n{}", replay.log_text());
     eprintln!("flight took {:.1} s", flight_start.elapsed().as_secs_f64());
     std::thread::sleep(Duration::from_secs(3));
-    let status_json = || -> Vec<Value> {
-        let out = boresight(&[
-            OsStr::new("status"),
-            OsStr::new("--json"),
-            OsStr::new("--config"),
-            config.as_os_str(),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<Value>(&out.stdout)
-            .unwrap()
-            .as_array()
-            .unwrap()
-            .clone()
-    };
+    let status_json = || status_json(&config);
     let listed_by_status = status_json();
     let shown = drive(
         &python,
