@@ -238,6 +238,20 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         if let Some(dir) = report_dir {
             // The plots replay every frame: the one vehicle's log is read whole for them.
             let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
+            // They mark the frames used, which the streaming pass's report does not carry
+            // (its solve reads them back from the spill): the batch calibration of the
+            // same messages, the same answer, does.
+            let report = if report.observations.len() == report.used() {
+                report
+            } else {
+                boresight_engine::calibrate::calibrate_messages(
+                    &input.messages,
+                    &vehicle,
+                    &config.calibration,
+                    &prior,
+                )
+                .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?
+            };
             let written = dir.write(&boresight_report::Inputs {
                 log: &args.log,
                 messages: &input.messages,
@@ -251,8 +265,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    // Each vehicle is printed as its report arrives (in id order) and then dropped: the
-    // reports hold every frame they used.
+    // Each vehicle is printed as its report arrives (in id order) and then dropped.
     let mut emitted = 0usize;
     let mut failed = 0usize;
     let mut written: anyhow::Result<()> = Ok(());

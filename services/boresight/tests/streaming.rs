@@ -3,7 +3,8 @@
 //! reports must be identical, not close, on simulated flights — in time order (streamed),
 //! with the streams disordered (the second reading), and with a misfit (the diagnosis);
 //! and with the aligned frames spilled to a file in tiny blocks and solved one vehicle at
-//! a time (the bounded-memory path `calibrate` takes), identical again.
+//! a time (the bounded-memory path `calibrate` takes), identical again (but for the
+//! observations, which a report solved from the spill does not carry: only their count).
 
 use std::collections::BTreeSet;
 
@@ -191,7 +192,17 @@ fn assert_same(spilled: &[LogCalibration], in_memory: &[LogCalibration], what: &
     assert_eq!(spilled.len(), in_memory.len(), "{what}: vehicle count");
     for (s, m) in spilled.iter().zip(in_memory) {
         assert_eq!(s.vehicle, m.vehicle, "{what}: id order");
-        assert_eq!(s.result, m.result, "{what}: {} differs", s.vehicle);
+        // A report solved from the spill carries the count of its observations, not
+        // the observations (its solve read them back pass by pass); a second reading's
+        // report, made in memory, carries them.
+        let mut expected = m.result.clone();
+        if s.full_pass.is_none()
+            && let Ok(report) = &mut expected
+        {
+            assert_eq!(report.used, report.observations.len(), "{what}: in memory");
+            report.observations.clear();
+        }
+        assert_eq!(s.result, expected, "{what}: {} differs", s.vehicle);
         assert_eq!(s.full_pass, m.full_pass, "{what}: {}", s.vehicle);
     }
 }

@@ -9,7 +9,8 @@ use crate::align::{Aligner, RejectReason, SyncConfig};
 use crate::diagnose::{Diagnosis, Lateness};
 use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
-use crate::residual::{ResidualMae, residual_angle_rad, residual_mae};
+use crate::frames::Frames;
+use crate::residual::{MaeAccumulator, ResidualMae, residual_angle_rad};
 use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
 use crate::suspect::{SuspectTarget, find_suspects};
 use crate::wahba::{BiasSensitivity, Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
@@ -108,7 +109,13 @@ pub struct CalibrationReport {
     pub rejected_samples: BTreeMap<String, u64>,
     /// Observations used, per target.
     pub targets: BTreeMap<VehicleId, usize>,
-    /// The observations used.
+    /// Number of observations used.
+    pub used: usize,
+    /// The observations used, when the calibration kept them: the in-memory ones
+    /// ([`calibrate_messages`], the streaming pass without a spill) do; the streaming pass
+    /// with a spill does not (its solve reads the frames back from the spill on every
+    /// pass and holds a few bytes per frame), so this is then empty: a report's plots
+    /// recalibrate the one vehicle from its messages.
     pub observations: Vec<Observation>,
     /// Targets whose broadcast positions disagree with the pod, excluded (worst first).
     pub suspect_targets: Vec<SuspectTarget>,
@@ -120,7 +127,7 @@ pub struct CalibrationReport {
 impl CalibrationReport {
     /// Number of observations used.
     pub fn used(&self) -> usize {
-        self.observations.len()
+        self.used
     }
 
     /// Number of frames rejected.
@@ -309,47 +316,110 @@ impl<'a> Prepared<'a> {
 
 pub(crate) fn calibrate_candidates(
     vehicle: &VehicleId,
-    mut candidates: Tagged<'_>,
-    mut rejected: BTreeMap<String, usize>,
+    candidates: Tagged<'_>,
+    rejected: BTreeMap<String, usize>,
     config: &CalibrationConfig,
     prior: &Prior,
 ) -> Result<CalibrationReport, CalibrateError> {
+    // Targets by index, in the order they first appear.
+    let mut targets: Vec<VehicleId> = Vec::new();
+    let mut index: BTreeMap<&VehicleId, u32> = BTreeMap::new();
+    let frames: Vec<(Observation, u32)> = candidates
+        .iter()
+        .map(|(o, t)| {
+            let i = *index.entry(*t).or_insert_with(|| {
+                targets.push((*t).clone());
+                (targets.len() - 1) as u32
+            });
+            (*o, i)
+        })
+        .collect();
+    drop(candidates);
+    match calibrate_frames(vehicle, frames.as_slice(), &targets, rejected, config, prior, true) {
+        Ok(result) => result,
+        Err(never) => match never {},
+    }
+}
+
+/// Calibrates `vehicle` from its candidate `frames` (batch order; `targets`: ids by target
+/// index): the suspect-target search, the gated robust solve and its σ layers, each a few
+/// passes over the frames. With `keep_observations` the report carries the observations
+/// used (what the plots of a report need); without, only their count, and the solve holds
+/// a few bytes per frame besides what `frames` does. Fails only if reading `frames` does.
+pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
+    vehicle: &VehicleId,
+    frames: &F,
+    targets: &[VehicleId],
+    mut rejected: BTreeMap<String, usize>,
+    config: &CalibrationConfig,
+    prior: &Prior,
+    keep_observations: bool,
+) -> Result<Result<CalibrationReport, CalibrateError>, F::Error> {
     let too_few =
         |used: usize, rejected: &BTreeMap<String, usize>| CalibrateError::TooFewObservations {
             used,
             needed: config.min_observations,
             rejected: rejected.clone(),
         };
-    if candidates.len() < config.min_observations.max(2) {
-        return Err(too_few(candidates.len(), &rejected));
+    if frames.len() < config.min_observations.max(2) {
+        return Ok(Err(too_few(frames.len(), &rejected)));
     }
 
-    let suspect_targets = find_suspects(&candidates, config, prior);
+    let suspect_targets = find_suspects(frames, targets, config, prior)?;
+    let mut pool = vec![true; frames.len()];
     if !suspect_targets.is_empty() {
-        let before = candidates.len();
-        candidates.retain(|(_, t)| !suspect_targets.iter().any(|s| &s.target == *t));
+        let excluded: Vec<bool> = targets
+            .iter()
+            .map(|t| suspect_targets.iter().any(|s| &s.target == t))
+            .collect();
+        let mut dropped = 0usize;
+        frames.for_each(|i, _, t| {
+            if excluded.get(t as usize).copied().unwrap_or(false) {
+                pool[i] = false;
+                dropped += 1;
+            }
+        })?;
         *rejected
             .entry(RejectReason::SuspectTarget.key())
-            .or_default() += before - candidates.len();
+            .or_default() += dropped;
     }
 
-    let (solution, kept) = solve_with_gating(&candidates, config, prior, &mut rejected)?;
-    // The frames kept are a copy: the candidates' memory is not needed any more.
-    drop(candidates);
-    if kept.len() < config.min_observations.max(2) {
-        return Err(too_few(kept.len(), &rejected));
+    let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut rejected) {
+        Ok(solved) => solved,
+        Err(Failed::Read(e)) => return Err(e),
+        Err(Failed::Calibrate(e)) => return Ok(Err(e)),
+    };
+    drop(pool);
+    let used = kept.iter().filter(|k| **k).count();
+    if used < config.min_observations.max(2) {
+        return Ok(Err(too_few(used, &rejected)));
     }
-    let solution = with_sigma_layers(&kept, solution, config, prior);
+    let solution = with_sigma_layers(frames, &kept, solution, config, prior)?;
 
+    let rotation = solution.pod_from_body.to_rotation_matrix();
     let mut statistical = StatisticalAccumulator::default();
-    let mut targets: BTreeMap<VehicleId, usize> = BTreeMap::new();
-    for (obs, target) in &kept {
-        statistical.add(obs);
-        *targets.entry((*target).clone()).or_default() += 1;
-    }
-    let observations: Vec<Observation> = kept.into_iter().map(|(o, _)| o).collect();
-    let residual = residual_mae(&observations, &solution.pod_from_body.to_rotation_matrix());
-    Ok(CalibrationReport {
+    let mut per_target = vec![0usize; targets.len()];
+    let mut mae = MaeAccumulator::default();
+    let mut observations = Vec::with_capacity(if keep_observations { used } else { 0 });
+    frames.for_each(|i, o, t| {
+        if kept[i] {
+            statistical.add(o);
+            if let Some(c) = per_target.get_mut(t as usize) {
+                *c += 1;
+            }
+            mae.add(o, &rotation);
+            if keep_observations {
+                observations.push(*o);
+            }
+        }
+    })?;
+    let targets: BTreeMap<VehicleId, usize> = targets
+        .iter()
+        .zip(per_target)
+        .filter(|(_, n)| *n > 0)
+        .map(|(t, n)| (t.clone(), n))
+        .collect();
+    Ok(Ok(CalibrationReport {
         vehicle: vehicle.clone(),
         optimal: solution,
         statistical: statistical.solve().unwrap_or(StatisticalSolution {
@@ -357,33 +427,56 @@ pub(crate) fn calibrate_candidates(
             pitch_rad: f64::NAN,
             count: 0,
         }),
-        residual_mae: residual,
+        residual_mae: mae.mae(),
         rejected,
         rejected_samples: BTreeMap::new(),
         targets,
+        used,
         observations,
         suspect_targets,
         diagnosis: None,
-    })
+    }))
 }
 
-/// `solution` (of `kept`) with the σ layers beyond white noise: the jackknife's inflation
-/// and the GNSS consider covariance.
-pub(crate) fn with_sigma_layers(
-    kept: &[(Observation, &VehicleId)],
+/// `solution` (of the frames `kept` selects) with the σ layers beyond white noise: the
+/// jackknife's inflation and the GNSS consider covariance (one pass).
+pub(crate) fn with_sigma_layers<F: Frames + ?Sized>(
+    frames: &F,
+    kept: &[bool],
     mut solution: Solution,
     config: &CalibrationConfig,
     prior: &Prior,
-) -> Solution {
-    let kappa = jackknife_inflation(kept, &solution, config, prior);
+) -> Result<Solution, F::Error> {
+    // The delete-a-block jackknife (offline: equal-count blocks of the kept frames).
+    let k = config.jackknife_blocks;
+    let used = kept.iter().filter(|m| **m).count();
+    let jackknife = k >= 2 && used >= 10 * k;
+    let mut blocks = vec![WahbaAccumulator::default(); if jackknife { k } else { 0 }];
+    let mut information = WahbaAccumulator::default();
+    let mut sensitivity = BiasSensitivity::default();
+    if jackknife || config.consider_gnss_bias {
+        let mut i = 0usize;
+        frames.for_each(|j, obs, _| {
+            if !kept[j] {
+                return;
+            }
+            if jackknife {
+                blocks[i * k / used].add(obs);
+            }
+            if config.consider_gnss_bias {
+                information.add(obs);
+                sensitivity.add(obs);
+            }
+            i += 1;
+        })?;
+    }
+    let kappa = if jackknife {
+        jackknife_kappa(&blocks, &solution, config, prior)
+    } else {
+        1.0
+    };
     solution.inflate(kappa, prior);
     if config.consider_gnss_bias {
-        let mut information = WahbaAccumulator::default();
-        let mut sensitivity = BiasSensitivity::default();
-        for (obs, _) in kept {
-            information.add(obs);
-            sensitivity.add(obs);
-        }
         let consider = config.gnss_error_persistence.covariance(
             &sensitivity,
             &information.information(),
@@ -391,42 +484,93 @@ pub(crate) fn with_sigma_layers(
         );
         solution.add_covariance(&consider);
     }
-    solution
+    Ok(solution)
 }
 
 /// Observations with the target each came from.
 pub(crate) type Tagged<'t> = Vec<(Observation, &'t VehicleId)>;
 
-/// Solves, rejects residuals beyond the robust gate, and solves again until stable.
-///
-/// The first solve is on the frames of the largest consensus ([`crate::robust`]), not on
-/// all of them: wrong frames that agree with each other (a decoy followed for seconds)
-/// would otherwise drag it between the two and hide themselves in the residuals' scale.
-/// Each round then re-judges every frame against the latest solution, so a good frame left
-/// out of the consensus (a block that straddles a wrong-lock stretch) comes back.
-pub(crate) fn solve_with_gating<'t>(
+/// Why a solve over [`Frames`] stopped.
+pub(crate) enum Failed<E> {
+    /// The calibration cannot be made (the solver failed).
+    Calibrate(CalibrateError),
+    /// The frames could not be read.
+    Read(E),
+}
+
+impl<E> From<SolveError> for Failed<E> {
+    fn from(e: SolveError) -> Self {
+        Self::Calibrate(e.into())
+    }
+}
+
+/// [`solve_with_gating`] of frames held in memory; the frames kept, copied.
+pub(crate) fn solve_with_gating_held<'t>(
     candidates: &[(Observation, &'t VehicleId)],
     config: &CalibrationConfig,
     prior: &Prior,
     rejected: &mut BTreeMap<String, usize>,
 ) -> Result<(Solution, Tagged<'t>), CalibrateError> {
+    let observations: Vec<Observation> = candidates.iter().map(|(o, _)| *o).collect();
+    let pool = vec![true; candidates.len()];
+    match solve_with_gating(observations.as_slice(), &pool, config, prior, rejected) {
+        Ok((solution, kept)) => Ok((
+            solution,
+            candidates
+                .iter()
+                .zip(&kept)
+                .filter(|(_, k)| **k)
+                .map(|(c, _)| *c)
+                .collect(),
+        )),
+        Err(Failed::Calibrate(e)) => Err(e),
+        Err(Failed::Read(never)) => match never {},
+    }
+}
+
+/// Solves, rejects residuals beyond the robust gate, and solves again until stable; the
+/// candidates are the frames `pool` selects, and the frames kept are returned as a mask.
+///
+/// The first solve is on the frames of the largest consensus ([`crate::robust`]), not on
+/// all of them: wrong frames that agree with each other (a decoy followed for seconds)
+/// would otherwise drag it between the two and hide themselves in the residuals' scale.
+/// Each round then re-judges every frame against the latest solution, so a good frame left
+/// out of the consensus (a block that straddles a wrong-lock stretch) comes back. A round
+/// is two passes: the members' normalised residuals (held, 8 bytes a member, for their
+/// median), then the new gate's members, accumulated.
+pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
+    frames: &F,
+    pool: &[bool],
+    config: &CalibrationConfig,
+    prior: &Prior,
+    rejected: &mut BTreeMap<String, usize>,
+) -> Result<(Solution, Vec<bool>), Failed<F::Error>> {
     // Median of a 2-D Gaussian residual's magnitude is σ·√(2 ln 2).
     const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_6;
     const MAX_ROUNDS: usize = 8;
-    let accumulate = |members: &[bool]| {
+    let count = |mask: &[bool]| mask.iter().filter(|m| **m).count();
+    let accumulate = |members: &[bool]| -> Result<WahbaAccumulator, F::Error> {
         let mut acc = WahbaAccumulator::default();
-        for ((o, _), _) in candidates.iter().zip(members).filter(|(_, m)| **m) {
-            acc.add(o);
-        }
-        acc
+        frames.for_each(|i, o, _| {
+            if members[i] {
+                acc.add(o);
+            }
+        })?;
+        Ok(acc)
     };
-    let observations: Vec<Observation> = candidates.iter().map(|(o, _)| *o).collect();
-    let mut members =
-        match crate::robust::consensus(&observations, &prior.pod_from_body.to_rotation_matrix()) {
-            Some((_, m)) if m.iter().filter(|x| **x).count() >= 2 => m,
-            _ => vec![true; candidates.len()],
-        };
-    let mut acc = accumulate(&members);
+    let candidates = count(pool);
+    let mut members = match crate::robust::consensus_of(
+        frames,
+        pool,
+        candidates,
+        &prior.pod_from_body.to_rotation_matrix(),
+    )
+    .map_err(Failed::Read)?
+    {
+        Some((_, m)) if count(&m) >= 2 => m,
+        _ => pool.to_vec(),
+    };
+    let mut acc = accumulate(&members).map_err(Failed::Read)?;
     let mut solution = acc.solve(&config.solve, prior)?;
     for _ in 0..MAX_ROUNDS {
         // Residuals against the data's best fit, not against a solution with an axis held
@@ -437,67 +581,55 @@ pub(crate) fn solve_with_gating<'t>(
         } else {
             acc.best_fit()
         };
-        let normalised: Vec<f64> = observations
-            .iter()
-            .map(|o| residual_angle_rad(o, &rotation) * o.weight.sqrt())
-            .collect();
-        let mut sorted: Vec<f64> = normalised
-            .iter()
-            .zip(&members)
-            .filter(|(_, m)| **m)
-            .map(|(z, _)| *z)
-            .collect();
-        sorted.sort_by(f64::total_cmp);
+        let normalised = |o: &Observation| residual_angle_rad(o, &rotation) * o.weight.sqrt();
+        let mut members_z: Vec<f64> = Vec::with_capacity(count(&members));
+        frames
+            .for_each(|i, o, _| {
+                if members[i] {
+                    members_z.push(normalised(o));
+                }
+            })
+            .map_err(Failed::Read)?;
+        // The median by selection: the element a full sort would put there.
+        let middle = members_z.len() / 2;
+        let median = if members_z.is_empty() {
+            0.0
+        } else {
+            *members_z.select_nth_unstable_by(middle, f64::total_cmp).1
+        };
+        drop(members_z);
         // Never tighter than the weights' own σ (unit weight 1), which counts the GNSS
         // error seen from the frame's range: within one geometry the fit absorbs most of
         // that error, so the residuals' median can be well below it (0.56 in the demo's
         // uav-6 before its first turn), and the frames of a new geometry, which see the
         // same GNSS error from another direction, would fall outside a gate set by it.
-        let robust_sigma =
-            (sorted.get(sorted.len() / 2).copied().unwrap_or(0.0) / RAYLEIGH_MEDIAN).max(1.0);
+        let robust_sigma = (median / RAYLEIGH_MEDIAN).max(1.0);
         let gate = config.outlier_gate_sigma * robust_sigma;
-        let next: Vec<bool> = observations
-            .iter()
-            .zip(&normalised)
-            .map(|(o, z)| !(*z > gate && z / o.weight.sqrt() > config.outlier_floor_rad))
-            .collect();
-        if next == members || next.iter().filter(|m| **m).count() < 2 {
+        let mut next = vec![false; pool.len()];
+        let mut next_acc = WahbaAccumulator::default();
+        frames
+            .for_each(|i, o, _| {
+                if pool[i] {
+                    let z = normalised(o);
+                    if !(z > gate && z / o.weight.sqrt() > config.outlier_floor_rad) {
+                        next[i] = true;
+                        next_acc.add(o);
+                    }
+                }
+            })
+            .map_err(Failed::Read)?;
+        if next == members || count(&next) < 2 {
             break;
         }
         members = next;
-        acc = accumulate(&members);
+        acc = next_acc;
         solution = acc.solve(&config.solve, prior)?;
     }
-    let before = candidates.len();
-    let kept: Tagged<'t> = candidates
-        .iter()
-        .zip(&members)
-        .filter(|(_, m)| **m)
-        .map(|(c, _)| *c)
-        .collect();
-    let dropped = before - kept.len();
+    let dropped = candidates - count(&members);
     if dropped > 0 {
         *rejected.entry(RejectReason::Outlier.key()).or_default() += dropped;
     }
-    Ok((solution, kept))
-}
-
-/// How much the delete-a-block jackknife says σ must grow (offline: equal-count blocks).
-fn jackknife_inflation(
-    kept: &[(Observation, &VehicleId)],
-    solution: &Solution,
-    config: &CalibrationConfig,
-    prior: &Prior,
-) -> f64 {
-    let k = config.jackknife_blocks;
-    if k < 2 || kept.len() < 10 * k {
-        return 1.0;
-    }
-    let mut blocks = vec![WahbaAccumulator::default(); k];
-    for (i, (obs, _)) in kept.iter().enumerate() {
-        blocks[i * k / kept.len()].add(obs);
-    }
-    jackknife_kappa(&blocks, solution, config, prior)
+    Ok((solution, members))
 }
 
 /// The delete-a-block jackknife over contiguous time `blocks`.

@@ -23,6 +23,7 @@ pub mod calibrate;
 pub mod camera;
 pub mod compensate;
 pub mod diagnose;
+pub mod frames;
 pub mod geodesy;
 pub mod observation;
 pub mod online;

@@ -329,7 +329,7 @@ impl Gated {
         let warmup = std::mem::take(&mut self.warmup);
         let mut rejected = BTreeMap::new();
         let tagged: Vec<(Observation, &VehicleId)> = warmup.iter().map(|(o, t)| (*o, t)).collect();
-        match crate::calibrate::solve_with_gating(
+        match crate::calibrate::solve_with_gating_held(
             &tagged,
             &config.calibration,
             prior,

@@ -16,20 +16,42 @@ pub struct ResidualMae {
 
 /// The paper's figure of merit over `observations` for the estimate `pod_from_body`.
 pub fn residual_mae(observations: &[Observation], pod_from_body: &Rotation3<f64>) -> ResidualMae {
-    if observations.is_empty() {
-        return ResidualMae::default();
-    }
-    let (mut az, mut el) = (0.0, 0.0);
+    let mut mae = MaeAccumulator::default();
     for obs in observations {
+        mae.add(obs, pod_from_body);
+    }
+    mae.mae()
+}
+
+/// [`residual_mae`] one observation at a time (the same sums in the same order, so the
+/// same bits).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MaeAccumulator {
+    azimuth_rad: f64,
+    elevation_rad: f64,
+    count: usize,
+}
+
+impl MaeAccumulator {
+    /// Adds `obs`'s residual under `pod_from_body`.
+    pub fn add(&mut self, obs: &Observation, pod_from_body: &Rotation3<f64>) {
         let (az_pred, el_pred) = azimuth_elevation(&(pod_from_body * obs.l_body));
         let (az_meas, el_meas) = azimuth_elevation(&obs.p_pod);
-        az += wrap_pi(az_pred - az_meas).abs();
-        el += (el_pred - el_meas).abs();
+        self.azimuth_rad += wrap_pi(az_pred - az_meas).abs();
+        self.elevation_rad += (el_pred - el_meas).abs();
+        self.count += 1;
     }
-    let n = observations.len() as f64;
-    ResidualMae {
-        azimuth_rad: az / n,
-        elevation_rad: el / n,
+
+    /// The means (zero without observations).
+    pub fn mae(&self) -> ResidualMae {
+        if self.count == 0 {
+            return ResidualMae::default();
+        }
+        let n = self.count as f64;
+        ResidualMae {
+            azimuth_rad: self.azimuth_rad / n,
+            elevation_rad: self.elevation_rad / n,
+        }
     }
 }
 

@@ -25,6 +25,7 @@
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
+use crate::frames::Frames;
 use crate::observation::Observation;
 use crate::wahba::WahbaAccumulator;
 
@@ -53,18 +54,36 @@ fn angle(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     a.cross(b).norm().atan2(a.dot(b))
 }
 
-fn blocks(observations: &[Observation]) -> Vec<Block> {
-    let n = observations.len();
+/// The blocks of the `n` frames of `frames` that `pool` selects (by their index among
+/// those), in one pass.
+fn blocks<F: Frames + ?Sized>(
+    frames: &F,
+    pool: &[bool],
+    n: usize,
+) -> Result<Vec<Block>, F::Error> {
     let count = MAX_BLOCKS.min(n / MIN_BLOCK_FRAMES);
+    let range = |b: usize| (b * n / count)..((b + 1) * n / count);
+    let mut sums = vec![(Vector3::zeros(), Vector3::zeros(), 0.0); count];
+    if count > 0 {
+        let (mut b, mut end, mut i) = (0usize, range(0).end, 0usize);
+        frames.for_each(|j, o, _| {
+            if !pool[j] {
+                return;
+            }
+            while i >= end && b + 1 < count {
+                b += 1;
+                end = range(b).end;
+            }
+            let (p, l, w) = &mut sums[b];
+            *p += o.p_pod * o.weight;
+            *l += o.l_body * o.weight;
+            *w += o.weight;
+            i += 1;
+        })?;
+    }
     let mut out = Vec::with_capacity(count);
-    for b in 0..count {
-        let range = (b * n / count)..((b + 1) * n / count);
-        let (mut p, mut l, mut w) = (Vector3::zeros(), Vector3::zeros(), 0.0);
-        for o in &observations[range.clone()] {
-            p += o.p_pod * o.weight;
-            l += o.l_body * o.weight;
-            w += o.weight;
-        }
+    for (b, (p, l, w)) in sums.into_iter().enumerate() {
+        let range = range(b);
         let frames = range.len();
         if !(w > 0.0 && w.is_finite()) || p.norm() == 0.0 || l.norm() == 0.0 {
             continue;
@@ -79,7 +98,7 @@ fn blocks(observations: &[Observation]) -> Vec<Block> {
             range,
         });
     }
-    out
+    Ok(out)
 }
 
 /// The rotation taking `l` onto `p` that is nearest `prior` (the prior, then the shortest
@@ -100,9 +119,22 @@ pub fn consensus(
     observations: &[Observation],
     prior: &Rotation3<f64>,
 ) -> Option<(Rotation3<f64>, Vec<bool>)> {
-    let blocks = blocks(observations);
+    let all = vec![true; observations.len()];
+    let Ok(found) = consensus_of(observations, &all, observations.len(), prior);
+    found
+}
+
+/// [`consensus`] of the `n` frames of `frames` that `pool` selects, in one pass over them;
+/// the membership is over all of `frames` (false outside the pool).
+pub(crate) fn consensus_of<F: Frames + ?Sized>(
+    frames: &F,
+    pool: &[bool],
+    n: usize,
+    prior: &Rotation3<f64>,
+) -> Result<Option<(Rotation3<f64>, Vec<bool>)>, F::Error> {
+    let blocks = blocks(frames, pool, n)?;
     if blocks.len() < 2 {
-        return None;
+        return Ok(None);
     }
     let score = |r: &Rotation3<f64>| -> usize {
         blocks
@@ -141,14 +173,22 @@ pub fn consensus(
             consider(acc.best_fit(), separation);
         }
     }
-    let (_, _, rotation) = best?;
-    let mut members = vec![false; observations.len()];
+    let Some((_, _, rotation)) = best else {
+        return Ok(None);
+    };
+    // Membership by index among the pool's frames, then over all frames.
+    let mut in_pool = vec![false; n];
     for b in &blocks {
         if angle(&(rotation * b.l), &b.p) <= b.gate_rad {
-            for m in &mut members[b.range.clone()] {
+            for m in &mut in_pool[b.range.clone()] {
                 *m = true;
             }
         }
     }
-    Some((rotation, members))
+    let mut in_pool = in_pool.into_iter();
+    let members = pool
+        .iter()
+        .map(|p| *p && in_pool.next().unwrap_or(false))
+        .collect();
+    Ok(Some((rotation, members)))
 }

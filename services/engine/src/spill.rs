@@ -30,6 +30,9 @@ pub enum SpillError {
     /// Reading a block back failed.
     #[error("cannot read aligned frames back from the spill")]
     Read(#[source] std::io::Error),
+    /// One vehicle has more frames than the final solve can index (2³² − 1).
+    #[error("{0} aligned frames for one vehicle: more than the final solve can index")]
+    TooManyFrames(usize),
 }
 
 /// One aligned frame as spilled: its observation, its position among the vehicle's

@@ -32,11 +32,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, OwnInputs};
-use crate::calibrate::{
-    CalibrateError, CalibrationConfig, CalibrationReport, calibrate_candidates,
-};
+use crate::calibrate::{CalibrateError, CalibrationConfig, CalibrationReport};
 use crate::observation::build_observation;
-use crate::spill::{FrameRecord, RECORD_BYTES, Spill, SpillError};
+use crate::spill::{FrameRecord, Spill, SpillError};
 use crate::wahba::Prior;
 
 /// Looked up once per message or per geo fix: a fast hash (ids are not adversarial keys
@@ -837,34 +835,33 @@ impl Streamer {
             self.resolve_target(k, config, true);
         }
         let chunks = std::mem::take(&mut self.candidates);
-        let mut candidates: Vec<Candidate> =
-            Vec::with_capacity(self.spilled_frames + chunks.iter().map(Vec::len).sum::<usize>());
+        let rejected = std::mem::take(&mut self.rejected);
+        let targets: Vec<VehicleId> = self.targets.iter().map(|t| t.id.clone()).collect();
+        let held: Vec<Candidate> = chunks.into_iter().flatten().collect();
         if let Some(spill) = spill {
-            let mut block = Vec::new();
-            for &(offset, n) in &std::mem::take(&mut self.spilled) {
-                block.resize(n * RECORD_BYTES, 0);
-                spill.read_at(offset, &mut block)?;
-                candidates.extend(block.chunks_exact(RECORD_BYTES).map(FrameRecord::decode));
-            }
+            // The solve reads the frames back from the spill on each of its passes.
+            let frames = crate::frames::Spilled::new(spill, std::mem::take(&mut self.spilled), held)?;
+            return crate::calibrate::calibrate_frames(
+                vehicle, &frames, &targets, rejected, config, prior, false,
+            );
         }
-        for chunk in chunks {
-            candidates.extend(chunk);
-        }
-        // The batch order: tracks by stamp, as read among equal stamps (`seq` is unique,
-        // so the order does not depend on the order frames were spilled in).
+        let mut candidates = held;
+        // The batch order: tracks by stamp, as read among equal stamps.
         candidates.sort_by_key(|c| (c.observation.stamp_ns, c.seq));
-        let targets = &self.targets;
-        let tagged = candidates
-            .into_iter()
-            .map(|c| (c.observation, &targets[c.target as usize].id))
-            .collect();
-        Ok(calibrate_candidates(
+        let frames: Vec<(crate::observation::Observation, u32)> =
+            candidates.into_iter().map(|c| (c.observation, c.target)).collect();
+        Ok(match crate::calibrate::calibrate_frames(
             vehicle,
-            tagged,
-            std::mem::take(&mut self.rejected),
+            frames.as_slice(),
+            &targets,
+            rejected,
             config,
             prior,
-        ))
+            true,
+        ) {
+            Ok(result) => result,
+            Err(never) => match never {},
+        })
     }
 }
 

@@ -18,11 +18,12 @@
 //! jumped once is not trusted again) and named. A single target cannot be judged this way:
 //! nothing independent fixes the rotation, and its offset is partly absorbed by it.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 
 use boresight_schemas::VehicleId;
 
-use crate::calibrate::{CalibrationConfig, Tagged, solve_with_gating, with_sigma_layers};
+use crate::calibrate::{CalibrationConfig, Failed, solve_with_gating, with_sigma_layers};
+use crate::frames::Frames;
 use crate::observation::Observation;
 use crate::residual::{prediction_sigma_rad, residual_angle_rad};
 use crate::wahba::{Prior, Solution};
@@ -83,111 +84,192 @@ pub fn inconsistent(
 /// is placed where it happened, not as early as the share allows.
 pub fn persistent_step(frames: &[(u64, f64, bool)]) -> Option<(usize, f64, f64)> {
     let newest_ns = frames.last()?.0;
-    let n = frames.len();
     let total_bad = frames.iter().filter(|f| f.2).count();
-    let entropy = |bad: usize, count: usize| -> f64 {
-        if count == 0 || bad == 0 || bad == count {
-            return 0.0;
-        }
-        let p = bad as f64 / count as f64;
-        count as f64 * (p * p.ln() + (1.0 - p) * (1.0 - p).ln())
-    };
-    let mut bad_before = 0usize;
-    let mut best: Option<(f64, usize, f64)> = None;
-    for (k, (stamp_ns, _, inconsistent)) in frames.iter().enumerate() {
-        let after = n - k;
-        let bad_after = total_bad - bad_before;
-        let share = bad_after as f64 / after as f64;
-        let span_s = newest_ns.saturating_sub(*stamp_ns) as f64 * 1e-9;
-        if share >= SUSPECT_SHARE && after >= SUSPECT_MIN_FRAMES && span_s >= SUSPECT_MIN_S {
-            let ll = entropy(bad_before, k) + entropy(bad_after, after);
-            if best.is_none_or(|(b, _, _)| ll > b) {
-                best = Some((ll, k, share));
-            }
-        }
-        bad_before += usize::from(*inconsistent);
+    let mut scan = StepScan::new(newest_ns, frames.len(), total_bad);
+    for (stamp_ns, _, inconsistent) in frames {
+        scan.push(*stamp_ns, *inconsistent);
     }
-    let (_, k, share) = best?;
-    let mut angles: Vec<f64> = frames[k..].iter().map(|f| f.1).collect();
-    angles.sort_by(f64::total_cmp);
-    Some((k, share, angles[angles.len() / 2]))
+    let (k, share, _) = scan.step()?;
+    Some((k, share, median(frames[k..].iter().map(|f| f.1).collect())))
 }
 
-/// The suspects among `candidates` (time order), worst first: while at least two targets
-/// remain, each remaining target's frames are judged against the robust estimate (consensus
-/// start, gating, σ layers) of all remaining frames, and the target with the most
-/// persistently inconsistent frames, if any, becomes a suspect and leaves the pool. The
-/// estimate is observable or nothing is judged (a held axis is not known well enough).
-pub(crate) fn find_suspects(
-    candidates: &Tagged<'_>,
+/// The median (the upper one of an even count) of `values`, by total order.
+fn median(mut values: Vec<f64>) -> f64 {
+    let middle = values.len() / 2;
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    // Selection gives the element a full sort would put there (values equal under the
+    // total order are the same bits).
+    values.select_nth_unstable_by(middle, f64::total_cmp);
+    values[middle]
+}
+
+/// [`persistent_step`]'s scan, one frame at a time, given the target's frame count, its
+/// inconsistent frames and its newest frame's stamp (from an earlier pass).
+#[derive(Clone, Copy, Debug)]
+struct StepScan {
+    newest_ns: u64,
+    n: usize,
+    total_bad: usize,
+    seen: usize,
+    bad_before: usize,
+    /// Log-likelihood, step, share, the step's stamp.
+    best: Option<(f64, usize, f64, u64)>,
+}
+
+impl StepScan {
+    fn new(newest_ns: u64, n: usize, total_bad: usize) -> Self {
+        Self {
+            newest_ns,
+            n,
+            total_bad,
+            seen: 0,
+            bad_before: 0,
+            best: None,
+        }
+    }
+
+    fn push(&mut self, stamp_ns: u64, inconsistent: bool) {
+        let entropy = |bad: usize, count: usize| -> f64 {
+            if count == 0 || bad == 0 || bad == count {
+                return 0.0;
+            }
+            let p = bad as f64 / count as f64;
+            count as f64 * (p * p.ln() + (1.0 - p) * (1.0 - p).ln())
+        };
+        let k = self.seen;
+        let after = self.n - k;
+        let bad_after = self.total_bad - self.bad_before;
+        let share = bad_after as f64 / after as f64;
+        let span_s = self.newest_ns.saturating_sub(stamp_ns) as f64 * 1e-9;
+        if share >= SUSPECT_SHARE && after >= SUSPECT_MIN_FRAMES && span_s >= SUSPECT_MIN_S {
+            let ll = entropy(self.bad_before, k) + entropy(bad_after, after);
+            if self.best.is_none_or(|(b, _, _, _)| ll > b) {
+                self.best = Some((ll, k, share, stamp_ns));
+            }
+        }
+        self.bad_before += usize::from(inconsistent);
+        self.seen += 1;
+    }
+
+    /// The step, its share and its stamp, if there is one.
+    fn step(&self) -> Option<(usize, f64, u64)> {
+        self.best.map(|(_, k, share, stamp_ns)| (k, share, stamp_ns))
+    }
+}
+
+/// The suspects among `frames` (batch order; `targets`: ids by target index), worst first:
+/// while at least two targets remain, each remaining target's frames are judged against
+/// the robust estimate (consensus start, gating, σ layers) of all remaining frames, and the
+/// target with the most persistently inconsistent frames, if any, becomes a suspect and
+/// leaves the pool. The estimate is observable or nothing is judged (a held axis is not
+/// known well enough). Each round is a few passes over the frames, holding a mask bit per
+/// frame and, for the worst target, its residual angles (for their median).
+pub(crate) fn find_suspects<F: Frames + ?Sized>(
+    frames: &F,
+    targets: &[VehicleId],
     config: &CalibrationConfig,
     prior: &Prior,
-) -> Vec<SuspectTarget> {
+) -> Result<Vec<SuspectTarget>, F::Error> {
     let mut suspects: Vec<SuspectTarget> = Vec::new();
+    let mut excluded = vec![false; targets.len()];
+    // Targets in id order (ties go to the first).
+    let mut by_id: Vec<usize> = (0..targets.len()).collect();
+    by_id.sort_by(|a, b| targets[*a].cmp(&targets[*b]));
     loop {
-        // Borrowed while no target is suspect (the first round, and the only one of most
-        // logs): a copy of every frame would double what the solve holds.
-        let pool: std::borrow::Cow<'_, [(Observation, &VehicleId)]> = if suspects.is_empty() {
-            std::borrow::Cow::Borrowed(candidates.as_slice())
-        } else {
-            candidates
-                .iter()
-                .filter(|(_, t)| !suspects.iter().any(|s| &s.target == *t))
-                .copied()
-                .collect::<Vec<_>>()
-                .into()
-        };
-        let targets: BTreeSet<&VehicleId> = pool.iter().map(|(_, t)| *t).collect();
-        if targets.len() < 2 || pool.len() < config.min_observations.max(2) {
+        let mut pool = vec![false; frames.len()];
+        let mut in_pool = 0usize;
+        let mut present = vec![false; targets.len()];
+        frames.for_each(|i, _, t| {
+            let t = t as usize;
+            if !excluded.get(t).copied().unwrap_or(true) {
+                pool[i] = true;
+                in_pool += 1;
+                present[t] = true;
+            }
+        })?;
+        if present.iter().filter(|p| **p).count() < 2 || in_pool < config.min_observations.max(2)
+        {
             break;
         }
         let mut scratch = BTreeMap::new();
-        let Ok((solution, kept)) = solve_with_gating(&pool, config, prior, &mut scratch) else {
-            break;
+        let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut scratch)
+        {
+            Ok(solved) => solved,
+            Err(Failed::Read(e)) => return Err(e),
+            Err(Failed::Calibrate(_)) => break,
         };
-        let solution = with_sigma_layers(&kept, solution, config, prior);
+        let solution = with_sigma_layers(frames, &kept, solution, config, prior)?;
         drop(kept);
         if !solution.observable {
             break;
         }
-        let mut worst: Option<(usize, SuspectTarget)> = None;
-        for target in targets {
-            let frames: Vec<(u64, f64, bool)> = pool
-                .iter()
-                .filter(|(_, t)| *t == target)
-                .map(|(o, _)| {
-                    let (angle, bad) = inconsistent(
-                        o,
-                        &solution,
-                        config.outlier_gate_sigma,
-                        config.outlier_floor_rad,
-                    );
-                    (o.stamp_ns, angle, bad)
-                })
-                .collect();
-            let Some((k, share, median_residual_rad)) = persistent_step(&frames) else {
+        let judge = |o: &Observation| {
+            inconsistent(
+                o,
+                &solution,
+                config.outlier_gate_sigma,
+                config.outlier_floor_rad,
+            )
+        };
+        // Each target's frames, inconsistent frames and newest stamp…
+        let mut counts = vec![(0usize, 0usize, 0u64); targets.len()];
+        frames.for_each(|i, o, t| {
+            if pool[i] {
+                let c = &mut counts[t as usize];
+                c.0 += 1;
+                c.1 += usize::from(judge(o).1);
+                c.2 = o.stamp_ns;
+            }
+        })?;
+        // …then the scan for each target's step…
+        let mut scans: Vec<StepScan> = counts
+            .iter()
+            .map(|&(n, bad, newest_ns)| StepScan::new(newest_ns, n, bad))
+            .collect();
+        frames.for_each(|i, o, t| {
+            if pool[i] {
+                scans[t as usize].push(o.stamp_ns, judge(o).1);
+            }
+        })?;
+        let mut worst: Option<(usize, usize, usize, f64, u64)> = None;
+        for &t in &by_id {
+            if !present[t] {
+                continue;
+            }
+            let Some((k, share, stamp_ns)) = scans[t].step() else {
                 continue;
             };
-            let bad = ((frames.len() - k) as f64 * share).round() as usize;
-            if worst.as_ref().is_none_or(|(b, _)| bad > *b) {
-                worst = Some((
-                    bad,
-                    SuspectTarget {
-                        target: target.clone(),
-                        observations: frames.len(),
-                        inconsistent_from_ns: frames[k].0,
-                        inconsistent_share: share,
-                        median_residual_rad,
-                    },
-                ));
+            let bad = ((counts[t].0 - k) as f64 * share).round() as usize;
+            if worst.as_ref().is_none_or(|w| bad > w.0) {
+                worst = Some((bad, t, k, share, stamp_ns));
             }
         }
-        match worst {
-            Some((_, s)) => suspects.push(s),
-            None => break,
-        }
+        let Some((_, t, k, share, stamp_ns)) = worst else {
+            break;
+        };
+        // …and the worst one's residual angles from its step on.
+        let mut angles = Vec::with_capacity(counts[t].0 - k);
+        let mut seen = 0usize;
+        frames.for_each(|i, o, target| {
+            if pool[i] && target as usize == t {
+                if seen >= k {
+                    angles.push(judge(o).0);
+                }
+                seen += 1;
+            }
+        })?;
+        suspects.push(SuspectTarget {
+            target: targets[t].clone(),
+            observations: counts[t].0,
+            inconsistent_from_ns: stamp_ns,
+            inconsistent_share: share,
+            median_residual_rad: median(angles),
+        });
+        excluded[t] = true;
     }
-    suspects
+    Ok(suspects)
 }
 
 /// The online form of [`persistent_step`] for one target: a run of inconsistent frames,
