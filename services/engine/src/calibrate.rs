@@ -365,7 +365,7 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
         return Ok(Err(too_few(frames.len(), &rejected)));
     }
 
-    let suspect_targets = find_suspects(frames, targets, config, prior)?;
+    let (suspect_targets, all_frames) = find_suspects(frames, targets, config, prior)?;
     let mut pool = vec![true; frames.len()];
     if !suspect_targets.is_empty() {
         let excluded: Vec<bool> = targets
@@ -384,17 +384,35 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
             .or_default() += dropped;
     }
 
-    let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut rejected) {
-        Ok(solved) => solved,
-        Err(Failed::Read(e)) => return Err(e),
-        Err(Failed::Calibrate(e)) => return Ok(Err(e)),
+    let (solution, kept) = match all_frames {
+        // No suspect: the search's first round solved these very frames (the same calls on
+        // the same frames, so the same bits), σ layers included.
+        Some(all) => {
+            for (reason, n) in all.rejected {
+                *rejected.entry(reason).or_default() += n;
+            }
+            let used = all.kept.iter().filter(|k| **k).count();
+            if used < config.min_observations.max(2) {
+                return Ok(Err(too_few(used, &rejected)));
+            }
+            (all.solution, all.kept)
+        }
+        None => {
+            let (solution, kept) =
+                match solve_with_gating(frames, &pool, config, prior, &mut rejected) {
+                    Ok(solved) => solved,
+                    Err(Failed::Read(e)) => return Err(e),
+                    Err(Failed::Calibrate(e)) => return Ok(Err(e)),
+                };
+            let used = kept.iter().filter(|k| **k).count();
+            if used < config.min_observations.max(2) {
+                return Ok(Err(too_few(used, &rejected)));
+            }
+            (with_sigma_layers(frames, &kept, solution, config, prior)?, kept)
+        }
     };
     drop(pool);
     let used = kept.iter().filter(|k| **k).count();
-    if used < config.min_observations.max(2) {
-        return Ok(Err(too_few(used, &rejected)));
-    }
-    let solution = with_sigma_layers(frames, &kept, solution, config, prior)?;
 
     let rotation = solution.pod_from_body.to_rotation_matrix();
     let mut statistical = StatisticalAccumulator::default();

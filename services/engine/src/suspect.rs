@@ -166,13 +166,18 @@ impl StepScan {
 /// leaves the pool. The estimate is observable or nothing is judged (a held axis is not
 /// known well enough). Each round is a few passes over the frames, holding a mask bit per
 /// frame and, for the worst target, its residual angles (for their median).
+///
+/// When no target is suspect, the first round's estimate (its solution with the σ layers,
+/// the frames it kept and the outliers it rejected) is the calibration of all the frames,
+/// and is handed back so that it is not made twice.
 pub(crate) fn find_suspects<F: Frames + ?Sized>(
     frames: &F,
     targets: &[VehicleId],
     config: &CalibrationConfig,
     prior: &Prior,
-) -> Result<Vec<SuspectTarget>, F::Error> {
+) -> Result<(Vec<SuspectTarget>, Option<AllFrames>), F::Error> {
     let mut suspects: Vec<SuspectTarget> = Vec::new();
+    let mut first: Option<AllFrames> = None;
     let mut excluded = vec![false; targets.len()];
     // Targets in id order (ties go to the first).
     let mut by_id: Vec<usize> = (0..targets.len()).collect();
@@ -201,7 +206,15 @@ pub(crate) fn find_suspects<F: Frames + ?Sized>(
             Err(Failed::Calibrate(_)) => break,
         };
         let solution = with_sigma_layers(frames, &kept, solution, config, prior)?;
-        drop(kept);
+        if suspects.is_empty() && in_pool == frames.len() {
+            first = Some(AllFrames {
+                solution: solution.clone(),
+                kept,
+                rejected: scratch,
+            });
+        } else {
+            drop(kept);
+        }
         if !solution.observable {
             break;
         }
@@ -269,7 +282,19 @@ pub(crate) fn find_suspects<F: Frames + ?Sized>(
         });
         excluded[t] = true;
     }
-    Ok(suspects)
+    let first = if suspects.is_empty() { first } else { None };
+    Ok((suspects, first))
+}
+
+/// The robust estimate of all of a vehicle's frames, as the suspect search's first round
+/// made it.
+pub(crate) struct AllFrames {
+    /// The solution, with its σ layers.
+    pub(crate) solution: Solution,
+    /// The frames kept (a mask).
+    pub(crate) kept: Vec<bool>,
+    /// The frames rejected, by reason (the outliers).
+    pub(crate) rejected: BTreeMap<String, usize>,
 }
 
 /// The online form of [`persistent_step`] for one target: a run of inconsistent frames,
