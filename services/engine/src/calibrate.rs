@@ -7,9 +7,9 @@ use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason, SyncConfig};
 use crate::diagnose::{Diagnosis, Lateness};
+use crate::frames::Frames;
 use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
-use crate::frames::Frames;
 use crate::residual::{MaeAccumulator, ResidualMae, residual_angle_rad};
 use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
 use crate::suspect::{SuspectTarget, find_suspects};
@@ -335,7 +335,15 @@ pub(crate) fn calibrate_candidates(
         })
         .collect();
     drop(candidates);
-    match calibrate_frames(vehicle, frames.as_slice(), &targets, rejected, config, prior, true) {
+    match calibrate_frames(
+        vehicle,
+        frames.as_slice(),
+        &targets,
+        rejected,
+        config,
+        prior,
+        true,
+    ) {
         Ok(result) => result,
         Err(never) => match never {},
     }
@@ -408,7 +416,10 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
             if used < config.min_observations.max(2) {
                 return Ok(Err(too_few(used, &rejected)));
             }
-            (with_sigma_layers(frames, &kept, solution, config, prior)?, kept)
+            (
+                with_sigma_layers(frames, &kept, solution, config, prior)?,
+                kept,
+            )
         }
     };
     drop(pool);

@@ -56,11 +56,7 @@ fn angle(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 
 /// The blocks of the `n` frames of `frames` that `pool` selects (by their index among
 /// those), in one pass.
-fn blocks<F: Frames + ?Sized>(
-    frames: &F,
-    pool: &[bool],
-    n: usize,
-) -> Result<Vec<Block>, F::Error> {
+fn blocks<F: Frames + ?Sized>(frames: &F, pool: &[bool], n: usize) -> Result<Vec<Block>, F::Error> {
     let count = MAX_BLOCKS.min(n / MIN_BLOCK_FRAMES);
     let range = |b: usize| (b * n / count)..((b + 1) * n / count);
     let mut sums = vec![(Vector3::zeros(), Vector3::zeros(), 0.0); count];
@@ -124,6 +120,10 @@ pub fn consensus(
     found
 }
 
+/// The best-supported rotation and, for each frame, whether it belongs to a block the
+/// rotation explains.
+pub(crate) type Consensus = (Rotation3<f64>, Vec<bool>);
+
 /// [`consensus`] of the `n` frames of `frames` that `pool` selects, in one pass over them;
 /// the membership is over all of `frames` (false outside the pool).
 pub(crate) fn consensus_of<F: Frames + ?Sized>(
@@ -131,7 +131,7 @@ pub(crate) fn consensus_of<F: Frames + ?Sized>(
     pool: &[bool],
     n: usize,
     prior: &Rotation3<f64>,
-) -> Result<Option<(Rotation3<f64>, Vec<bool>)>, F::Error> {
+) -> Result<Option<Consensus>, F::Error> {
     let blocks = blocks(frames, pool, n)?;
     if blocks.len() < 2 {
         return Ok(None);

@@ -840,7 +840,8 @@ impl Streamer {
         let held: Vec<Candidate> = chunks.into_iter().flatten().collect();
         if let Some(spill) = spill {
             // The solve reads the frames back from the spill on each of its passes.
-            let frames = crate::frames::Spilled::new(spill, std::mem::take(&mut self.spilled), held)?;
+            let frames =
+                crate::frames::Spilled::new(spill, std::mem::take(&mut self.spilled), held)?;
             return crate::calibrate::calibrate_frames(
                 vehicle, &frames, &targets, rejected, config, prior, false,
             );
@@ -848,20 +849,24 @@ impl Streamer {
         let mut candidates = held;
         // The batch order: tracks by stamp, as read among equal stamps.
         candidates.sort_by_key(|c| (c.observation.stamp_ns, c.seq));
-        let frames: Vec<(crate::observation::Observation, u32)> =
-            candidates.into_iter().map(|c| (c.observation, c.target)).collect();
-        Ok(match crate::calibrate::calibrate_frames(
-            vehicle,
-            frames.as_slice(),
-            &targets,
-            rejected,
-            config,
-            prior,
-            true,
-        ) {
-            Ok(result) => result,
-            Err(never) => match never {},
-        })
+        let frames: Vec<(crate::observation::Observation, u32)> = candidates
+            .into_iter()
+            .map(|c| (c.observation, c.target))
+            .collect();
+        Ok(
+            match crate::calibrate::calibrate_frames(
+                vehicle,
+                frames.as_slice(),
+                &targets,
+                rejected,
+                config,
+                prior,
+                true,
+            ) {
+                Ok(result) => result,
+                Err(never) => match never {},
+            },
+        )
     }
 }
 

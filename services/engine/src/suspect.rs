@@ -155,7 +155,8 @@ impl StepScan {
 
     /// The step, its share and its stamp, if there is one.
     fn step(&self) -> Option<(usize, f64, u64)> {
-        self.best.map(|(_, k, share, stamp_ns)| (k, share, stamp_ns))
+        self.best
+            .map(|(_, k, share, stamp_ns)| (k, share, stamp_ns))
     }
 }
 
@@ -194,13 +195,11 @@ pub(crate) fn find_suspects<F: Frames + ?Sized>(
                 present[t] = true;
             }
         })?;
-        if present.iter().filter(|p| **p).count() < 2 || in_pool < config.min_observations.max(2)
-        {
+        if present.iter().filter(|p| **p).count() < 2 || in_pool < config.min_observations.max(2) {
             break;
         }
         let mut scratch = BTreeMap::new();
-        let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut scratch)
-        {
+        let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut scratch) {
             Ok(solved) => solved,
             Err(Failed::Read(e)) => return Err(e),
             Err(Failed::Calibrate(_)) => break,
@@ -208,7 +207,7 @@ pub(crate) fn find_suspects<F: Frames + ?Sized>(
         let solution = with_sigma_layers(frames, &kept, solution, config, prior)?;
         if suspects.is_empty() && in_pool == frames.len() {
             first = Some(AllFrames {
-                solution: solution.clone(),
+                solution,
                 kept,
                 rejected: scratch,
             });

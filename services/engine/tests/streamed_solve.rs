@@ -46,7 +46,7 @@ fn flight() -> (Flight, Vec<Message>) {
                 messages.push(Message::Geo(moved));
             }
             Message::Track(mut t) => {
-                if frame % 40 == 0 {
+                if frame.is_multiple_of(40) {
                     t.pixel[0] += 200.0;
                 }
                 if frame % 3 == 1 {
@@ -81,10 +81,14 @@ fn the_solve_streamed_over_spilled_frames_is_the_in_memory_solve_and_near_the_tr
         messages.iter().for_each(sink);
         Ok::<(), ()>(())
     };
-    let in_memory = one(
-        calibrate_log(Selection::All, &config, StreamConfig::default(), &prior, read)
-            .expect("reads"),
-    );
+    let in_memory = one(calibrate_log(
+        Selection::All,
+        &config,
+        StreamConfig::default(),
+        &prior,
+        read,
+    )
+    .expect("reads"));
     // Blocks of 37 frames: block boundaries everywhere, and frames that waited for the
     // target's fixes read back out of spill order.
     let mut spilled = Vec::new();
@@ -104,21 +108,33 @@ fn the_solve_streamed_over_spilled_frames_is_the_in_memory_solve_and_near_the_tr
     let spilled = one(spilled);
 
     // The passes this flight must exercise.
-    assert_eq!(batch.suspect_targets.len(), 1, "{:?}", batch.suspect_targets);
+    assert_eq!(
+        batch.suspect_targets.len(),
+        1,
+        "{:?}",
+        batch.suspect_targets
+    );
     assert_eq!(batch.suspect_targets[0].target, id("ugv-2"));
     let outliers = batch.rejected.get("outlier").copied().unwrap_or(0);
     assert!(outliers >= 55, "wrong locks gated: {:?}", batch.rejected);
     assert!(batch.optimal.correlation_inflation >= 1.0);
     assert_eq!(in_memory, batch, "streamed in memory vs batch");
     assert_eq!(batch.used(), batch.observations.len());
-    assert!(spilled.observations.is_empty(), "a spilled report keeps no frames");
+    assert!(
+        spilled.observations.is_empty(),
+        "a spilled report keeps no frames"
+    );
     let mut expected = batch.clone();
     expected.observations.clear();
     assert_eq!(spilled, expected, "streamed over the spill vs in memory");
 
     // Independent truth: the simulation's mount, within the estimate's own covariance
     // (Mahalanobis distance² under 16.3, the 99.9 % point of χ² with 3 degrees of freedom).
-    let truth = from_euler_321(flight.mount_rad[0], flight.mount_rad[1], flight.mount_rad[2]);
+    let truth = from_euler_321(
+        flight.mount_rad[0],
+        flight.mount_rad[1],
+        flight.mount_rad[2],
+    );
     let estimate = spilled.optimal.pod_from_body.to_rotation_matrix();
     let delta = (truth.inverse() * estimate).scaled_axis();
     let information = spilled
