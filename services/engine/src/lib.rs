@@ -25,6 +25,7 @@ pub mod camera;
 pub mod clock_step;
 pub mod compensate;
 pub mod diagnose;
+pub mod frames;
 pub mod geodesy;
 pub mod observation;
 pub mod online;
