@@ -13,6 +13,8 @@ use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::{Attitude, Camera, Geo, Gimbal, Message, Mount, Track, ValidationError};
 
+mod scan;
+
 /// Longest line read, bytes without its newline (1 MiB; a log line is a few hundred bytes).
 /// A longer one is rejected as [`LineError::TooLong`] and skipped to its end unread, so a
 /// file without newlines costs this much memory, not its size.
@@ -182,9 +184,24 @@ pub struct RejectedLine {
 
 /// Parses and validates one line.
 pub fn parse_line(line: &str) -> Result<Message, LineError> {
-    let message: Message = serde_json::from_str::<FastLine>(line)?.0.into();
+    parse_line_with(line, &mut scan::Ids::none())
+}
+
+/// [`parse_line`] with the vehicle ids of earlier lines at hand: the canonical shape by
+/// the scanner ([`scan`]), anything else (and every error) by `serde_json`.
+fn parse_line_with(line: &str, ids: &mut scan::Ids) -> Result<Message, LineError> {
+    let message = match scan::scan_line(line.as_bytes(), ids) {
+        Some(message) => message,
+        None => serde_json::from_str::<FastLine>(line)?.0.into(),
+    };
     message.validate()?;
     Ok(message)
+}
+
+/// Parses one line the general way only (`serde_json`), for tests of the scanner.
+#[cfg(test)]
+fn parse_line_general(line: &str) -> Result<Message, serde_json::Error> {
+    Ok(serde_json::from_str::<FastLine>(line)?.0.into())
 }
 
 /// Renders one message as a log line (no trailing newline). Absent optional fields are
@@ -229,6 +246,7 @@ pub struct LogReader<R> {
     limit: usize,
     bytes_read: u64,
     done: bool,
+    ids: scan::Ids,
 }
 
 impl<R: BufRead> LogReader<R> {
@@ -246,6 +264,7 @@ impl<R: BufRead> LogReader<R> {
             limit,
             bytes_read: 0,
             done: false,
+            ids: scan::Ids::kept(),
         }
     }
 
@@ -321,7 +340,7 @@ impl<R: BufRead> Iterator for LogReader<R> {
                             if text.trim().is_empty() {
                                 Ok(None)
                             } else {
-                                parse_line(text).map(Some)
+                                parse_line_with(text, &mut self.ids).map(Some)
                             }
                         })
                 }
