@@ -190,10 +190,18 @@ pub fn parse_line(line: &str) -> Result<Message, LineError> {
 /// [`parse_line`] with the vehicle ids of earlier lines at hand: the canonical shape by
 /// the scanner ([`scan`]), anything else (and every error) by `serde_json`.
 fn parse_line_with(line: &str, ids: &mut scan::Ids) -> Result<Message, LineError> {
-    let message = match scan::scan_line(line.as_bytes(), ids) {
-        Some(message) => message,
-        None => serde_json::from_str::<FastLine>(line)?.0.into(),
-    };
+    match scan::scan_line(line.as_bytes(), ids) {
+        Some(message) => validated(message),
+        None => parse_general(line),
+    }
+}
+
+/// A line the scanner left: `serde_json` reads it or says what is wrong with it.
+fn parse_general(line: &str) -> Result<Message, LineError> {
+    validated(serde_json::from_str::<FastLine>(line)?.0.into())
+}
+
+fn validated(message: Message) -> Result<Message, LineError> {
     message.validate()?;
     Ok(message)
 }
@@ -332,17 +340,25 @@ impl<R: BufRead> Iterator for LogReader<R> {
                     } else {
                         &self.buf[..]
                     };
-                    std::str::from_utf8(bytes)
-                        .map_err(|e| {
-                            LineError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e))
-                        })
-                        .and_then(|text| {
-                            if text.trim().is_empty() {
-                                Ok(None)
-                            } else {
-                                parse_line_with(text, &mut self.ids).map(Some)
-                            }
-                        })
+                    // The scanner first, on the bytes: a line it reads is ASCII, so the
+                    // check for UTF-8 is needed only for the others.
+                    match scan::scan_line(bytes, &mut self.ids) {
+                        Some(message) => validated(message).map(Some),
+                        None => std::str::from_utf8(bytes)
+                            .map_err(|e| {
+                                LineError::Io(std::io::Error::new(
+                                    std::io::ErrorKind::InvalidData,
+                                    e,
+                                ))
+                            })
+                            .and_then(|text| {
+                                if text.trim().is_empty() {
+                                    Ok(None)
+                                } else {
+                                    parse_general(text).map(Some)
+                                }
+                            }),
+                    }
                 }
             };
             match result {
@@ -417,6 +433,40 @@ mod tests {
         assert_eq!(log.messages[0].0, 1);
         assert_eq!(log.rejected.len(), 1);
         assert_eq!(log.rejected[0].line, 2);
+    }
+
+    #[test]
+    fn bad_lines_keep_their_numbers_whichever_path_reads_the_good_ones() {
+        // Scanned lines, a line only serde_json reads (key order), and bad lines of each
+        // kind: not UTF-8, unknown key, bad id, invalid value, blank lines in between.
+        let mut text = Vec::new();
+        text.extend_from_slice(format!("{GOOD}\n").as_bytes()); // 1
+        text.extend_from_slice(b"{\"type\":\"mount\",\"vehicle\":\"a\xff\",\"stamp_ns\":5}\n"); // 2
+        text.extend_from_slice(b"\n"); // 3
+        text.extend_from_slice(b"{\"vehicle\":\"a\",\"stamp_ns\":6,\"type\":\"mount\"}\r\n"); // 4
+        text.extend_from_slice(b"{\"type\":\"mount\",\"vehicle\":\"a\",\"stamp_ns\":5,\"x\":1}\n"); // 5
+        text.extend_from_slice(b"{\"type\":\"mount\",\"vehicle\":\"A\",\"stamp_ns\":5}\n"); // 6
+        text.extend_from_slice(
+            b"{\"type\":\"attitude\",\"vehicle\":\"a\",\"stamp_ns\":7,\"yaw_rad\":1e400,\"pitch_rad\":0,\"roll_rad\":0}\n",
+        ); // 7: out of range
+        text.extend_from_slice(
+            b"{\"type\":\"geo\",\"vehicle\":\"a\",\"stamp_ns\":8,\"lat_deg\":91.0,\"lon_deg\":0,\"alt_m\":0}\n",
+        ); // 8: parses, invalid
+        text.extend_from_slice(format!("  {GOOD}  ").as_bytes()); // 9, no newline
+        let log = read_log(&text[..]);
+        let good: Vec<(usize, u64)> = log
+            .messages
+            .iter()
+            .map(|(line, m)| (*line, m.stamp_ns()))
+            .collect();
+        assert_eq!(good, [(1, 5), (4, 6), (9, 5)]);
+        let bad: Vec<usize> = log.rejected.iter().map(|r| r.line).collect();
+        assert_eq!(bad, [2, 5, 6, 7, 8]);
+        assert!(matches!(log.rejected[0].error, LineError::Io(_)));
+        assert!(matches!(log.rejected[4].error, LineError::Invalid(_)));
+        for r in &log.rejected[1..4] {
+            assert!(matches!(r.error, LineError::Parse(_)), "{r}");
+        }
     }
 
     #[test]

@@ -21,7 +21,7 @@ use crate::{Attitude, Camera, Geo, Gimbal, Message, Mount, Track, VehicleId};
 /// allocation and a validation. Bounded: cleared when it reaches [`Ids::MAX`] entries (a
 /// log that names more vehicles than that is read correctly, only slower).
 pub(crate) struct Ids {
-    known: HashMap<Box<str>, VehicleId, foldhash::fast::FixedState>,
+    known: HashMap<Box<[u8]>, VehicleId, foldhash::fast::FixedState>,
     /// Whether to keep ids at all (not for one line parsed alone).
     keep: bool,
 }
@@ -47,11 +47,11 @@ impl Ids {
     }
 
     /// The id for `text`, or `None` when it is not a valid id (the general path says why).
-    fn get(&mut self, text: &str) -> Option<VehicleId> {
+    fn get(&mut self, text: &[u8]) -> Option<VehicleId> {
         if let Some(id) = self.known.get(text) {
             return Some(id.clone());
         }
-        let id = VehicleId::new(text).ok()?;
+        let id = VehicleId::new(std::str::from_utf8(text).ok()?).ok()?;
         if !self.keep {
             return Some(id);
         }
@@ -73,19 +73,20 @@ static POW10: LazyLock<[f64; 309]> = LazyLock::new(|| {
     table
 });
 
-/// Reads `line` as one message when it has the canonical shape; `None` otherwise.
+/// Reads `line` as one message when it has the canonical shape; `None` otherwise. A line
+/// it reads is ASCII (so valid UTF-8): every byte it accepts is.
 pub(crate) fn scan_line(line: &[u8], ids: &mut Ids) -> Option<Message> {
     let mut s = Scanner { bytes: line, at: 0 };
     s.expect(b'{')?;
-    if s.string()? != "type" {
+    if s.string()? != b"type" {
         return None;
     }
     s.expect(b':')?;
     let kind = s.string()?;
     let message = match kind {
-        "camera" => Message::Camera(s.camera(ids)?),
-        "mount" => Message::Mount(s.mount(ids)?),
-        "attitude" => {
+        b"camera" => Message::Camera(s.camera(ids)?),
+        b"mount" => Message::Mount(s.mount(ids)?),
+        b"attitude" => {
             let (vehicle, stamp_ns, [yaw_rad, pitch_rad, roll_rad]) = s.angles(ids)?;
             Message::Attitude(Attitude {
                 vehicle,
@@ -95,7 +96,7 @@ pub(crate) fn scan_line(line: &[u8], ids: &mut Ids) -> Option<Message> {
                 roll_rad,
             })
         }
-        "gimbal" => {
+        b"gimbal" => {
             let (vehicle, stamp_ns, [yaw_rad, pitch_rad, roll_rad]) = s.angles(ids)?;
             Message::Gimbal(Gimbal {
                 vehicle,
@@ -105,8 +106,8 @@ pub(crate) fn scan_line(line: &[u8], ids: &mut Ids) -> Option<Message> {
                 roll_rad,
             })
         }
-        "geo" => Message::Geo(s.geo(ids)?),
-        "track" => Message::Track(s.track(ids)?),
+        b"geo" => Message::Geo(s.geo(ids)?),
+        b"track" => Message::Track(s.track(ids)?),
         _ => return None,
     };
     s.whitespace();
@@ -160,7 +161,7 @@ impl<'a> Scanner<'a> {
 
     /// A string without escapes or control characters, ASCII only (every key and id of
     /// a valid line is).
-    fn string(&mut self) -> Option<&'a str> {
+    fn string(&mut self) -> Option<&'a [u8]> {
         self.expect(b'"')?;
         let start = self.at;
         loop {
@@ -171,13 +172,13 @@ impl<'a> Scanner<'a> {
                 _ => return None,
             }
         }
-        let text = std::str::from_utf8(&self.bytes[start..self.at]).ok()?;
+        let text = &self.bytes[start..self.at];
         self.at += 1;
         Some(text)
     }
 
     /// A key and its colon.
-    fn key(&mut self) -> Option<&'a str> {
+    fn key(&mut self) -> Option<&'a [u8]> {
         let key = self.string()?;
         self.expect(b':')?;
         Some(key)
@@ -314,7 +315,7 @@ impl<'a> Scanner<'a> {
 
     /// The rest of an object after `"type"`: calls `field` for each key (which reads its
     /// value and says whether it knew the key) until `}`.
-    fn fields(&mut self, mut field: impl FnMut(&mut Self, &'a str) -> Option<()>) -> Option<()> {
+    fn fields(&mut self, mut field: impl FnMut(&mut Self, &'a [u8]) -> Option<()>) -> Option<()> {
         while self.more()? {
             let key = self.key()?;
             field(self, key)?;
@@ -326,11 +327,11 @@ impl<'a> Scanner<'a> {
         let (mut vehicle, mut stamp_ns, mut focal, mut pitch, mut resolution, mut principal) =
             (None, None, None, None, None, None);
         self.fields(|s, key| match key {
-            "vehicle" => once(&mut vehicle, s.id(ids)?),
-            "stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
-            "focal_length_m" => once(&mut focal, s.number()?),
-            "pixel_pitch_m" => once(&mut pitch, s.numbers::<2>()?),
-            "resolution_px" => {
+            b"vehicle" => once(&mut vehicle, s.id(ids)?),
+            b"stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
+            b"focal_length_m" => once(&mut focal, s.number()?),
+            b"pixel_pitch_m" => once(&mut pitch, s.numbers::<2>()?),
+            b"resolution_px" => {
                 s.expect(b'[')?;
                 let width = s.u32()?;
                 s.expect(b',')?;
@@ -338,7 +339,7 @@ impl<'a> Scanner<'a> {
                 s.expect(b']')?;
                 once(&mut resolution, [width, height])
             }
-            "principal_point_px" => once(&mut principal, s.numbers::<2>()?),
+            b"principal_point_px" => once(&mut principal, s.numbers::<2>()?),
             _ => None,
         })?;
         Some(Camera {
@@ -354,9 +355,9 @@ impl<'a> Scanner<'a> {
     fn mount(&mut self, ids: &mut Ids) -> Option<Mount> {
         let (mut vehicle, mut stamp_ns, mut lever_arm) = (None, None, None);
         self.fields(|s, key| match key {
-            "vehicle" => once(&mut vehicle, s.id(ids)?),
-            "stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
-            "lever_arm_m" => once(&mut lever_arm, s.numbers::<3>()?),
+            b"vehicle" => once(&mut vehicle, s.id(ids)?),
+            b"stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
+            b"lever_arm_m" => once(&mut lever_arm, s.numbers::<3>()?),
             _ => None,
         })?;
         Some(Mount {
@@ -371,11 +372,11 @@ impl<'a> Scanner<'a> {
         let (mut vehicle, mut stamp_ns, mut yaw, mut pitch, mut roll) =
             (None, None, None, None, None);
         self.fields(|s, key| match key {
-            "vehicle" => once(&mut vehicle, s.id(ids)?),
-            "stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
-            "yaw_rad" => once(&mut yaw, s.number()?),
-            "pitch_rad" => once(&mut pitch, s.number()?),
-            "roll_rad" => once(&mut roll, s.number()?),
+            b"vehicle" => once(&mut vehicle, s.id(ids)?),
+            b"stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
+            b"yaw_rad" => once(&mut yaw, s.number()?),
+            b"pitch_rad" => once(&mut pitch, s.number()?),
+            b"roll_rad" => once(&mut roll, s.number()?),
             _ => None,
         })?;
         Some((vehicle?, stamp_ns?, [yaw?, pitch?, roll?]))
@@ -385,20 +386,20 @@ impl<'a> Scanner<'a> {
         let (mut vehicle, mut stamp_ns, mut lat, mut lon, mut alt) = (None, None, None, None, None);
         let (mut vel, mut h_acc, mut v_acc) = (None, None, None);
         self.fields(|s, key| match key {
-            "vehicle" => once(&mut vehicle, s.id(ids)?),
-            "stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
-            "lat_deg" => once(&mut lat, s.number()?),
-            "lon_deg" => once(&mut lon, s.number()?),
-            "alt_m" => once(&mut alt, s.number()?),
-            "vel_ned_mps" => {
+            b"vehicle" => once(&mut vehicle, s.id(ids)?),
+            b"stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
+            b"lat_deg" => once(&mut lat, s.number()?),
+            b"lon_deg" => once(&mut lon, s.number()?),
+            b"alt_m" => once(&mut alt, s.number()?),
+            b"vel_ned_mps" => {
                 let value = if s.null() { None } else { Some(s.numbers::<3>()?) };
                 once(&mut vel, value)
             }
-            "h_acc_m" => {
+            b"h_acc_m" => {
                 let value = if s.null() { None } else { Some(s.number()?) };
                 once(&mut h_acc, value)
             }
-            "v_acc_m" => {
+            b"v_acc_m" => {
                 let value = if s.null() { None } else { Some(s.number()?) };
                 once(&mut v_acc, value)
             }
@@ -419,10 +420,10 @@ impl<'a> Scanner<'a> {
     fn track(&mut self, ids: &mut Ids) -> Option<Track> {
         let (mut vehicle, mut stamp_ns, mut target, mut pixel) = (None, None, None, None);
         self.fields(|s, key| match key {
-            "vehicle" => once(&mut vehicle, s.id(ids)?),
-            "stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
-            "target" => once(&mut target, s.id(ids)?),
-            "pixel" => once(&mut pixel, s.numbers::<2>()?),
+            b"vehicle" => once(&mut vehicle, s.id(ids)?),
+            b"stamp_ns" => once(&mut stamp_ns, s.unsigned()?),
+            b"target" => once(&mut target, s.id(ids)?),
+            b"pixel" => once(&mut pixel, s.numbers::<2>()?),
             _ => None,
         })?;
         Some(Track {
@@ -632,13 +633,13 @@ mod tests {
     #[test]
     fn ids_are_shared_and_bounded() {
         let mut ids = Ids::kept();
-        let a = ids.get("uav-1").expect("valid");
-        let b = ids.get("uav-1").expect("valid");
+        let a = ids.get(b"uav-1").expect("valid");
+        let b = ids.get(b"uav-1").expect("valid");
         assert!(std::ptr::eq(a.as_str(), b.as_str()), "one allocation");
         for i in 0..(Ids::MAX + 10) {
-            ids.get(&format!("v{i}")).expect("valid");
+            ids.get(format!("v{i}").as_bytes()).expect("valid");
         }
         assert!(ids.known.len() <= Ids::MAX);
-        assert!(ids.get("UAV").is_none());
+        assert!(ids.get(b"UAV").is_none());
     }
 }

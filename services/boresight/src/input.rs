@@ -128,8 +128,14 @@ pub fn stream(
                     Err(rejected) => bad.add(|| format!("{}:{rejected}", path.display())),
                 }
                 if batch.len() == BATCH {
+                    // A spent batch is emptied here, not by the sink's thread: the drops
+                    // touch the shared ids' counts this thread's clones touched.
                     let next = recycled
                         .try_recv()
+                        .map(|mut spent| {
+                            spent.clear();
+                            spent
+                        })
                         .unwrap_or_else(|_| Vec::with_capacity(BATCH));
                     if batches.send(std::mem::replace(&mut batch, next)).is_err() {
                         break;
@@ -150,7 +156,6 @@ pub fn stream(
                 sink(message);
             }
             messages += batch.len() as u64;
-            batch.clear();
             let _ = spent.send(batch);
         }
         reader.join()
