@@ -392,7 +392,11 @@ impl<'a> Scanner<'a> {
             b"lon_deg" => once(&mut lon, s.number()?),
             b"alt_m" => once(&mut alt, s.number()?),
             b"vel_ned_mps" => {
-                let value = if s.null() { None } else { Some(s.numbers::<3>()?) };
+                let value = if s.null() {
+                    None
+                } else {
+                    Some(s.numbers::<3>()?)
+                };
                 once(&mut vel, value)
             }
             b"h_acc_m" => {
@@ -479,18 +483,26 @@ mod tests {
     fn message() -> impl Strategy<Value = Message> {
         let f = float;
         prop_oneof![
-            (id(), any::<u64>(), f(), [f(), f()], any::<[u32; 2]>(), [f(), f()]).prop_map(
-                |(vehicle, stamp_ns, focal_length_m, pixel_pitch_m, resolution_px, pp)| {
-                    Message::Camera(Camera {
-                        vehicle,
-                        stamp_ns,
-                        focal_length_m,
-                        pixel_pitch_m,
-                        resolution_px,
-                        principal_point_px: pp,
-                    })
-                }
-            ),
+            (
+                id(),
+                any::<u64>(),
+                f(),
+                [f(), f()],
+                any::<[u32; 2]>(),
+                [f(), f()]
+            )
+                .prop_map(
+                    |(vehicle, stamp_ns, focal_length_m, pixel_pitch_m, resolution_px, pp)| {
+                        Message::Camera(Camera {
+                            vehicle,
+                            stamp_ns,
+                            focal_length_m,
+                            pixel_pitch_m,
+                            resolution_px,
+                            principal_point_px: pp,
+                        })
+                    }
+                ),
             (id(), any::<u64>(), [f(), f(), f()]).prop_map(|(vehicle, stamp_ns, lever_arm_m)| {
                 Message::Mount(Mount {
                     vehicle,
@@ -528,7 +540,14 @@ mod tests {
                 proptest::option::of(f()),
             )
                 .prop_map(
-                    |(vehicle, stamp_ns, [lat_deg, lon_deg, alt_m], vel_ned_mps, h_acc_m, v_acc_m)| {
+                    |(
+                        vehicle,
+                        stamp_ns,
+                        [lat_deg, lon_deg, alt_m],
+                        vel_ned_mps,
+                        h_acc_m,
+                        v_acc_m,
+                    )| {
                         Message::Geo(Geo {
                             vehicle,
                             stamp_ns,
@@ -541,14 +560,16 @@ mod tests {
                         })
                     }
                 ),
-            (id(), any::<u64>(), id(), [f(), f()]).prop_map(|(vehicle, stamp_ns, target, pixel)| {
-                Message::Track(Track {
-                    vehicle,
-                    stamp_ns,
-                    target,
-                    pixel,
-                })
-            }),
+            (id(), any::<u64>(), id(), [f(), f()]).prop_map(
+                |(vehicle, stamp_ns, target, pixel)| {
+                    Message::Track(Track {
+                        vehicle,
+                        stamp_ns,
+                        target,
+                        pixel,
+                    })
+                }
+            ),
         ]
     }
 
@@ -614,7 +635,8 @@ mod tests {
     #[test]
     fn canonical_variations_are_scanned_and_others_left() {
         let scanned = |line: &str| agrees(line).expect("agrees").is_some();
-        let base = r#"{"type":"geo","vehicle":"u","stamp_ns":1,"lat_deg":1.5,"lon_deg":-2,"alt_m":3e2}"#;
+        let base =
+            r#"{"type":"geo","vehicle":"u","stamp_ns":1,"lat_deg":1.5,"lon_deg":-2,"alt_m":3e2}"#;
         assert!(scanned(base));
         assert!(scanned(&base.replace(':', " : ").replace(',', " ,\t")));
         assert!(scanned(&base.replace('}', r#","h_acc_m":null}"#)));

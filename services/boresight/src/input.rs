@@ -151,7 +151,7 @@ pub fn stream(
             bar.finish_and_clear();
             bad
         });
-        for mut batch in received {
+        for batch in received {
             for message in &batch {
                 sink(message);
             }
