@@ -335,15 +335,20 @@ pub(crate) fn calibrate_candidates(
         })
         .collect();
     drop(candidates);
-    match calibrate_frames(
-        vehicle,
-        frames.as_slice(),
-        &targets,
-        rejected,
-        config,
-        prior,
-        true,
-    ) {
+    calibrate_held(vehicle, &frames, &targets, rejected, config, prior)
+}
+
+/// [`calibrate_frames`] of frames held in memory (which cannot fail to be read), the
+/// report carrying its observations.
+pub(crate) fn calibrate_held(
+    vehicle: &VehicleId,
+    frames: &[(Observation, u32)],
+    targets: &[VehicleId],
+    rejected: BTreeMap<String, usize>,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> Result<CalibrationReport, CalibrateError> {
+    match calibrate_frames(vehicle, frames, targets, rejected, config, prior, true) {
         Ok(result) => result,
         Err(never) => match never {},
     }

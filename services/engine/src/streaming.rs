@@ -853,20 +853,9 @@ impl Streamer {
             .into_iter()
             .map(|c| (c.observation, c.target))
             .collect();
-        Ok(
-            match crate::calibrate::calibrate_frames(
-                vehicle,
-                frames.as_slice(),
-                &targets,
-                rejected,
-                config,
-                prior,
-                true,
-            ) {
-                Ok(result) => result,
-                Err(never) => match never {},
-            },
-        )
+        Ok(crate::calibrate::calibrate_held(
+            vehicle, &frames, &targets, rejected, config, prior,
+        ))
     }
 }
 
