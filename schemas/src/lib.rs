@@ -12,6 +12,7 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 mod calibration;
+mod gimbal;
 mod id;
 pub mod jsonl;
 mod messages;
@@ -22,6 +23,7 @@ pub mod validate;
 pub mod wire;
 
 pub use calibration::{Calibration, StateWriteError, StateWriteErrorKind, Status, TargetCount};
+pub use gimbal::{GimbalKind, YawFrame};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};
 pub use point::{PointReply, PointRequest};
