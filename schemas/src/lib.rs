@@ -17,6 +17,7 @@ mod id;
 pub mod jsonl;
 mod messages;
 mod point;
+pub mod settings;
 #[cfg(feature = "shm")]
 pub mod shm;
 pub mod validate;

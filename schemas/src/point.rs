@@ -19,7 +19,8 @@ pub struct PointRequest {
     pub gimbal_component: Option<u8>,
     /// Keep the geocoordinate in the image centre for this long, seconds, re-sending the
     /// command at `[point] rate_hz` from the newest pose (default 0: one command). A new
-    /// request for the same gimbal replaces the hold; 0 ends it.
+    /// request for the same gimbal that is sent replaces the hold, 0 ends it; a refused one
+    /// leaves it running.
     #[serde(default)]
     pub hold_s: f64,
 }
@@ -48,4 +49,8 @@ pub struct PointReply {
     pub pose_age_s: f64,
     /// How long the bridge keeps re-sending the command, seconds (0: sent once).
     pub hold_s: f64,
+    /// The seconds that were left of the gimbal's previous hold, which this request
+    /// replaced (or ended, with `hold_s` 0); `None` when none was running.
+    #[serde(default)]
+    pub replaced_hold_s: Option<f64>,
 }

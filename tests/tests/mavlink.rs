@@ -575,7 +575,35 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     let joint = gimbals[0];
     let reply = point(joint, HOLD_S);
     assert_eq!(reply["hold_s"].as_f64(), Some(HOLD_S), "{reply}");
-    std::thread::sleep(Duration::from_secs_f64(HOLD_S + 1.0));
+    assert!(
+        reply["replaced_hold_s"].is_null(),
+        "no hold ran before: {reply}"
+    );
+    // A request the bridge refuses (a target 10 000 km away) leaves the hold running.
+    std::thread::sleep(Duration::from_secs(1));
+    let refused = boresight(&[
+        OsStr::new("point"),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+        OsStr::new("--lat"),
+        OsStr::new("0"),
+        OsStr::new("--lon"),
+        OsStr::new("0"),
+        OsStr::new("--alt"),
+        OsStr::new("0"),
+        OsStr::new("--gimbal"),
+        OsStr::new(&joint.to_string()),
+        OsStr::new("--timeout-s"),
+        OsStr::new("10"),
+        OsStr::new("--config"),
+        cfg,
+    ]);
+    let refusal = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && refusal.contains("m from the vehicle"),
+        "the far target was not refused: {refusal}"
+    );
+    std::thread::sleep(Duration::from_secs_f64(HOLD_S));
     let held: Vec<Value> = commands(joint).into_iter().skip(1).collect();
     // 10 Hz for HOLD_S, less what three processes on two cores may cost the loop.
     assert!(
@@ -603,6 +631,23 @@ fn live_udp_pass_calibrates_points_the_gimbal_and_locates_the_target() {
     assert!(
         stale > 5.0 * POINT_TOLERANCE_DEG,
         "the UAV hardly moved during the hold ({stale:.3}°): the test shows nothing"
+    );
+    // A request that is sent ends a running hold, and says so.
+    let reply = point(joint, HOLD_S);
+    let ended = point(joint, 0.0);
+    let left_s = ended["replaced_hold_s"].as_f64().unwrap_or(-1.0);
+    assert!(
+        left_s > 0.0 && left_s <= HOLD_S,
+        "the ending request did not say it ended the hold: {ended} (after {reply})"
+    );
+    // The ending request's own command may still be on its way to the peer's file.
+    std::thread::sleep(Duration::from_millis(500));
+    let before = commands(joint).len();
+    std::thread::sleep(Duration::from_secs(1));
+    assert_eq!(
+        commands(joint).len(),
+        before,
+        "commands went on after the hold ended"
     );
 
     // Target geolocation of the parked target (the last 3 s of fixes): the known height,

@@ -10,6 +10,7 @@ use boresight_engine::calibrate::CalibrationConfig;
 use boresight_engine::online::OnlineConfig;
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
+use boresight_schemas::settings::{InvalidSetting, Table};
 use boresight_transport::names::Names;
 use boresight_transport::zconfig::ZenohSettings;
 
@@ -69,8 +70,28 @@ impl Config {
             .with_context(|| format!("cannot read config {}", path.display()))?;
         let mut config: Self =
             toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
+        config.validate().with_context(|| {
+            format!(
+                "invalid config {}: every key, its default and its range are in \
+                 services/boresight/boresight.toml",
+                path.display()
+            )
+        })?;
         config.fill_access_root();
         Ok(config)
+    }
+
+    /// Refuses any setting outside its range, naming its key.
+    pub fn validate(&self) -> Result<(), InvalidSetting> {
+        self.calibration.validate("calibration")?;
+        let prior = Table::new("prior");
+        for (i, angle) in self.prior.mount_deg.iter().enumerate() {
+            prior.within(&format!("mount_deg[{i}]"), *angle, -180.0, 180.0)?;
+        }
+        prior.within("sigma_deg", self.prior.sigma_deg, 1e-6, 180.0)?;
+        self.online.validate("online")?;
+        self.serve.validate("serve")?;
+        self.point.validate("point")
     }
 
     /// The access-control table protects the keys of this file's namespace unless it
@@ -134,6 +155,136 @@ mod tests {
         let mut config: Config = toml::from_str(text).unwrap();
         config.fill_access_root();
         assert_eq!(config.zenoh.access.unwrap().root.as_deref(), Some("bs/y"));
+    }
+
+    /// Every number of the shipped file, set to a value outside any sensible range (NaN,
+    /// infinity, −1, and 0 where 0 means nothing), must be refused with its key named;
+    /// the keys where such a value is meaningful are listed with the reason.
+    #[test]
+    fn every_numeric_key_is_range_checked() {
+        let text = include_str!("../boresight.toml");
+        let shipped: toml::Table = toml::from_str(text).unwrap();
+        // (key, values that are valid there) — zero or negative on purpose.
+        let valid: &[(&str, &[f64])] = &[
+            ("prior.mount_deg", &[-1.0, 0.0]), // installation angles are signed
+            ("calibration.jackknife_blocks", &[0.0]), // 0 trusts the white-noise σ
+            ("calibration.outlier_floor_rad", &[0.0]),
+            ("calibration.weights.min_range_m", &[0.0]),
+            ("calibration.solve.min_los_spread_rad", &[0.0]),
+            ("calibration.sync.max_target_extrapolation_s", &[0.0]),
+            ("online.frame_wait_s", &[0.0]),
+            ("point.lead_s", &[0.0]),
+            ("point.max_hold_s", &[0.0]),
+            ("point.predict.max_extrapolation_s", &[0.0]),
+        ];
+        let mut leaves = Vec::new();
+        fn walk(table: &toml::Table, path: &str, out: &mut Vec<(String, bool)>) {
+            for (k, v) in table {
+                let key = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                match v {
+                    toml::Value::Table(t) => walk(t, &key, out),
+                    toml::Value::Integer(_) => out.push((key, true)),
+                    toml::Value::Float(_) => out.push((key, false)),
+                    toml::Value::Array(a)
+                        if a.iter().all(|x| x.is_float() || x.is_integer()) && !a.is_empty() =>
+                    {
+                        out.push((key, false))
+                    }
+                    _ => {}
+                }
+            }
+        }
+        walk(&shipped, "", &mut leaves);
+        assert!(
+            leaves.len() >= 40,
+            "the walk found only {} numeric keys",
+            leaves.len()
+        );
+        let set = |key: &str, value: toml::Value| -> toml::Table {
+            let mut t = shipped.clone();
+            let mut parts: Vec<&str> = key.split('.').collect();
+            let last = parts.pop().unwrap();
+            let mut cur = &mut t;
+            for p in parts {
+                cur = cur.get_mut(p).unwrap().as_table_mut().unwrap();
+            }
+            let value = match cur.get(last) {
+                Some(toml::Value::Array(a)) => toml::Value::Array(vec![value; a.len()]),
+                _ => value,
+            };
+            cur.insert(last.to_string(), value);
+            t
+        };
+        for (key, integer) in &leaves {
+            let allowed = valid
+                .iter()
+                .find(|(k, _)| k == key)
+                .map_or(&[][..], |(_, v)| *v);
+            let mut candidates: Vec<f64> = vec![-1.0, 0.0];
+            if !integer {
+                candidates.extend([f64::NAN, f64::INFINITY]);
+            }
+            for bad in candidates {
+                if allowed.contains(&bad) {
+                    continue;
+                }
+                let value = if *integer {
+                    toml::Value::Integer(bad as i64)
+                } else {
+                    toml::Value::Float(bad)
+                };
+                let text = toml::to_string(&set(key, value)).unwrap();
+                let refused = match toml::from_str::<Config>(&text) {
+                    Err(_) => true,
+                    Ok(config) => match config.validate() {
+                        Err(e) => {
+                            assert!(
+                                e.key.starts_with(key.as_str()),
+                                "{key} = {bad}: refused under another key: {e}"
+                            );
+                            true
+                        }
+                        Ok(()) => false,
+                    },
+                };
+                // Zero is a meaningful value for some counts and limits not listed: they
+                // are listed above, so every other refusal is required.
+                assert!(refused, "{key} = {bad} was accepted");
+            }
+        }
+    }
+
+    #[test]
+    fn the_issue_cases_are_refused_with_the_key_named() {
+        for (text, key) in [
+            (
+                "[calibration.weights]\ntracker_sigma_px = 0\n",
+                "calibration.weights.tracker_sigma_px",
+            ),
+            (
+                "[calibration.weights]\ntracker_sigma_px = -3\n",
+                "calibration.weights.tracker_sigma_px",
+            ),
+            (
+                "[calibration]\noutlier_gate_sigma = 0\n",
+                "calibration.outlier_gate_sigma",
+            ),
+            (
+                "[calibration.sync]\nmax_attitude_gap_s = -1\n",
+                "calibration.sync.max_attitude_gap_s",
+            ),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("b.toml");
+            std::fs::write(&path, text).unwrap();
+            let e = format!("{:#}", Config::load(&path).unwrap_err());
+            assert!(e.contains(key), "{text}: {e}");
+            assert!(e.contains("b.toml"), "the file is named: {e}");
+        }
     }
 
     #[test]

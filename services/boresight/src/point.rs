@@ -86,6 +86,13 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
             ", NOT converged"
         }
     );
+    if let Some(left_s) = reply.replaced_hold_s {
+        if reply.hold_s > 0.0 {
+            println!("replaced the running hold of this gimbal ({left_s:.1} s were left)");
+        } else {
+            println!("ended the running hold of this gimbal ({left_s:.1} s were left)");
+        }
+    }
     if reply.hold_s > 0.0 {
         println!("held for {} s, re-sent from the newest pose", reply.hold_s);
     }

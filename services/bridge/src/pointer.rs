@@ -42,6 +42,34 @@ pub struct PointConfig {
     pub predict: PredictLimits,
 }
 
+impl PointConfig {
+    /// Refuses a `[point]` setting outside its range, naming its key under `prefix`.
+    pub fn validate(
+        &self,
+        prefix: &str,
+    ) -> Result<(), boresight_schemas::settings::InvalidSetting> {
+        let t = boresight_schemas::settings::Table::new(prefix);
+        t.within("rate_hz", self.rate_hz, 0.1, 100.0)?;
+        t.within("lead_s", self.lead_s, 0.0, 10.0)?;
+        t.non_negative("max_hold_s", self.max_hold_s)?;
+        t.positive("max_target_range_m", self.max_target_range_m)?;
+        t.positive("max_requests_per_s", self.max_requests_per_s)?;
+        let predict_prefix = t.key("predict");
+        let p = boresight_schemas::settings::Table::new(&predict_prefix);
+        let limits = &self.predict;
+        p.positive("max_age_s", limits.max_age_s)?;
+        p.non_negative("max_extrapolation_s", limits.max_extrapolation_s)?;
+        p.positive("rate_baseline_s", limits.rate_baseline_s)?;
+        p.require(
+            "max_rate_baseline_s",
+            limits.max_rate_baseline_s,
+            limits.max_rate_baseline_s.is_finite()
+                && limits.max_rate_baseline_s >= limits.rate_baseline_s,
+            "must be a finite number of at least point.predict.rate_baseline_s",
+        )
+    }
+}
+
 impl Default for PointConfig {
     fn default() -> Self {
         Self {
@@ -259,9 +287,27 @@ impl Pointer {
         counters: &mut Counters,
     ) -> Result<PointReply, PointRefusal> {
         let component = self.aims[index].component;
-        // A new request replaces the gimbal's hold, whether or not this one can be sent.
-        self.holds.remove(&component);
+        // A refused request leaves a running hold as it is: only a command that was sent
+        // replaces or ends it.
         let mut reply = self.aim_once(index, &target, bridge, link, counters)?;
+        let now = Instant::now();
+        if let Some(previous) = self.holds.remove(&component) {
+            let left_s = previous.until.saturating_duration_since(now).as_secs_f64();
+            if hold_s > 0.0 {
+                tracing::info!(
+                    gimbal = component,
+                    left_s,
+                    "a new request replaced the hold"
+                );
+            } else {
+                tracing::info!(
+                    gimbal = component,
+                    left_s,
+                    "a request with no hold ended the hold"
+                );
+            }
+            reply.replaced_hold_s = Some(left_s);
+        }
         tracing::info!(
             gimbal = component,
             yaw_deg = reply.yaw_deg,
@@ -270,7 +316,6 @@ impl Pointer {
             "GIMBAL_MANAGER_SET_PITCHYAW sent"
         );
         if hold_s > 0.0 {
-            let now = Instant::now();
             self.holds.insert(
                 component,
                 Hold {
@@ -387,6 +432,7 @@ impl Pointer {
             flags: command.flags().bits(),
             pose_age_s: predicted.attitude_age_s,
             hold_s: 0.0,
+            replaced_hold_s: None,
         })
     }
 }

@@ -55,6 +55,21 @@ pub struct ServeConfig {
     pub share_own_geo: bool,
 }
 
+impl ServeConfig {
+    /// Refuses a `[serve]` setting outside its range, naming its key under `prefix`.
+    pub fn validate(
+        &self,
+        prefix: &str,
+    ) -> Result<(), boresight_schemas::settings::InvalidSetting> {
+        let t = boresight_schemas::settings::Table::new(prefix);
+        t.within("solve_hz", self.solve_hz, 1e-3, 1000.0)?;
+        t.positive("persist_period_s", self.persist_period_s)?;
+        t.at_least("fallback_poll_ms", self.fallback_poll_ms, 1)?;
+        t.positive("target_idle_s", self.target_idle_s)?;
+        t.positive("target_silence_s", self.target_silence_s)
+    }
+}
+
 impl Default for ServeConfig {
     fn default() -> Self {
         Self {

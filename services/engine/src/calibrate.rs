@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use boresight_schemas::settings::{InvalidSetting, Table};
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason, SyncConfig};
@@ -87,6 +88,51 @@ impl Default for CalibrationConfig {
             consider_gnss_bias: true,
             gnss_error_persistence: GnssErrorPersistence::default(),
         }
+    }
+}
+
+impl CalibrationConfig {
+    /// Refuses a setting outside its range, naming its key under `prefix`
+    /// (`"calibration"` in boresight.toml).
+    pub fn validate(&self, prefix: &str) -> Result<(), InvalidSetting> {
+        let t = Table::new(prefix);
+        t.at_least("min_observations", self.min_observations as u64, 3)?;
+        // Under 1σ the gate rejects most good frames (0 rejects all but the best few).
+        t.within("outlier_gate_sigma", self.outlier_gate_sigma, 1.0, 1e6)?;
+        t.within(
+            "outlier_floor_rad",
+            self.outlier_floor_rad,
+            0.0,
+            std::f64::consts::PI,
+        )?;
+        t.require(
+            "jackknife_blocks",
+            self.jackknife_blocks,
+            self.jackknife_blocks != 1 && self.jackknife_blocks <= 10_000,
+            "must be 0 (no jackknife) or between 2 and 10000",
+        )?;
+        let s = &self.sync;
+        let sync_prefix = t.key("sync");
+        let sync = Table::new(&sync_prefix);
+        sync.positive("max_attitude_gap_s", s.max_attitude_gap_s)?;
+        sync.positive("max_gimbal_gap_s", s.max_gimbal_gap_s)?;
+        sync.positive("max_own_geo_gap_s", s.max_own_geo_gap_s)?;
+        sync.positive("max_target_geo_gap_s", s.max_target_geo_gap_s)?;
+        sync.non_negative("max_target_extrapolation_s", s.max_target_extrapolation_s)?;
+        sync.positive("default_position_sigma_m", s.default_position_sigma_m)?;
+        sync.positive("max_geo_stamp_skew_s", s.max_geo_stamp_skew_s)?;
+        sync.positive("max_geo_speed_mps", s.max_geo_speed_mps)?;
+        let weights_prefix = t.key("weights");
+        let weights = Table::new(&weights_prefix);
+        weights.positive("tracker_sigma_px", self.weights.tracker_sigma_px)?;
+        weights.non_negative("min_range_m", self.weights.min_range_m)?;
+        let solve_prefix = t.key("solve");
+        Table::new(&solve_prefix).within(
+            "min_los_spread_rad",
+            self.solve.min_los_spread_rad,
+            0.0,
+            std::f64::consts::PI,
+        )
     }
 }
 

@@ -64,6 +64,36 @@ pub struct OnlineConfig {
     pub gate_refresh_s: f64,
 }
 
+impl OnlineConfig {
+    /// Refuses an `[online]` setting outside its range, naming its key under `prefix`
+    /// (`"online"`). The shared `calibration` part is checked by its own table.
+    pub fn validate(
+        &self,
+        prefix: &str,
+    ) -> Result<(), boresight_schemas::settings::InvalidSetting> {
+        let t = boresight_schemas::settings::Table::new(prefix);
+        t.within(
+            "converge_sigma_rad",
+            self.converge_sigma_rad,
+            1e-9,
+            std::f64::consts::PI,
+        )?;
+        t.non_negative("frame_wait_s", self.frame_wait_s)?;
+        t.positive("history_s", self.history_s)?;
+        t.at_least("warmup_observations", self.warmup_observations as u64, 3)?;
+        t.require(
+            "warmup_max_observations",
+            self.warmup_max_observations,
+            self.warmup_max_observations >= self.warmup_observations,
+            "must be at least online.warmup_observations",
+        )?;
+        t.positive("block_s", self.block_s)?;
+        t.within("change_gate_sigma", self.change_gate_sigma, 1.0, 1e6)?;
+        t.at_least("change_min_observations", self.change_min_observations, 1)?;
+        t.positive("gate_refresh_s", self.gate_refresh_s)
+    }
+}
+
 impl Default for OnlineConfig {
     fn default() -> Self {
         Self {

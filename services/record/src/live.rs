@@ -124,7 +124,11 @@ fn write_loop(
 ) -> Result<Report, RecordError> {
     let mut report = Report::default();
     let mut last_flush = Instant::now();
-    let is_own = |v: &VehicleId| own.as_ref().is_none_or(|set| set.contains(v));
+    // With the fleet services and no vehicle named, a vehicle is hosted here once its own
+    // streams appear on iceoryx2; until then (and for ground units, which have none) its
+    // zenoh geo is the only copy and is recorded. Two copies of one fix are harmless: a
+    // reader keeps equal samples of one stamp once.
+    let mut seen_own: BTreeSet<VehicleId> = BTreeSet::new();
     loop {
         let event = match events.recv_timeout(flush_period) {
             Ok(e) => Some(e),
@@ -138,12 +142,21 @@ fn write_loop(
                 report.bad_payloads += 1;
                 Ok(())
             }
-            Some(Event::Own(m, t)) => recorder.message(&m, Source::Iceoryx2, t),
+            Some(Event::Own(m, t)) => {
+                if own.is_none() && !seen_own.contains(m.vehicle()) {
+                    seen_own.insert(m.vehicle().clone());
+                }
+                recorder.message(&m, Source::Iceoryx2, t)
+            }
             Some(Event::Geo(m, t)) => {
                 let mut r = Ok(());
                 if let Message::Geo(g) = &m {
                     r = recorder.geo_fix(g, Source::Zenoh, t);
-                    if r.is_ok() && !is_own(&g.vehicle) {
+                    let hosted = match &own {
+                        Some(set) => set.contains(&g.vehicle),
+                        None => seen_own.contains(&g.vehicle),
+                    };
+                    if r.is_ok() && !hosted {
                         r = recorder.message(&m, Source::Zenoh, t);
                     }
                 }
@@ -353,4 +366,86 @@ async fn subscribe_and_wait(
     };
     bus.close().await?;
     shm_result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use boresight_schemas::{Attitude, Geo};
+
+    fn geo(vehicle: &str, k: u64) -> Message {
+        Message::Geo(Geo {
+            vehicle: VehicleId::new(vehicle).unwrap(),
+            stamp_ns: 1_780_000_000_000_000_000 + k * 100_000_000,
+            lat_deg: 31.46 + 1e-6 * k as f64,
+            lon_deg: 104.68,
+            alt_m: 700.0,
+            vel_ned_mps: None,
+            h_acc_m: None,
+            v_acc_m: None,
+        })
+    }
+
+    fn attitude(vehicle: &str, k: u64) -> Message {
+        Message::Attitude(Attitude {
+            vehicle: VehicleId::new(vehicle).unwrap(),
+            stamp_ns: 1_780_000_000_000_000_000 + k * 100_000_000,
+            yaw_rad: 0.1,
+            pitch_rad: 0.0,
+            roll_rad: 0.0,
+        })
+    }
+
+    /// The geo fixes of each vehicle in the recording, by vehicle.
+    fn recorded_geo(
+        events: Vec<Event>,
+        own: Option<BTreeSet<VehicleId>>,
+    ) -> BTreeMap<String, usize> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let recorder = Recorder::create(&path, BTreeMap::new()).unwrap();
+        let (tx, rx) = mpsc::channel();
+        for e in events {
+            tx.send(e).unwrap();
+        }
+        tx.send(Event::Stop).unwrap();
+        write_loop(recorder, rx, own, Duration::from_secs(1)).unwrap();
+        let mut by_vehicle = BTreeMap::new();
+        for m in crate::read_file(&path).unwrap().messages {
+            if let Message::Geo(g) = m {
+                *by_vehicle.entry(g.vehicle.to_string()).or_default() += 1;
+            }
+        }
+        by_vehicle
+    }
+
+    #[test]
+    fn fleet_inputs_with_no_vehicle_named_keep_every_ground_units_geo() {
+        // uav-1 is hosted (its own streams arrive on iceoryx2, its geo among them and again
+        // on zenoh); ugv-1 is a ground unit heard only on zenoh.
+        let mut events = Vec::new();
+        for k in 0..5 {
+            events.push(Event::Geo(geo("ugv-1", k), 0));
+            events.push(Event::Own(attitude("uav-1", k), 0));
+            events.push(Event::Own(geo("uav-1", k), 0));
+            events.push(Event::Geo(geo("uav-1", k), 0));
+        }
+        let got = recorded_geo(events, None);
+        assert_eq!(got.get("ugv-1"), Some(&5), "{got:?}");
+        // The hosted vehicle's fixes are its own streams', not doubled by zenoh's.
+        assert_eq!(got.get("uav-1"), Some(&5), "{got:?}");
+    }
+
+    #[test]
+    fn named_vehicles_are_hosted_and_others_are_recorded_from_zenoh() {
+        let own: BTreeSet<VehicleId> = [VehicleId::new("uav-1").unwrap()].into();
+        let events = vec![
+            Event::Geo(geo("uav-1", 0), 0),
+            Event::Geo(geo("ugv-1", 0), 0),
+            Event::Own(geo("uav-1", 1), 0),
+        ];
+        let got = recorded_geo(events, Some(own));
+        assert_eq!(got.get("ugv-1"), Some(&1), "{got:?}");
+        assert_eq!(got.get("uav-1"), Some(&1), "only the own stream's: {got:?}");
+    }
 }
