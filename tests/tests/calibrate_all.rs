@@ -80,6 +80,41 @@ fn all_gives_every_vehicle_the_answer_it_gets_alone() {
             );
         }
     }
+    // The same exercise as one file per vehicle (`calibrate uav-*.jsonl --all`): merged
+    // in stamp order and read once, every vehicle gets the same answer.
+    let mut per_vehicle: std::collections::BTreeMap<String, String> = Default::default();
+    for line in std::fs::read_to_string(&log).unwrap().lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        let file = per_vehicle
+            .entry(v["vehicle"].as_str().unwrap().to_string())
+            .or_default();
+        file.push_str(line);
+        file.push('\n');
+    }
+    assert!(
+        per_vehicle.len() > uavs.len(),
+        "ground units have files too"
+    );
+    let mut files: Vec<PathBuf> = Vec::new();
+    for (vehicle, text) in &per_vehicle {
+        let path = dir.path().join(format!("{vehicle}.jsonl"));
+        std::fs::write(&path, text).unwrap();
+        files.push(path);
+    }
+    let mut args: Vec<&OsStr> = vec![OsStr::new("calibrate")];
+    args.extend(files.iter().map(|p| p.as_os_str()));
+    args.extend([OsStr::new("--all"), OsStr::new("--json")]);
+    let split = boresight(&args);
+    assert_eq!(
+        json_lines(&split),
+        all,
+        "one file per vehicle differs from one log"
+    );
+    assert!(
+        !stderr(&split).contains("second reading"),
+        "the files were read twice: {}",
+        stderr(&split)
+    );
     // Two named vehicles: those two lines, the same.
     let two = json_lines(&calibrate(
         &log,

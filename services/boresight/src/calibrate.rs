@@ -27,11 +27,11 @@ use crate::config::Config;
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log file: log format v1, an MCAP recording (by its magic), or a .tlog (by
-    /// extension or content).
-    pub log: PathBuf,
+    /// The inputs, merged in GNSS-time order and read once.
+    #[command(flatten)]
+    pub input: crate::sources::InputArgs,
     /// A vehicle whose pod to calibrate (repeatable: all of them from one reading).
-    #[arg(long = "vehicle", required_unless_present = "all")]
+    #[arg(long = "vehicle", required_unless_present = "all", value_name = "ID")]
     pub vehicles: Vec<String>,
     /// Calibrate every vehicle that has tracks in the log, from one reading.
     #[arg(long, conflicts_with = "vehicles")]
@@ -46,9 +46,6 @@ pub struct Args {
     /// A previous `calibrate --json` output: the prior an unobservable axis is held at.
     #[arg(long)]
     pub prior: Option<PathBuf>,
-    /// MAVLink bridge configuration (TOML, docs/MAVLINK.md), needed for a .tlog.
-    #[arg(long)]
-    pub mavlink_config: Option<PathBuf>,
     /// Also write DIR/report.md with SVG plots: residuals per target, convergence, the
     /// body-frame lines of sight (made if missing).
     #[arg(long, value_name = "DIR")]
@@ -199,6 +196,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Selection::Only(vehicles.into_iter().collect())
     };
     let config = Config::load_or_default(args.config.as_deref())?;
+    let inputs = args.input.open()?;
     let prior = match &args.prior {
         Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
@@ -214,7 +212,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
     if single {
         let mut results = Vec::new();
-        let bad = calibrate_file(args, selection, &config, &prior, |r, _| results.push(r))?;
+        let bad = calibrate_file(&inputs, selection, &config, &prior, |r, _| results.push(r))?;
         let LogCalibration {
             vehicle, result, ..
         } = results
@@ -225,7 +223,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             Ok(report) => report,
             Err(e) => bail!(
                 "cannot calibrate {vehicle} from {}: {e}{}",
-                args.log.display(),
+                inputs.describe(),
                 skipped(bad)
             ),
         };
@@ -237,7 +235,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         if let Some(dir) = report_dir {
             // The plots replay every frame: the one vehicle's log is read whole for them.
-            let (_, input) = crate::input::load(&args.log, args.mavlink_config.as_deref())?;
+            let (messages, _) = inputs.load(&config)?;
             // They mark the frames used, which the streaming pass's report does not carry
             // (its solve reads them back from the spill): the batch calibration of the
             // same messages, the same answer, does.
@@ -245,7 +243,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 report
             } else {
                 boresight_engine::calibrate::calibrate_messages(
-                    &input.messages,
+                    &messages,
                     &vehicle,
                     &config.calibration,
                     &prior,
@@ -253,8 +251,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?
             };
             let written = dir.write(&boresight_report::Inputs {
-                log: &args.log,
-                messages: &input.messages,
+                log: inputs.first_path(),
+                messages: &messages,
                 vehicle: &vehicle,
                 config: &config.calibration,
                 prior: &prior,
@@ -269,7 +267,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut emitted = 0usize;
     let mut failed = 0usize;
     let mut written: anyhow::Result<()> = Ok(());
-    let bad = calibrate_file(args, selection, &config, &prior, |r, bad| {
+    let bad = calibrate_file(&inputs, selection, &config, &prior, |r, bad| {
         let LogCalibration {
             vehicle, result, ..
         } = r;
@@ -309,14 +307,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     if emitted == 0 {
         bail!(
             "no vehicle in {} has tracks{}",
-            args.log.display(),
+            inputs.describe(),
             skipped(bad)
         );
     }
     if failed > 0 {
         bail!(
             "{failed} of {emitted} vehicles could not be calibrated from {}{}",
-            args.log.display(),
+            inputs.describe(),
             skipped(bad)
         );
     }
@@ -336,7 +334,7 @@ fn skipped(bad: usize) -> String {
 /// to `emit` in id order as soon as it is ready; the aligned frames wait in a temporary
 /// file ([`crate::spill`]). Bad records reported on stderr, their count returned.
 fn calibrate_file(
-    args: &Args,
+    inputs: &crate::sources::Inputs,
     selection: Selection,
     config: &Config,
     prior: &Prior,
@@ -352,7 +350,7 @@ fn calibrate_file(
         prior,
         Some(Box::new(spill)),
         |sink| {
-            let read = crate::input::stream(&args.log, args.mavlink_config.as_deref(), sink)?;
+            let read = inputs.stream(config, sink)?;
             // The second reading (if any) finds the same bad records: report them once.
             if bad.get().is_none() {
                 for line in &read.report {
@@ -368,7 +366,7 @@ fn calibrate_file(
             {
                 eprintln!(
                     "{}: {} calibrated from a second reading of its whole streams: {reason}",
-                    args.log.display(),
+                    inputs.describe(),
                     r.vehicle
                 );
             }

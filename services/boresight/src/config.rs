@@ -1,6 +1,7 @@
 //! The configuration file: serde structs whose defaults are documented in
 //! `services/boresight/boresight.toml` (a test keeps that file and these defaults in step).
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::Context;
@@ -10,6 +11,8 @@ use boresight_engine::calibrate::CalibrationConfig;
 use boresight_engine::online::OnlineConfig;
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
+use boresight_inputs::vehicle::VehicleSettings;
+use boresight_schemas::VehicleId;
 use boresight_schemas::settings::{InvalidSetting, Table};
 use boresight_transport::names::Names;
 use boresight_transport::zconfig::ZenohSettings;
@@ -30,6 +33,9 @@ pub struct Config {
     pub zenoh: ZenohSettings,
     /// Gimbal pointing by `boresight mavlink` (`point` requests).
     pub point: PointConfig,
+    /// What the files of an exercise do not carry about each vehicle (`[vehicles.<id>]`:
+    /// the gimbal's kind, the lever arm, the camera; docs/INPUTS.md).
+    pub vehicles: BTreeMap<VehicleId, VehicleSettings>,
 }
 
 /// The prior, in degrees (the edge of the system).
@@ -91,7 +97,11 @@ impl Config {
         prior.within("sigma_deg", self.prior.sigma_deg, 1e-6, 180.0)?;
         self.online.validate("online")?;
         self.serve.validate("serve")?;
-        self.point.validate("point")
+        self.point.validate("point")?;
+        for (vehicle, settings) in &self.vehicles {
+            settings.validate(&format!("vehicles.{vehicle}"))?;
+        }
+        Ok(())
     }
 
     /// The access-control table protects the keys of this file's namespace unless it

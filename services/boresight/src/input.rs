@@ -25,6 +25,54 @@ pub enum InputKind {
     Tlog,
     /// An MCAP recording (`boresight record`, `convert --to mcap`).
     Mcap,
+    /// A PX4 ULog.
+    Ulog,
+    /// An ArduPilot DataFlash log.
+    DataFlash,
+    /// A ROS 2 bag (rosbag2 MCAP, or its directory).
+    Ros2Bag,
+    /// A GPX 1.1 track.
+    Gpx,
+    /// NMEA 0183 sentences.
+    Nmea,
+}
+
+impl InputKind {
+    /// Every kind, in `--format`'s order.
+    pub const ALL: [InputKind; 8] = [
+        Self::Jsonl,
+        Self::Mcap,
+        Self::Tlog,
+        Self::Ulog,
+        Self::DataFlash,
+        Self::Ros2Bag,
+        Self::Gpx,
+        Self::Nmea,
+    ];
+
+    /// The name `--format` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Jsonl => "jsonl",
+            Self::Mcap => "mcap",
+            Self::Tlog => "tlog",
+            Self::Ulog => "ulog",
+            Self::DataFlash => "dataflash",
+            Self::Ros2Bag => "ros2",
+            Self::Gpx => "gpx",
+            Self::Nmea => "nmea",
+        }
+    }
+
+    /// A `--format` name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// Whether the file holds one vehicle, named by the caller (`ID=PATH` or the stem).
+    pub fn is_single_vehicle(self) -> bool {
+        matches!(self, Self::Ulog | Self::DataFlash | Self::Gpx | Self::Nmea)
+    }
 }
 
 /// A recorded flight in log format v1, with what was unusable in it.
@@ -181,12 +229,39 @@ pub fn load_bridge_config(path: &Path) -> anyhow::Result<BridgeConfig> {
     Ok(config)
 }
 
-/// MCAP by its magic bytes, whatever the name; then `.tlog` by extension; `.jsonl`/`.json`
-/// by extension; otherwise by content: a file whose first byte is not JSON and whose ninth
-/// byte is a MAVLink start marker (0xFD or 0xFE, after the 8-byte timestamp) is a tlog.
+/// Finds a file's format from its content, whatever its name: a directory is a ROS 2
+/// bag; then magic bytes (MCAP — a ROS 2 bag when its header's profile is `ros2`, else a
+/// boresight recording —, ULog, DataFlash); then `.tlog` by extension; then text: XML with
+/// a `<gpx` element, NMEA (a first line `$` + talker and sentence), else JSON Lines. A
+/// file whose first byte is not JSON and whose ninth byte is a MAVLink start marker (0xFD
+/// or 0xFE, after the 8-byte timestamp) is a tlog.
 pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
-    if boresight_record::is_mcap(path).with_context(|| format!("cannot open {}", path.display()))? {
-        return Ok(InputKind::Mcap);
+    if path.is_dir() {
+        return Ok(InputKind::Ros2Bag);
+    }
+    let mut head = [0u8; 1024];
+    let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        }
+    }
+    let head = &head[..got];
+    if head.starts_with(b"\x89MCAP0\r\n") {
+        return Ok(if mcap_profile(head) == Some(&b"ros2"[..]) {
+            InputKind::Ros2Bag
+        } else {
+            InputKind::Mcap
+        });
+    }
+    if head.starts_with(b"ULog\x01\x12\x35") {
+        return Ok(InputKind::Ulog);
+    }
+    if head.starts_with(&[0xA3, 0x95, 0x80]) {
+        return Ok(InputKind::DataFlash);
     }
     match path
         .extension()
@@ -198,22 +273,22 @@ pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
         Some("jsonl" | "json") => return Ok(InputKind::Jsonl),
         _ => {}
     }
-    let mut head = [0u8; 9];
-    let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut got = 0;
-    while got < head.len() {
-        match file.read(&mut head[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
-        }
+    let text = head.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(head);
+    let first = text.iter().position(|b| !b.is_ascii_whitespace());
+    let rest = first.map_or(&text[..0], |i| &text[i..]);
+    if rest.starts_with(b"<") && rest.windows(4).any(|w| w == b"<gpx") {
+        return Ok(InputKind::Gpx);
     }
-    let looks_json = head[..got]
-        .iter()
-        .find(|b| !b.is_ascii_whitespace())
-        .is_none_or(|&b| b == b'{');
+    if rest.first() == Some(&b'$')
+        && rest.len() >= 7
+        && rest[1..6].iter().all(u8::is_ascii_alphanumeric)
+        && rest[6] == b','
+    {
+        return Ok(InputKind::Nmea);
+    }
+    let looks_json = rest.first().is_none_or(|&b| b == b'{');
     Ok(
-        if !looks_json && got == 9 && matches!(head[8], 0xFD | 0xFE) {
+        if !looks_json && head.len() >= 9 && matches!(head[8], 0xFD | 0xFE) {
             InputKind::Tlog
         } else {
             InputKind::Jsonl
@@ -221,10 +296,30 @@ pub fn detect(path: &Path) -> anyhow::Result<InputKind> {
     )
 }
 
+/// The profile string of an MCAP header record (opcode 0x01 right after the magic).
+fn mcap_profile(head: &[u8]) -> Option<&[u8]> {
+    let record = head.get(8..)?;
+    if *record.first()? != 0x01 {
+        return None;
+    }
+    let len = u32::from_le_bytes(record.get(9..13)?.try_into().ok()?) as usize;
+    record.get(13..13 + len)
+}
+
 /// Reads `path` as log format v1. A tlog needs the bridge configuration (which system is
 /// which vehicle, the camera, what each gimbal's quaternion means).
 pub fn load(path: &Path, mavlink_config: Option<&Path>) -> anyhow::Result<(InputKind, Loaded)> {
     let kind = detect(path)?;
+    Ok((kind, load_as(kind, path, mavlink_config)?))
+}
+
+/// Reads `path` as a file of `kind` (log format v1, a recording or a tlog; the outside
+/// formats stream through [`crate::sources`]).
+pub fn load_as(
+    kind: InputKind,
+    path: &Path,
+    mavlink_config: Option<&Path>,
+) -> anyhow::Result<Loaded> {
     let loaded = match kind {
         InputKind::Jsonl => load_jsonl(path)?,
         InputKind::Mcap => load_mcap(path)?,
@@ -238,8 +333,13 @@ pub fn load(path: &Path, mavlink_config: Option<&Path>) -> anyhow::Result<(Input
             })?;
             load_tlog(path, load_bridge_config(config_path)?)?
         }
+        other => anyhow::bail!(
+            "{}: a {} file is read through the inputs of calibrate, convert and replay",
+            path.display(),
+            other.name()
+        ),
     };
-    Ok((kind, loaded))
+    Ok(loaded)
 }
 
 /// Reads a log format v1 file whole (bad lines counted, the first [`MAX_REPORTED`]

@@ -7,6 +7,7 @@ pub mod config;
 pub mod convert;
 #[cfg(feature = "demo")]
 pub mod demo;
+pub mod formats;
 pub mod input;
 pub mod mavlink;
 pub mod point;
@@ -15,6 +16,7 @@ pub mod record;
 pub mod replay;
 pub mod router;
 pub mod serve;
+pub mod sources;
 pub mod spill;
 pub mod status;
 pub mod view;

@@ -4,7 +4,7 @@
 //! from a flight.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -22,8 +22,9 @@ use crate::{runtime, terminated, vehicle_args};
 /// Arguments of the subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log file (log format v1, or an MCAP recording).
-    pub log: PathBuf,
+    /// The inputs (any format `calibrate` reads), merged in GNSS-time order.
+    #[command(flatten)]
+    pub input: crate::sources::InputArgs,
     /// Time scale (2 = twice as fast as recorded).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -42,7 +43,19 @@ pub struct Args {
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let config = Config::load_or_default(args.config.as_deref())?;
     let vehicles = vehicle_args(&args.vehicles)?;
-    let (messages, bad) = load_log(&args.log)?;
+    let inputs = args.input.open()?;
+    let (messages, read) = inputs.load(&config)?;
+    for line in &read.report {
+        eprintln!("{line}");
+    }
+    if messages.is_empty() {
+        anyhow::bail!(
+            "nothing to replay: {} holds no usable message ({} bad records)",
+            inputs.describe(),
+            read.bad
+        );
+    }
+    let bad = read.bad;
     let stop = Arc::new(AtomicBool::new(false));
     let rt = runtime()?;
     {
@@ -87,25 +100,6 @@ pub struct ReplayStats {
     pub zenoh_fixes: u64,
     /// Lines of the log that were skipped.
     pub bad_lines: usize,
-}
-
-/// Reads a log (or an MCAP recording, by its magic), reporting bad lines on stderr; the
-/// good messages sorted by stamp.
-pub fn load_log(path: &Path) -> anyhow::Result<(Vec<Message>, usize)> {
-    if crate::input::detect(path)? == crate::input::InputKind::Mcap {
-        let loaded = crate::input::load_mcap(path)?;
-        for line in &loaded.report {
-            eprintln!("{line}");
-        }
-        return Ok((loaded.messages, loaded.bad));
-    }
-    let loaded = crate::input::load_jsonl(path)?;
-    for line in &loaded.report {
-        eprintln!("{line}");
-    }
-    let mut messages = loaded.messages;
-    messages.sort_by_key(Message::stamp_ns);
-    Ok((messages, loaded.bad))
 }
 
 /// Publishes `messages` in real time (scaled by `speed`) until done or `stop`.

@@ -69,6 +69,37 @@ impl VehicleSettings {
         })
     }
 
+    /// Refuses a value outside its range, naming its key under `prefix`
+    /// (`"vehicles.uav-1"`).
+    pub fn validate(
+        &self,
+        prefix: &str,
+    ) -> Result<(), boresight_schemas::settings::InvalidSetting> {
+        let t = boresight_schemas::settings::Table::new(prefix);
+        if let Some(arm) = self.lever_arm_m {
+            for (i, v) in arm.iter().enumerate() {
+                t.within(&format!("lever_arm_m[{i}]"), *v, -100.0, 100.0)?;
+            }
+        }
+        if let Some(f) = self.focal_length_m {
+            t.within("focal_length_m", f, 1e-5, 10.0)?;
+        }
+        if let Some(pitch) = self.pixel_pitch_m {
+            for (i, v) in pitch.iter().enumerate() {
+                t.within(&format!("pixel_pitch_m[{i}]"), *v, 1e-8, 1e-3)?;
+            }
+        }
+        if let Some([w, h]) = self.resolution_px {
+            t.at_least("resolution_px[0]", u64::from(w), 1)?;
+            t.at_least("resolution_px[1]", u64::from(h), 1)?;
+            if let Some([u, v]) = self.principal_point_px {
+                t.within("principal_point_px[0]", u, -0.5, f64::from(w) - 0.5)?;
+                t.within("principal_point_px[1]", v, -0.5, f64::from(h) - 0.5)?;
+            }
+        }
+        Ok(())
+    }
+
     /// The gimbal's kind, or the sentence that says how to give it.
     pub fn gimbal_kind(
         &self,
