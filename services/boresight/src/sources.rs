@@ -115,7 +115,7 @@ impl InputArgs {
             let (id, path) = split_input(arg);
             let id = id.unwrap_or_else(|| stem_of(&path));
             if !path.exists() {
-                bail!("{}: no such file", path.display());
+                bail!("cannot open {}: no such file or directory", path.display());
             }
             if inputs.iter().any(|i| i.id == id) {
                 bail!("two inputs are named {id}: give one of them an id of its own (ID=PATH)");
