@@ -22,6 +22,29 @@ pub struct VehicleMount {
     pub stamp_gnss_ns: u64,
 }
 
+impl VehicleMount {
+    /// The mount of a converged calibration (`None` while it is not converged, or when its
+    /// quaternion is not finite and non-zero), with the vehicle's lever arm from its
+    /// settings.
+    pub fn from_calibration(
+        calibration: &boresight_schemas::Calibration,
+        lever_arm_body_m: Vector3<f64>,
+    ) -> Option<Self> {
+        let [w, x, y, z] = calibration.pod_from_body_wxyz;
+        let q = nalgebra::Quaternion::new(w, x, y, z);
+        let norm = q.norm();
+        if !calibration.converged || !norm.is_finite() || norm < 0.5 {
+            return None;
+        }
+        Some(Self {
+            vehicle: calibration.vehicle.clone(),
+            pod_from_body: UnitQuaternion::from_quaternion(q),
+            lever_arm_body_m,
+            stamp_gnss_ns: calibration.stamp_ns,
+        })
+    }
+}
+
 /// A mount whose stamp cannot be ROS time (before 1970 + 18 s or after 2038).
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("vehicle {0}: stamp {1} ns is outside ROS time")]
@@ -110,6 +133,20 @@ mod tests {
         let mut early = mount("uav-1", 0.0);
         early.stamp_gnss_ns = 1;
         assert!(transform("", &early).is_err());
+    }
+
+    #[test]
+    fn only_converged_calibrations_are_mounts() {
+        let mut c = crate::diagnostics::tests::calibration("uav-1");
+        c.pod_from_body_wxyz = [0.5f64.cos(), 0.0, 0.0, 0.5f64.sin()];
+        let m = VehicleMount::from_calibration(&c, Vector3::zeros()).unwrap();
+        assert!((m.pod_from_body.angle() - 1.0).abs() < 1e-12);
+        assert_eq!(m.stamp_gnss_ns, c.stamp_ns);
+        c.pod_from_body_wxyz = [f64::NAN, 0.0, 0.0, 0.0];
+        assert!(VehicleMount::from_calibration(&c, Vector3::zeros()).is_none());
+        c.pod_from_body_wxyz = [1.0, 0.0, 0.0, 0.0];
+        c.converged = false;
+        assert!(VehicleMount::from_calibration(&c, Vector3::zeros()).is_none());
     }
 
     #[test]
