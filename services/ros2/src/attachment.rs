@@ -56,8 +56,9 @@ impl Attachment {
 
     /// Reads the 33 bytes back; anything else is refused.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, AttachmentError> {
-        let bytes: &[u8; ATTACHMENT_LEN] =
-            bytes.try_into().map_err(|_| AttachmentError::Length(bytes.len()))?;
+        let bytes: &[u8; ATTACHMENT_LEN] = bytes
+            .try_into()
+            .map_err(|_| AttachmentError::Length(bytes.len()))?;
         if bytes[16] != 16 {
             return Err(AttachmentError::GidLength(bytes[16]));
         }
@@ -84,7 +85,11 @@ mod tests {
     #[test]
     fn bytes_follow_the_design_document() {
         let gid: [u8; 16] = core::array::from_fn(|i| 0xA0 + i as u8);
-        let a = Attachment { sequence_number: 1, source_timestamp_ns: 1_704_067_200_000_000_000, source_gid: gid };
+        let a = Attachment {
+            sequence_number: 1,
+            source_timestamp_ns: 1_704_067_200_000_000_000,
+            source_gid: gid,
+        };
         let b = a.to_bytes();
         assert_eq!(&b[..8], &[1, 0, 0, 0, 0, 0, 0, 0]);
         // 1 704 067 200 s × 10⁹ = 0x17A6_1017_0165_0000, least significant byte first.
@@ -96,9 +101,20 @@ mod tests {
 
     #[test]
     fn malformed_attachments_are_refused() {
-        assert_eq!(Attachment::from_bytes(&[0; 32]), Err(AttachmentError::Length(32)));
-        let mut b = Attachment { sequence_number: 7, source_timestamp_ns: 1, source_gid: [0; 16] }.to_bytes();
+        assert_eq!(
+            Attachment::from_bytes(&[0; 32]),
+            Err(AttachmentError::Length(32))
+        );
+        let mut b = Attachment {
+            sequence_number: 7,
+            source_timestamp_ns: 1,
+            source_gid: [0; 16],
+        }
+        .to_bytes();
         b[16] = 15;
-        assert_eq!(Attachment::from_bytes(&b), Err(AttachmentError::GidLength(15)));
+        assert_eq!(
+            Attachment::from_bytes(&b),
+            Err(AttachmentError::GidLength(15))
+        );
     }
 }

@@ -82,7 +82,9 @@ struct Writer {
 
 impl Writer {
     fn new() -> Self {
-        Self { buf: CDR_LE_HEADER.to_vec() }
+        Self {
+            buf: CDR_LE_HEADER.to_vec(),
+        }
     }
 
     fn align(&mut self, n: usize) {
@@ -176,7 +178,10 @@ mod tests {
     #[test]
     fn tf_message_layout() {
         let t = TransformStamped {
-            header: Header { stamp: Time { sec: 2, nanosec: 3 }, frame_id: "a".into() },
+            header: Header {
+                stamp: Time { sec: 2, nanosec: 3 },
+                frame_id: "a".into(),
+            },
             child_frame_id: "bc".into(),
             translation_m: [1.0, 2.0, 3.0],
             rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
@@ -201,13 +206,19 @@ mod tests {
 
     #[test]
     fn diagnostic_array_layout() {
-        let h = Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: String::new() };
+        let h = Header {
+            stamp: Time { sec: 1, nanosec: 0 },
+            frame_id: String::new(),
+        };
         let s = DiagnosticStatus {
             level: 2,
             name: "n".into(),
             message: "m".into(),
             hardware_id: "h".into(),
-            values: vec![KeyValue { key: "k".into(), value: "v".into() }],
+            values: vec![KeyValue {
+                key: "k".into(),
+                value: "v".into(),
+            }],
         };
         let b = diagnostic_array(&h, &[s]).unwrap();
         let mut want = vec![0, 1, 0, 0];
@@ -236,7 +247,10 @@ mod tests {
 
     #[test]
     fn nul_in_a_string_is_refused() {
-        let h = Header { stamp: Time::default(), frame_id: "a\0b".into() };
+        let h = Header {
+            stamp: Time::default(),
+            frame_id: "a\0b".into(),
+        };
         assert!(matches!(diagnostic_array(&h, &[]), Err(CdrError::Nul(_))));
     }
 }

@@ -91,8 +91,11 @@ fn deg(rad: f64) -> String {
 pub fn vehicle_status(v: &VehicleDiagnostic<'_>) -> DiagnosticStatus {
     let c = v.calibration;
     let state = CalibrationState::of(c, v.conflict);
-    let targets: Vec<String> =
-        c.targets.iter().map(|t| format!("{} ({})", t.target, t.observations)).collect();
+    let targets: Vec<String> = c
+        .targets
+        .iter()
+        .map(|t| format!("{} ({})", t.target, t.observations))
+        .collect();
     let mut message = state.as_str().to_owned();
     if !c.suspect_targets.is_empty() {
         let s: Vec<&str> = c.suspect_targets.iter().map(|t| t.as_str()).collect();
@@ -104,7 +107,10 @@ pub fn vehicle_status(v: &VehicleDiagnostic<'_>) -> DiagnosticStatus {
         let s: Vec<&str> = status.lost_targets.iter().map(|t| t.as_str()).collect();
         message.push_str(&format!("; lost targets: {}", s.join(", ")));
     }
-    let kv = |key: &str, value: String| KeyValue { key: key.to_owned(), value };
+    let kv = |key: &str, value: String| KeyValue {
+        key: key.to_owned(),
+        value,
+    };
     DiagnosticStatus {
         level: state.level(),
         name: format!("boresight: {}", c.vehicle),
@@ -137,7 +143,11 @@ pub(crate) mod tests {
             yaw_rad: 2f64.to_radians(),
             pitch_rad: -1.5f64.to_radians(),
             roll_rad: 0.25f64.to_radians(),
-            sigma_rad: [0.01f64.to_radians(), 0.02f64.to_radians(), 0.5f64.to_radians()],
+            sigma_rad: [
+                0.01f64.to_radians(),
+                0.02f64.to_radians(),
+                0.5f64.to_radians(),
+            ],
             observable: true,
             held_axis_body: None,
             converged: true,
@@ -147,8 +157,14 @@ pub(crate) mod tests {
             statistical_yaw_rad: 0.0,
             statistical_pitch_rad: 0.0,
             targets: vec![
-                TargetCount { target: VehicleId::new("uav-2").unwrap(), observations: 1000 },
-                TargetCount { target: VehicleId::new("uav-3").unwrap(), observations: 234 },
+                TargetCount {
+                    target: VehicleId::new("uav-2").unwrap(),
+                    observations: 1000,
+                },
+                TargetCount {
+                    target: VehicleId::new("uav-3").unwrap(),
+                    observations: 234,
+                },
             ],
             suspect_targets: vec![],
         }
@@ -157,11 +173,20 @@ pub(crate) mod tests {
     #[test]
     fn a_converged_vehicle_is_ok_with_every_value() {
         let c = calibration("uav-1");
-        let s = vehicle_status(&VehicleDiagnostic { calibration: &c, status: None, conflict: false });
+        let s = vehicle_status(&VehicleDiagnostic {
+            calibration: &c,
+            status: None,
+            conflict: false,
+        });
         assert_eq!(s.level, level::OK);
         assert_eq!(s.name, "boresight: uav-1");
         assert_eq!(s.hardware_id, "uav-1");
-        let get = |k: &str| s.values.iter().find(|kv| kv.key == k).map(|kv| kv.value.as_str());
+        let get = |k: &str| {
+            s.values
+                .iter()
+                .find(|kv| kv.key == k)
+                .map(|kv| kv.value.as_str())
+        };
         assert_eq!(get("yaw_deg"), Some("2.0000"));
         assert_eq!(get("pitch_deg"), Some("-1.5000"));
         assert_eq!(get("roll_deg"), Some("0.2500"));
@@ -178,7 +203,12 @@ pub(crate) mod tests {
     fn levels_follow_the_state() {
         let mut c = calibration("uav-1");
         let level_of = |c: &Calibration, conflict| {
-            vehicle_status(&VehicleDiagnostic { calibration: c, status: None, conflict }).level
+            vehicle_status(&VehicleDiagnostic {
+                calibration: c,
+                status: None,
+                conflict,
+            })
+            .level
         };
         assert_eq!(level_of(&c, true), level::ERROR);
         c.converged = false;

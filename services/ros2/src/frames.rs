@@ -86,7 +86,12 @@ mod tests {
         let psi = 2f64.to_radians();
         let pod_from_body = UnitQuaternion::from_rotation_matrix(&rz_frame(psi));
         let q = pod_mount_in_base_link(&pod_from_body);
-        let want = [0.0, 0.0, -(1f64.to_radians()).sin(), (1f64.to_radians()).cos()];
+        let want = [
+            0.0,
+            0.0,
+            -(1f64.to_radians()).sin(),
+            (1f64.to_radians()).cos(),
+        ];
         let got = [q.i, q.j, q.k, q.w];
         let sign = if got[3] < 0.0 { -1.0 } else { 1.0 };
         for (g, w) in got.iter().zip(want) {
@@ -104,7 +109,8 @@ mod tests {
         let theta = 3f64.to_radians();
         let (s, c) = theta.sin_cos();
         // MODEL.md's Ry(θ) = [[c, 0, −s], [0, 1, 0], [s, 0, c]].
-        let ry = Rotation3::from_matrix_unchecked(Matrix3::new(c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, c));
+        let ry =
+            Rotation3::from_matrix_unchecked(Matrix3::new(c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, c));
         let q = pod_mount_in_base_link(&UnitQuaternion::from_rotation_matrix(&ry));
         // Pod forward in FRD: (c, 0, −s) — up is −z (down). In FLU: (c, 0, +s), up.
         let x = q * Vector3::x();

@@ -70,7 +70,9 @@ pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 pub const DIAGNOSTIC_ARRAY: &str = "diagnostic_msgs/msg/DiagnosticArray";
 
 /// The config file's `[ros2]` table.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+///
+/// Every key is optional: `enabled = false`, `domain_id = 0`, `frame_prefix = ""`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Ros2Settings {
     /// Publish to ROS 2 at all (off by default).
@@ -79,12 +81,6 @@ pub struct Ros2Settings {
     pub domain_id: u32,
     /// Put before every frame name, e.g. `"swarm/"` for `swarm/uav-1/base_link` (empty).
     pub frame_prefix: String,
-}
-
-impl Default for Ros2Settings {
-    fn default() -> Self {
-        Self { enabled: false, domain_id: 0, frame_prefix: String::new() }
-    }
 }
 
 /// What the publisher is in the ROS graph.
@@ -118,7 +114,14 @@ mod tests {
     #[test]
     fn settings_default_to_off_domain_0_no_prefix() {
         let s: Ros2Settings = toml::from_str("").unwrap();
-        assert_eq!(s, Ros2Settings { enabled: false, domain_id: 0, frame_prefix: String::new() });
+        assert_eq!(
+            s,
+            Ros2Settings {
+                enabled: false,
+                domain_id: 0,
+                frame_prefix: String::new()
+            }
+        );
         let s: Ros2Settings = toml::from_str("enabled = true\ndomain_id = 7").unwrap();
         assert!(s.enabled);
         assert_eq!(s.domain_id, 7);

@@ -31,9 +31,7 @@ pub enum NameError {
 pub fn dds_type_name(ros_type: &str) -> Result<String, NameError> {
     let mut parts = ros_type.split('/');
     match (parts.next(), parts.next(), parts.next(), parts.next()) {
-        (Some(package), Some("msg"), Some(name), None)
-            if is_plain(package) && is_plain(name) =>
-        {
+        (Some(package), Some("msg"), Some(name), None) if is_plain(package) && is_plain(name) => {
             Ok(format!("{package}::msg::dds_::{name}_"))
         }
         _ => Err(NameError::NotAMessageType(ros_type.to_owned())),
@@ -49,8 +47,14 @@ fn is_plain(s: &str) -> bool {
 fn check_name(name: &str) -> Result<(), NameError> {
     let ok = !name.is_empty()
         && !name.contains("//")
-        && name.chars().all(|c| c.is_ascii_graphic() && !matches!(c, '*' | '$' | '?' | '#' | '%'));
-    if ok { Ok(()) } else { Err(NameError::BadName(name.to_owned())) }
+        && name
+            .chars()
+            .all(|c| c.is_ascii_graphic() && !matches!(c, '*' | '$' | '?' | '#' | '%'));
+    if ok {
+        Ok(())
+    } else {
+        Err(NameError::BadName(name.to_owned()))
+    }
 }
 
 /// The data key expression `<domain_id>/<topic>/<dds type>/<type hash>`, the topic's
@@ -111,11 +115,17 @@ pub struct Qos {
 impl Qos {
     /// `/tf_static` as tf2_ros's `StaticBroadcasterQoS` sets it: RELIABLE,
     /// TRANSIENT_LOCAL, KEEP_LAST 1.
-    pub const TF_STATIC: Qos =
-        Qos { reliability: Reliability::Reliable, durability: Durability::TransientLocal, depth: 1 };
+    pub const TF_STATIC: Qos = Qos {
+        reliability: Reliability::Reliable,
+        durability: Durability::TransientLocal,
+        depth: 1,
+    };
     /// `/diagnostics`: RELIABLE, VOLATILE, KEEP_LAST 1 (diagnostic_updater's depth).
-    pub const DIAGNOSTICS: Qos =
-        Qos { reliability: Reliability::Reliable, durability: Durability::Volatile, depth: 1 };
+    pub const DIAGNOSTICS: Qos = Qos {
+        reliability: Reliability::Reliable,
+        durability: Durability::Volatile,
+        depth: 1,
+    };
 }
 
 /// rmw_zenoh's default depth (`RMW_ZENOH_DEFAULT_HISTORY_DEPTH`).
@@ -216,7 +226,10 @@ pub fn publisher_token(
     check_identity(node)?;
     check_name(&topic.topic)?;
     if !is_plain(&topic.dds_type.replace("::", "_")) || !is_plain(&topic.type_hash) {
-        return Err(NameError::BadName(format!("{}/{}", topic.dds_type, topic.type_hash)));
+        return Err(NameError::BadName(format!(
+            "{}/{}",
+            topic.dds_type, topic.type_hash
+        )));
     }
     Ok(format!(
         "{ADMIN_SPACE}/{}/{}/{}/{}/MP/{}/{}/{}/{}/{}/{}/{}",
@@ -292,7 +305,11 @@ mod tests {
                 topic: "/chatter".into(),
                 dds_type: "std_msgs::msg::dds_::String_".into(),
                 type_hash: STRING_HASH.into(),
-                qos: Qos { reliability: Reliability::Reliable, durability: Durability::Volatile, depth: 7 },
+                qos: Qos {
+                    reliability: Reliability::Reliable,
+                    durability: Durability::Volatile,
+                    depth: 7,
+                },
             },
         )
         .unwrap();
@@ -316,8 +333,11 @@ mod tests {
         // tf2_ros's static broadcaster as seen in rmw_zenoh captures: `:1:,1:,:,:,,`.
         assert_eq!(qos_key(&Qos::TF_STATIC), ":1:,1:,:,:,,");
         assert_eq!(qos_key(&Qos::DIAGNOSTICS), "::,1:,:,:,,");
-        let best_effort_default_depth =
-            Qos { reliability: Reliability::BestEffort, durability: Durability::Volatile, depth: 42 };
+        let best_effort_default_depth = Qos {
+            reliability: Reliability::BestEffort,
+            durability: Durability::Volatile,
+            depth: 42,
+        };
         assert_eq!(qos_key(&best_effort_default_depth), "2::,:,:,:,,");
     }
 

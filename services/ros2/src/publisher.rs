@@ -138,7 +138,11 @@ impl Ros2Publisher {
             name: config.node.clone(),
         };
         let node_token_key = names::node_token(&node)?;
-        let node_token = session.liveliness().declare_token(node_token_key.clone()).await.map_err(z)?;
+        let node_token = session
+            .liveliness()
+            .declare_token(node_token_key.clone())
+            .await
+            .map_err(z)?;
 
         let (tf_key, tf_token_key) = keys(&node, 1, "/tf_static", TF_MESSAGE, Qos::TF_STATIC)?;
         let tf_publisher = session
@@ -146,13 +150,19 @@ impl Ros2Publisher {
             .reliability(Reliability::Reliable)
             .congestion_control(CongestionControl::Drop)
             .cache(CacheConfig::default().max_samples(Qos::TF_STATIC.depth as usize))
-            .sample_miss_detection(MissDetectionConfig::default().sporadic_heartbeat(HEARTBEAT_PERIOD))
+            .sample_miss_detection(
+                MissDetectionConfig::default().sporadic_heartbeat(HEARTBEAT_PERIOD),
+            )
             .publisher_detection()
             .await
             .map_err(z)?;
         let tf = Endpoint {
             gid: names::gid(&tf_token_key),
-            _token: session.liveliness().declare_token(tf_token_key.clone()).await.map_err(z)?,
+            _token: session
+                .liveliness()
+                .declare_token(tf_token_key.clone())
+                .await
+                .map_err(z)?,
             key: tf_key,
             token_key: tf_token_key,
             sequence_number: 0,
@@ -168,7 +178,11 @@ impl Ros2Publisher {
             .map_err(z)?;
         let diagnostics = Endpoint {
             gid: names::gid(&d_token_key),
-            _token: session.liveliness().declare_token(d_token_key.clone()).await.map_err(z)?,
+            _token: session
+                .liveliness()
+                .declare_token(d_token_key.clone())
+                .await
+                .map_err(z)?,
             key: d_key,
             token_key: d_token_key,
             sequence_number: 0,
@@ -225,14 +239,21 @@ impl Ros2Publisher {
             match tf::transform(&self.config.frame_prefix, m) {
                 Ok(t) => transforms.push(t),
                 Err(e) => {
-                    self.counters.vehicles_refused.fetch_add(1, Ordering::Relaxed);
+                    self.counters
+                        .vehicles_refused
+                        .fetch_add(1, Ordering::Relaxed);
                     tracing::warn!("ros2: {e}; left out of /tf_static");
                 }
             }
         }
         let payload = cdr::tf_message(&transforms)?;
         let attachment = self.tf.next_attachment();
-        if let Err(e) = self.tf_publisher.put(payload).attachment(attachment.to_vec()).await {
+        if let Err(e) = self
+            .tf_publisher
+            .put(payload)
+            .attachment(attachment.to_vec())
+            .await
+        {
             self.counters.put_failures.fetch_add(1, Ordering::Relaxed);
             return Err(z(e));
         }
@@ -243,17 +264,30 @@ impl Ros2Publisher {
 
     /// Sends one `DiagnosticArray` with a status per vehicle, stamped with the wall clock
     /// (UTC). Call it once a second.
-    pub async fn publish_diagnostics(&mut self, vehicles: &[VehicleDiagnostic<'_>]) -> Result<(), Ros2Error> {
+    pub async fn publish_diagnostics(
+        &mut self,
+        vehicles: &[VehicleDiagnostic<'_>],
+    ) -> Result<(), Ros2Error> {
         let now_ns = u64::try_from(wall_clock_ns()).unwrap_or(0);
-        let header = Header { stamp: crate::frames::ros_time(now_ns).unwrap_or_default(), frame_id: String::new() };
+        let header = Header {
+            stamp: crate::frames::ros_time(now_ns).unwrap_or_default(),
+            frame_id: String::new(),
+        };
         let status: Vec<_> = vehicles.iter().map(diagnostics::vehicle_status).collect();
         let payload = cdr::diagnostic_array(&header, &status)?;
         let attachment = self.diagnostics.next_attachment();
-        if let Err(e) = self.diagnostics_publisher.put(payload).attachment(attachment.to_vec()).await {
+        if let Err(e) = self
+            .diagnostics_publisher
+            .put(payload)
+            .attachment(attachment.to_vec())
+            .await
+        {
             self.counters.put_failures.fetch_add(1, Ordering::Relaxed);
             return Err(z(e));
         }
-        self.counters.diagnostics_sent.fetch_add(1, Ordering::Relaxed);
+        self.counters
+            .diagnostics_sent
+            .fetch_add(1, Ordering::Relaxed);
         Ok(())
     }
 }
@@ -272,7 +306,31 @@ fn keys(
     let token = names::publisher_token(
         node,
         entity_id,
-        &TopicIdentity { topic: topic.to_owned(), dds_type, type_hash, qos },
+        &TopicIdentity {
+            topic: topic.to_owned(),
+            dds_type,
+            type_hash,
+            qos,
+        },
     )?;
     Ok((key, token))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The hand-written 33 bytes equal zenoh-ext's own serialization of the tuple
+    /// `(i64, i64, [u8; 16])`, the C++ `Serializer` calls' Rust counterpart.
+    #[test]
+    fn attachment_equals_zenoh_ext_serialization() {
+        let gid: [u8; 16] = core::array::from_fn(|i| (i * 17) as u8);
+        let a = Attachment {
+            sequence_number: 42,
+            source_timestamp_ns: -7,
+            source_gid: gid,
+        };
+        let ext = zenoh_ext::z_serialize(&(42i64, -7i64, gid));
+        assert_eq!(ext.to_bytes().as_ref(), a.to_bytes().as_slice());
+    }
 }

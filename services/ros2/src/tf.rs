@@ -53,14 +53,20 @@ pub struct StampOutOfRange(pub VehicleId, pub u64);
 /// The transform of one vehicle: parent `<prefix><vehicle>/base_link`, child
 /// `<prefix><vehicle>/pod_mount`, rotation `C · pod_from_bodyᵀ · C`, translation the lever
 /// arm in FLU, stamp the newest frame in UTC.
-pub fn transform(frame_prefix: &str, m: &VehicleMount) -> Result<TransformStamped, StampOutOfRange> {
+pub fn transform(
+    frame_prefix: &str,
+    m: &VehicleMount,
+) -> Result<TransformStamped, StampOutOfRange> {
     let stamp = frames::gnss_to_utc_ns(m.stamp_gnss_ns)
         .and_then(frames::ros_time)
         .ok_or_else(|| StampOutOfRange(m.vehicle.clone(), m.stamp_gnss_ns))?;
     let q = frames::pod_mount_in_base_link(&m.pod_from_body);
     let t = frames::vector_frd_to_flu(&m.lever_arm_body_m);
     Ok(TransformStamped {
-        header: Header { stamp, frame_id: format!("{frame_prefix}{}/base_link", m.vehicle) },
+        header: Header {
+            stamp,
+            frame_id: format!("{frame_prefix}{}/base_link", m.vehicle),
+        },
         child_frame_id: format!("{frame_prefix}{}/pod_mount", m.vehicle),
         translation_m: [t.x, t.y, t.z],
         rotation_xyzw: [q.i, q.j, q.k, q.w],
@@ -87,9 +93,7 @@ impl TfThrottle {
     pub fn should_send(&self, now: Duration, mounts: &[VehicleMount]) -> bool {
         match &self.sent {
             None => !mounts.is_empty(),
-            Some((at, last)) => {
-                now.saturating_sub(*at) >= MIN_INTERVAL && changed(last, mounts)
-            }
+            Some((at, last)) => now.saturating_sub(*at) >= MIN_INTERVAL && changed(last, mounts),
         }
     }
 
@@ -129,7 +133,10 @@ mod tests {
         // 0.10 forward, 0.02 right, 0.15 down → 0.10 forward, −0.02 left, −0.15 up.
         assert_eq!(t.translation_m, [0.10, -0.02, -0.15]);
         // GNSS 1 704 067 218.5 s is UTC 1 704 067 200.5 s.
-        assert_eq!((t.header.stamp.sec, t.header.stamp.nanosec), (1_704_067_200, 500_000_000));
+        assert_eq!(
+            (t.header.stamp.sec, t.header.stamp.nanosec),
+            (1_704_067_200, 500_000_000)
+        );
         let mut early = mount("uav-1", 0.0);
         early.stamp_gnss_ns = 1;
         assert!(transform("", &early).is_err());

@@ -65,11 +65,19 @@ pub struct TypeDescription {
 }
 
 const fn f(name: &'static str, ty: FieldType) -> Field {
-    Field { name, ty, sequence: false }
+    Field {
+        name,
+        ty,
+        sequence: false,
+    }
 }
 
 const fn seq(name: &'static str, ty: FieldType) -> Field {
-    Field { name, ty, sequence: true }
+    Field {
+        name,
+        ty,
+        sequence: true,
+    }
 }
 
 /// The descriptions this crate publishes, and every type they refer to.
@@ -85,7 +93,10 @@ pub const DESCRIPTIONS: &[TypeDescription] = &[
             f("frame_id", FieldType::String),
         ],
     },
-    TypeDescription { name: "std_msgs/msg/String", fields: &[f("data", FieldType::String)] },
+    TypeDescription {
+        name: "std_msgs/msg/String",
+        fields: &[f("data", FieldType::String)],
+    },
     TypeDescription {
         name: "geometry_msgs/msg/Vector3",
         fields: &[
@@ -106,8 +117,14 @@ pub const DESCRIPTIONS: &[TypeDescription] = &[
     TypeDescription {
         name: "geometry_msgs/msg/Transform",
         fields: &[
-            f("translation", FieldType::Nested("geometry_msgs/msg/Vector3")),
-            f("rotation", FieldType::Nested("geometry_msgs/msg/Quaternion")),
+            f(
+                "translation",
+                FieldType::Nested("geometry_msgs/msg/Vector3"),
+            ),
+            f(
+                "rotation",
+                FieldType::Nested("geometry_msgs/msg/Quaternion"),
+            ),
         ],
     },
     TypeDescription {
@@ -115,12 +132,18 @@ pub const DESCRIPTIONS: &[TypeDescription] = &[
         fields: &[
             f("header", FieldType::Nested("std_msgs/msg/Header")),
             f("child_frame_id", FieldType::String),
-            f("transform", FieldType::Nested("geometry_msgs/msg/Transform")),
+            f(
+                "transform",
+                FieldType::Nested("geometry_msgs/msg/Transform"),
+            ),
         ],
     },
     TypeDescription {
         name: "tf2_msgs/msg/TFMessage",
-        fields: &[seq("transforms", FieldType::Nested("geometry_msgs/msg/TransformStamped"))],
+        fields: &[seq(
+            "transforms",
+            FieldType::Nested("geometry_msgs/msg/TransformStamped"),
+        )],
     },
     TypeDescription {
         name: "diagnostic_msgs/msg/KeyValue",
@@ -140,7 +163,10 @@ pub const DESCRIPTIONS: &[TypeDescription] = &[
         name: "diagnostic_msgs/msg/DiagnosticArray",
         fields: &[
             f("header", FieldType::Nested("std_msgs/msg/Header")),
-            seq("status", FieldType::Nested("diagnostic_msgs/msg/DiagnosticStatus")),
+            seq(
+                "status",
+                FieldType::Nested("diagnostic_msgs/msg/DiagnosticStatus"),
+            ),
         ],
     },
 ];
@@ -151,7 +177,10 @@ pub const DESCRIPTIONS: &[TypeDescription] = &[
 pub struct UnknownType(pub String);
 
 fn description(name: &str) -> Result<&'static TypeDescription, UnknownType> {
-    DESCRIPTIONS.iter().find(|d| d.name == name).ok_or_else(|| UnknownType(name.to_owned()))
+    DESCRIPTIONS
+        .iter()
+        .find(|d| d.name == name)
+        .ok_or_else(|| UnknownType(name.to_owned()))
 }
 
 fn write_description(out: &mut String, d: &TypeDescription) {
@@ -259,6 +288,9 @@ mod tests {
 
     #[test]
     fn unknown_types_are_an_error() {
-        assert_eq!(rihs01("nav_msgs/msg/Odometry"), Err(UnknownType("nav_msgs/msg/Odometry".into())));
+        assert_eq!(
+            rihs01("nav_msgs/msg/Odometry"),
+            Err(UnknownType("nav_msgs/msg/Odometry".into()))
+        );
     }
 }

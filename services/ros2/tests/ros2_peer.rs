@@ -44,7 +44,10 @@ fn calibration(vehicle: &str, q: &UnitQuaternion<f64>, stamp_ns: u64) -> Calibra
         observations_rejected: 0,
         statistical_yaw_rad: yaw,
         statistical_pitch_rad: pitch,
-        targets: vec![TargetCount { target: VehicleId::new("uav-2").unwrap(), observations: 321 }],
+        targets: vec![TargetCount {
+            target: VehicleId::new("uav-2").unwrap(),
+            observations: 321,
+        }],
         suspect_targets: vec![],
     }
 }
@@ -59,8 +62,12 @@ async fn a_late_ros2_listener_gets_the_calibration() {
 
     let mut config = zenoh::Config::default();
     config.insert_json5("mode", "\"peer\"").unwrap();
-    config.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]").unwrap();
-    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    config
+        .insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
+        .unwrap();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
     let session = tokio::time::timeout(Duration::from_secs(10), zenoh::open(config))
         .await
         .expect("zenoh opens in time")
@@ -76,7 +83,12 @@ async fn a_late_ros2_listener_gets_the_calibration() {
 
     let mut ros2 = Ros2Publisher::new(
         &session,
-        Ros2Config { domain_id: 0, frame_prefix: String::new(), node: "boresight".into(), namespace: "/".into() },
+        Ros2Config {
+            domain_id: 0,
+            frame_prefix: String::new(),
+            node: "boresight".into(),
+            namespace: "/".into(),
+        },
     )
     .await
     .unwrap();
@@ -87,9 +99,18 @@ async fn a_late_ros2_listener_gets_the_calibration() {
     let stamp_gnss_ns = 1_704_067_218_250_000_000u64;
     let cal = calibration("uav-1", &q, stamp_gnss_ns);
     let mount = VehicleMount::from_calibration(&cal, Vector3::new(0.30, 0.05, 0.20)).unwrap();
-    let before_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as i64;
-    assert_eq!(ros2.publish_tf(std::slice::from_ref(&mount)).await.unwrap(), TfOutcome::Sent(1));
-    assert_eq!(ros2.publish_tf(std::slice::from_ref(&mount)).await.unwrap(), TfOutcome::Unchanged);
+    let before_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64;
+    assert_eq!(
+        ros2.publish_tf(std::slice::from_ref(&mount)).await.unwrap(),
+        TfOutcome::Sent(1)
+    );
+    assert_eq!(
+        ros2.publish_tf(std::slice::from_ref(&mount)).await.unwrap(),
+        TfOutcome::Unchanged
+    );
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     // The listener starts after the publication.
@@ -97,7 +118,10 @@ async fn a_late_ros2_listener_gets_the_calibration() {
     let mut child = Command::new(&python)
         .arg(&script)
         .args(["--connect", &locator, "--domain", "0", "--timeout-s", "15"])
-        .arg(format!("--pod-from-body-wxyz={},{},{},{}", q.w, q.i, q.j, q.k))
+        .arg(format!(
+            "--pod-from-body-wxyz={},{},{},{}",
+            q.w, q.i, q.j, q.k
+        ))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -113,14 +137,23 @@ async fn a_late_ros2_listener_gets_the_calibration() {
             let _ = child.wait();
             panic!("the Python listener did not finish in 40 s");
         }
-        ros2.publish_diagnostics(&[VehicleDiagnostic { calibration: &cal, status: None, conflict: false }])
-            .await
-            .unwrap();
+        ros2.publish_diagnostics(&[VehicleDiagnostic {
+            calibration: &cal,
+            status: None,
+            conflict: false,
+        }])
+        .await
+        .unwrap();
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     let output = child.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "listener failed: {stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "listener failed: {stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    eprintln!("listener: {stdout}");
     let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
 
     // The key the listener built from rosbags' own hash received the sample.
@@ -131,9 +164,17 @@ async fn a_late_ros2_listener_gets_the_calibration() {
         "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
     );
     // The graph: the node and both publishers are in the liveliness tokens.
-    let tokens: Vec<&str> = out["tokens"].as_array().unwrap().iter().map(|t| t.as_str().unwrap()).collect();
+    let tokens: Vec<&str> = out["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
     let zid = session.zid().to_string();
-    assert!(tokens.contains(&format!("@ros2_lv/0/{zid}/0/0/NN/%/%/boresight").as_str()), "{tokens:?}");
+    assert!(
+        tokens.contains(&format!("@ros2_lv/0/{zid}/0/0/NN/%/%/boresight").as_str()),
+        "{tokens:?}"
+    );
     assert!(tokens.contains(&tf_token), "{tokens:?}");
     assert!(tokens.contains(&ros2.diagnostics_keys().1), "{tokens:?}");
     assert!(tf_token.ends_with("/:1:,1:,:,:,,"));
@@ -142,7 +183,10 @@ async fn a_late_ros2_listener_gets_the_calibration() {
     assert_eq!(out["attachment_len"], 33);
     assert_eq!(out["seq"], 1);
     let ts = out["source_timestamp_ns"].as_i64().unwrap();
-    assert!(ts >= before_ns && ts <= out["received_wall_ns"].as_i64().unwrap(), "{ts}");
+    assert!(
+        ts >= before_ns && ts <= out["received_wall_ns"].as_i64().unwrap(),
+        "{ts}"
+    );
     assert_eq!(out["gid_matches_token"], true);
     assert_eq!(out["gid_hex"].as_str().unwrap().len(), 32);
 
@@ -153,11 +197,21 @@ async fn a_late_ros2_listener_gets_the_calibration() {
     assert_eq!(t["child_frame_id"], "uav-1/pod_mount");
     let err = t["error_rad"].as_f64().unwrap();
     assert!(err < 1e-6, "rotation differs by {err} rad");
-    let ypr: Vec<f64> = t["yaw_pitch_roll_deg"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let ypr: Vec<f64> = t["yaw_pitch_roll_deg"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     for (got, want) in ypr.iter().zip([2.0, -1.5, 0.5]) {
         assert!((got - want).abs() < 1e-6, "{ypr:?}");
     }
-    let tr: Vec<f64> = t["translation_flu_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let tr: Vec<f64> = t["translation_flu_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     assert_eq!(tr, vec![0.30, -0.05, -0.20]);
     // GNSS …218.25 s is UTC …200.25 s.
     assert_eq!(t["stamp"], serde_json::json!([1_704_067_200, 250_000_000]));
