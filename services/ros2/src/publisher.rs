@@ -16,8 +16,11 @@
 //! * Every put carries the 33-byte attachment ([`crate::attachment`]) and a CDR
 //!   payload ([`crate::cdr`]).
 //!
-//! Nothing here answers queries itself: the cache's queryable is zenoh-ext's, which
-//! answers a selector of its key expression and ignores any other.
+//! Nothing here answers queries itself: the only queryable is the cache's, zenoh-ext's
+//! own, which reads its parameters (`_sn`, `_max`, `_time`) leniently — a malformed one
+//! counts as absent and the cache is answered as without it (tests/ros2_robust.rs). Such
+//! queries are therefore not refused, and not counted here: zenoh-ext does not expose
+//! them.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};

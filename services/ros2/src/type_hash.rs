@@ -257,9 +257,11 @@ mod tests {
         );
     }
 
-    /// As real rmw_zenoh publishers put it in their keys and tokens (`/tf`,
-    /// `/tf_static` captures of Jazzy nodes quoted in public projects, e.g. a
-    /// `static_transform_publisher` token `…/%tf_static/tf2_msgs::msg::dds_::TFMessage_/RIHS01_e369…/:1:,1:,:,:,,`).
+    /// As real Jazzy rmw_zenoh publishers put it in their keys and tokens (`/tf` and
+    /// `/tf_static` captures quoted in several public repositories, among them a
+    /// `static_transform_publisher` token ending
+    /// `%tf_static/tf2_msgs::msg::dds_::TFMessage_/RIHS01_e369…/:1:,1:,:,:,,`); rosbags'
+    /// own RIHS01 of its Jazzy and Humble typestores gives the same (tests/ros2_peer.rs).
     #[test]
     fn tf_message_hash_equals_the_published_one() {
         assert_eq!(
@@ -268,8 +270,8 @@ mod tests {
         );
     }
 
-    /// As captured from a Jazzy `/diagnostics` publisher (`ros2 topic info -v`) and
-    /// tabulated by public rmw_zenoh clients.
+    /// As captured from a Jazzy `/diagnostics` publisher (`ros2 topic info -v`, quoted
+    /// in public rmw_zenoh clients' type tables), and rosbags' RIHS01.
     #[test]
     fn diagnostic_array_hash_equals_the_published_one() {
         assert_eq!(
