@@ -36,6 +36,9 @@ pub struct Config {
     /// What the files of an exercise do not carry about each vehicle (`[vehicles.<id>]`:
     /// the gimbal's kind, the lever arm, the camera; docs/INPUTS.md).
     pub vehicles: BTreeMap<VehicleId, VehicleSettings>,
+    /// ROS 2 over rmw_zenoh: `/tf_static` and `/diagnostics` from the calibrator hosts
+    /// (docs/INTEGRATION.md).
+    pub ros2: boresight_ros2::Ros2Settings,
 }
 
 /// The prior, in degrees (the edge of the system).
@@ -137,6 +140,7 @@ impl Config {
             online: self.online(),
             prior: self.prior.to_prior(),
             zenoh: self.zenoh.clone(),
+            ros2: self.ros2.clone(),
         }
     }
 }

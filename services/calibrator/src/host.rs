@@ -53,6 +53,9 @@ pub enum HostError {
     /// A thread could not be started.
     #[error("cannot start a thread")]
     Thread(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// The ROS 2 publisher (`[ros2] enabled`) could not declare its topics.
+    #[error(transparent)]
+    Ros2(#[from] boresight_ros2::Ros2Error),
 }
 
 /// What a host did, when it stops.
@@ -81,6 +84,11 @@ struct Slot {
     geo_pub: TypedPublisher<Message>,
     latest: Latest,
     persisted_at: Option<Instant>,
+    /// The newest calibration and status published, and the lever arm of the vehicle's
+    /// own mount stream: what ROS 2 is told.
+    last_calibration: Option<Calibration>,
+    last_status: Option<Status>,
+    lever_arm_body_m: nalgebra::Vector3<f64>,
     _answering: Answering,
     _presence: Presence,
     touched: bool,
@@ -138,6 +146,10 @@ struct Loop {
     /// Bad geo payloads per vehicle key since the last tick, counted on zenoh's thread.
     bad_geo: Arc<Mutex<IdMap<u64>>>,
     processed_at: Instant,
+    /// `[ros2] enabled`: the converged mounts on `/tf_static`, every vehicle on
+    /// `/diagnostics`, over this host's own zenoh session (docs/INTEGRATION.md).
+    ros2: Option<boresight_ros2::Ros2Publisher>,
+    ros2_diagnostics_at: Option<Instant>,
 }
 
 /// Runs the calibrators of `vehicles` (plus `[serve] vehicles`; with fleet inputs and
@@ -174,7 +186,21 @@ pub async fn run(
         geo_in: None,
         bad_geo: Arc::default(),
         processed_at: Instant::now(),
+        ros2: None,
+        ros2_diagnostics_at: None,
     };
+    if config.ros2.enabled {
+        let publisher = boresight_ros2::Ros2Publisher::new(
+            bus.session(),
+            boresight_ros2::Ros2Config::from(&config.ros2),
+        )
+        .await?;
+        tracing::info!(
+            domain_id = config.ros2.domain_id,
+            "publishing to ROS 2 over rmw_zenoh: /tf_static, /diagnostics"
+        );
+        host.ros2 = Some(publisher);
+    }
     host.geo_in = Some({
         let tx = tx.clone();
         let dropped = dropped.clone();
@@ -301,6 +327,9 @@ impl Loop {
             _presence: self.bus.announce(&vehicle).await?,
             latest,
             persisted_at: None,
+            last_calibration: None,
+            last_status: None,
+            lever_arm_body_m: nalgebra::Vector3::zeros(),
             calibrator,
             touched: false,
         };
@@ -330,7 +359,13 @@ impl Loop {
                         None => continue,
                     };
                     match message {
-                        Ok(message) => self.own(k, &message, now).await?,
+                        Ok(message) => {
+                            if let Message::Mount(m) = &message {
+                                self.slots[k].lever_arm_body_m =
+                                    nalgebra::Vector3::from(m.lever_arm_m);
+                            }
+                            self.own(k, &message, now).await?
+                        }
                         Err(e) => self.slots[k].calibrator.on_own_bad(&e),
                     }
                 }
@@ -473,6 +508,14 @@ impl Loop {
                 publish_calibration(slot, cal).await?;
             }
             slot.status_pub.put(&tick.status).await?;
+            if self.ros2.is_some() {
+                let slot = &mut self.slots[k];
+                if let Some(cal) = &tick.calibration {
+                    slot.last_calibration = Some(cal.clone());
+                }
+                slot.last_status = Some(tick.status.clone());
+            }
+            let slot = &self.slots[k];
             if slot
                 .persisted_at
                 .is_none_or(|at| now.duration_since(at) >= persist_period)
@@ -486,7 +529,52 @@ impl Loop {
                 self.unfollow(k, target);
             }
         }
+        self.publish_ros2(now).await;
         Ok(())
+    }
+
+    /// The converged mounts on `/tf_static` (the publisher sends only what changed, at
+    /// most once a second) and every vehicle on `/diagnostics` once a second. A failed
+    /// put is counted by the publisher and logged; it never stops the calibrators.
+    async fn publish_ros2(&mut self, now: Instant) {
+        let Some(ros2) = self.ros2.as_mut() else {
+            return;
+        };
+        let mounts: Vec<boresight_ros2::tf::VehicleMount> = self
+            .slots
+            .iter()
+            .filter_map(|s| {
+                s.last_calibration.as_ref().and_then(|c| {
+                    boresight_ros2::tf::VehicleMount::from_calibration(c, s.lever_arm_body_m)
+                })
+            })
+            .collect();
+        if let Err(e) = ros2.publish_tf(&mounts).await {
+            tracing::warn!("ROS 2 /tf_static: {e}");
+        }
+        if self
+            .ros2_diagnostics_at
+            .is_some_and(|at| now.duration_since(at) < Duration::from_secs(1))
+        {
+            return;
+        }
+        self.ros2_diagnostics_at = Some(now);
+        let vehicles: Vec<boresight_ros2::diagnostics::VehicleDiagnostic<'_>> = self
+            .slots
+            .iter()
+            .filter_map(|s| {
+                s.last_calibration.as_ref().map(|calibration| {
+                    boresight_ros2::diagnostics::VehicleDiagnostic {
+                        calibration,
+                        status: s.last_status.as_ref(),
+                        conflict: false,
+                    }
+                })
+            })
+            .collect();
+        if let Err(e) = ros2.publish_diagnostics(&vehicles).await {
+            tracing::warn!("ROS 2 /diagnostics: {e}");
+        }
     }
 
     async fn finish(&mut self) -> Result<(), HostError> {

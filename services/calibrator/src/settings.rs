@@ -105,4 +105,6 @@ pub struct HostConfig {
     pub prior: Prior,
     /// How to join the zenoh network.
     pub zenoh: ZenohSettings,
+    /// What is published to a ROS 2 graph over rmw_zenoh (`[ros2]`).
+    pub ros2: boresight_ros2::Ros2Settings,
 }
