@@ -241,8 +241,7 @@ fn a_simulated_flight_in_a_ulog_reads_and_calibrates_like_its_jsonl_twin() {
         [e.yaw_rad, e.pitch_rad, e.roll_rad].map(f64::to_degrees)
     };
     let truth = sim.truth.vehicles["uav-1"].mount_deg;
-    for axis in 0..3 {
-        let (a, b) = (e(&ours)[axis], e(&twin)[axis]);
+    for (axis, (a, b)) in e(&ours).into_iter().zip(e(&twin)).enumerate() {
         assert!((a - b).abs() < 0.001, "axis {axis}: ulog {a}° vs twin {b}°");
         let sigma = ours.optimal.sigma_rad[axis].to_degrees();
         assert!(
