@@ -311,3 +311,123 @@ fn without_alt_ellipsoid_heights_go_through_egm96() {
         );
     }
 }
+
+/// Throughput and memory on a large log (`cargo test --release -p boresight-inputs --test
+/// ulog -- --ignored --nocapture throughput`): data messages read and mapped per second,
+/// both passes counted, and the peak RSS.
+#[test]
+#[ignore = "a measurement: run in release mode"]
+fn throughput() {
+    use std::io::Write;
+    fn message(out: &mut impl Write, kind: u8, body: &[u8]) {
+        out.write_all(&u16::try_from(body.len()).unwrap().to_le_bytes())
+            .unwrap();
+        out.write_all(&[kind]).unwrap();
+        out.write_all(body).unwrap();
+    }
+    let n: u64 = std::env::var("ULOG_MESSAGES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4_000_000);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("big.ulg");
+    {
+        let mut out = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut head = ulog::MAGIC.to_vec();
+        head.push(1);
+        head.extend_from_slice(&0u64.to_le_bytes());
+        out.write_all(&head).unwrap();
+        for def in [
+            "vehicle_attitude:uint64_t timestamp;uint64_t timestamp_sample;float[4] q;float[4] delta_q_reset;uint8_t quat_reset_counter;uint8_t[7] _padding0;",
+            "vehicle_global_position:uint64_t timestamp;uint64_t timestamp_sample;double lat;double lon;float alt;float alt_ellipsoid;float eph;float epv;",
+            "gimbal_device_attitude_status:uint64_t timestamp;uint16_t device_flags;uint8_t[2] _padding0;float[4] q;uint32_t failure_flags;",
+            "sensor_gps:uint64_t timestamp;uint64_t time_utc_usec;",
+        ] {
+            message(&mut out, b'F', def.as_bytes());
+        }
+        for (id, name) in [
+            "vehicle_attitude",
+            "vehicle_global_position",
+            "gimbal_device_attitude_status",
+            "sensor_gps",
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut body = vec![0, u8::try_from(id).unwrap(), 0];
+            body.extend_from_slice(name.as_bytes());
+            message(&mut out, b'A', &body);
+        }
+        let q = [0.99f32, 0.01, 0.1, 0.05];
+        for k in 0..n {
+            let t = 1_000_000 + k * 1_000; // 1 kHz of messages
+            let mut d = Vec::with_capacity(64);
+            let id: u16 = match k % 20 {
+                0 => 3,
+                1 => 1,
+                k if k % 2 == 0 => 0,
+                _ => 2,
+            };
+            d.extend_from_slice(&id.to_le_bytes());
+            d.extend_from_slice(&t.to_le_bytes());
+            match id {
+                0 => {
+                    d.extend_from_slice(&t.to_le_bytes());
+                    for c in q.into_iter().chain([1.0, 0.0, 0.0, 0.0]) {
+                        d.extend_from_slice(&c.to_le_bytes());
+                    }
+                    d.push(0);
+                }
+                1 => {
+                    d.extend_from_slice(&t.to_le_bytes());
+                    for v in [31.46f64, 104.68] {
+                        d.extend_from_slice(&v.to_le_bytes());
+                    }
+                    for v in [700.0f32, 730.0, 1.0, 2.0] {
+                        d.extend_from_slice(&v.to_le_bytes());
+                    }
+                }
+                2 => {
+                    d.extend_from_slice(&[0; 4]);
+                    for c in q {
+                        d.extend_from_slice(&c.to_le_bytes());
+                    }
+                    d.extend_from_slice(&0u32.to_le_bytes());
+                }
+                _ => d.extend_from_slice(&(1_780_000_000_000_000 + t).to_le_bytes()),
+            }
+            message(&mut out, b'D', &d);
+        }
+    }
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    let start = std::time::Instant::now();
+    let options = ReadOptions {
+        vehicle: VehicleId::new("uav-1").unwrap(),
+        settings: joint(),
+        clock_offset_ns: None,
+    };
+    let mut reader = ulog::open(&path, &options).unwrap();
+    let opened = start.elapsed();
+    let mut handed = 0u64;
+    for record in &mut reader {
+        if let Record::Message(m) = record {
+            handed += u64::from(m.stamp_ns() > 0);
+        }
+    }
+    let total = start.elapsed();
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let hwm = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM"))
+        .unwrap_or("VmHWM: ?");
+    println!(
+        "ulog throughput: {n} data messages ({:.0} MB), {handed} mapped; first pass {:.2} s, \
+         both {:.2} s: {:.2} M messages/s, {:.0} MB/s; {hwm}",
+        bytes as f64 / 1e6,
+        opened.as_secs_f64(),
+        total.as_secs_f64(),
+        n as f64 / total.as_secs_f64() / 1e6,
+        bytes as f64 / total.as_secs_f64() / 1e6,
+    );
+    assert_eq!(handed, n - n / 20);
+}

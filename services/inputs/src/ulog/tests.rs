@@ -461,14 +461,18 @@ fn fields_are_found_by_name_through_nesting_and_padding() {
 
 #[test]
 fn wrong_magic_and_short_headers_are_not_ulog() {
-    for bytes in [
-        &b""[..],
-        b"ULog",
-        b"ULog\x01\x12\x35\x01",
-        b"\x89PNG\r\n\x1a\n-------",
+    for (bytes, why) in [
+        (&b""[..], "no ULog magic"),
+        (b"ULog", "ends inside the 16-byte header"),
+        (
+            b"ULog\x01\x12\x35\x01\x00\x00",
+            "ends inside the 16-byte header",
+        ),
+        (b"\x89PNG\r\n\x1a\n-------", "no ULog magic"),
     ] {
         let err = read(bytes, &joint()).unwrap_err();
         assert!(matches!(err, OpenError::NotThisFormat { .. }), "{err}");
+        assert!(err.to_string().contains(why), "{err}");
     }
 }
 

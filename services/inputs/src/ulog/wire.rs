@@ -352,12 +352,14 @@ impl<R: Read> Stream<R> {
     pub fn new(mut reader: R) -> Result<(Self, Header), String> {
         let mut head = [0u8; HEADER_LEN];
         let got = fill(&mut reader, &mut head).map_err(|e| format!("cannot read: {e}"))?;
-        if head.get(..7.min(got)) != MAGIC.get(..7.min(got)) || got < HEADER_LEN {
-            return Err(if got < HEADER_LEN && head.get(..got) == MAGIC.get(..got) {
-                format!("the file ends inside the 16-byte header ({got} bytes)")
-            } else {
-                "no ULog magic (\"ULog\" 01 12 35) at its start".to_string()
-            });
+        let seen = got.min(MAGIC.len());
+        if head.get(..seen) != MAGIC.get(..seen) || got == 0 {
+            return Err("no ULog magic (\"ULog\" 01 12 35) at its start".to_string());
+        }
+        if got < HEADER_LEN {
+            return Err(format!(
+                "the file ends inside the 16-byte header ({got} bytes)"
+            ));
         }
         let header = Header { version: head[7] };
         Ok((
