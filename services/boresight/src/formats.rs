@@ -3,8 +3,10 @@
 
 use std::sync::Mutex;
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use boresight_inputs::source::{Record, Summary};
+use boresight_inputs::vehicle::ReadOptions;
+use boresight_schemas::VehicleId;
 
 use crate::config::Config;
 use crate::input::InputKind;
@@ -39,6 +41,18 @@ impl<R: Iterator<Item = Record>> Iterator for Summarised<'_, R> {
     }
 }
 
+/// The reader options of a single-vehicle input: its vehicle, that vehicle's
+/// `[vehicles.<id>]` settings, its hand-given clock offset.
+fn read_options(input: &Input, config: &Config) -> anyhow::Result<ReadOptions> {
+    let vehicle = VehicleId::new(input.id.as_str())
+        .with_context(|| format!("{}: name its vehicle with ID=PATH", input.path.display()))?;
+    Ok(ReadOptions {
+        settings: config.vehicles.get(&vehicle).cloned().unwrap_or_default(),
+        vehicle,
+        clock_offset_ns: input.clock_offset_ns,
+    })
+}
+
 /// Opens `input` of an outside format.
 pub fn open<'a>(
     kind: InputKind,
@@ -47,10 +61,29 @@ pub fn open<'a>(
     summaries: &'a Mutex<Vec<(usize, Summary)>>,
     index: usize,
 ) -> anyhow::Result<Box<dyn Iterator<Item = Record> + Send + 'a>> {
-    let _ = (config, summaries, index);
-    bail!(
-        "{}: the {} reader is not in this build",
-        input.path.display(),
-        kind.name()
-    )
+    fn summarised<'a, R: Iterator<Item = Record> + Send + 'a>(
+        reader: R,
+        summary: fn(&R) -> &Summary,
+        summaries: &'a Mutex<Vec<(usize, Summary)>>,
+        index: usize,
+    ) -> Box<dyn Iterator<Item = Record> + Send + 'a> {
+        Box::new(Summarised {
+            reader,
+            summary,
+            summaries,
+            index,
+            done: false,
+        })
+    }
+    Ok(match kind {
+        InputKind::Ulog => {
+            let reader = boresight_inputs::ulog::open(&input.path, &read_options(input, config)?)?;
+            summarised(reader, |r| r.summary(), summaries, index)
+        }
+        other => bail!(
+            "{}: the {} reader is not in this build",
+            input.path.display(),
+            other.name()
+        ),
+    })
 }

@@ -74,7 +74,7 @@ pub fn leap_seconds_at_gnss(gnss_ns: i128) -> i64 {
     LEAP_SECONDS
         .iter()
         .enumerate()
-        .filter(|&(i, &(y, m))| unix_s_of(y, m, 1, 0, 0, 0) + i as i64 + 1 <= gnss_s)
+        .filter(|&(i, &(y, m))| unix_s_of(y, m, 1, 0, 0, 0) + (i as i64) < gnss_s)
         .count() as i64
 }
 
