@@ -1,1 +1,221 @@
-//! (being written)
+//! A cooperative target's GNSS track: a GPX 1.1 file ([`gpx`]) or NMEA 0183 sentences
+//! ([`nmea`]) from the logger a ground vehicle carries. Every fix becomes a
+//! [`Message::Geo`] of the vehicle the caller names ([`ReadOptions::vehicle`]), its stamp
+//! the fix's UTC time turned to GNSS time ([`fix_stamp_ns`]) and its height the
+//! ellipsoidal height of the fix ([`ellipsoid_height_m`]).
+//!
+//! Neither format carries the accuracy of a fix in metres: GPX's `hdop`/`vdop` and GGA's
+//! HDOP are dilutions of precision, a geometry factor that becomes metres only multiplied
+//! by a user-equivalent range error the file does not give; `h_acc_m` and `v_acc_m` are
+//! left `None` (the calibration's configured default applies), and so is the velocity
+//! (GPX 1.1 has none; RMC's speed over ground has no vertical part).
+//!
+//! # Examples
+//!
+//! ```no_run
+//! use boresight_inputs::gnss_track::{is_gpx, is_nmea, open_gpx, open_nmea};
+//! use boresight_inputs::source::Record;
+//! use boresight_inputs::vehicle::{ReadOptions, VehicleSettings};
+//! use boresight_schemas::VehicleId;
+//!
+//! let options = ReadOptions {
+//!     vehicle: VehicleId::new("ugv-1").unwrap(),
+//!     settings: VehicleSettings::default(),
+//!     clock_offset_ns: None,
+//! };
+//! let head = std::fs::read("car.gpx").unwrap();
+//! if is_gpx(&head) {
+//!     let mut reader = open_gpx("car.gpx".as_ref(), &options).unwrap();
+//!     for record in reader.by_ref() {
+//!         if let Record::Message(geo) = record {
+//!             println!("{geo:?}");
+//!         }
+//!     }
+//!     println!("{:?}", reader.summary());
+//! } else if is_nmea(&head) {
+//!     let reader = open_nmea("car.nmea".as_ref(), &options).unwrap();
+//!     println!("{} fixes", reader.count());
+//! }
+//! ```
+
+pub mod gpx;
+pub mod nmea;
+
+pub use gpx::{GpxReader, is_gpx, open_gpx};
+pub use nmea::{NmeaReader, is_nmea, open_nmea};
+
+use boresight_schemas::{Geo, Message, VehicleId};
+
+use crate::clock::utc_to_gnss_ns;
+use crate::source::Bad;
+use crate::vehicle::{ReadOptions, amsl_to_ellipsoid_m};
+
+/// Nanoseconds in one second.
+const NS: i128 = 1_000_000_000;
+
+/// GNSS time of a fix stamped `utc_ns` (UTC, ns since the Unix epoch): through the
+/// leap-second table ([`utc_to_gnss_ns`]), or `utc_ns + clock_offset_ns` when the caller
+/// gives the offset (`--clock-offset`), which then replaces the table. `None` before the
+/// epoch or past `u64`.
+pub fn fix_stamp_ns(utc_ns: i128, clock_offset_ns: Option<i128>) -> Option<u64> {
+    match clock_offset_ns {
+        Some(offset) => u64::try_from(utc_ns.checked_add(offset)?).ok(),
+        None => utc_to_gnss_ns(utc_ns),
+    }
+}
+
+/// Height above the WGS84 ellipsoid of a fix whose height above mean sea level is
+/// `amsl_m`: with the receiver's own geoid height (GPX `geoidheight`, GGA's geoid
+/// separation: "height of geoid above WGS84 ellipsoid") where the file gives it, else
+/// EGM96 ([`amsl_to_ellipsoid_m`]).
+pub fn ellipsoid_height_m(lat_deg: f64, lon_deg: f64, amsl_m: f64, geoid_m: Option<f64>) -> f64 {
+    match geoid_m {
+        Some(n) => amsl_m + n,
+        None => amsl_to_ellipsoid_m(lat_deg, lon_deg, amsl_m),
+    }
+}
+
+/// The inverse of [`ellipsoid_height_m`]: the height above mean sea level a file carries
+/// for an ellipsoidal height (what a writer puts in `ele` or GGA's altitude).
+pub fn amsl_height_m(lat_deg: f64, lon_deg: f64, ellipsoid_m: f64, geoid_m: Option<f64>) -> f64 {
+    match geoid_m {
+        Some(n) => ellipsoid_m - n,
+        None => crate::vehicle::ellipsoid_to_amsl_m(lat_deg, lon_deg, ellipsoid_m),
+    }
+}
+
+/// One fix as both formats give it, before the mapping.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Fix {
+    pub utc_ns: i128,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub amsl_m: f64,
+    pub geoid_m: Option<f64>,
+}
+
+/// Maps a fix to a validated log format v1 geo message, or says why not.
+pub(crate) fn geo_of(
+    fix: Fix,
+    vehicle: &VehicleId,
+    options: &ReadOptions,
+    offset: u64,
+    line: Option<u64>,
+) -> Result<Message, Bad> {
+    let bad = |reason: &'static str, detail: String| Bad {
+        offset,
+        line,
+        reason,
+        detail,
+    };
+    let stamp_ns = fix_stamp_ns(fix.utc_ns, options.clock_offset_ns).ok_or_else(|| {
+        bad(
+            "bad_time",
+            format!(
+                "UTC {} s is before the Unix epoch in GNSS time",
+                fix.utc_ns.div_euclid(NS)
+            ),
+        )
+    })?;
+    let alt_m = ellipsoid_height_m(fix.lat_deg, fix.lon_deg, fix.amsl_m, fix.geoid_m);
+    let message = Message::Geo(Geo {
+        vehicle: vehicle.clone(),
+        stamp_ns,
+        lat_deg: fix.lat_deg,
+        lon_deg: fix.lon_deg,
+        alt_m,
+        vel_ned_mps: None,
+        h_acc_m: None,
+        v_acc_m: None,
+    });
+    message
+        .validate()
+        .map_err(|e| bad("invalid_fix", e.to_string()))?;
+    Ok(message)
+}
+
+/// Parses a decimal number the way both formats write one (`-12.5`, `7`, `+0.25`; no
+/// exponent, no `inf`/`nan`), `None` otherwise.
+pub(crate) fn decimal(text: &str) -> Option<f64> {
+    let digits = text.strip_prefix(['-', '+']).unwrap_or(text);
+    let mut dots = 0;
+    let mut any = false;
+    for b in digits.bytes() {
+        match b {
+            b'0'..=b'9' => any = true,
+            b'.' => dots += 1,
+            _ => return None,
+        }
+    }
+    if !any || dots > 1 || digits.len() > 40 {
+        return None;
+    }
+    text.parse().ok()
+}
+
+/// Whole nanoseconds of a run of fractional-second digits (after the point): at most
+/// nine kept, the rest truncated. `None` unless all are digits.
+pub(crate) fn fraction_ns(digits: &[u8]) -> Option<i128> {
+    if !digits.iter().all(u8::is_ascii_digit) {
+        return None;
+    }
+    let mut ns: i128 = 0;
+    for i in 0..9 {
+        let d = digits.get(i).map_or(0, |b| i128::from(b - b'0'));
+        ns = ns * 10 + d;
+    }
+    Some(ns)
+}
+
+/// Adds a count to a summary's `ignored` map.
+pub(crate) fn count_ignored(summary: &mut crate::source::Summary, name: &str) {
+    match summary.ignored.get_mut(name) {
+        Some(n) => *n += 1,
+        None => {
+            summary.ignored.insert(name.to_string(), 1);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::unix_s_of;
+    use crate::vehicle::egm96_undulation_m;
+
+    #[test]
+    fn heights_both_ways_with_and_without_the_receivers_geoid() {
+        let (lat, lon) = (31.46, 104.68);
+        assert_eq!(ellipsoid_height_m(lat, lon, 500.0, Some(-31.5)), 468.5);
+        assert_eq!(amsl_height_m(lat, lon, 468.5, Some(-31.5)), 500.0);
+        let h = ellipsoid_height_m(lat, lon, 500.0, None);
+        assert!((h - 500.0 - egm96_undulation_m(lat, lon)).abs() < 1e-12);
+        assert!((amsl_height_m(lat, lon, h, None) - 500.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn utc_to_gnss_by_the_table_or_the_given_offset() {
+        let utc = i128::from(unix_s_of(2026, 5, 28, 20, 26, 40)) * NS + 250_000_000;
+        assert_eq!(fix_stamp_ns(utc, None), Some((utc + 18 * NS) as u64));
+        assert_eq!(
+            fix_stamp_ns(utc, Some(17 * NS)),
+            Some((utc + 17 * NS) as u64)
+        );
+        assert_eq!(fix_stamp_ns(-NS, None), None);
+        assert_eq!(fix_stamp_ns(i128::MAX, Some(1)), None);
+    }
+
+    #[test]
+    fn decimals_and_fractions() {
+        assert_eq!(decimal("-12.5"), Some(-12.5));
+        assert_eq!(decimal("+7"), Some(7.0));
+        assert_eq!(decimal(".5"), Some(0.5));
+        for bad in ["", "-", ".", "1e3", "inf", "NaN", "1.2.3", "1,5", " 1"] {
+            assert_eq!(decimal(bad), None, "{bad:?}");
+        }
+        assert_eq!(fraction_ns(b"25"), Some(250_000_000));
+        assert_eq!(fraction_ns(b"1234567899"), Some(123_456_789));
+        assert_eq!(fraction_ns(b""), Some(0));
+        assert_eq!(fraction_ns(b"2x"), None);
+    }
+}

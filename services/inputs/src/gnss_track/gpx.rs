@@ -1,0 +1,809 @@
+//! GPX 1.1 (<https://www.topografix.com/GPX/1/1/>, schema gpx.xsd; GPX 1.0's `trkpt` is
+//! read alike): every track point `trkpt` (`wptType`) becomes one geo message.
+//!
+//! | GPX | log format v1 |
+//! |---|---|
+//! | `trkpt@lat`, `trkpt@lon` (decimal degrees, WGS84) | `lat_deg`, `lon_deg` |
+//! | `ele` ("Elevation (in meters) of the point", above mean sea level) + `geoidheight` ("Height (in meters) of geoid (mean sea level) above WGS84 earth ellipsoid. As defined in NMEA GGA message.") | `alt_m` = `ele` + `geoidheight`, else `ele` + EGM96 |
+//! | `time` (xsd:dateTime, "in Univeral Coordinated Time (UTC), not local time"; `Z`, an offset, or none = UTC; fractions kept to the ns) | `stamp_ns` = GNSS time of it |
+//! | `fix` = `none` | refused (`no_fix`) |
+//! | `hdop`, `vdop`, `pdop` | not mapped: dilutions, not metres |
+//!
+//! `wpt` (waypoints) and `rtept` (route points) are the same XML type but not the logger's
+//! fixes (marked or planned points): they are counted in `ignored`, not handed over.
+//!
+//! The XML is tokenised by `quick-xml`'s streaming reader (the `gpx` crate builds the
+//! whole document in memory). Each token is read into one buffer reused for the next,
+//! through [`Bounded`], which refuses a token longer than [`MAX_TOKEN_BYTES`]: a run of
+//! binary junk without a `<`, or a tag that never closes, stops reading there
+//! ([`Summary::stopped_early`]) instead of growing the buffer. End tags are not matched
+//! by `quick-xml` (its stack of open names would grow with hostile nesting); a depth
+//! counter takes its place.
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, Read};
+use std::path::Path;
+
+use quick_xml::events::{BytesStart, Event};
+
+use super::{Fix, NS, count_ignored, decimal, fraction_ns, geo_of};
+use crate::clock::{days_from_civil, unix_s_of};
+use crate::source::{Bad, OpenError, Record, Summary};
+use crate::vehicle::ReadOptions;
+
+/// Longest XML token (a tag with its attributes, a text run, a comment) read, bytes.
+pub const MAX_TOKEN_BYTES: usize = 64 * 1024;
+
+/// Longest text kept for one field of a point (`ele`, `time`, …), bytes.
+const MAX_FIELD_BYTES: usize = 128;
+
+/// Whether `head` (the file's first bytes) starts an XML document with a `<gpx` root:
+/// after an optional byte-order mark and white space, a `<`, and `<gpx` (or a prefixed
+/// `:gpx`) within the head.
+pub fn is_gpx(head: &[u8]) -> bool {
+    let head = head.strip_prefix(b"\xef\xbb\xbf").unwrap_or(head);
+    let start = head.iter().position(|b| !b.is_ascii_whitespace());
+    if start.and_then(|i| head.get(i)) != Some(&b'<') {
+        return false;
+    }
+    head.windows(5).any(|w| {
+        (w.starts_with(b"<gpx") || w.starts_with(b":gpx"))
+            && matches!(w.get(4), Some(b' ' | b'\t' | b'\r' | b'\n' | b'>'))
+    })
+}
+
+/// Opens a GPX file for reading; [`OpenError::NotThisFormat`] unless [`is_gpx`] holds for
+/// its first KiB.
+pub fn open_gpx(path: &Path, options: &ReadOptions) -> Result<GpxReader, OpenError> {
+    let file = File::open(path).map_err(|e| OpenError::io(path, e))?;
+    let mut read = BufReader::with_capacity(64 * 1024, file);
+    let head = read.fill_buf().map_err(|e| OpenError::io(path, e))?;
+    let head = head.get(..head.len().min(1024)).unwrap_or(head);
+    if !is_gpx(head) {
+        return Err(OpenError::NotThisFormat {
+            path: path.to_path_buf(),
+            format: "GPX",
+            why: "no XML document with a <gpx> root element at its start".to_string(),
+        });
+    }
+    Ok(GpxReader::from_reader(read, options))
+}
+
+/// A [`BufRead`] that refuses to hand out more than [`MAX_TOKEN_BYTES`] between two
+/// [`Bounded::reset`]s: `quick-xml` reads a token until its delimiter into the caller's
+/// buffer, so this is what bounds that buffer.
+struct Bounded<R> {
+    inner: R,
+    taken: usize,
+}
+
+impl<R> Bounded<R> {
+    fn reset(&mut self) {
+        self.taken = 0;
+    }
+}
+
+impl<R: BufRead> Read for Bounded<R> {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(out)?;
+        self.taken = self.taken.saturating_add(n);
+        Ok(n)
+    }
+}
+
+impl<R: BufRead> BufRead for Bounded<R> {
+    fn fill_buf(&mut self) -> io::Result<&[u8]> {
+        if self.taken > MAX_TOKEN_BYTES {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("an XML token longer than {MAX_TOKEN_BYTES} bytes"),
+            ));
+        }
+        // A `BufRead` may hand out far more than the limit at once (a slice does): only
+        // what the limit leaves is shown, so the next token's bytes come through here.
+        let room = MAX_TOKEN_BYTES + 1 - self.taken;
+        let buf = self.inner.fill_buf()?;
+        Ok(buf.get(..room.min(buf.len())).unwrap_or(buf))
+    }
+
+    fn consume(&mut self, n: usize) {
+        self.taken = self.taken.saturating_add(n);
+        self.inner.consume(n);
+    }
+}
+
+/// The fields of a point read by name (children of the point element).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Field {
+    Ele = 0,
+    Time = 1,
+    GeoidHeight = 2,
+    Fix = 3,
+}
+
+impl Field {
+    fn of(name: &[u8]) -> Option<Self> {
+        match name {
+            b"ele" => Some(Self::Ele),
+            b"time" => Some(Self::Time),
+            b"geoidheight" => Some(Self::GeoidHeight),
+            b"fix" => Some(Self::Fix),
+            _ => None,
+        }
+    }
+}
+
+/// The track point being read.
+#[derive(Debug, Default)]
+struct Point {
+    offset: u64,
+    depth: u64,
+    /// lat/lon, or the reason and detail they were refused.
+    coords: Option<Result<(f64, f64), (&'static str, String)>>,
+}
+
+/// What the reader holds between tokens (apart from the tokenizer and its buffer).
+struct State {
+    options: ReadOptions,
+    summary: Summary,
+    depth: u64,
+    root_seen: bool,
+    point: Option<Point>,
+    /// The field being read, and its depth.
+    field: Option<(Field, u64)>,
+    values: [String; 4],
+    present: [bool; 4],
+    /// A field's text that could not be kept (not UTF-8, an entity, too long).
+    field_bad: Option<&'static str>,
+    points: u64,
+    dops_seen: bool,
+    done: bool,
+}
+
+/// A streaming GPX reader: an iterator of [`Record`]s (geo messages of the vehicle, bad
+/// points) in file order, then [`GpxReader::summary`].
+pub struct GpxReader<R: BufRead = BufReader<File>> {
+    xml: quick_xml::Reader<Bounded<R>>,
+    buf: Vec<u8>,
+    state: State,
+}
+
+impl<R: BufRead> GpxReader<R> {
+    /// Reads GPX from `read` (no format check: [`open_gpx`] makes it).
+    pub fn from_reader(read: R, options: &ReadOptions) -> Self {
+        let mut xml = quick_xml::Reader::from_reader(Bounded {
+            inner: read,
+            taken: 0,
+        });
+        let config = xml.config_mut();
+        config.check_end_names = false;
+        config.expand_empty_elements = false;
+        let summary = Summary {
+            clock: Some(match options.clock_offset_ns {
+                Some(offset) => format!(
+                    "GPX <time> (UTC) plus the given offset of {} s",
+                    offset as f64 / NS as f64
+                ),
+                None => "GPX <time> (UTC) to GNSS time by the leap-second table".to_string(),
+            }),
+            ..Summary::default()
+        };
+        Self {
+            xml,
+            buf: Vec::with_capacity(1024),
+            state: State {
+                options: options.clone(),
+                summary,
+                depth: 0,
+                root_seen: false,
+                point: None,
+                field: None,
+                values: Default::default(),
+                present: [false; 4],
+                field_bad: None,
+                points: 0,
+                dops_seen: false,
+                done: false,
+            },
+        }
+    }
+
+    /// What was read (complete once the iterator has returned `None`).
+    pub fn summary(&self) -> &Summary {
+        &self.state.summary
+    }
+}
+
+impl<R: BufRead> Iterator for GpxReader<R> {
+    type Item = Record;
+
+    fn next(&mut self) -> Option<Record> {
+        loop {
+            if self.state.done {
+                return None;
+            }
+            let mut buf = std::mem::take(&mut self.buf);
+            buf.clear();
+            self.xml.get_mut().reset();
+            let at = self.xml.buffer_position();
+            let record = match self.xml.read_event_into(&mut buf) {
+                Err(e) => {
+                    let offset = match e {
+                        quick_xml::Error::Io(_) => at,
+                        _ => self.xml.error_position(),
+                    };
+                    Some(
+                        self.state
+                            .stop(offset, "xml", format!("not well-formed XML: {e}")),
+                    )
+                }
+                Ok(Event::Start(e)) => {
+                    self.state.depth += 1;
+                    self.state.start(&e, at)
+                }
+                Ok(Event::Empty(e)) => {
+                    self.state.depth += 1;
+                    let started = self.state.start(&e, at);
+                    let ended = self.state.end();
+                    self.state.depth -= 1;
+                    started.or(ended)
+                }
+                Ok(Event::End(_)) => {
+                    let ended = self.state.end();
+                    self.state.depth = self.state.depth.saturating_sub(1);
+                    ended
+                }
+                Ok(Event::Text(t)) => {
+                    let text = t.xml10_content();
+                    self.state.text(text.as_deref().ok());
+                    None
+                }
+                Ok(Event::CData(t)) => {
+                    let text = t.xml10_content();
+                    self.state.text(text.as_deref().ok());
+                    None
+                }
+                Ok(Event::GeneralRef(_)) => {
+                    if self.state.field.is_some() {
+                        self.state.field_bad = Some("an entity reference");
+                    }
+                    None
+                }
+                Ok(Event::Eof) => self.state.eof(at),
+                Ok(Event::Comment(_) | Event::Decl(_) | Event::PI(_) | Event::DocType(_)) => None,
+            };
+            self.buf = buf;
+            if let Some(record) = record {
+                match &record {
+                    Record::Message(m) => self.state.summary.count_message(m),
+                    Record::Bad(b) => self.state.summary.count_bad(b),
+                }
+                return Some(record);
+            }
+        }
+    }
+}
+
+impl State {
+    /// An element opens (at depth `self.depth`).
+    fn start(&mut self, e: &BytesStart<'_>, at: u64) -> Option<Record> {
+        let name = e.local_name();
+        let name = name.as_ref();
+        if !self.root_seen {
+            self.root_seen = true;
+            if name != b"gpx" {
+                return Some(self.stop(
+                    at,
+                    "not_gpx",
+                    format!(
+                        "the root element is <{}>, not <gpx>",
+                        String::from_utf8_lossy(name.get(..name.len().min(40)).unwrap_or(name))
+                    ),
+                ));
+            }
+            return None;
+        }
+        if let Some(point) = &self.point {
+            if self.depth == point.depth + 1 {
+                if let Some(field) = Field::of(name) {
+                    self.field = Some((field, self.depth));
+                    self.values[field as usize].clear();
+                    self.present[field as usize] = true;
+                } else if matches!(name, b"hdop" | b"vdop" | b"pdop") {
+                    self.dops_seen = true;
+                }
+            }
+            return None;
+        }
+        match name {
+            b"trkpt" => {
+                self.points += 1;
+                self.present = [false; 4];
+                self.field_bad = None;
+                self.point = Some(Point {
+                    offset: at,
+                    depth: self.depth,
+                    coords: Some(coords(e)),
+                });
+            }
+            b"wpt" | b"rtept" => count_ignored(
+                &mut self.summary,
+                if name == b"wpt" { "wpt" } else { "rtept" },
+            ),
+            _ => {}
+        }
+        None
+    }
+
+    /// The element at `self.depth` closes.
+    fn end(&mut self) -> Option<Record> {
+        if let Some((_, depth)) = self.field
+            && depth == self.depth
+        {
+            self.field = None;
+            return None;
+        }
+        let point = self.point.as_ref()?;
+        if point.depth != self.depth {
+            return None;
+        }
+        let point = self.point.take()?;
+        Some(self.finish(point))
+    }
+
+    /// Text inside the current element (`None`: not UTF-8).
+    fn text(&mut self, text: Option<&str>) {
+        let Some((field, _)) = self.field else {
+            return;
+        };
+        let value = &mut self.values[field as usize];
+        match text {
+            Some(t) if value.len() + t.len() <= MAX_FIELD_BYTES => value.push_str(t),
+            Some(_) => self.field_bad = Some("text longer than 128 bytes"),
+            None => self.field_bad = Some("text that is not UTF-8"),
+        }
+    }
+
+    /// The end of the input.
+    fn eof(&mut self, at: u64) -> Option<Record> {
+        self.done = true;
+        let open = self.point.take();
+        if self.depth > 0 {
+            self.summary.stopped_early = Some(format!(
+                "at byte {at}: the file ends inside {} open element(s) (truncated)",
+                self.depth
+            ));
+        }
+        self.notes();
+        open.map(|p| {
+            Record::Bad(Bad {
+                offset: p.offset,
+                line: None,
+                reason: "truncated",
+                detail: "the file ends inside this <trkpt>".to_string(),
+            })
+        })
+    }
+
+    /// Stops reading at `offset` for `reason`.
+    fn stop(&mut self, offset: u64, reason: &'static str, detail: String) -> Record {
+        self.done = true;
+        self.summary.stopped_early = Some(format!("at byte {offset}: {detail}"));
+        self.notes();
+        Record::Bad(Bad {
+            offset,
+            line: None,
+            reason,
+            detail,
+        })
+    }
+
+    fn notes(&mut self) {
+        if self.points == 0 {
+            let also = if self.summary.ignored.is_empty() {
+                String::new()
+            } else {
+                " (its waypoints and route points are marked or planned points, not fixes)"
+                    .to_string()
+            };
+            self.summary.notes.push(format!(
+                "has no track point <trkpt>{also}: the target's track needs the logger's \
+                 recorded track (a <trk> of <trkpt> with <time> and <ele>)"
+            ));
+        }
+        if self.dops_seen {
+            self.summary.notes.push(
+                "its hdop/vdop/pdop are dilutions of precision, not metres: the fixes carry \
+                 no accuracy and the calibration's default_position_sigma_m applies"
+                    .to_string(),
+            );
+        }
+    }
+
+    /// The point closes: its record.
+    fn finish(&mut self, point: Point) -> Record {
+        let bad = |reason: &'static str, detail: String| {
+            Record::Bad(Bad {
+                offset: point.offset,
+                line: None,
+                reason,
+                detail,
+            })
+        };
+        if let Some(why) = self.field_bad {
+            return bad("bad_field", format!("a field of this <trkpt> has {why}"));
+        }
+        let (lat_deg, lon_deg) = match point.coords {
+            Some(Ok(c)) => c,
+            Some(Err((reason, detail))) => return bad(reason, detail),
+            None => return bad("no_position", "no lat/lon".to_string()),
+        };
+        let value = |f: Field| self.present[f as usize].then(|| self.values[f as usize].trim());
+        if value(Field::Fix) == Some("none") {
+            return bad("no_fix", "<fix>none</fix>".to_string());
+        }
+        let Some(time) = value(Field::Time) else {
+            return bad("no_time", "this <trkpt> has no <time>".to_string());
+        };
+        let Some(utc_ns) = parse_date_time(time) else {
+            return bad(
+                "bad_time",
+                format!("<time>{time}</time> is not an xsd:dateTime"),
+            );
+        };
+        let Some(ele) = value(Field::Ele) else {
+            return bad("no_ele", "this <trkpt> has no <ele>".to_string());
+        };
+        let Some(amsl_m) = decimal(ele) else {
+            return bad("bad_ele", format!("<ele>{ele}</ele> is not a number"));
+        };
+        let geoid_m = match value(Field::GeoidHeight) {
+            None => None,
+            Some(text) => match decimal(text) {
+                Some(n) => Some(n),
+                None => {
+                    return bad(
+                        "bad_geoidheight",
+                        format!("<geoidheight>{text}</geoidheight> is not a number"),
+                    );
+                }
+            },
+        };
+        let fix = Fix {
+            utc_ns,
+            lat_deg,
+            lon_deg,
+            amsl_m,
+            geoid_m,
+        };
+        match geo_of(
+            fix,
+            &self.options.vehicle,
+            &self.options,
+            point.offset,
+            None,
+        ) {
+            Ok(m) => Record::Message(m),
+            Err(b) => Record::Bad(b),
+        }
+    }
+}
+
+/// The `lat` and `lon` attributes of a point.
+fn coords(e: &BytesStart<'_>) -> Result<(f64, f64), (&'static str, String)> {
+    let (mut lat, mut lon) = (None, None);
+    for attribute in e.attributes() {
+        let attribute = attribute.map_err(|e| ("bad_attribute", e.to_string()))?;
+        let slot = match attribute.key.local_name().as_ref() {
+            b"lat" => &mut lat,
+            b"lon" => &mut lon,
+            _ => continue,
+        };
+        let text = std::str::from_utf8(&attribute.value).unwrap_or("");
+        *slot = Some(decimal(text.trim()).ok_or_else(|| {
+            (
+                "bad_position",
+                format!(
+                    "lat/lon {:?} is not a number",
+                    text.get(..text.len().min(40)).unwrap_or("")
+                ),
+            )
+        })?);
+    }
+    match (lat, lon) {
+        (Some(lat), Some(lon)) => Ok((lat, lon)),
+        _ => Err(("no_position", "this <trkpt> lacks lat or lon".to_string())),
+    }
+}
+
+/// UTC ns since the Unix epoch of an xsd:dateTime `YYYY-MM-DDThh:mm:ss[.s…][Z|±hh:mm]`
+/// (no zone: UTC, as GPX requires). Fractions are kept to the nanosecond; second 60 (a
+/// leap second) is taken as the next minute's 0.
+pub fn parse_date_time(text: &str) -> Option<i128> {
+    let b = text.as_bytes();
+    let num = |range: std::ops::Range<usize>| -> Option<u32> {
+        let digits = b.get(range)?;
+        if !digits.iter().all(u8::is_ascii_digit) {
+            return None;
+        }
+        Some(
+            digits
+                .iter()
+                .fold(0u32, |n, d| n * 10 + u32::from(d - b'0')),
+        )
+    };
+    let sep = |i: usize, c: u8| b.get(i) == Some(&c);
+    if !(sep(4, b'-') && sep(7, b'-') && sep(10, b'T') && sep(13, b':') && sep(16, b':')) {
+        return None;
+    }
+    let (year, month, day) = (num(0..4)?, num(5..7)?, num(8..10)?);
+    let (hour, minute, second) = (num(11..13)?, num(14..16)?, num(17..19)?);
+    if !(1..=12).contains(&month) || hour > 23 || minute > 59 || second > 60 {
+        return None;
+    }
+    let year = i64::from(year);
+    let next = if month == 12 {
+        (year + 1, 1)
+    } else {
+        (year, month + 1)
+    };
+    let days_in_month = days_from_civil(next.0, next.1, 1) - days_from_civil(year, month, 1);
+    if day == 0 || i64::from(day) > days_in_month {
+        return None;
+    }
+    let mut rest = b.get(19..)?;
+    let mut fraction = 0;
+    if let Some(after) = rest.strip_prefix(b".") {
+        let n = after.iter().take_while(|c| c.is_ascii_digit()).count();
+        if n == 0 || n > 30 {
+            return None;
+        }
+        fraction = fraction_ns(after.get(..n)?)?;
+        rest = after.get(n..)?;
+    }
+    let zone_s: i64 = match rest {
+        b"" | b"Z" => 0,
+        [sign @ (b'+' | b'-'), h1, h2, b':', m1, m2] => {
+            let digit = |c: &u8| c.is_ascii_digit().then(|| i64::from(c - b'0'));
+            let (h, m) = (digit(h1)? * 10 + digit(h2)?, digit(m1)? * 10 + digit(m2)?);
+            if h > 14 || m > 59 {
+                return None;
+            }
+            let s = h * 3600 + m * 60;
+            if *sign == b'+' { s } else { -s }
+        }
+        _ => return None,
+    };
+    let unix_s = unix_s_of(year, month, day, hour, minute, second) - zone_s;
+    Some(i128::from(unix_s) * NS + fraction)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vehicle::{VehicleSettings, egm96_undulation_m};
+    use boresight_schemas::{Message, VehicleId};
+
+    fn options() -> ReadOptions {
+        ReadOptions {
+            vehicle: VehicleId::new("ugv-1").unwrap(),
+            settings: VehicleSettings::default(),
+            clock_offset_ns: None,
+        }
+    }
+
+    fn read(text: &[u8]) -> (Vec<Record>, Summary) {
+        let mut reader = GpxReader::from_reader(text, &options());
+        let records: Vec<_> = reader.by_ref().collect();
+        (records, reader.summary().clone())
+    }
+
+    fn geo(record: &Record) -> &boresight_schemas::Geo {
+        match record {
+            Record::Message(Message::Geo(g)) => g,
+            other => panic!("not a geo: {other:?}"),
+        }
+    }
+
+    fn bad(record: &Record) -> &Bad {
+        match record {
+            Record::Bad(b) => b,
+            other => panic!("not bad: {other:?}"),
+        }
+    }
+
+    const HEAD: &str = "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<gpx version=\"1.1\" \
+        creator=\"test\" xmlns=\"http://www.topografix.com/GPX/1/1\"><trk><trkseg>\n";
+    const TAIL: &str = "</trkseg></trk></gpx>\n";
+
+    fn doc(points: &str) -> Vec<u8> {
+        format!("{HEAD}{points}{TAIL}").into_bytes()
+    }
+
+    #[test]
+    fn a_point_with_and_one_without_geoidheight() {
+        let text = doc("<trkpt lat=\"31.46\" lon=\"104.68\"><ele>520.25</ele>\
+             <time>2026-05-28T20:26:40.125Z</time><geoidheight>-31.5</geoidheight>\
+             <hdop>0.8</hdop></trkpt>\n\
+             <trkpt lon=\"104.681\" lat=\"-31.461\"><time>2026-05-28T22:26:41+02:00</time>\
+             <ele>500</ele><extensions><ele>1</ele></extensions></trkpt>\n");
+        let (records, summary) = read(&text);
+        assert_eq!(records.len(), 2, "{records:?}");
+        let a = geo(&records[0]);
+        assert_eq!((a.lat_deg, a.lon_deg), (31.46, 104.68));
+        assert_eq!(a.alt_m, 520.25 - 31.5);
+        let utc = i128::from(unix_s_of(2026, 5, 28, 20, 26, 40)) * NS + 125_000_000;
+        assert_eq!(a.stamp_ns, (utc + 18 * NS) as u64);
+        assert_eq!((a.h_acc_m, a.v_acc_m, a.vel_ned_mps), (None, None, None));
+        let b = geo(&records[1]);
+        assert_eq!((b.lat_deg, b.lon_deg), (-31.461, 104.681));
+        assert!((b.alt_m - 500.0 - egm96_undulation_m(-31.461, 104.681)).abs() < 1e-9);
+        assert_eq!(
+            b.stamp_ns,
+            (utc - NS / 8 + 19 * NS) as u64,
+            "+02:00 taken off"
+        );
+        assert_eq!(summary.messages.get("geo"), Some(&2));
+        assert!(summary.stopped_early.is_none());
+        assert!(
+            summary.notes.iter().any(|n| n.contains("hdop")),
+            "{summary:?}"
+        );
+    }
+
+    #[test]
+    fn the_given_clock_offset_replaces_the_leap_seconds() {
+        let text =
+            doc("<trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>");
+        let mut opts = options();
+        opts.clock_offset_ns = Some(5 * NS);
+        let records: Vec<_> = GpxReader::from_reader(&text[..], &opts).collect();
+        let utc = i128::from(unix_s_of(2026, 1, 1, 0, 0, 0)) * NS;
+        assert_eq!(geo(&records[0]).stamp_ns, (utc + 5 * NS) as u64);
+    }
+
+    #[test]
+    fn points_without_time_or_ele_and_bad_values_are_bad_with_reasons() {
+        let text = doc("<trkpt lat=\"1\" lon=\"2\"><ele>3</ele></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"/>\
+             <trkpt lat=\"x\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-02-30T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3 m</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"91\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time><fix>none</fix></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>&amp;</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time><geoidheight>n</geoidheight></trkpt>\
+             <wpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></wpt>");
+        let (records, summary) = read(&text);
+        let reasons: Vec<_> = records.iter().map(|r| bad(r).reason).collect();
+        assert_eq!(
+            reasons,
+            [
+                "no_time",
+                "no_ele",
+                "no_time",
+                "bad_position",
+                "no_position",
+                "bad_time",
+                "bad_ele",
+                "invalid_fix",
+                "no_fix",
+                "bad_field",
+                "bad_geoidheight"
+            ]
+        );
+        // Offsets point at each point's `<`.
+        let first = bad(&records[0]).offset as usize;
+        assert!(text[first..].starts_with(b"<trkpt"));
+        assert_eq!(summary.bad.values().sum::<u64>(), 11);
+        assert_eq!(summary.ignored.get("wpt"), Some(&1));
+    }
+
+    #[test]
+    fn a_truncated_file_keeps_what_came_before() {
+        let full = doc(
+            "<trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:01Z</time></trkpt>",
+        );
+        let cut = full.len() - TAIL.len() - 30;
+        let (records, summary) = read(&full[..cut]);
+        assert!(matches!(records[0], Record::Message(_)));
+        assert_eq!(bad(&records[1]).reason, "truncated");
+        assert!(summary.stopped_early.unwrap().contains("truncated"));
+        // Every prefix: never a panic, the first point whenever it is complete.
+        for n in 0..full.len() {
+            let (records, _) = read(&full[..n]);
+            assert!(records.len() <= 3);
+        }
+    }
+
+    #[test]
+    fn binary_junk_and_endless_tokens_stop_with_an_offset_and_bounded_memory() {
+        let mut text =
+            doc("<trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>");
+        text.truncate(text.len() - TAIL.len());
+        let junk_at = text.len();
+        text.extend((0..2_000_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8 | 1));
+        let (records, summary) = read(&text);
+        assert!(matches!(records[0], Record::Message(_)));
+        let stop = bad(records.last().unwrap());
+        assert!(stop.offset as usize >= junk_at, "{stop:?}");
+        assert!(summary.stopped_early.is_some());
+
+        // A text run of 10 MB without a `<`: refused at the token limit.
+        let mut text = doc("");
+        text.truncate(text.len() - TAIL.len());
+        text.extend(std::iter::repeat_n(b'x', 10_000_000));
+        let mut reader = GpxReader::from_reader(&text[..], &options());
+        let records: Vec<_> = reader.by_ref().collect();
+        assert_eq!(bad(&records[0]).reason, "xml");
+        assert!(reader.buf.capacity() <= 2 * MAX_TOKEN_BYTES + 16 * 1024);
+
+        // Deep nesting keeps only a counter.
+        let mut text = doc("");
+        text.truncate(text.len() - TAIL.len());
+        text.extend(b"<a>".repeat(1_000_000));
+        let (records, summary) = read(&text);
+        assert!(records.is_empty());
+        assert!(summary.stopped_early.unwrap().contains("1000003 open"));
+    }
+
+    #[test]
+    fn another_root_or_no_track_is_said() {
+        let (records, summary) = read(b"<?xml version=\"1.0\"?><kml><trkpt/></kml>");
+        assert_eq!(bad(&records[0]).reason, "not_gpx");
+        assert!(summary.stopped_early.is_some());
+        let (records, summary) = read(
+            b"<gpx><rte><rtept lat=\"1\" lon=\"2\"><time>2026-01-01T00:00:00Z</time></rtept></rte></gpx>",
+        );
+        assert!(records.is_empty());
+        assert!(summary.notes[0].contains("no track point"), "{summary:?}");
+    }
+
+    #[test]
+    fn detection() {
+        assert!(is_gpx(HEAD.as_bytes()));
+        assert!(is_gpx(b"\xef\xbb\xbf  <gpx:gpx xmlns:gpx=\"x\">"));
+        assert!(is_gpx(b"<gpx>"));
+        assert!(!is_gpx(b"<?xml version=\"1.0\"?><kml>"));
+        assert!(!is_gpx(b"$GPGGA,<gpx>"));
+        assert!(!is_gpx(b"<gpxfoo>"));
+        assert!(!is_gpx(b""));
+    }
+
+    #[test]
+    fn date_times() {
+        let base = i128::from(unix_s_of(2026, 12, 31, 23, 59, 59)) * NS;
+        assert_eq!(parse_date_time("2026-12-31T23:59:59Z"), Some(base));
+        assert_eq!(parse_date_time("2026-12-31T23:59:59"), Some(base));
+        assert_eq!(
+            parse_date_time("2026-12-31T23:59:59.000000001Z"),
+            Some(base + 1)
+        );
+        assert_eq!(
+            parse_date_time("2027-01-01T00:59:59.5+01:00"),
+            Some(base + NS / 2)
+        );
+        assert_eq!(parse_date_time("2026-12-31T18:29:59-05:30"), Some(base));
+        assert_eq!(
+            parse_date_time("2024-02-29T00:00:00Z"),
+            Some(i128::from(unix_s_of(2024, 2, 29, 0, 0, 0)) * NS)
+        );
+        for bad in [
+            "2025-02-29T00:00:00Z",
+            "2026-13-01T00:00:00Z",
+            "2026-01-01T24:00:00Z",
+            "2026-01-01 00:00:00Z",
+            "2026-01-01T00:00:00.Z",
+            "2026-01-01T00:00:00+1:00",
+            "2026-01-01T00:00:00z",
+            "2026-1-01T00:00:00Z",
+            "",
+            "2026-01-01T00:00:00Zjunk",
+        ] {
+            assert_eq!(parse_date_time(bad), None, "{bad}");
+        }
+    }
+}
