@@ -133,13 +133,15 @@ impl Field {
     }
 }
 
+/// A point's lat/lon, or the reason and detail they were refused.
+type Coords = Result<(f64, f64), (&'static str, String)>;
+
 /// The track point being read.
 #[derive(Debug, Default)]
 struct Point {
     offset: u64,
     depth: u64,
-    /// lat/lon, or the reason and detail they were refused.
-    coords: Option<Result<(f64, f64), (&'static str, String)>>,
+    coords: Option<Coords>,
 }
 
 /// What the reader holds between tokens (apart from the tokenizer and its buffer).
@@ -490,7 +492,7 @@ impl State {
 }
 
 /// The `lat` and `lon` attributes of a point.
-fn coords(e: &BytesStart<'_>) -> Result<(f64, f64), (&'static str, String)> {
+fn coords(e: &BytesStart<'_>) -> Coords {
     let (mut lat, mut lon) = (None, None);
     for attribute in e.attributes() {
         let attribute = attribute.map_err(|e| ("bad_attribute", e.to_string()))?;
