@@ -53,6 +53,9 @@ use crate::vehicle::{ReadOptions, amsl_to_ellipsoid_m};
 /// Nanoseconds in one second.
 const NS: i128 = 1_000_000_000;
 
+/// Nanoseconds in one day.
+const DAY_NS: i128 = 86_400 * NS;
+
 /// GNSS time of a fix stamped `utc_ns` (UTC, ns since the Unix epoch): through the
 /// leap-second table ([`utc_to_gnss_ns`]), or `utc_ns + clock_offset_ns` when the caller
 /// gives the offset (`--clock-offset`), which then replaces the table. `None` before the
@@ -61,6 +64,37 @@ pub fn fix_stamp_ns(utc_ns: i128, clock_offset_ns: Option<i128>) -> Option<u64> 
     match clock_offset_ns {
         Some(offset) => u64::try_from(utc_ns.checked_add(offset)?).ok(),
         None => utc_to_gnss_ns(utc_ns),
+    }
+}
+
+/// [`fix_stamp_ns`] with the leap-second count kept for the UTC day at hand: leap
+/// seconds take effect at 00:00 UTC, so the count is constant over a UTC day, and the
+/// table is looked up once a day instead of once a fix.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Stamper {
+    /// (UTC day since the epoch, GNSS − UTC on it, ns).
+    day: Option<(i128, i128)>,
+}
+
+impl Stamper {
+    pub(crate) fn stamp_ns(&mut self, utc_ns: i128, clock_offset_ns: Option<i128>) -> Option<u64> {
+        if clock_offset_ns.is_some() {
+            return fix_stamp_ns(utc_ns, clock_offset_ns);
+        }
+        let day = utc_ns.div_euclid(DAY_NS);
+        let offset = match self.day {
+            Some((d, offset)) if d == day => offset,
+            _ => {
+                let start = day.checked_mul(DAY_NS)?;
+                let Some(gnss) = utc_to_gnss_ns(start) else {
+                    return fix_stamp_ns(utc_ns, None);
+                };
+                let offset = i128::from(gnss) - start;
+                self.day = Some((day, offset));
+                offset
+            }
+        };
+        u64::try_from(utc_ns.checked_add(offset)?).ok()
     }
 }
 
@@ -99,6 +133,7 @@ pub(crate) fn geo_of(
     fix: Fix,
     vehicle: &VehicleId,
     options: &ReadOptions,
+    stamper: &mut Stamper,
     offset: u64,
     line: Option<u64>,
 ) -> Result<Message, Bad> {
@@ -108,15 +143,17 @@ pub(crate) fn geo_of(
         reason,
         detail,
     };
-    let stamp_ns = fix_stamp_ns(fix.utc_ns, options.clock_offset_ns).ok_or_else(|| {
-        bad(
-            "bad_time",
-            format!(
-                "UTC {} s is before the Unix epoch in GNSS time",
-                fix.utc_ns.div_euclid(NS)
-            ),
-        )
-    })?;
+    let stamp_ns = stamper
+        .stamp_ns(fix.utc_ns, options.clock_offset_ns)
+        .ok_or_else(|| {
+            bad(
+                "bad_time",
+                format!(
+                    "UTC {} s is before the Unix epoch in GNSS time",
+                    fix.utc_ns.div_euclid(NS)
+                ),
+            )
+        })?;
     let alt_m = ellipsoid_height_m(fix.lat_deg, fix.lon_deg, fix.amsl_m, fix.geoid_m);
     let message = Message::Geo(Geo {
         vehicle: vehicle.clone(),
@@ -203,6 +240,30 @@ mod tests {
         );
         assert_eq!(fix_stamp_ns(-NS, None), None);
         assert_eq!(fix_stamp_ns(i128::MAX, Some(1)), None);
+    }
+
+    #[test]
+    fn the_days_leap_seconds_are_the_tables_on_either_side_of_a_leap() {
+        let mut stamper = Stamper::default();
+        let leap = i128::from(unix_s_of(2017, 1, 1, 0, 0, 0)) * NS;
+        for utc in [
+            leap - 2 * NS,
+            leap - 1,
+            leap,
+            leap + 1,
+            leap - 1,
+            leap + DAY_NS,
+            0,
+            -1,
+            -DAY_NS,
+        ] {
+            assert_eq!(
+                stamper.stamp_ns(utc, None),
+                fix_stamp_ns(utc, None),
+                "{utc}"
+            );
+        }
+        assert_eq!(stamper.stamp_ns(5, Some(-10)), None);
     }
 
     #[test]

@@ -413,7 +413,14 @@ fn throughput() {
     let (np, gp) = (dir.path().join("t.nmea"), dir.path().join("t.gpx"));
     std::fs::write(&np, &nmea).unwrap();
     std::fs::write(&gp, &gpx).unwrap();
+    // On a shared machine wall time depends on the other jobs: the thread's own CPU time
+    // (Linux's schedstat) is reported beside it.
+    let cpu_ns = || -> Option<f64> {
+        let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+        text.split_whitespace().next()?.parse().ok()
+    };
     for (name, path) in [("nmea", &np), ("gpx", &gp)] {
+        let cpu_start = cpu_ns();
         let start = std::time::Instant::now();
         let count = if name == "nmea" {
             open_nmea(path, &options())
@@ -427,12 +434,17 @@ fn throughput() {
                 .count()
         };
         let s = start.elapsed().as_secs_f64();
+        let cpu_s = cpu_ns()
+            .zip(cpu_start)
+            .map_or(f64::NAN, |(b, a)| (b - a) / 1e9);
         assert_eq!(count, n);
         let bytes = std::fs::metadata(path).unwrap().len() as f64;
         eprintln!(
-            "{name}: {count} geo in {s:.3} s: {:.2} M messages/s, {:.0} MB/s",
+            "{name}: {count} geo in {s:.3} s wall ({:.2} M messages/s, {:.0} MB/s), \
+             {cpu_s:.3} s CPU ({:.2} M messages/s)",
             count as f64 / s / 1e6,
-            bytes / s / 1e6
+            bytes / s / 1e6,
+            count as f64 / cpu_s / 1e6
         );
     }
 }

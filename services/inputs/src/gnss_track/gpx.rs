@@ -26,7 +26,7 @@ use std::path::Path;
 
 use quick_xml::events::{BytesStart, Event};
 
-use super::{Fix, NS, count_ignored, decimal, fraction_ns, geo_of};
+use super::{Fix, NS, Stamper, count_ignored, decimal, fraction_ns, geo_of};
 use crate::clock::{days_from_civil, unix_s_of};
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::ReadOptions;
@@ -160,6 +160,7 @@ struct State {
     points: u64,
     dops_seen: bool,
     done: bool,
+    stamper: Stamper,
 }
 
 /// A streaming GPX reader: an iterator of [`Record`]s (geo messages of the vehicle, bad
@@ -180,6 +181,8 @@ impl<R: BufRead> GpxReader<R> {
         let config = xml.config_mut();
         config.check_end_names = false;
         config.expand_empty_elements = false;
+        // White space between elements is not a value: no event for it.
+        config.trim_text(true);
         let summary = Summary {
             clock: Some(match options.clock_offset_ns {
                 Some(offset) => format!(
@@ -206,6 +209,7 @@ impl<R: BufRead> GpxReader<R> {
                 points: 0,
                 dops_seen: false,
                 done: false,
+                stamper: Stamper::default(),
             },
         }
     }
@@ -239,12 +243,15 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                             .stop(offset, "xml", format!("not well-formed XML: {e}")),
                     )
                 }
+                // The tag's own first byte: `at` may lie before white space skipped.
                 Ok(Event::Start(e)) => {
                     self.state.depth += 1;
+                    let at = self.xml.buffer_position().saturating_sub(e.len() as u64 + 2);
                     self.state.start(&e, at)
                 }
                 Ok(Event::Empty(e)) => {
                     self.state.depth += 1;
+                    let at = self.xml.buffer_position().saturating_sub(e.len() as u64 + 3);
                     let started = self.state.start(&e, at);
                     let ended = self.state.end();
                     self.state.depth -= 1;
@@ -255,16 +262,19 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                     self.state.depth = self.state.depth.saturating_sub(1);
                     ended
                 }
-                Ok(Event::Text(t)) => {
+                // Text is decoded only inside a field: the white space between elements
+                // costs nothing.
+                Ok(Event::Text(t)) if self.state.field.is_some() => {
                     let text = t.xml10_content();
                     self.state.text(text.as_deref().ok());
                     None
                 }
-                Ok(Event::CData(t)) => {
+                Ok(Event::CData(t)) if self.state.field.is_some() => {
                     let text = t.xml10_content();
                     self.state.text(text.as_deref().ok());
                     None
                 }
+                Ok(Event::Text(_) | Event::CData(_)) => None,
                 Ok(Event::GeneralRef(_)) => {
                     if self.state.field.is_some() {
                         self.state.field_bad = Some("an entity reference");
@@ -482,6 +492,7 @@ impl State {
             fix,
             &self.options.vehicle,
             &self.options,
+            &mut self.stamper,
             point.offset,
             None,
         ) {
@@ -494,13 +505,18 @@ impl State {
 /// The `lat` and `lon` attributes of a point.
 fn coords(e: &BytesStart<'_>) -> Coords {
     let (mut lat, mut lon) = (None, None);
-    for attribute in e.attributes() {
+    // quick-xml's duplicate check allocates per element; a repeated lat or lon is
+    // refused here instead.
+    for attribute in e.attributes().with_checks(false) {
         let attribute = attribute.map_err(|e| ("bad_attribute", e.to_string()))?;
         let slot = match attribute.key.local_name().as_ref() {
             b"lat" => &mut lat,
             b"lon" => &mut lon,
             _ => continue,
         };
+        if slot.is_some() {
+            return Err(("bad_attribute", "a repeated lat or lon".to_string()));
+        }
         let text = std::str::from_utf8(&attribute.value).unwrap_or("");
         *slot = Some(decimal(text.trim()).ok_or_else(|| {
             (
@@ -677,6 +693,7 @@ mod tests {
              <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time><fix>none</fix></trkpt>\
              <trkpt lat=\"1\" lon=\"2\"><ele>&amp;</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
              <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time><geoidheight>n</geoidheight></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\" lat=\"3\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>\
              <wpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></wpt>");
         let (records, summary) = read(&text);
         let reasons: Vec<_> = records.iter().map(|r| bad(r).reason).collect();
@@ -693,13 +710,16 @@ mod tests {
                 "invalid_fix",
                 "no_fix",
                 "bad_field",
-                "bad_geoidheight"
+                "bad_geoidheight",
+                "bad_attribute"
             ]
         );
         // Offsets point at each point's `<`.
-        let first = bad(&records[0]).offset as usize;
-        assert!(text[first..].starts_with(b"<trkpt"));
-        assert_eq!(summary.bad.values().sum::<u64>(), 11);
+        for r in &records {
+            let at = bad(r).offset as usize;
+            assert!(text[at..].starts_with(b"<trkpt"), "{r:?}");
+        }
+        assert_eq!(summary.bad.values().sum::<u64>(), 12);
         assert_eq!(summary.ignored.get("wpt"), Some(&1));
     }
 

@@ -34,7 +34,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 
-use super::{Fix, NS, count_ignored, decimal, fraction_ns, geo_of};
+use super::{Fix, NS, Stamper, count_ignored, decimal, fraction_ns, geo_of};
 use crate::clock::days_from_civil;
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::ReadOptions;
@@ -125,6 +125,7 @@ pub struct NmeaReader<R: BufRead = BufReader<File>> {
     out: VecDeque<Record>,
     gga_seen: bool,
     done: bool,
+    stamper: Stamper,
 }
 
 /// What one line held.
@@ -163,6 +164,7 @@ impl<R: BufRead> NmeaReader<R> {
             out: VecDeque::new(),
             gga_seen: false,
             done: false,
+            stamper: Stamper::default(),
         }
     }
 
@@ -227,6 +229,7 @@ impl<R: BufRead> NmeaReader<R> {
             fix,
             &self.options.vehicle,
             &self.options,
+            &mut self.stamper,
             offset,
             Some(line),
         ) {
