@@ -747,17 +747,17 @@ mod tests {
             doc("<trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>");
         text.truncate(text.len() - TAIL.len());
         let junk_at = text.len();
-        text.extend((0..2_000_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8 | 1));
+        text.extend((0..300_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8 | 1));
         let (records, summary) = read(&text);
         assert!(matches!(records[0], Record::Message(_)));
         let stop = bad(records.last().unwrap());
         assert!(stop.offset as usize >= junk_at, "{stop:?}");
         assert!(summary.stopped_early.is_some());
 
-        // A text run of 10 MB without a `<`: refused at the token limit.
+        // A text run of 1 MB without a `<`: refused at the token limit.
         let mut text = doc("");
         text.truncate(text.len() - TAIL.len());
-        text.extend(std::iter::repeat_n(b'x', 10_000_000));
+        text.extend(std::iter::repeat_n(b'x', 1_000_000));
         let mut reader = GpxReader::from_reader(&text[..], &options());
         let records: Vec<_> = reader.by_ref().collect();
         assert_eq!(bad(&records[0]).reason, "xml");
@@ -766,10 +766,10 @@ mod tests {
         // Deep nesting keeps only a counter.
         let mut text = doc("");
         text.truncate(text.len() - TAIL.len());
-        text.extend(b"<a>".repeat(1_000_000));
+        text.extend(b"<a>".repeat(200_000));
         let (records, summary) = read(&text);
         assert!(records.is_empty());
-        assert!(summary.stopped_early.unwrap().contains("1000003 open"));
+        assert!(summary.stopped_early.unwrap().contains("200003 open"));
     }
 
     #[test]

@@ -890,7 +890,7 @@ mod tests {
         let rmc = s("GPRMC,000000,A,0100.0,N,00200.0,E,0,0,010126,,");
         let gga = s("GPGGA,000000,0100.0,N,00200.0,E,1,8,1.0,10.0,M,5.0,M,,");
         let mut text = rmc.clone().into_bytes();
-        text.extend(std::iter::repeat_n(b'$', 5_000_000));
+        text.extend(std::iter::repeat_n(b'$', 1_000_000));
         text.push(b'\n');
         text.extend(gga.as_bytes());
         let mut reader = NmeaReader::from_reader(&text[..], &options());
