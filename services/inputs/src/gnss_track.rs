@@ -266,6 +266,72 @@ mod tests {
         assert_eq!(stamper.stamp_ns(5, Some(-10)), None);
     }
 
+    /// Random byte mutations of a valid file of each format: every message handed over
+    /// validates, every offset lies in the input (the fuzz target's check, on stable).
+    #[test]
+    fn mutated_files_never_panic_and_hand_over_only_valid_fixes() {
+        use crate::source::Record;
+        use crate::vehicle::VehicleSettings;
+        let options = ReadOptions {
+            vehicle: VehicleId::new("ugv-1").unwrap(),
+            settings: VehicleSettings::default(),
+            clock_offset_ns: None,
+        };
+        let gpx = b"<?xml version=\"1.0\"?><gpx version=\"1.1\"><trk><trkseg>\n\
+            <trkpt lat=\"31.46\" lon=\"104.68\"><ele>520.25</ele><time>2026-05-28T20:26:40.125Z</time>\
+            <geoidheight>-31.5</geoidheight></trkpt>\n<trkpt lat=\"31.47\" lon=\"104.69\"><ele>1</ele>\
+            <time>2026-05-28T20:26:41Z</time></trkpt></trkseg></trk></gpx>\n";
+        let nmea = b"$GPRMC,235959.50,A,0100.0,N,00200.0,E,0,0,311226,,*31\r\n\
+            $GPGGA,235959.50,3127.60000,N,10440.80000,E,1,12,0.8,551.500,M,-31.500,M,,*45\r\n\
+            $GNGGA,000000.25,3127.60000,S,10440.80000,W,2,12,0.8,500.0,M,,M,,*61\r\n";
+        let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let geo_count = |records: Vec<Record>| {
+            records
+                .iter()
+                .filter(|r| matches!(r, Record::Message(_)))
+                .count()
+        };
+        assert_eq!(
+            geo_count(gpx::GpxReader::from_reader(&gpx[..], &options).collect()),
+            2
+        );
+        assert_eq!(
+            geo_count(nmea::NmeaReader::from_reader(&nmea[..], &options).collect()),
+            2
+        );
+        for round in 0..4000 {
+            let base: &[u8] = if round % 2 == 0 { gpx } else { nmea };
+            let mut bytes = base.to_vec();
+            for _ in 0..(next() % 4 + 1) {
+                let at = (next() % bytes.len() as u64) as usize;
+                match next() % 3 {
+                    0 => bytes[at] = next() as u8,
+                    1 => {
+                        bytes.remove(at);
+                    }
+                    _ => bytes.insert(at, b"<>$*,.-0123456789:TZ/\"\n"[(next() % 23) as usize]),
+                }
+            }
+            let records: Vec<Record> = if round % 2 == 0 {
+                gpx::GpxReader::from_reader(&bytes[..], &options).collect()
+            } else {
+                nmea::NmeaReader::from_reader(&bytes[..], &options).collect()
+            };
+            for r in records {
+                match r {
+                    Record::Message(m) => assert!(m.validate().is_ok(), "{m:?}"),
+                    Record::Bad(b) => assert!(b.offset as usize <= bytes.len(), "{b:?}"),
+                }
+            }
+        }
+    }
+
     #[test]
     fn decimals_and_fractions() {
         assert_eq!(decimal("-12.5"), Some(-12.5));

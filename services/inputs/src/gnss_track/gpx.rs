@@ -246,12 +246,18 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                 // The tag's own first byte: `at` may lie before white space skipped.
                 Ok(Event::Start(e)) => {
                     self.state.depth += 1;
-                    let at = self.xml.buffer_position().saturating_sub(e.len() as u64 + 2);
+                    let at = self
+                        .xml
+                        .buffer_position()
+                        .saturating_sub(e.len() as u64 + 2);
                     self.state.start(&e, at)
                 }
                 Ok(Event::Empty(e)) => {
                     self.state.depth += 1;
-                    let at = self.xml.buffer_position().saturating_sub(e.len() as u64 + 3);
+                    let at = self
+                        .xml
+                        .buffer_position()
+                        .saturating_sub(e.len() as u64 + 3);
                     let started = self.state.start(&e, at);
                     let ended = self.state.end();
                     self.state.depth -= 1;
