@@ -80,6 +80,18 @@ pub fn open<'a>(
             let reader = boresight_inputs::ulog::open(&input.path, &read_options(input, config)?)?;
             summarised(reader, |r| r.summary(), summaries, index)
         }
+        InputKind::Gpx => {
+            let reader =
+                boresight_inputs::gnss_track::open_gpx(&input.path, &read_options(input, config)?)?;
+            summarised(reader, |r| r.summary(), summaries, index)
+        }
+        InputKind::Nmea => {
+            let reader = boresight_inputs::gnss_track::open_nmea(
+                &input.path,
+                &read_options(input, config)?,
+            )?;
+            summarised(reader, |r| r.summary(), summaries, index)
+        }
         other => bail!(
             "{}: the {} reader is not in this build",
             input.path.display(),
