@@ -8,6 +8,7 @@ mod demo;
 mod faults;
 mod flood;
 mod host;
+mod inputs;
 mod mavlink;
 mod multisite;
 mod producers;

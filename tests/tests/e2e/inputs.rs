@@ -1,0 +1,192 @@
+//! "Calibrate your own flight" as a user runs it: one simulated flight (level-pass) is
+//! split the way a real exercise records it — the autopilot's streams in its own log, the
+//! tracker's and the camera's in a JSONL file, the target's GNSS in its logger's track —
+//! each container written by an independent Python writer (tests/scripts/*_from_jsonl.py,
+//! checked there by pyulog, gpxpy, pynmea2), and
+//! `boresight calibrate uav-1=flight.ulg tracker.jsonl car-1=car.gpx --vehicle uav-1`
+//! must give the answer of the flight's own log-format-v1 twin (within 0.001° per axis:
+//! the containers round attitude to float32, ~1e-7 rad, and positions to the format's
+//! decimals, far below that) and lie within 3σ of the simulator's truth.
+//!
+//! Without a `.venv` holding the writers' packages the test prints SKIPPED, unless
+//! `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails instead.
+
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use boresight_e2e::{boresight, calibrate_json, run, simulate, workspace};
+use serde_json::Value;
+
+/// `.venv/bin/python` if it imports every writer's package.
+fn python() -> Option<PathBuf> {
+    let python = workspace().join(".venv/bin/python");
+    let ok = python.exists()
+        && Command::new(&python)
+            .args(["-c", "import pyulog, gpxpy, pynmea2"])
+            .status()
+            .is_ok_and(|s| s.success());
+    assert!(
+        ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
+        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pyulog, gpxpy and pynmea2",
+        workspace().display()
+    );
+    ok.then_some(python)
+}
+
+/// Runs one writer script (it checks its own file with the independent reader).
+fn write(python: &Path, script: &str, args: &[&OsStr]) {
+    let mut c = Command::new(python);
+    c.arg(workspace().join("tests/scripts").join(script))
+        .args(args);
+    let out = run(c, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "{script}: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The lines of `log` that `keep` accepts, as a file.
+fn filtered(log: &Path, out: &Path, keep: impl Fn(&Value) -> bool) {
+    let text: String = std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter(|l| keep(&serde_json::from_str(l).unwrap()))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(out, text).unwrap();
+}
+
+fn angles(v: &Value) -> [f64; 3] {
+    ["yaw_deg", "pitch_deg", "roll_deg"].map(|k| v["optimal"][k].as_f64().unwrap())
+}
+
+#[test]
+fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
+    let Some(python) = python() else {
+        eprintln!("SKIPPED: no .venv with pyulog, gpxpy and pynmea2 (`.ci/run` makes it)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &workspace().join("swarm-sim/scenarios/level-pass.toml"),
+        1,
+        &dir.path().join("sim"),
+    );
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("sim/truth.json")).unwrap())
+            .unwrap();
+    let twin = calibrate_json(&log, "uav-1");
+
+    // The autopilot's log: uav-1's attitude, position and gimbal.
+    let ulog = dir.path().join("flight.ulg");
+    write(
+        &python,
+        "ulog_from_jsonl.py",
+        &[
+            log.as_os_str(),
+            ulog.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+        ],
+    );
+    // The target's logger, with heights above mean sea level: EGM96 at the track's
+    // origin tells the writer what to subtract where it writes no geoid height.
+    let first_fix = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .find(|v| v["type"] == "geo" && v["vehicle"] == "car-1")
+        .expect("car-1 has fixes");
+    let geoid_m = boresight_inputs::vehicle::egm96_undulation_m(
+        first_fix["lat_deg"].as_f64().unwrap(),
+        first_fix["lon_deg"].as_f64().unwrap(),
+    )
+    .to_string();
+    let gpx = dir.path().join("car.gpx");
+    let nmea = dir.path().join("car.nmea");
+    for (script, out) in [("gpx_from_jsonl.py", &gpx), ("nmea_from_jsonl.py", &nmea)] {
+        write(
+            &python,
+            script,
+            &[
+                log.as_os_str(),
+                out.as_os_str(),
+                OsStr::new("--vehicle"),
+                OsStr::new("car-1"),
+                OsStr::new("--geoid-m"),
+                OsStr::new(&geoid_m),
+            ],
+        );
+    }
+    // The tracker's and camera's JSONL: everything else.
+    let tracker = dir.path().join("tracker.jsonl");
+    filtered(&log, &tracker, |v| {
+        let own = v["vehicle"] == "uav-1"
+            && matches!(v["type"].as_str(), Some("attitude" | "geo" | "gimbal"));
+        let target = v["vehicle"] == "car-1" && v["type"] == "geo";
+        !own && !target
+    });
+    // Nothing in a ULog says what its gimbal quaternion means: the config does.
+    let config = dir.path().join("boresight.toml");
+    std::fs::write(
+        &config,
+        "[vehicles.uav-1]\ngimbal = { type = \"joint_angles\" }\n",
+    )
+    .unwrap();
+
+    for track in [&gpx, &nmea] {
+        let ulog_arg = format!("uav-1={}", ulog.display());
+        let track_arg = format!("car-1={}", track.display());
+        let out = boresight(&[
+            OsStr::new("calibrate"),
+            OsStr::new(&ulog_arg),
+            tracker.as_os_str(),
+            OsStr::new(&track_arg),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--json"),
+            OsStr::new("--config"),
+            config.as_os_str(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{}: {stderr}", track.display());
+        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        eprintln!("{}: {}\n{stderr}", track.display(), got["optimal"]);
+        for (k, (a, b)) in angles(&got).iter().zip(angles(&twin)).enumerate() {
+            assert!(
+                (a - b).abs() <= 0.001,
+                "{} axis {k}: {a} from the files vs {b} from the twin",
+                track.display()
+            );
+            let t = truth["vehicles"]["uav-1"]["mount_deg"][k].as_f64().unwrap();
+            let sigma = got["optimal"]["sigma_deg"][k].as_f64().unwrap();
+            assert!(
+                (a - t).abs() <= 3.0 * sigma,
+                "{} axis {k}: {a} vs truth {t} (σ {sigma})",
+                track.display()
+            );
+        }
+        assert_eq!(got["observations"]["used"], twin["observations"]["used"]);
+    }
+
+    // Without the gimbal's kind the ULog's gimbal is refused with the sentence that says
+    // how to give it.
+    let ulog_arg = format!("uav-1={}", ulog.display());
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        OsStr::new(&ulog_arg),
+        tracker.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("[vehicles.uav-1]") && stderr.contains("joint_angles"),
+        "{stderr}"
+    );
+}
