@@ -56,7 +56,39 @@ enum Command {
     View(view::Args),
 }
 
+/// A reader that closes the pipe early (`calibrate … | head -2`) ends the command quietly
+/// with the status a shell shows for SIGPIPE, as Unix tools do, instead of a panic or an
+/// error message: `println!` panics on a closed stdout, and written output returns the
+/// error.
+fn quiet_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let text = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if text.contains("failed printing to stdout") && text.contains("Broken pipe") {
+            std::process::exit(BROKEN_PIPE_STATUS);
+        }
+        default(info);
+    }));
+}
+
+/// 128 + SIGPIPE.
+const BROKEN_PIPE_STATUS: i32 = 141;
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|cause| {
+        cause
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 fn main() -> ExitCode {
+    quiet_on_broken_pipe();
     let cli = Cli::parse();
     // The long-running services log; the one-shot commands print their answer.
     let result = match cli.command {
@@ -96,6 +128,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if is_broken_pipe(&e) => ExitCode::from(BROKEN_PIPE_STATUS as u8),
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

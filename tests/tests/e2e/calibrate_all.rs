@@ -115,6 +115,32 @@ fn all_gives_every_vehicle_the_answer_it_gets_alone() {
         "the files were read twice: {}",
         stderr(&split)
     );
+    // A reader that closes the pipe at once (`| head -0`): a quiet end with SIGPIPE's
+    // status, no panic, no error message.
+    for command in [
+        vec![
+            OsStr::new("calibrate"),
+            log.as_os_str(),
+            OsStr::new("--all"),
+            OsStr::new("--json"),
+        ],
+        vec![OsStr::new("convert"), log.as_os_str()],
+    ] {
+        let mut child = std::process::Command::new(bin("boresight"))
+            .args(&command)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let text = stderr(&out);
+        assert_eq!(out.status.code(), Some(141), "{command:?}: {text}");
+        assert!(
+            !text.contains("panicked") && !text.contains("error"),
+            "{command:?}: {text}"
+        );
+    }
     // Two named vehicles: those two lines, the same.
     let two = json_lines(&calibrate(
         &log,
