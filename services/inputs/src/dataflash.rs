@@ -1017,7 +1017,8 @@ impl<R: Read> DataFlashReader<R> {
 
     fn on_message(&mut self, id: u8, offset: u64) {
         let extracted = self.extract(id);
-        if !matches!(extracted, Extracted::Gpa { .. }) {
+        // A GPS geo waits for its GPA through the other instances' GPS and GPA records.
+        if !matches!(extracted, Extracted::Gpa { .. } | Extracted::Gps { .. }) {
             self.flush_geo();
         }
         match extracted {
@@ -1197,6 +1198,7 @@ impl<R: Read> DataFlashReader<R> {
             v_acc_m: None,
         };
         if wait_gpa {
+            self.flush_geo();
             self.pending_geo = Some((offset, t, geo));
         } else {
             self.emit(offset, Message::Geo(geo));
