@@ -1329,3 +1329,290 @@ impl<R: Read> Iterator for DataFlashReader<R> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Cursor;
+
+    fn fmt(out: &mut Vec<u8>, ty: u8, len: u8, name: &str, format: &str, columns: &str) {
+        let mut payload = [0u8; 86];
+        payload[0] = ty;
+        payload[1] = len;
+        payload[2..2 + name.len()].copy_from_slice(name.as_bytes());
+        payload[6..6 + format.len()].copy_from_slice(format.as_bytes());
+        payload[22..22 + columns.len()].copy_from_slice(columns.as_bytes());
+        out.extend_from_slice(&[0xA3, 0x95, 128]);
+        out.extend_from_slice(&payload);
+    }
+
+    fn msg(out: &mut Vec<u8>, ty: u8, payload: &[u8]) {
+        out.extend_from_slice(&[0xA3, 0x95, ty]);
+        out.extend_from_slice(payload);
+    }
+
+    /// GNSS ns of GPS week 2400, 100 s into it: the first fix, at boot 5 s.
+    fn gnss0() -> u64 {
+        gps_week_to_gnss_ns(2400, 100_000).unwrap()
+    }
+
+    fn base() -> Vec<u8> {
+        let mut out = Vec::new();
+        fmt(
+            &mut out,
+            128,
+            89,
+            "FMT",
+            "BBnNZ",
+            "Type,Length,Name,Format,Columns",
+        );
+        // Old firmware: centidegree ATT, no FMTU (the format's own ×100 applies).
+        fmt(&mut out, 1, 3 + 14, "ATT", "QccC", "TimeUS,Roll,Pitch,Yaw");
+        fmt(
+            &mut out,
+            2,
+            3 + 28,
+            "GPS",
+            "QBBIHLLe",
+            "TimeUS,I,Status,GMS,GWk,Lat,Lng,Alt",
+        );
+        fmt(
+            &mut out,
+            3,
+            3 + 21,
+            "MNT",
+            "QBfff",
+            "TimeUS,I,Roll,Pitch,YawE",
+        );
+        out
+    }
+
+    fn gps(out: &mut Vec<u8>, boot_us: u64, instance: u8, status: u8) {
+        let ms = 100_000 + (boot_us - 5_000_000) / 1000;
+        let mut p = Vec::new();
+        p.extend_from_slice(&boot_us.to_le_bytes());
+        p.extend_from_slice(&[instance, status]);
+        p.extend_from_slice(&(ms as u32).to_le_bytes());
+        p.extend_from_slice(&2400u16.to_le_bytes());
+        p.extend_from_slice(&314_600_000i32.to_le_bytes());
+        p.extend_from_slice(&1_046_800_000i32.to_le_bytes());
+        p.extend_from_slice(&50_000i32.to_le_bytes());
+        msg(out, 2, &p);
+    }
+
+    fn att(out: &mut Vec<u8>, boot_us: u64, roll_cd: i16, pitch_cd: i16, yaw_cd: u16) {
+        let mut p = boot_us.to_le_bytes().to_vec();
+        p.extend_from_slice(&roll_cd.to_le_bytes());
+        p.extend_from_slice(&pitch_cd.to_le_bytes());
+        p.extend_from_slice(&yaw_cd.to_le_bytes());
+        msg(out, 1, &p);
+    }
+
+    fn options() -> ReadOptions {
+        ReadOptions {
+            vehicle: VehicleId::new("uav-1").unwrap(),
+            settings: crate::vehicle::VehicleSettings {
+                gimbal: Some(GimbalKind::JointAngles),
+                ..Default::default()
+            },
+            clock_offset_ns: None,
+        }
+    }
+
+    fn read_all(bytes: &[u8]) -> Result<(Vec<Record>, Summary), OpenError> {
+        let mut r = DataFlashReader::new(Cursor::new(bytes), Path::new("t.bin"), &options())?;
+        let records: Vec<Record> = r.by_ref().collect();
+        Ok((records, r.summary().clone()))
+    }
+
+    fn messages(records: &[Record]) -> Vec<&Message> {
+        records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Message(m) => Some(m),
+                Record::Bad(_) => None,
+            })
+            .collect()
+    }
+
+    fn bads(records: &[Record]) -> Vec<&'static str> {
+        records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Bad(b) => Some(b.reason),
+                Record::Message(_) => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_head_is_detected_and_a_foreign_file_refused() {
+        assert!(is_dataflash(&base()));
+        assert!(!is_dataflash(b"ULog\x01\x12\x35"));
+        assert!(!is_dataflash(&[0xA3, 0x95]));
+        assert!(matches!(
+            read_all(b"{\"type\":\"geo\"}"),
+            Err(OpenError::NotThisFormat { .. })
+        ));
+    }
+
+    #[test]
+    fn no_gps_fix_is_no_clock_and_the_other_instance_is_named() {
+        let mut f = base();
+        gps(&mut f, 5_000_000, 0, 1);
+        gps(&mut f, 6_000_000, 1, 3);
+        let err = read_all(&f).err().unwrap();
+        assert!(
+            matches!(&err, OpenError::NoClock { why, .. } if why.contains("[1]")),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn centidegree_attitude_and_the_gps_clock() {
+        let mut f = base();
+        gps(&mut f, 5_000_000, 0, 3);
+        att(&mut f, 5_500_000, 1000, -500, 27_000);
+        gps(&mut f, 6_000_000, 0, 3);
+        let (records, summary) = read_all(&f).unwrap();
+        assert!(bads(&records).is_empty(), "{records:?}");
+        let m = messages(&records);
+        let Some(Message::Attitude(a)) = m.iter().find(|m| m.kind().as_str() == "attitude") else {
+            panic!("{m:?}")
+        };
+        assert_eq!(a.stamp_ns, gnss0() + 500_000_000);
+        assert!((a.roll_rad - 10f64.to_radians()).abs() < 1e-12);
+        assert!((a.pitch_rad + 5f64.to_radians()).abs() < 1e-12);
+        // 270° heading is −90° after wrapping.
+        assert!((a.yaw_rad + 90f64.to_radians()).abs() < 1e-12);
+        assert_eq!(summary.messages["geo"], 2);
+        // The file has MNT's FMT but no MNT of instance 0: said once.
+        assert!(
+            summary.notes.iter().any(|n| n.contains("no MNT")),
+            "{summary:?}"
+        );
+    }
+
+    #[test]
+    fn lying_fmt_lengths_are_refused_and_their_messages_unknown() {
+        for len in [0u8, 2, 10, 200, 255] {
+            let mut f = base();
+            gps(&mut f, 5_000_000, 0, 3);
+            // POS "QLLf" needs 23 bytes.
+            fmt(&mut f, 9, len, "POS", "QLLf", "TimeUS,Lat,Lng,Alt");
+            msg(&mut f, 9, &[0u8; 20]);
+            gps(&mut f, 6_000_000, 0, 3);
+            let (records, _) = read_all(&f).unwrap();
+            let b = bads(&records);
+            assert_eq!(b.first(), Some(&"fmt_length"), "{len}: {records:?}");
+            assert!(b.contains(&"unknown_type"), "{len}: {b:?}");
+            // Both fixes still read (the second after the resync).
+            assert_eq!(
+                messages(&records)
+                    .iter()
+                    .filter(|m| m.kind().as_str() == "geo")
+                    .count(),
+                2
+            );
+        }
+        let mut f = base();
+        fmt(&mut f, 9, 3 + 4, "XYZ", "f?", "A,B");
+        fmt(&mut f, 10, 3 + 4, "XYZ", "f", "A,B");
+        fmt(&mut f, 128, 3 + 4, "FMT", "f", "A");
+        gps(&mut f, 5_000_000, 0, 3);
+        let (records, _) = read_all(&f).unwrap();
+        assert_eq!(
+            bads(&records),
+            ["fmt_format", "fmt_columns", "fmt_redefines_fmt"],
+            "{records:?}"
+        );
+    }
+
+    #[test]
+    fn garbage_is_skipped_in_one_record_and_truncation_stops_with_the_offset() {
+        let mut f = base();
+        gps(&mut f, 5_000_000, 0, 3);
+        f.extend_from_slice(&[0xA3, 0x00, 0x11, 0xA3, 0xA3, 0x42]);
+        att(&mut f, 5_500_000, 0, 0, 0);
+        let cut = f.len();
+        att(&mut f, 5_600_000, 0, 0, 0);
+        f.truncate(cut + 9);
+        let (records, summary) = read_all(&f).unwrap();
+        assert_eq!(bads(&records), ["no_head"]);
+        let Some(Record::Bad(b)) = records.iter().find(|r| matches!(r, Record::Bad(_))) else {
+            unreachable!()
+        };
+        assert!(b.detail.starts_with("6 bytes"), "{b:?}");
+        assert_eq!(summary.messages["attitude"], 1);
+        let stopped = summary.stopped_early.unwrap();
+        assert!(stopped.contains(&format!("byte {cut}")), "{stopped}");
+        // Every record counted once.
+        let counted: u64 =
+            summary.messages.values().sum::<u64>() + summary.bad.values().sum::<u64>();
+        assert_eq!(counted, records.len() as u64);
+    }
+
+    #[test]
+    fn a_gimbal_waits_for_the_attitude_after_it_and_is_the_joint_angles() {
+        let mut f = base();
+        gps(&mut f, 5_000_000, 0, 3);
+        // Level flight heading 90°, camera 30° right of the nose and 20° down.
+        att(&mut f, 5_500_000, 0, 0, 9000);
+        let mut p = 5_510_000u64.to_le_bytes().to_vec();
+        p.push(0);
+        for v in [0f32, -20.0, 120.0] {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        msg(&mut f, 3, &p);
+        // Not NaN: a NaN MNT (no mount attitude) is refused.
+        let mut p = 5_515_000u64.to_le_bytes().to_vec();
+        p.push(0);
+        for v in [f32::NAN, -20.0, 120.0] {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        msg(&mut f, 3, &p);
+        att(&mut f, 5_520_000, 0, 0, 9000);
+        let (records, _) = read_all(&f).unwrap();
+        assert_eq!(bads(&records), ["gimbal_not_finite"]);
+        let m = messages(&records);
+        let kinds: Vec<&str> = m.iter().map(|m| m.kind().as_str()).collect();
+        assert_eq!(kinds, ["geo", "attitude", "attitude", "gimbal"]);
+        let Message::Gimbal(g) = m[3] else { panic!() };
+        assert!((g.yaw_rad - 30f64.to_radians()).abs() < 1e-6, "{g:?}");
+        assert!((g.pitch_rad + 20f64.to_radians()).abs() < 1e-6, "{g:?}");
+        assert!(g.roll_rad.abs() < 1e-6, "{g:?}");
+        assert_eq!(g.stamp_ns, gnss0() + 510_000_000);
+    }
+
+    #[test]
+    fn mnt_angles_and_joint_angles_convert_both_ways() {
+        let body = UnitQuaternion::from_rotation_matrix(&from_euler_321(2.0, 0.1, -0.3));
+        for joint in [[0.5, -0.4, 0.05], [-2.9, 0.7, 0.0], [0.0, 0.0, 0.0]] {
+            let mnt = mnt_from_joint_angles(joint, &body);
+            let back = joint_angles_from_mnt(mnt, &body);
+            for (a, b) in joint.iter().zip(back) {
+                assert!(wrap_pi(a - b).abs() < 1e-12, "{joint:?} {back:?}");
+            }
+            let again = mnt_from_joint_angles(back, &body);
+            for (a, b) in mnt.iter().zip(again) {
+                assert!(wrap_pi(a - b).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn a_gimbal_stream_without_a_kind_is_refused_at_open() {
+        let mut f = base();
+        gps(&mut f, 5_000_000, 0, 3);
+        let mut p = 5_510_000u64.to_le_bytes().to_vec();
+        p.push(0);
+        p.extend_from_slice(&[0u8; 12]);
+        msg(&mut f, 3, &p);
+        let mut o = options();
+        o.settings.gimbal = None;
+        let err = DataFlashReader::new(Cursor::new(&f[..]), Path::new("t.bin"), &o)
+            .err()
+            .unwrap();
+        assert!(matches!(err, OpenError::Settings { .. }), "{err}");
+    }
+}

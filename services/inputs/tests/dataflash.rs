@@ -89,7 +89,11 @@ fn write_bin(
     let script = workspace().join("tests/scripts/dataflash_from_jsonl.py");
     let out = Command::new(python)
         .arg(script)
-        .args([jsonl.as_os_str(), vehicle.as_str().as_ref(), bin.as_os_str()])
+        .args([
+            jsonl.as_os_str(),
+            vehicle.as_str().as_ref(),
+            bin.as_os_str(),
+        ])
         .arg("--undulations")
         .arg(&und)
         .args(extra)
@@ -159,7 +163,10 @@ fn a_dataflash_flight_reads_like_its_jsonl_twin_and_calibrates_alike() {
 
     let (read, summary) = read(&bin, &options(&vehicle, Some(GimbalKind::JointAngles)));
     assert!(summary.stopped_early.is_none(), "{summary:?}");
-    assert!(summary.clock.as_deref().unwrap().contains("GPS"), "{summary:?}");
+    assert!(
+        summary.clock.as_deref().unwrap().contains("GPS"),
+        "{summary:?}"
+    );
 
     // Stamps: the writer put TimeUS on whole µs of a boot that began on a whole ms of GNSS
     // time and GMS on the fixes' ms, so a stamp comes back within 1 µs (rounding to µs).
@@ -216,7 +223,10 @@ fn a_dataflash_flight_reads_like_its_jsonl_twin_and_calibrates_alike() {
     assert_eq!(got_geo.len(), twin_geo.len());
     for ((ts, w), (gs, g)) in twin_geo.iter().zip(&got_geo) {
         assert!(ts.abs_diff(*gs) <= stamp_tol_ns);
-        assert!((w[0] - g[0]).abs() < 6e-8 && (w[1] - g[1]).abs() < 6e-8, "{w:?} {g:?}");
+        assert!(
+            (w[0] - g[0]).abs() < 6e-8 && (w[1] - g[1]).abs() < 6e-8,
+            "{w:?} {g:?}"
+        );
         assert!((w[2] - g[2]).abs() < 2e-4, "{w:?} {g:?}");
     }
 
@@ -226,7 +236,10 @@ fn a_dataflash_flight_reads_like_its_jsonl_twin_and_calibrates_alike() {
         .iter()
         .filter(|m| {
             m.vehicle() != &vehicle
-                || matches!(m, Message::Camera(_) | Message::Mount(_) | Message::Track(_))
+                || matches!(
+                    m,
+                    Message::Camera(_) | Message::Mount(_) | Message::Track(_)
+                )
         })
         .cloned()
         .collect();
