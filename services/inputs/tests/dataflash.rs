@@ -319,3 +319,160 @@ fn without_pos_the_configured_gps_instance_gives_geo_with_its_gpa_accuracies() {
         .unwrap();
     assert!(first.stamp_ns() < 1_000_000_100_000_000_000);
 }
+
+/// Reading + mapping throughput and peak memory on a large generated log (run with
+/// `cargo test --release -p boresight-inputs --test dataflash -- --ignored --nocapture`).
+#[test]
+#[ignore = "a measurement: release build, a few hundred MB of disk"]
+fn throughput_on_a_large_log() {
+    use std::io::Write;
+    fn fmt(out: &mut Vec<u8>, ty: u8, name: &str, format: &str, columns: &str, len: u8) {
+        let mut payload = [0u8; 86];
+        payload[0] = ty;
+        payload[1] = len;
+        payload[2..2 + name.len()].copy_from_slice(name.as_bytes());
+        payload[6..6 + format.len()].copy_from_slice(format.as_bytes());
+        payload[22..22 + columns.len()].copy_from_slice(columns.as_bytes());
+        out.extend_from_slice(&[0xA3, 0x95, 128]);
+        out.extend_from_slice(&payload);
+    }
+    let n_cycles: u64 = std::env::var("DF_CYCLES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("big.bin");
+    let mut file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut head = Vec::new();
+    fmt(
+        &mut head,
+        128,
+        "FMT",
+        "BBnNZ",
+        "Type,Length,Name,Format,Columns",
+        89,
+    );
+    fmt(
+        &mut head,
+        1,
+        "ATT",
+        "QffffffB",
+        "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,AEKF",
+        36,
+    );
+    fmt(
+        &mut head,
+        2,
+        "POS",
+        "QLLfff",
+        "TimeUS,Lat,Lng,Alt,RelHomeAlt,RelOriginAlt",
+        31,
+    );
+    fmt(
+        &mut head,
+        3,
+        "GPS",
+        "QBBIHBcLLeffffB",
+        "TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U",
+        53,
+    );
+    fmt(
+        &mut head,
+        4,
+        "MNT",
+        "QBfffffffff",
+        "TimeUS,I,DRoll,Roll,DPitch,Pitch,DYawB,YawB,DYawE,YawE,Dist",
+        56,
+    );
+    fmt(
+        &mut head,
+        5,
+        "IMU",
+        "QBffffff",
+        "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ",
+        36,
+    );
+    file.write_all(&head).unwrap();
+    // One cycle of 10 ms: ATT, MNT, IMU ×2, and every 20th cycle POS and GPS.
+    let mut messages = 0u64;
+    let mut buf = Vec::with_capacity(256);
+    for k in 0..n_cycles {
+        let t = 10_000_000 + k * 10_000;
+        buf.clear();
+        buf.extend_from_slice(&[0xA3, 0x95, 1]);
+        buf.extend_from_slice(&t.to_le_bytes());
+        for v in [0f32, 1.0, 0.0, 2.0, 0.0, 90.0] {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+        buf.push(3);
+        buf.extend_from_slice(&[0xA3, 0x95, 4]);
+        buf.extend_from_slice(&(t + 5000).to_le_bytes());
+        buf.push(0);
+        for v in [0f32, 0.5, 0.0, -20.0, 0.0, 30.0, 0.0, 120.0, 0.0] {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+        for _ in 0..2 {
+            buf.extend_from_slice(&[0xA3, 0x95, 5]);
+            buf.extend_from_slice(&t.to_le_bytes());
+            buf.push(0);
+            buf.extend_from_slice(&[0u8; 24]);
+        }
+        messages += 4;
+        if k % 20 == 0 {
+            buf.extend_from_slice(&[0xA3, 0x95, 2]);
+            buf.extend_from_slice(&t.to_le_bytes());
+            buf.extend_from_slice(&314_600_000i32.to_le_bytes());
+            buf.extend_from_slice(&1_046_800_000i32.to_le_bytes());
+            buf.extend_from_slice(&[0u8; 12]);
+            buf.extend_from_slice(&[0xA3, 0x95, 3]);
+            buf.extend_from_slice(&t.to_le_bytes());
+            buf.extend_from_slice(&[0, 3]);
+            buf.extend_from_slice(&((k * 10) as u32).to_le_bytes());
+            buf.extend_from_slice(&2400u16.to_le_bytes());
+            buf.extend_from_slice(&[12, 0, 0]);
+            buf.extend_from_slice(&314_600_000i32.to_le_bytes());
+            buf.extend_from_slice(&1_046_800_000i32.to_le_bytes());
+            buf.extend_from_slice(&50_000i32.to_le_bytes());
+            buf.extend_from_slice(&[0u8; 17]);
+            messages += 2;
+        }
+        file.write_all(&buf).unwrap();
+    }
+    file.flush().unwrap();
+    drop(file);
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    let vehicle = VehicleId::new("uav-1").unwrap();
+    let hwm_before = peak_rss_kb();
+    let start = std::time::Instant::now();
+    let mut reader =
+        dataflash::open(&path, &options(&vehicle, Some(GimbalKind::JointAngles))).unwrap();
+    let mut out = 0u64;
+    for record in reader.by_ref() {
+        if let Record::Message(_) = record {
+            out += 1;
+        }
+    }
+    let s = start.elapsed().as_secs_f64();
+    // Only the last MNT, after the last ATT, is left without its bracket.
+    let bad: u64 = reader.summary().bad.values().sum();
+    assert!(bad <= 1, "{:?}", reader.summary());
+    println!(
+        "{messages} messages ({:.0} MB) in {s:.2} s (both passes): {:.2} M messages/s, {out} \
+         records out; peak RSS {} kB before, {} kB after",
+        bytes as f64 / 1e6,
+        messages as f64 / s / 1e6,
+        hwm_before,
+        peak_rss_kb()
+    );
+}
+
+fn peak_rss_kb() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
