@@ -118,6 +118,8 @@ pub const MAX_PENDING_GIMBALS: usize = 64;
 pub const MAX_ATTITUDE_GAP_US: u64 = 500_000;
 /// `ATT` records kept for gimbals logged after a later `ATT`.
 const ATT_HISTORY: usize = 16;
+/// Names of redefined types counted one by one in `ignored`.
+const MAX_RETIRED_NAMES: usize = 256;
 /// The read window: far more than the longest message (255 bytes).
 const WINDOW: usize = 64 * 1024;
 
@@ -472,8 +474,9 @@ struct Parser<R> {
     /// Bytes of the last message handed over, to skip before the next step.
     last_len: usize,
     stopped_early: Option<String>,
-    /// Messages read by name of types later redefined (folded into `ignored`).
-    retired: Vec<(String, u64)>,
+    /// Messages read of types later redefined, by name (folded into `ignored`; at most
+    /// [`MAX_RETIRED_NAMES`] names, the rest under one key).
+    retired: std::collections::BTreeMap<String, u64>,
 }
 
 impl<R: Read> Parser<R> {
@@ -488,7 +491,7 @@ impl<R: Read> Parser<R> {
             mults: Vec::new(),
             last_len: 0,
             stopped_early: None,
-            retired: Vec::new(),
+            retired: std::collections::BTreeMap::new(),
         }
     }
 
@@ -607,7 +610,14 @@ impl<R: Read> Parser<R> {
                     && old.seen > 0
                     && old.role == Role::Other
                 {
-                    self.retired.push((old.name, old.seen));
+                    let key = if self.retired.len() < MAX_RETIRED_NAMES
+                        || self.retired.contains_key(&old.name)
+                    {
+                        old.name
+                    } else {
+                        "(more redefined types)".to_string()
+                    };
+                    *self.retired.entry(key).or_default() += old.seen;
                 }
                 *slot = Some(def);
                 None
@@ -803,12 +813,14 @@ impl<R: Read + Seek> DataFlashReader<R> {
         let io = |e| OpenError::io(path, e);
         let mut head = [0u8; 5];
         let n = read_up_to(&mut inner, &mut head).map_err(io)?;
-        if !is_dataflash(head.get(..n).unwrap_or_default()) {
+        // Detection wants the FMT of FMT ([`is_dataflash`]); a file asked for as DataFlash
+        // needs only the head, as FMT's own layout is known.
+        if head.get(..2) != Some(&HEAD[..]) {
             return Err(OpenError::NotThisFormat {
                 path: path.to_path_buf(),
                 format: "DataFlash",
                 why: format!(
-                    "it does not start with 0xA3 0x95 and the FMT of FMT (found {:02x?})",
+                    "it does not start with the message head 0xA3 0x95 (found {:02x?})",
                     head.get(..n).unwrap_or_default()
                 ),
             });
@@ -1271,7 +1283,9 @@ impl<R: Read> DataFlashReader<R> {
             ));
         }
         self.summary.stopped_early = self.parser.stopped_early.clone();
-        let mut ignored: Vec<(String, u64)> = std::mem::take(&mut self.parser.retired);
+        let mut ignored: Vec<(String, u64)> = std::mem::take(&mut self.parser.retired)
+            .into_iter()
+            .collect();
         for def in self.parser.defs.iter().flatten() {
             if def.role == Role::Other && def.seen > 0 {
                 ignored.push((def.name.clone(), def.seen));
