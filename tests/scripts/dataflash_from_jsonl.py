@@ -200,7 +200,7 @@ def main():
                 round(h_acc * 100) if h_acc is not None else 0,
                 round(v_acc * 100) if v_acc is not None else 0,
                 30, 0.0, 1, (t - boot_ns) // 1_000_000, 200, 0.0, 0, 0, 0.0, 0)))
-    written_mnt = 0
+    written_mnt = []
     j = 0
     for g in gim:
         t = g["stamp_ns"]
@@ -218,7 +218,7 @@ def main():
         rows.append((t, 6, message(14, us(t), 0, roll, roll, pitch, pitch, yaw_b, yaw_b, yaw_e, yaw_e, float("nan"))))
         # A second mount, which the reader must leave alone.
         rows.append((t, 7, message(14, us(t), 1, 0.0, 10.0, 0.0, -20.0, 0.0, 30.0, 0.0, 40.0, float("nan"))))
-        written_mnt += 1
+        written_mnt.append((roll, pitch, yaw_b, yaw_e))
     rows.sort(key=lambda r: (r[0], r[1]))
 
     with open(args.out, "wb") as out:
@@ -260,7 +260,7 @@ def check(args, att, geo, written_mnt, undulation):
             mnt0.append((m.Roll, m.Pitch, m.YawB, m.YawE))
     assert counts.get("ATT", 0) == len(att), counts
     assert len(gps0) == len(geo), (len(gps0), len(geo))
-    assert len(mnt0) == written_mnt, (len(mnt0), written_mnt)
+    assert len(mnt0) == len(written_mnt), (len(mnt0), len(written_mnt))
     assert counts.get("POS", 0) == (0 if args.no_pos else len(geo))
     for (roll, pitch, yaw), a in zip(atts, att):
         assert abs(roll - math.degrees(a["roll_rad"])) < 1e-4, (roll, a)
@@ -273,8 +273,8 @@ def check(args, att, geo, written_mnt, undulation):
         gnss_ms = GPS_EPOCH_UNIX_S * 1000 + wk * WEEK_MS + ms
         assert gnss_ms == g["stamp_ns"] // 1_000_000, (wk, ms, g)
         assert abs(alt - (g["alt_m"] - undulation[g["stamp_ns"]])) < 0.006, (alt, g)
-    for roll, pitch, yaw_b, yaw_e in mnt0:
-        assert all(math.isfinite(v) for v in (roll, pitch, yaw_b, yaw_e))
+    for got, want in zip(mnt0, written_mnt):
+        assert all(abs(g - w) < 1e-4 for g, w in zip(got, want)), (got, want)
     json.dump({"counts": counts, "mnt": len(mnt0), "gps0": len(gps0)}, sys.stdout)
     print()
 
