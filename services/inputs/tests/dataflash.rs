@@ -374,7 +374,7 @@ fn throughput_on_a_large_log() {
         "GPS",
         "QBBIHBcLLeffffB",
         "TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U",
-        53,
+        51,
     );
     fmt(
         &mut head,
@@ -382,7 +382,7 @@ fn throughput_on_a_large_log() {
         "MNT",
         "QBfffffffff",
         "TimeUS,I,DRoll,Roll,DPitch,Pitch,DYawB,YawB,DYawE,YawE,Dist",
-        56,
+        48,
     );
     fmt(
         &mut head,
