@@ -92,6 +92,11 @@ pub fn open<'a>(
             )?;
             summarised(reader, |r| r.summary(), summaries, index)
         }
+        InputKind::DataFlash => {
+            let reader =
+                boresight_inputs::dataflash::open(&input.path, &read_options(input, config)?)?;
+            summarised(reader, |r| r.summary(), summaries, index)
+        }
         other => bail!(
             "{}: the {} reader is not in this build",
             input.path.display(),
