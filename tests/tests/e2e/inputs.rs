@@ -3,8 +3,8 @@
 //! tracker's and the camera's in a JSONL file, the target's GNSS in its logger's track —
 //! each container written by an independent Python writer (tests/scripts/*_from_jsonl.py,
 //! checked there by pyulog, gpxpy, pynmea2), and
-//! `boresight calibrate uav-1=flight.ulg tracker.jsonl car-1=car.gpx --vehicle uav-1`
-//! must give the answer of the flight's own log-format-v1 twin (within 0.001° per axis:
+//! `boresight calibrate uav-1=flight.ulg tracker.jsonl car-1=car.gpx --vehicle uav-1` (and
+//! the same with a DataFlash log, pymavlink-checked, and the target's NMEA) must give the answer of the flight's own log-format-v1 twin (within 0.001° per axis:
 //! the containers round attitude to float32, ~1e-7 rad, and positions to the format's
 //! decimals, far below that) and lie within 3σ of the simulator's truth.
 //!
@@ -24,7 +24,7 @@ fn python() -> Option<PathBuf> {
     let python = workspace().join(".venv/bin/python");
     let ok = python.exists()
         && Command::new(&python)
-            .args(["-c", "import pyulog, gpxpy, pynmea2"])
+            .args(["-c", "import pyulog, gpxpy, pynmea2, pymavlink"])
             .status()
             .is_ok_and(|s| s.success());
     assert!(
@@ -171,6 +171,56 @@ fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
             );
         }
         assert_eq!(got["observations"]["used"], twin["observations"]["used"]);
+    }
+
+    // An ArduPilot flight: the DataFlash log instead of the ULog, the target's NMEA.
+    let mut undulations = serde_json::Map::new();
+    for line in std::fs::read_to_string(&log).unwrap().lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        if v["type"] == "geo" && v["vehicle"] == "uav-1" {
+            let n = boresight_inputs::vehicle::egm96_undulation_m(
+                v["lat_deg"].as_f64().unwrap(),
+                v["lon_deg"].as_f64().unwrap(),
+            );
+            undulations.insert(v["stamp_ns"].to_string(), Value::from(n));
+        }
+    }
+    let und = dir.path().join("undulations.json");
+    std::fs::write(&und, Value::Object(undulations).to_string()).unwrap();
+    let bin = dir.path().join("00000042.BIN");
+    write(
+        &python,
+        "dataflash_from_jsonl.py",
+        &[
+            log.as_os_str(),
+            OsStr::new("uav-1"),
+            bin.as_os_str(),
+            OsStr::new("--undulations"),
+            und.as_os_str(),
+        ],
+    );
+    let bin_arg = format!("uav-1={}", bin.display());
+    let nmea_arg = format!("car-1={}", nmea.display());
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        OsStr::new(&bin_arg),
+        tracker.as_os_str(),
+        OsStr::new(&nmea_arg),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+        OsStr::new("--json"),
+        OsStr::new("--config"),
+        config.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "DataFlash: {stderr}");
+    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("DataFlash + NMEA: {}\n{stderr}", got["optimal"]);
+    for (k, (a, b)) in angles(&got).iter().zip(angles(&twin)).enumerate() {
+        assert!(
+            (a - b).abs() <= 0.001,
+            "DataFlash axis {k}: {a} from the files vs {b} from the twin"
+        );
     }
 
     // Without the gimbal's kind the ULog's gimbal is refused with the sentence that says
