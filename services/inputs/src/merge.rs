@@ -179,7 +179,7 @@ impl<I: Iterator<Item = Record>> Merge<I> {
     /// Pulls input `i`'s next message into its head; bad records on the way wait in
     /// `pending`.
     fn advance(&mut self, i: usize) {
-        while let Some(record) = self.inputs[i].next() {
+        for record in self.inputs[i].by_ref() {
             match record {
                 Record::Message(m) => {
                     self.order.push(Reverse((m.stamp_ns(), i)));
