@@ -158,6 +158,15 @@ fn a_rosbags_bag_reads_as_its_jsonl_twin_and_calibrates_alike() {
         "rosbags read back: {}",
         String::from_utf8_lossy(&out.stdout)
     );
+    if let Some(keep) = std::env::var_os("BORESIGHT_KEEP_BAG") {
+        // For the throughput measurement (docs/inputs/ros2.md): the bag of this flight.
+        let keep = PathBuf::from(keep);
+        std::fs::create_dir_all(&keep).unwrap();
+        for f in std::fs::read_dir(&bag_dir).unwrap() {
+            let f = f.unwrap().path();
+            std::fs::copy(&f, keep.join(f.file_name().unwrap())).unwrap();
+        }
+    }
 
     let twin_camera = twin
         .iter()
@@ -248,4 +257,37 @@ fn a_rosbags_bag_reads_as_its_jsonl_twin_and_calibrates_alike() {
         );
     }
     assert_eq!(a.used, b.used);
+}
+
+/// Throughput and memory of reading + mapping a large bag: `BORESIGHT_PERF_BAG=<bag>
+/// cargo test --release -p boresight-inputs --test ros2 -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement on a bag given by BORESIGHT_PERF_BAG"]
+fn throughput_of_a_large_bag() {
+    let Some(path) = std::env::var_os("BORESIGHT_PERF_BAG") else {
+        return;
+    };
+    let settings = |_: &VehicleId| VehicleSettings {
+        gimbal: Some(GimbalKind::JointAngles),
+        ..Default::default()
+    };
+    let start = std::time::Instant::now();
+    let mut reader = open_bag(Path::new(&path), &settings, &Topics::default(), None).unwrap();
+    let mut n = 0u64;
+    for r in reader.by_ref() {
+        if matches!(r, Record::Message(_)) {
+            n += 1;
+        }
+    }
+    let s = start.elapsed().as_secs_f64();
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let rss = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM"))
+        .unwrap_or("");
+    println!(
+        "{n} messages in {s:.2} s: {:.2} M messages/s (both passes); {rss}; {:?}",
+        n as f64 / s / 1e6,
+        reader.summary().bad
+    );
 }
