@@ -230,8 +230,10 @@ fn bag_files(path: &Path) -> Result<Vec<PathBuf>, OpenError> {
     };
     let meta_path = path.join("metadata.yaml");
     let meta = std::fs::read_to_string(&meta_path).map_err(|e| OpenError::io(&meta_path, e))?;
-    if let Some(id) = yaml_scalar(&meta, "storage_identifier") {
-        if id != "mcap" {
+    if let Some(id) = yaml_scalar(&meta, "storage_identifier")
+        && id != "mcap"
+    {
+        {
             return Err(not_bag(format!(
                 "its storage is {id}, not mcap: convert it with `ros2 bag convert` to the \
                  mcap storage"
@@ -619,10 +621,10 @@ impl State {
             return;
         }
         for chan in tables.channels.into_values() {
-            if let Chan::Ignored { topic, count } = chan {
-                if count > 0 {
-                    *self.summary.ignored.entry(topic).or_default() += count;
-                }
+            if let Chan::Ignored { topic, count } = chan
+                && count > 0
+            {
+                *self.summary.ignored.entry(topic).or_default() += count;
             }
         }
     }
@@ -848,7 +850,7 @@ fn missing_fields(role: Role, p: &Program) -> Option<&'static str> {
     }
     match role {
         Role::CameraInfo if !p.has(4) && !p.has(5) => Some("k"),
-        Role::Detections if !(p.has(2) && p.has(3)) && !(p.has(4) && p.has(5)) => {
+        Role::Detections if !(p.has(2) && p.has(3) || p.has(4) && p.has(5)) => {
             Some("bbox.center position")
         }
         Role::Detections if !p.has(6) && !p.has(7) => Some("id"),
@@ -1289,11 +1291,8 @@ pub fn open_bag(
         let mut mcap = McapFile::open(file)?;
         state.file_name = mcap.name.clone();
         state.profile = None;
-        loop {
-            match mcap.step(&mut |ev, at| state.handle(ev, at)) {
-                Step::Went => {}
-                Step::End | Step::Cut(_) => break,
-            }
+        // A cut or corrupt file ends here too; the mapping pass says where.
+        while let Step::Went = mcap.step(&mut |ev, at| state.handle(ev, at)) {
             if n == 0 && state.profile.as_deref().is_some_and(|p| p != "ros2") {
                 return Err(OpenError::NotThisFormat {
                     path: path.to_path_buf(),

@@ -108,7 +108,7 @@ impl Value {
     }
 
     /// The string's bytes in `message`.
-    pub fn str<'a>(self, message: &'a [u8]) -> Option<&'a str> {
+    pub fn str(self, message: &[u8]) -> Option<&str> {
         match self {
             Self::Str(a, b) => std::str::from_utf8(message.get(a as usize..b as usize)?).ok(),
             _ => None,
@@ -584,7 +584,7 @@ mod tests {
             Self(vec![0, 1, 0, 0])
         }
         fn pad(&mut self, n: usize) {
-            while (self.0.len() - 4) % n != 0 {
+            while !(self.0.len() - 4).is_multiple_of(n) {
                 self.0.push(0);
             }
         }
