@@ -36,9 +36,34 @@ pub struct Config {
     /// What the files of an exercise do not carry about each vehicle (`[vehicles.<id>]`:
     /// the gimbal's kind, the lever arm, the camera; docs/INPUTS.md).
     pub vehicles: BTreeMap<VehicleId, VehicleSettings>,
-    /// ROS 2 over rmw_zenoh: `/tf_static` and `/diagnostics` from the calibrator hosts
-    /// (docs/INTEGRATION.md).
-    pub ros2: boresight_ros2::Ros2Settings,
+    /// ROS 2: what the calibrator hosts publish over rmw_zenoh (docs/INTEGRATION.md), and
+    /// the topics a bag is read from (docs/inputs/ros2.md).
+    pub ros2: Ros2Table,
+}
+
+/// The `[ros2]` table.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ros2Table {
+    /// Publish `/tf_static` and `/diagnostics` (off by default).
+    pub enabled: bool,
+    /// `ROS_DOMAIN_ID` of the graph (0).
+    pub domain_id: u32,
+    /// Put before every frame name (empty).
+    pub frame_prefix: String,
+    /// The topics of a ROS 2 bag, under each vehicle's namespace (`[ros2.topics]`).
+    pub topics: boresight_inputs::ros2::Topics,
+}
+
+impl Ros2Table {
+    /// What the publisher needs.
+    pub fn publisher(&self) -> boresight_ros2::Ros2Settings {
+        boresight_ros2::Ros2Settings {
+            enabled: self.enabled,
+            domain_id: self.domain_id,
+            frame_prefix: self.frame_prefix.clone(),
+        }
+    }
 }
 
 /// The prior, in degrees (the edge of the system).
@@ -140,7 +165,7 @@ impl Config {
             online: self.online(),
             prior: self.prior.to_prior(),
             zenoh: self.zenoh.clone(),
-            ros2: self.ros2.clone(),
+            ros2: self.ros2.publisher(),
         }
     }
 }

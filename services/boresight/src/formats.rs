@@ -97,6 +97,16 @@ pub fn open<'a>(
                 boresight_inputs::dataflash::open(&input.path, &read_options(input, config)?)?;
             summarised(reader, |r| r.summary(), summaries, index)
         }
+        InputKind::Ros2Bag => {
+            let settings = |v: &VehicleId| config.vehicles.get(v).cloned().unwrap_or_default();
+            let reader = boresight_inputs::ros2::open_bag(
+                &input.path,
+                &settings,
+                &config.ros2.topics,
+                input.clock_offset_ns,
+            )?;
+            summarised(reader, |r| r.summary(), summaries, index)
+        }
         other => bail!(
             "{}: the {} reader is not in this build",
             input.path.display(),
