@@ -1,4 +1,4 @@
-//! `boresight mavlink --connect URL --vehicle ID`: the live MAVLink bridge of one vehicle
+//! `boresight mavlink --connect URL [--gcs URL] --vehicle ID`: the live MAVLink bridge of one vehicle
 //! (the bridge itself is `boresight_bridge`: see its docs for what flows where).
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,6 +15,11 @@ pub struct Args {
     /// udpin:IP:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:PATH:BAUD.
     #[arg(long)]
     pub connect: String,
+    /// A ground station's own link (the same forms as --connect), for a GCS that is not
+    /// on the autopilot's link: it gets the calibration as read-only parameters,
+    /// STATUSTEXT and NAMED_VALUE_FLOAT (docs/MAVLINK.md, "Ground station").
+    #[arg(long)]
+    pub gcs: Option<String>,
     /// The vehicle whose calibrator gets the streams.
     #[arg(long)]
     pub vehicle: String,
@@ -36,6 +41,7 @@ pub struct Args {
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let options = Options {
         link: args.connect.parse()?,
+        gcs: args.gcs.as_deref().map(str::parse).transpose()?,
         vehicle: crate::vehicle_arg(&args.vehicle)?,
         component_id: args.component_id,
         stats_period: Duration::try_from_secs_f64(args.stats_period_s.max(0.1))

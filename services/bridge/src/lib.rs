@@ -5,6 +5,7 @@
 //!                                                     ├▶ zenoh <root>/<peer>/geo (other systems, FOLLOW_TARGET)
 //!                                                     └▶ latest pose ─┬▶ zenoh <root>/<vehicle>/target_fix (tracks located)
 //! zenoh <root>/<vehicle>/point (query) ───────────────────────────────┴▶ GIMBAL_MANAGER_SET_PITCHYAW ─▶ link
+//! zenoh <root>/<vehicle>/{calibration,status} ─▶ gcs ─▶ PARAM_VALUE, STATUSTEXT, NAMED_VALUE_FLOAT ─▶ link, --gcs link
 //! ```
 //!
 //! The links are `boresight_mavlink::link`, the message mapping `boresight_mavlink::Bridge`,
@@ -18,7 +19,9 @@
 //!   what a point request may ask ([`PointConfig`], [`PointRefusal`]);
 //! - `service`: routes each bridged message (iceoryx2, zenoh), serves the queries, and
 //!   [`run`] turns the loop;
-//! - [`request_point`]: the client side of a point request.
+//! - [`request_point`]: the client side of a point request;
+//! - [`gcs`]: what a ground station sees of the calibration (read-only parameters,
+//!   STATUSTEXT, NAMED_VALUE_FLOAT), served on the vehicle's link and on `--gcs`.
 //!
 //! Only a converged calibration is applied (to a gimbal command or a located fix) unless
 //! `[point] require_converged = false`, and a calibration whose payload names another
@@ -28,6 +31,7 @@
 //! One thread does everything (iceoryx2 ports are not `Send`); the link is read with a
 //! short timeout so that shutdown, queries and the periodic work are never held up.
 
+pub mod gcs;
 mod locate;
 pub mod pointer;
 mod query;
@@ -63,6 +67,16 @@ struct Counters {
     /// Calibrations dropped: undecodable, invalid, or naming another vehicle than
     /// their key.
     calibrations_refused: u64,
+    /// Status reports dropped: undecodable or naming another vehicle than their key.
+    statuses_refused: u64,
+    /// Parameter requests addressed to us (list, read, set).
+    param_requests: u64,
+    /// Parameter requests refused (unknown id, index out of range, malformed id).
+    param_refused: u64,
+    /// PARAM_SET of a known parameter, answered with its unchanged value (read-only).
+    param_set_read_only: u64,
+    /// STATUSTEXT announcements (each counted once, whatever its chunks).
+    statustexts: u64,
 }
 
 fn now_ns() -> u64 {

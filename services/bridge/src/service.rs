@@ -11,13 +11,14 @@ use boresight_engine::predict::PosePredictor;
 use boresight_mavlink::link::{self, LinkOpenError, LinkUrl};
 use boresight_mavlink::{Bridge, BridgeConfig, ConfigError};
 use boresight_schemas::wire::{decode, encode};
-use boresight_schemas::{Calibration, Message, PointReply, PointRequest, VehicleId};
+use boresight_schemas::{Calibration, Message, PointReply, PointRequest, Status, VehicleId};
 use boresight_transport::names::Names;
 use boresight_transport::shm::{self, OwnPublisher, ShmError};
 use boresight_transport::zconfig::{ZenohConfigError, ZenohSettings};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 
+use crate::gcs::{GcsServer, ParamAnswer};
 use crate::locate::Locator;
 use crate::pointer::{
     GimbalAim, PointConfig, PointRefusal, Pointer, RequestRate, applicable, point_target,
@@ -30,6 +31,10 @@ use boresight_mavlink::signing::{KeyError, Signer};
 pub struct Options {
     /// The link.
     pub link: LinkUrl,
+    /// A second link for a ground station that is not on the vehicle's link: it gets
+    /// the parameters, STATUSTEXT and NAMED_VALUE_FLOAT, and our HEARTBEAT; nothing it
+    /// sends is bridged.
+    pub gcs: Option<LinkUrl>,
     /// The vehicle whose streams go to its calibrator.
     pub vehicle: VehicleId,
     /// Our component id on the vehicle's system (default 191, onboard computer).
@@ -63,6 +68,9 @@ pub enum BridgeError {
     /// The link could not be opened.
     #[error("cannot open the link")]
     Link(#[source] LinkOpenError),
+    /// The `--gcs` link could not be opened.
+    #[error("cannot open the ground station's link")]
+    GcsLink(#[source] LinkOpenError),
     /// The MAVLink config names a signing key that cannot be had.
     #[error("MAVLink signing")]
     SigningKey(#[source] KeyError),
@@ -89,12 +97,21 @@ fn zenoh_err(what: &'static str) -> impl FnOnce(zenoh::Error) -> BridgeError {
 
 type SampleChannel = FifoChannelHandler<zenoh::sample::Sample>;
 type QueryChannel = FifoChannelHandler<zenoh::query::Query>;
+type ReplyChannel = FifoChannelHandler<zenoh::query::Reply>;
+
+/// How often the vehicle's calibrators are asked, to see a conflict (two different
+/// answers), as `boresight view` does.
+const CONFLICT_QUERY_PERIOD: Duration = Duration::from_secs(3);
+/// How long such a query collects answers.
+const CONFLICT_QUERY_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// The bridge's zenoh side: the session, what it subscribes and serves.
 struct Zenoh {
     session: zenoh::Session,
     /// `<root>/<v>/calibration` of the vehicle and each reference vehicle.
     calibrations: Vec<(VehicleId, zenoh::pubsub::Subscriber<SampleChannel>)>,
+    /// `<root>/<vehicle>/status`: the calibrator's health (a lost target).
+    status: zenoh::pubsub::Subscriber<SampleChannel>,
     point: zenoh::query::Queryable<QueryChannel>,
     target_fix: zenoh::pubsub::Publisher<'static>,
 }
@@ -123,6 +140,10 @@ impl Zenoh {
                     .map_err(zenoh_err("calibration subscriber"))
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let status = session
+            .declare_subscriber(names.status(vehicle))
+            .wait()
+            .map_err(zenoh_err("status subscriber"))?;
         let point = session
             .declare_queryable(names.point_request(vehicle))
             .wait()
@@ -134,6 +155,7 @@ impl Zenoh {
         Ok(Self {
             session,
             calibrations,
+            status,
             point,
             target_fix,
         })
@@ -161,6 +183,54 @@ struct Service {
     pointer: Pointer,
     requests: RequestRate,
     counters: Counters,
+    /// What the ground station sees of the vehicle's calibration.
+    gcs: GcsServer,
+    /// The `--gcs` link, with our identity (its own sequence numbers).
+    gcs_link: Option<VehicleLink>,
+    /// The running conflict query.
+    conflict_query: Option<ConflictQuery>,
+    /// When the last one was sent.
+    last_conflict_query: Instant,
+    /// Our boot, for NAMED_VALUE_FLOAT's `time_boot_ms` and the announcement clock.
+    started: Instant,
+}
+
+/// A query of the vehicle's calibrations under way: its replies, the distinct answers.
+struct ConflictQuery {
+    replies: ReplyChannel,
+    answers: Vec<Calibration>,
+}
+
+/// Answers a parameter request on the link it came from (counted; a refusal is logged
+/// and answered with PARAM_ERROR).
+fn serve_param(
+    gcs: &GcsServer,
+    link: &mut VehicleLink,
+    frame: &boresight_mavlink::Frame,
+    counters: &mut Counters,
+) {
+    let answer = gcs.answer((frame.system_id, frame.component_id), &frame.message);
+    let replies = match answer {
+        ParamAnswer::NotOurs => return,
+        ParamAnswer::Reply(replies) => replies,
+        ParamAnswer::ReadOnly(replies) => {
+            counters.param_set_read_only += 1;
+            replies
+        }
+        ParamAnswer::Refused(refusal) => {
+            counters.param_refused += 1;
+            tracing::debug!(
+                from = ?(frame.system_id, frame.component_id),
+                "parameter request refused: {}",
+                refusal.error
+            );
+            vec![refusal.reply]
+        }
+    };
+    counters.param_requests += 1;
+    for reply in &replies {
+        link.send(reply, counters);
+    }
 }
 
 impl Service {
@@ -173,6 +243,7 @@ impl Service {
             self.counters.frames += 1;
             self.link
                 .answer_timesync(frame, receipt_ns, &mut self.counters);
+            serve_param(&self.gcs, &mut self.link, frame, &mut self.counters);
             let out = self.bridge.push(
                 receipt_ns,
                 frame.system_id,
@@ -183,6 +254,107 @@ impl Service {
                 self.route(&message, &zenoh.session);
             }
         }
+    }
+
+    /// Reads the `--gcs` link once and answers its parameter requests (nothing from it
+    /// is bridged: a ground station is no source of the vehicle's streams).
+    fn receive_gcs(&mut self) {
+        let Some(link) = self.gcs_link.as_mut() else {
+            return;
+        };
+        for frame in link.receive(&mut self.counters) {
+            self.counters.frames += 1;
+            serve_param(&self.gcs, link, &frame, &mut self.counters);
+        }
+    }
+
+    /// Sends one message to the ground station: on the vehicle's link (a GCS behind a
+    /// router) and on the `--gcs` link.
+    fn to_ground_station(&mut self, message: &boresight_mavlink::mavlink::dialects::common::MavMessage) {
+        self.link.send(message, &mut self.counters);
+        if let Some(link) = self.gcs_link.as_mut() {
+            link.send(message, &mut self.counters);
+        }
+    }
+
+    /// STATUSTEXT when the calibration's state changed.
+    fn announce(&mut self) {
+        let now_ms = self.started.elapsed().as_millis() as u64;
+        let chunks = self.gcs.announcement(now_ms);
+        if chunks.is_empty() {
+            return;
+        }
+        self.counters.statustexts += 1;
+        tracing::info!(state = ?self.gcs.state(), "{}", self.gcs.sentence());
+        for chunk in &chunks {
+            self.to_ground_station(chunk);
+        }
+    }
+
+    /// Keeps the newest status report of the vehicle's calibrator (for a lost target).
+    fn take_status(&mut self, zenoh: &Zenoh) {
+        while let Ok(Some(sample)) = zenoh.status.try_recv() {
+            match decode::<Status>(&sample.payload().to_bytes()) {
+                Ok(s) if s.vehicle == self.pointer.vehicle => self.gcs.set_status(s),
+                _ => {
+                    self.counters.statuses_refused += 1;
+                    tracing::debug!("undecodable or misnamed status on {}", sample.key_expr());
+                }
+            }
+        }
+    }
+
+    /// Asks the vehicle's calibrators every `CONFLICT_QUERY_PERIOD` and, once the
+    /// answers are in, marks a conflict when they differ (identical answers from two
+    /// routes are one). Never blocks: the replies are polled.
+    fn check_conflict(&mut self, zenoh: &Zenoh) {
+        let vehicle = &self.pointer.vehicle;
+        let Some(query) = self.conflict_query.as_mut() else {
+            if self.last_conflict_query.elapsed() < CONFLICT_QUERY_PERIOD {
+                return;
+            }
+            self.last_conflict_query = Instant::now();
+            match zenoh
+                .session
+                .get(self.names.calibration(vehicle))
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(CONFLICT_QUERY_TIMEOUT)
+                .with(zenoh::handlers::FifoChannel::new(64))
+                .wait()
+            {
+                Ok(replies) => {
+                    self.conflict_query = Some(ConflictQuery {
+                        replies,
+                        answers: Vec::new(),
+                    });
+                }
+                Err(e) => tracing::debug!("calibration query: {e}"),
+            }
+            return;
+        };
+        loop {
+            match query.replies.try_recv() {
+                Ok(Some(reply)) => {
+                    if let Ok(sample) = reply.result()
+                        && let Ok(c) = decode::<Calibration>(&sample.payload().to_bytes())
+                        && c.validate().is_ok()
+                        && &c.vehicle == vehicle
+                        && !query.answers.contains(&c)
+                    {
+                        query.answers.push(c);
+                    }
+                }
+                Ok(None) => return,
+                // The query is over: judge its answers.
+                Err(_) => break,
+            }
+        }
+        let answers = query.answers.len();
+        if answers > 1 {
+            tracing::warn!(answers, "different calibrations answer for {vehicle}");
+        }
+        self.gcs.set_conflict(answers > 1);
+        self.conflict_query = None;
     }
 
     /// Publishes one bridged message where it belongs, and keeps what pointing and
@@ -251,6 +423,9 @@ impl Service {
             while let Ok(Some(sample)) = sub.try_recv() {
                 match decode::<Calibration>(&sample.payload().to_bytes()) {
                     Ok(c) if c.validate().is_ok() && &c.vehicle == vehicle => {
+                        if c.vehicle == self.pointer.vehicle {
+                            self.gcs.set_calibration(c.clone());
+                        }
                         self.pointer.calibrations.insert(c.vehicle.clone(), c);
                     }
                     Ok(c) if &c.vehicle != vehicle => {
@@ -336,6 +511,13 @@ impl Service {
 
     fn every_second(&mut self) {
         self.link.every_second(&mut self.bridge, &mut self.counters);
+        if let Some(link) = self.gcs_link.as_mut() {
+            link.heartbeat(&mut self.counters);
+        }
+        let time_boot_ms = u32::try_from(self.started.elapsed().as_millis()).unwrap_or(u32::MAX);
+        for named in self.gcs.named_values(time_boot_ms) {
+            self.to_ground_station(&named);
+        }
         for message in &self.statics {
             if let Some(p) = self.publishers.get(message.vehicle())
                 && let Err(e) = p.publish(message)
@@ -367,6 +549,11 @@ impl Service {
             sent = c.sent,
             send_errors = c.send_errors,
             calibrations_refused = c.calibrations_refused,
+            statuses_refused = c.statuses_refused,
+            param_requests = c.param_requests,
+            param_refused = c.param_refused,
+            param_set_read_only = c.param_set_read_only,
+            statustexts = c.statustexts,
             "MAVLink counters"
         );
     }
@@ -444,6 +631,12 @@ pub fn run(
     let (aims, own) = gimbals(&system)?;
 
     let link = link::open(&options.link).map_err(BridgeError::Link)?;
+    let gcs_link = options
+        .gcs
+        .as_ref()
+        .map(link::open)
+        .transpose()
+        .map_err(BridgeError::GcsLink)?;
     let cleaned = shm::cleanup_dead_nodes();
     if cleaned > 0 {
         tracing::info!(cleaned, "removed iceoryx2 resources of dead processes");
@@ -477,7 +670,12 @@ pub fn run(
     let mut service = Service {
         names,
         bridge,
-        link: VehicleLink::new(link, system.system_id, options.component_id, signing),
+        link: VehicleLink::new(
+            link,
+            system.system_id,
+            options.component_id,
+            signing.clone(),
+        ),
         publishers,
         statics: Vec::new(),
         locator,
@@ -491,10 +689,20 @@ pub fn run(
         },
         requests: RequestRate::default(),
         counters: Counters::default(),
+        gcs: GcsServer::new(options.vehicle.clone(), system.system_id, options.component_id),
+        // The link's signing applies to the ground station's link too: one key per swarm.
+        gcs_link: gcs_link
+            .map(|l| VehicleLink::new(l, system.system_id, options.component_id, signing)),
+        conflict_query: None,
+        last_conflict_query: Instant::now() - CONFLICT_QUERY_PERIOD,
+        started: Instant::now(),
     };
     tracing::info!(
         vehicle = %options.vehicle,
         link = ?options.link,
+        gcs = ?options.gcs,
+        system_id = system.system_id,
+        component_id = service.link.component_id(),
         signed = service.link.signing_policy(),
         streams = ?own.iter().map(ToString::to_string).collect::<Vec<_>>(),
         "MAVLink bridge up"
@@ -504,8 +712,12 @@ pub fn run(
     let mut last_stats = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         service.receive(&zenoh);
+        service.receive_gcs();
         service.publish_fixes(&zenoh);
         service.take_calibrations(&zenoh);
+        service.take_status(&zenoh);
+        service.check_conflict(&zenoh);
+        service.announce();
         service.answer_point_queries(&zenoh);
         service.run_holds();
         if last_second.elapsed() >= Duration::from_secs(1) {

@@ -131,6 +131,14 @@ impl VehicleLink {
     /// The once-a-second messages: HEARTBEAT, and a TIMESYNC request (the answers map
     /// the vehicles' clocks).
     pub(crate) fn every_second(&mut self, bridge: &mut Bridge, counters: &mut Counters) {
+        self.heartbeat(counters);
+        let timesync = bridge.timesync_request(now_ns());
+        self.send(&timesync, counters);
+    }
+
+    /// Our HEARTBEAT: an onboard computer, no autopilot. A ground station learns our
+    /// component from it (the only HEARTBEAT on a `--gcs` link).
+    pub(crate) fn heartbeat(&mut self, counters: &mut Counters) {
         let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
@@ -140,7 +148,10 @@ impl VehicleLink {
             mavlink_version: 3,
         });
         self.send(&heartbeat, counters);
-        let timesync = bridge.timesync_request(now_ns());
-        self.send(&timesync, counters);
+    }
+
+    /// Our component id on the vehicle's system.
+    pub(crate) fn component_id(&self) -> u8 {
+        self.component_id
     }
 }
