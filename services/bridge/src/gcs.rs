@@ -11,8 +11,8 @@
 //! - NAMED_VALUE_FLOAT: <https://mavlink.io/en/messages/common.html#NAMED_VALUE_FLOAT>.
 
 use boresight_mavlink::mavlink::dialects::common::{
-    MavMessage, MavParamError, MavParamType, MavSeverity, NAMED_VALUE_FLOAT_DATA,
-    PARAM_ERROR_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
+    MavMessage, MavParamError, MavParamType, MavSeverity, NAMED_VALUE_FLOAT_DATA, PARAM_ERROR_DATA,
+    PARAM_VALUE_DATA, STATUSTEXT_DATA,
 };
 use boresight_mavlink::mavlink::types::CharArray;
 use boresight_schemas::{Calibration, Status, VehicleId};
@@ -245,9 +245,12 @@ impl GcsServer {
     /// Every parameter's value, in index order. Angles are NaN while no calibration is
     /// believed (none yet, or a conflict): 0 would read as a perfect mounting.
     pub fn params(&self) -> [ParamValue; 8] {
-        let deg = |rad: Option<f64>| ParamValue::Real32(rad.map_or(f32::NAN, |r| r.to_degrees() as f32));
+        let deg =
+            |rad: Option<f64>| ParamValue::Real32(rad.map_or(f32::NAN, |r| r.to_degrees() as f32));
         let c = self.believed();
-        let observations = c.map_or(0, |c| i32::try_from(c.observations_used).unwrap_or(i32::MAX));
+        let observations = c.map_or(0, |c| {
+            i32::try_from(c.observations_used).unwrap_or(i32::MAX)
+        });
         [
             deg(c.map(|c| c.yaw_rad)),
             deg(c.map(|c| c.pitch_rad)),
@@ -299,10 +302,14 @@ impl GcsServer {
     /// broadcast).
     pub fn answer(&self, requester: (u8, u8), message: &MavMessage) -> ParamAnswer {
         match message {
-            MavMessage::PARAM_REQUEST_LIST(r) if self.is_ours(r.target_system, r.target_component) => {
+            MavMessage::PARAM_REQUEST_LIST(r)
+                if self.is_ours(r.target_system, r.target_component) =>
+            {
                 ParamAnswer::Reply((0..PARAM_IDS.len()).map(|i| self.param_value(i)).collect())
             }
-            MavMessage::PARAM_REQUEST_READ(r) if self.is_ours(r.target_system, r.target_component) => {
+            MavMessage::PARAM_REQUEST_READ(r)
+                if self.is_ours(r.target_system, r.target_component) =>
+            {
                 let found = match r.param_index {
                     -1 => self.index_of(&r.param_id),
                     i => usize::try_from(i)
@@ -414,16 +421,20 @@ impl GcsServer {
         let Some(c) = self.believed() else {
             return Vec::new();
         };
-        [("BS_YAW", c.yaw_rad), ("BS_PITCH", c.pitch_rad), ("BS_ROLL", c.roll_rad)]
-            .into_iter()
-            .map(|(name, rad)| {
-                MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-                    time_boot_ms,
-                    value: rad.to_degrees() as f32,
-                    name: name.into(),
-                })
+        [
+            ("BS_YAW", c.yaw_rad),
+            ("BS_PITCH", c.pitch_rad),
+            ("BS_ROLL", c.roll_rad),
+        ]
+        .into_iter()
+        .map(|(name, rad)| {
+            MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms,
+                value: rad.to_degrees() as f32,
+                name: name.into(),
             })
-            .collect()
+        })
+        .collect()
     }
 }
 

@@ -270,7 +270,10 @@ impl Service {
 
     /// Sends one message to the ground station: on the vehicle's link (a GCS behind a
     /// router) and on the `--gcs` link.
-    fn to_ground_station(&mut self, message: &boresight_mavlink::mavlink::dialects::common::MavMessage) {
+    fn to_ground_station(
+        &mut self,
+        message: &boresight_mavlink::mavlink::dialects::common::MavMessage,
+    ) {
         self.link.send(message, &mut self.counters);
         if let Some(link) = self.gcs_link.as_mut() {
             link.send(message, &mut self.counters);
@@ -689,7 +692,11 @@ pub fn run(
         },
         requests: RequestRate::default(),
         counters: Counters::default(),
-        gcs: GcsServer::new(options.vehicle.clone(), system.system_id, options.component_id),
+        gcs: GcsServer::new(
+            options.vehicle.clone(),
+            system.system_id,
+            options.component_id,
+        ),
         // The link's signing applies to the ground station's link too: one key per swarm.
         gcs_link: gcs_link
             .map(|l| VehicleLink::new(l, system.system_id, options.component_id, signing)),

@@ -186,7 +186,8 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
     );
 
     let pid = std::process::id();
-    let vehicle = format!("uav-gcs{pid}");
+    // A fixed length, so the STATUSTEXT chunk boundaries are the same in every run.
+    let vehicle = format!("uav-gcs{:05}", pid % 100_000);
     let root = format!("bs-gcs-test-{pid}");
     let names = Names::new(root.clone());
     let vehicle_port = free_udp_port();
@@ -222,9 +223,10 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         sync: SyncConfig::default(),
         point: PointConfig::default(),
     };
-    let config: BridgeConfig =
-        serde_json::from_value(serde_json::json!({"systems": [{"system_id": 1, "vehicle": vehicle}]}))
-            .expect("bridge config");
+    let config: BridgeConfig = serde_json::from_value(
+        serde_json::json!({"systems": [{"system_id": 1, "vehicle": vehicle}]}),
+    )
+    .expect("bridge config");
     let _bridge = RunningBridge {
         stop: stop.clone(),
         thread: Some(std::thread::spawn(move || {
@@ -279,15 +281,13 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
     let converged = encode(&calibration(&vehicle, true)).expect("encode");
     let started = Instant::now();
     let done = |p: &mut Peer| p.child.try_wait().ok().flatten().is_some();
-    while Instant::now() < deadline
-        && !(done(&mut pymavlink) && mavsdk.as_mut().is_none_or(done))
-    {
+    while Instant::now() < deadline && !(done(&mut pymavlink) && mavsdk.as_mut().is_none_or(done)) {
         let bytes = if started.elapsed() < Duration::from_millis(1500) {
             learning.clone()
         } else {
             converged.clone()
         };
-        session.put(&key, bytes).wait().expect("put");
+        session.put(key.clone(), bytes).wait().expect("put");
         std::thread::sleep(Duration::from_millis(300));
     }
     pymavlink.finish(deadline);
@@ -303,6 +303,13 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         "boresight {vehicle}: learning, yaw {YAW_DEG:.2} ±{:.2}°, pitch {PITCH_DEG:.2} ±{:.2}°, roll {ROLL_DEG:.2} ±{:.2}°, {OBSERVATIONS} obs",
         LEARNING_SIGMA_DEG[0], LEARNING_SIGMA_DEG[1], LEARNING_SIGMA_DEG[2]
     );
+
+    // With this name the converged sentence's chunk boundaries fall between ASCII
+    // characters, so even a receiver that decodes each chunk alone (MAVSDK's
+    // MAVLink-direct JSON) gets it whole; the learning one is cut inside "°" at byte 50,
+    // which only a receiver joining the bytes first (the pymavlink GCS) gets right.
+    assert!(converged_sentence.is_char_boundary(50) && converged_sentence.is_char_boundary(100));
+    assert!(!learning_sentence.is_char_boundary(50));
 
     // ---- pymavlink
     let py: Value =
@@ -349,7 +356,12 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         if i < 6 {
             assert_eq!(p["type"], 9, "REAL32: {p}");
             let got = p["as_float"].as_f64().unwrap_or(f64::NAN);
-            assert!(f32_close(got, reals[i]), "{}: {got} vs {}", ids[i], reals[i]);
+            assert!(
+                f32_close(got, reals[i]),
+                "{}: {got} vs {}",
+                ids[i],
+                reals[i]
+            );
         } else {
             assert_eq!(p["type"], 6, "INT32: {p}");
         }
@@ -373,7 +385,11 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         "PARAM_SET answered with the unchanged value: {set}"
     );
     for refused in ["out_of_range", "unknown_id", "other_component"] {
-        assert!(records(&py, refused).is_empty(), "{refused}: {:?}", py[refused]);
+        assert!(
+            records(&py, refused).is_empty(),
+            "{refused}: {:?}",
+            py[refused]
+        );
     }
     assert_eq!(one("after_noise")["id"], "BS_ROLL");
     assert_eq!(one("broadcast")["id"], "BS_STATE");
@@ -389,12 +405,20 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         .collect();
     assert!(errors.contains(&("BS_YAW".into(), 5)), "{errors:?}");
     assert!(errors.contains(&("BS_NOPE".into(), 1)), "{errors:?}");
-    assert!(errors.iter().filter(|e| e.1 == 1).count() >= 2, "{errors:?}");
+    assert!(
+        errors.iter().filter(|e| e.1 == 1).count() >= 2,
+        "{errors:?}"
+    );
 
     let yaws: Vec<(f64, f64)> = records(&py, "named")
         .iter()
         .filter(|n| n["name"] == "BS_YAW")
-        .map(|n| (n["t"].as_f64().unwrap_or(0.0), n["value"].as_f64().unwrap_or(f64::NAN)))
+        .map(|n| {
+            (
+                n["t"].as_f64().unwrap_or(0.0),
+                n["value"].as_f64().unwrap_or(f64::NAN),
+            )
+        })
         .collect();
     assert!(yaws.len() >= 3, "NAMED_VALUE_FLOAT at 1 Hz: {yaws:?}");
     assert!(yaws.iter().all(|&(_, v)| f32_close(v, YAW_DEG)), "{yaws:?}");
@@ -412,7 +436,18 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
             "MAVSDK: {}",
             m["errors"]
         );
-        for (name, want) in [("BS_YAW", YAW_DEG), ("BS_PITCH", PITCH_DEG), ("BS_ROLL", ROLL_DEG)] {
+        // Without select_component MAVSDK asks the autopilot, which is not there.
+        assert!(m["before_select"].is_string(), "{}", m["before_select"]);
+        assert!(
+            ["SUCCESS", "UNKNOWN"].contains(&m["select_component"].as_str().unwrap_or("")),
+            "{}",
+            m["select_component"]
+        );
+        for (name, want) in [
+            ("BS_YAW", YAW_DEG),
+            ("BS_PITCH", PITCH_DEG),
+            ("BS_ROLL", ROLL_DEG),
+        ] {
             let got = m["params"][name].as_f64().unwrap_or(f64::NAN);
             assert!(f32_close(got, want), "MAVSDK {name}: {got} vs {want}");
         }
@@ -421,7 +456,9 @@ fn a_ground_station_reads_the_calibration_as_parameters_and_statustext() {
         let chunks = records(&m, "chunks");
         assert!(!chunks.is_empty(), "MAVLink direct saw no STATUSTEXT");
         assert!(
-            chunks.iter().all(|c| c["component_id"] == COMPONENT && c["system_id"] == 1),
+            chunks
+                .iter()
+                .all(|c| c["component_id"] == COMPONENT && c["system_id"] == 1),
             "{chunks:?}"
         );
         let sentences: Vec<&str> = m["sentences"]

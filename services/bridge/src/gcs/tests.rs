@@ -103,7 +103,10 @@ fn the_list_is_every_parameter_with_count_index_and_the_calibration() {
     let expected = [2.47f32, -1.5, 0.8, 0.02, 0.03, 0.05];
     for (v, e) in values.iter().zip(expected) {
         assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
-        assert!((v.param_value - e).abs() <= e.abs() * 2.0 * f32::EPSILON, "{v:?} vs {e}");
+        assert!(
+            (v.param_value - e).abs() <= e.abs() * 2.0 * f32::EPSILON,
+            "{v:?} vs {e}"
+        );
     }
     assert_eq!(int_of(&values[6]), 1234);
     assert_eq!(int_of(&values[7]), 3);
@@ -156,7 +159,10 @@ fn bad_requests_are_refused_with_param_error() {
     );
     assert_eq!(
         refusal(&read(US, "", -2)),
-        ParamRequestError::IndexOutOfRange { index: -2, count: 8 }
+        ParamRequestError::IndexOutOfRange {
+            index: -2,
+            count: 8
+        }
     );
     assert_eq!(
         refusal(&read(US, "bs_yaw", -1)),
@@ -254,11 +260,22 @@ fn states_follow_the_views_precedence_and_severities() {
     assert_eq!(S::Converged.severity(), MavSeverity::MAV_SEVERITY_INFO);
     assert_eq!(S::Learning.severity(), MavSeverity::MAV_SEVERITY_NOTICE);
     assert_eq!(S::HeldAxis.severity(), MavSeverity::MAV_SEVERITY_NOTICE);
-    assert_eq!(S::ChangeDetected.severity(), MavSeverity::MAV_SEVERITY_WARNING);
+    assert_eq!(
+        S::ChangeDetected.severity(),
+        MavSeverity::MAV_SEVERITY_WARNING
+    );
     assert_eq!(S::Conflict.severity(), MavSeverity::MAV_SEVERITY_WARNING);
     // BS_STATE's numbers.
-    let numbers = [S::None, S::Learning, S::HeldAxis, S::Converged, S::ChangeDetected, S::TargetLost, S::Conflict]
-        .map(|s| s as i32);
+    let numbers = [
+        S::None,
+        S::Learning,
+        S::HeldAxis,
+        S::Converged,
+        S::ChangeDetected,
+        S::TargetLost,
+        S::Conflict,
+    ]
+    .map(|s| s as i32);
     assert_eq!(numbers, [0, 1, 2, 3, 4, 5, 6]);
 }
 
@@ -300,12 +317,17 @@ fn statustext_chunks_reassemble_and_end_at_a_nul() {
 #[test]
 fn a_state_change_is_announced_once_and_at_most_once_a_second() {
     let mut s = GcsServer::new(uav(), 1, 191);
-    assert!(s.announcement(0).is_empty(), "nothing to say without a calibration");
+    assert!(
+        s.announcement(0).is_empty(),
+        "nothing to say without a calibration"
+    );
     let mut learning = calibration();
     learning.converged = false;
     s.set_calibration(learning.clone());
     let first = s.announcement(10);
-    let MavMessage::STATUSTEXT(t) = &first[0] else { panic!() };
+    let MavMessage::STATUSTEXT(t) = &first[0] else {
+        panic!()
+    };
     assert_eq!(t.severity, MavSeverity::MAV_SEVERITY_NOTICE);
     assert!(s.announcement(20).is_empty(), "same state");
     s.set_calibration(calibration());
@@ -319,7 +341,11 @@ fn a_state_change_is_announced_once_and_at_most_once_a_second() {
         })
         .collect();
     assert!(texts.len() > 1, "the sentence is longer than one field");
-    assert!(texts.iter().all(|t| t.id != 0 && t.severity == MavSeverity::MAV_SEVERITY_INFO));
+    assert!(
+        texts
+            .iter()
+            .all(|t| t.id != 0 && t.severity == MavSeverity::MAV_SEVERITY_INFO)
+    );
     let sentence = String::from_utf8(joined(&texts)).unwrap();
     assert_eq!(
         sentence,
@@ -329,7 +355,9 @@ fn a_state_change_is_announced_once_and_at_most_once_a_second() {
     // The next long text gets another id.
     s.set_calibration(learning);
     let next = s.announcement(2100);
-    let MavMessage::STATUSTEXT(n) = &next[0] else { panic!() };
+    let MavMessage::STATUSTEXT(n) = &next[0] else {
+        panic!()
+    };
     assert_ne!(n.id, texts[0].id);
 }
 

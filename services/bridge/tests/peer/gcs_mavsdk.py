@@ -7,7 +7,8 @@ waits for system --system to show component --component, and prints "ready". Its
 MAVLink-direct plugin subscribes to STATUSTEXT (every chunk recorded with its fields, as
 MAVSDK decoded them); once a sentence containing --until has arrived, the param plugin is
 pointed at the component with `select_component(component, ProtocolVersion.V1)` (by
-default MAVSDK's param client talks to the autopilot, component 1) and reads
+default MAVSDK's param client talks to the autopilot, component 1: a read before it is
+recorded, and fails here) and reads
 BS_YAW, BS_PITCH, BS_ROLL (get_param_float) and BS_STATE, BS_NOBS (get_param_int: MAVSDK
 decodes the integer from the float field itself). Everything goes as JSON to --out; the
 test judges it.
@@ -21,7 +22,7 @@ import time
 
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
 from mavsdk.plugins.mavlink_direct import MavlinkDirect
-from mavsdk.plugins.param import Param, ProtocolVersion
+from mavsdk.plugins.param import Param, ParamError, ProtocolVersion
 
 
 def main():
@@ -91,10 +92,19 @@ def main():
 
     param = Param(system)
     out = {"chunks": None, "sentences": None, "params": {}, "errors": {}}
+    # Before select_component the plugin asks the autopilot (component 1), which this
+    # system does not have: the read must fail.
     try:
-        param.select_component(a.component, ProtocolVersion.V1)
-    except Exception as e:  # recorded for the test to show
-        out["errors"]["select_component"] = repr(e)
+        out["before_select"] = param.get_param_float("BS_YAW")
+    except ParamError as e:
+        out["before_select"] = e.result.name
+    # MAVSDK's ParamImpl::select_component stores the component and then returns
+    # Result::Unknown whatever happens, so the wrapper raises ParamError(UNKNOWN) on
+    # success: that one result is taken as "selected".
+    try:
+        out["select_component"] = param.select_component(a.component, ProtocolVersion.V1).name
+    except ParamError as e:
+        out["select_component"] = e.result.name
     for name in ["BS_YAW", "BS_PITCH", "BS_ROLL"]:
         try:
             out["params"][name] = param.get_param_float(name)
