@@ -176,7 +176,7 @@ pub enum ParamAnswer {
     /// Answered: send these (PARAM_VALUE, and PARAM_ERROR after a PARAM_SET).
     Reply(Vec<MavMessage>),
     /// Refused: count it and send the PARAM_ERROR.
-    Refused(Refusal),
+    Refused(Box<Refusal>),
     /// PARAM_SET of a read-only parameter: send these (the unchanged PARAM_VALUE and
     /// PARAM_ERROR READ_ONLY) and count it.
     ReadOnly(Vec<MavMessage>),
@@ -322,7 +322,7 @@ impl GcsServer {
                 };
                 match found {
                     Ok(i) => ParamAnswer::Reply(vec![self.param_value(i)]),
-                    Err(error) => ParamAnswer::Refused(Refusal {
+                    Err(error) => ParamAnswer::Refused(Box::new(Refusal {
                         reply: self.param_error(
                             requester,
                             r.param_id,
@@ -330,7 +330,7 @@ impl GcsServer {
                             MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
                         ),
                         error,
-                    }),
+                    })),
                 }
             }
             MavMessage::PARAM_SET(r) if self.is_ours(r.target_system, r.target_component) => {
@@ -346,7 +346,7 @@ impl GcsServer {
                             MavParamError::MAV_PARAM_ERROR_READ_ONLY,
                         ),
                     ]),
-                    Err(error) => ParamAnswer::Refused(Refusal {
+                    Err(error) => ParamAnswer::Refused(Box::new(Refusal {
                         reply: self.param_error(
                             requester,
                             r.param_id,
@@ -354,7 +354,7 @@ impl GcsServer {
                             MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
                         ),
                         error,
-                    }),
+                    })),
                 }
             }
             _ => ParamAnswer::NotOurs,

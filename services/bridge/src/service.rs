@@ -270,7 +270,7 @@ impl Service {
 
     /// Sends one message to the ground station: on the vehicle's link (a GCS behind a
     /// router) and on the `--gcs` link.
-    fn to_ground_station(
+    fn send_to_ground_station(
         &mut self,
         message: &boresight_mavlink::mavlink::dialects::common::MavMessage,
     ) {
@@ -290,7 +290,7 @@ impl Service {
         self.counters.statustexts += 1;
         tracing::info!(state = ?self.gcs.state(), "{}", self.gcs.sentence());
         for chunk in &chunks {
-            self.to_ground_station(chunk);
+            self.send_to_ground_station(chunk);
         }
     }
 
@@ -519,7 +519,7 @@ impl Service {
         }
         let time_boot_ms = u32::try_from(self.started.elapsed().as_millis()).unwrap_or(u32::MAX);
         for named in self.gcs.named_values(time_boot_ms) {
-            self.to_ground_station(&named);
+            self.send_to_ground_station(&named);
         }
         for message in &self.statics {
             if let Some(p) = self.publishers.get(message.vehicle())
