@@ -46,7 +46,7 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
 /// Where the messages go.
 enum Sink {
     Jsonl(Box<dyn Write>),
-    Mcap(boresight_record::Recorder),
+    Mcap(Box<boresight_record::Recorder>),
 }
 
 impl Sink {
@@ -88,10 +88,10 @@ pub fn run(args: &Args) -> anyhow::Result<usize> {
                 "converted_from".to_string(),
                 inputs.describe(),
             )]);
-            Sink::Mcap(
+            Sink::Mcap(Box::new(
                 boresight_record::Recorder::create(path, source)
                     .with_context(|| format!("cannot create {}", path.display()))?,
-            )
+            ))
         }
         Format::Jsonl => Sink::Jsonl(match &args.output {
             Some(path) => Box::new(std::io::BufWriter::new(

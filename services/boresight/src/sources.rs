@@ -292,8 +292,10 @@ impl Inputs {
         let whole = |loaded: crate::input::Loaded| -> Source<'a> {
             let notes = loaded.report;
             if !notes.is_empty() {
-                let mut summary = Summary::default();
-                summary.notes = notes;
+                let summary = Summary {
+                    notes,
+                    ..Summary::default()
+                };
                 summaries
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
