@@ -126,6 +126,14 @@ impl Config {
         self.online.validate("online")?;
         self.serve.validate("serve")?;
         self.point.validate("point")?;
+        // ROS 2 maps a domain id to UDP ports; 232 is the largest that fits (ROS 2's
+        // "The ROS_DOMAIN_ID" concept page).
+        Table::new("ros2").require(
+            "domain_id",
+            self.ros2.domain_id,
+            self.ros2.domain_id <= 232,
+            "must be at most 232",
+        )?;
         for (vehicle, settings) in &self.vehicles {
             settings.validate(&format!("vehicles.{vehicle}"))?;
         }
@@ -215,6 +223,7 @@ mod tests {
             ("point.lead_s", &[0.0]),
             ("point.max_hold_s", &[0.0]),
             ("point.predict.max_extrapolation_s", &[0.0]),
+            ("ros2.domain_id", &[0.0]), // ROS_DOMAIN_ID 0 is the default graph
         ];
         let mut leaves = Vec::new();
         fn walk(table: &toml::Table, path: &str, out: &mut Vec<(String, bool)>) {
