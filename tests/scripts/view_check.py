@@ -1,5 +1,5 @@
 """Drives `boresight view` in a real headless Chromium (Debian's, through Playwright) for
-tests/tests/e2e/view.rs, and prints what a person would see as one JSON object on stdout.
+tests/tests/view.rs, and prints what a person would see as one JSON object on stdout.
 
     view_check.py watch URL --uavs uav-1,uav-2 --screenshot out.png [--timeout-s 90]
         waits for every UAV's row, follows the states shown until all say "converged",

@@ -1,6 +1,6 @@
 //! Three sites and a ground station, each in a network namespace of its own, linked
 //! through a bridge in a fifth (the "WAN"), with a `boresight router` in each: the
-//! harness of `tests/tests/e2e/multisite.rs` and `tests/tests/e2e/faults.rs`. Namespaces isolate
+//! harness of `tests/tests/multisite.rs` and `tests/tests/faults.rs`. Namespaces isolate
 //! addresses and ports, so both tests use the same ones, even at the same time.
 
 use std::collections::BTreeMap;

@@ -287,9 +287,12 @@ impl Inputs {
         config: &'a Config,
         summaries: &'a std::sync::Mutex<Vec<(usize, Summary)>>,
         index: usize,
+        loaded_bad: &std::sync::atomic::AtomicUsize,
     ) -> anyhow::Result<Source<'a>> {
         let offset = input.clock_offset_ns;
         let whole = |loaded: crate::input::Loaded| -> Source<'a> {
+            // A file read whole has counted and described its bad records already.
+            loaded_bad.fetch_add(loaded.bad, std::sync::atomic::Ordering::Relaxed);
             let notes = loaded.report;
             if !notes.is_empty() {
                 let summary = Summary {
@@ -348,9 +351,10 @@ impl Inputs {
             });
         }
         let summaries = std::sync::Mutex::new(Vec::new());
+        let loaded_bad = std::sync::atomic::AtomicUsize::new(0);
         let mut sources: Vec<Source<'_>> = vec![Box::new(Self::configured(config).into_iter())];
         for (i, input) in self.inputs.iter().enumerate() {
-            sources.push(self.open_source(input, config, &summaries, i)?);
+            sources.push(self.open_source(input, config, &summaries, i, &loaded_bad)?);
         }
         let mut bad = BadRecords::default();
         let mut messages = 0u64;
@@ -377,7 +381,7 @@ impl Inputs {
             }
             merge.late()
         });
-        let bad_count = bad.count;
+        let bad_count = bad.count + loaded_bad.into_inner();
         let mut report = bad.into_report();
         let mut summaries = summaries.into_inner().unwrap_or_else(|e| e.into_inner());
         summaries.sort_by_key(|(i, _)| *i);

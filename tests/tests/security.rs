@@ -17,7 +17,7 @@
 //! Also checked on the same swarm: only the ground station's identity gets an answer from
 //! uav-1's `point` queryable, served by the real `boresight mavlink` bridge under uav-1's
 //! identity (on a link without an autopilot, so its answer is its refusal; aiming itself
-//! is `tests/tests/e2e/mavlink.rs`'s).
+//! is `tests/tests/mavlink.rs`'s).
 //!
 //! `BORESIGHT_SECURITY_WITHOUT_ACL=1` drops `[zenoh.access]` from the honest processes:
 //! the control run, which must fail (docs/RELIABILITY.md records what it showed).
@@ -671,7 +671,7 @@ kind = { type = "joint_angles" }
 
     // The victim's estimate did not move: the calibration it persisted at shutdown equals
     // offline `calibrate` of the same log (the same frames through the same engine; only
-    // the order of outlier gating differs, ≤ 0.02° per axis as in tests/tests/e2e/multisite.rs).
+    // the order of outlier gating differs, ≤ 0.02° per axis as in tests/tests/multisite.rs).
     let persisted: Value = serde_json::from_str(
         &std::fs::read_to_string(state.join("uav-1.calibration.json")).expect("uav-1's state"),
     )

@@ -14,7 +14,7 @@
 //! .venv/bin/pip install pymavlink`); without it each test prints SKIPPED and passes,
 //! unless `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails.
 
-#[path = "../../../services/mavlink/tests/peer/venv.rs"]
+#[path = "../../services/mavlink/tests/peer/venv.rs"]
 mod venv;
 
 use std::ffi::OsStr;
