@@ -7,7 +7,7 @@ pub mod sites;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 /// The workspace root.
@@ -62,6 +62,16 @@ pub fn bin(name: &str) -> PathBuf {
     // target/<profile>/deps/<test> → target/<profile>/<name>
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     dir.join(name)
+}
+
+/// Held by a test whose subject is CPU or wall-clock behaviour (a swarm flown live, a CPU
+/// bound, a real-time link): the harness runs a binary's tests on parallel threads, and two
+/// such tests beside each other on CI's two cores starve each other's calibrators. Cargo
+/// runs test binaries one after another, so a lock inside the binary is enough.
+pub fn exclusive() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    // A test that panicked while holding it leaves nothing to repair.
+    LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Runs a command to completion, killing it after `timeout`.

@@ -5,11 +5,12 @@ use std::fs::File;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use boresight_e2e::{bin, run};
+use boresight_e2e::{bin, exclusive, run};
 use serde_json::Value;
 
 #[test]
 fn demo_calibrates_every_uav_of_the_swarm() {
+    let _alone = exclusive();
     let mut c = Command::new(bin("boresight"));
     // 4× keeps CI short; the estimate depends on the data, not on the replay speed.
     c.args(["demo", "--json", "--speed", "4"]);
@@ -45,6 +46,7 @@ fn demo_calibrates_every_uav_of_the_swarm() {
 /// inside real time on CI's two cores; the estimate depends on the data, not the speed.
 #[test]
 fn a_generated_hundred_uav_swarm_converges() {
+    let _alone = exclusive();
     let dir = tempfile::tempdir().unwrap();
     let (stdout_path, stderr_path) = (dir.path().join("stdout"), dir.path().join("stderr"));
     let mut c = Command::new(bin("boresight"));
