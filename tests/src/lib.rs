@@ -100,20 +100,69 @@ pub fn run(mut command: Command, timeout: Duration) -> Output {
 }
 
 /// Runs `swarm-sim run SCENARIO --seed SEED --out DIR` and returns DIR's log path.
+///
+/// A flight is simulated once per scenario, seed and simulator build, into
+/// `target/tmp/fixtures/`, and copied into DIR for each test that asks (the same fixtures
+/// serve a dozen tests; a copy keeps each test free to alter its own). The simulator is
+/// deterministic, so the copy is the file a fresh run would write.
 pub fn simulate(scenario: &Path, seed: u64, out: &Path) -> PathBuf {
-    let mut c = Command::new(bin("swarm-sim"));
+    let cached = fixture(scenario, seed);
+    std::fs::create_dir_all(out).expect("output directory");
+    for entry in std::fs::read_dir(&cached).expect("fixture directory") {
+        let entry = entry.expect("fixture entry");
+        std::fs::copy(entry.path(), out.join(entry.file_name())).expect("fixture copied");
+    }
+    out.join("log.jsonl")
+}
+
+/// The directory holding SCENARIO's flight at SEED, simulated on first use.
+fn fixture(scenario: &Path, seed: u64) -> PathBuf {
+    // Tests of one binary ask on parallel threads; binaries run one after another.
+    static SIMULATING: Mutex<()> = Mutex::new(());
+    let _one_at_a_time = SIMULATING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let simulator = bin("swarm-sim");
+    let text = std::fs::read(scenario).expect("scenario readable");
+    let built = std::fs::metadata(&simulator).expect("swarm-sim built");
+    // What decides the flight: the scenario's text, the seed and the simulator's build.
+    let mut key = std::hash::DefaultHasher::new();
+    std::hash::Hash::hash(&text, &mut key);
+    std::hash::Hash::hash(&built.len(), &mut key);
+    std::hash::Hash::hash(&built.modified().ok(), &mut key);
+    let stem = scenario.file_stem().unwrap_or_default().to_string_lossy();
+    let root = simulator
+        .parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join("tmp/fixtures");
+    let dir = root.join(format!(
+        "{stem}-{seed}-{:016x}",
+        std::hash::Hasher::finish(&key)
+    ));
+    if dir.join("log.jsonl").exists() {
+        return dir;
+    }
+    std::fs::create_dir_all(&root).expect("fixture root");
+    let partial = root.join(format!(".{stem}-{seed}-{}", std::process::id()));
+    std::fs::remove_dir_all(&partial).ok();
+    let mut c = Command::new(simulator);
     c.arg("run")
         .arg(scenario)
         .args(["--seed", &seed.to_string()])
         .arg("--out")
-        .arg(out);
+        .arg(&partial);
     let o = run(c, Duration::from_secs(120));
     assert!(
         o.status.success(),
         "swarm-sim failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    out.join("log.jsonl")
+    // Whole or not at all: a killed run leaves only a partial directory behind.
+    if std::fs::rename(&partial, &dir).is_err() {
+        std::fs::remove_dir_all(&partial).ok();
+    }
+    dir
 }
 
 /// Runs `boresight ARGS...`.
