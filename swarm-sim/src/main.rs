@@ -87,7 +87,7 @@ enum Experiment {
         #[arg(long, default_value_t = 3)]
         runs: u64,
     },
-    /// Monte Carlo coverage of σ at every solve (issue 10): varied flights, online and
+    /// Monte Carlo coverage of σ at every solve: varied flights, online and
     /// offline, judged against the truth whenever they say converged.
     Coverage {
         /// Number of simulated flights (cycling through the seven geometries).
@@ -106,11 +106,10 @@ enum Experiment {
         /// Directory for coverage.md and coverage.svg.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Ablation: the online jackknife's initial block, s (engine default 0.25; 5 before
-        /// issue 10).
+        /// Ablation: the online jackknife's initial block, s (engine default 0.25).
         #[arg(long = "block-s")]
         block_s: Option<f64>,
-        /// Ablation: GNSS consider term assuming a constant bias only (before issue 10).
+        /// Ablation: GNSS consider term assuming a constant bias only.
         #[arg(long = "constant-gnss-bias")]
         constant_gnss_bias: bool,
         /// Also judge the demo's live table (every UAV, solved once a second) for seeds
@@ -119,7 +118,7 @@ enum Experiment {
         demo_seeds: u64,
     },
     /// True error against the share of frames locked on a decoy 47 m from the target
-    /// (0-70 %), offline and online (issue 10).
+    /// (0-70 %), offline and online.
     Breakdown {
         /// Runs per share (seeds 1..=N).
         #[arg(long, default_value_t = 5)]
@@ -129,7 +128,7 @@ enum Experiment {
         out: Option<PathBuf>,
     },
     /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°
-    /// online, with standard and with RTK positioning (issue 10).
+    /// online, with standard and with RTK positioning.
     Protocols {
         /// Seeds per protocol and positioning (1..=N).
         #[arg(long, default_value_t = 5)]

@@ -1,4 +1,4 @@
-//! Issue 10, item 2: a tracker that follows a decoy 47 m from the cooperative target for
+//! A tracker that follows a decoy 47 m from the cooperative target for
 //! contiguous stretches of seconds (`swarm_sim::experiments::breakdown`; the full curve is
 //! `swarm-sim experiment breakdown`, docs/ESTIMATOR.md).
 //!

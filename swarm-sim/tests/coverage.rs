@@ -1,4 +1,4 @@
-//! Issue 10, item 1: whenever a calibration says `converged`, its σ can be believed. A
+//! Whenever a calibration says `converged`, its σ can be believed. A
 //! Monte Carlo campaign over varied flights (`swarm_sim::experiments::coverage`; the full
 //! 210-flight version is `swarm-sim experiment coverage`, docs/ESTIMATOR.md) judges every
 //! solve, online and offline, against the simulation's truth.
@@ -48,7 +48,7 @@ fn sigma_is_honest_at_every_converged_solve_online_and_offline() {
     check("offline", &coverage(&results, |f| &f.offline), 30);
 }
 
-/// The campaign can fail: with the engine's σ as it was before issue 10 (5 s jackknife
+/// The campaign can fail: with a naive σ (5 s jackknife
 /// blocks, so none in a flight's first 25 s, and a GNSS consider term for a constant bias
 /// only) the same flights miss the bars.
 #[test]
@@ -70,8 +70,7 @@ fn the_campaign_catches_the_overconfident_sigma_of_before() {
 
 /// The README's demo (`boresight demo` flies `scenarios/swarm-demo.toml`): every UAV's
 /// live calibration, solved once a second, over seeds 1–2 (`swarm-sim experiment coverage`
-/// does seeds 1–6 in the docs). Before issue 10, 25 of the 36
-/// UAV-seeds of seeds 1–6 had a converged row beyond 3σ (worst 11.8σ).
+/// does seeds 1–6 in the docs; docs/ESTIMATOR.md has what a naive σ scores there).
 #[test]
 fn the_demos_live_rows_that_say_converged_are_within_3_sigma() {
     demo_rows_within_3_sigma(1..=2);

@@ -1,4 +1,4 @@
-//! Issue 10, item 4: when the residuals are far above the tracker and GNSS noise, the
+//! When the residuals are far above the tracker and GNSS noise, the
 //! calibration says so and names the likely cause; a time offset between the tracker and
 //! the other streams is estimated with its σ and applied.
 //!

@@ -1,4 +1,4 @@
-//! Issue 12, item 3 (the engine's share): one bad stream sample never poisons a flight. A
+//! The engine's share of input integrity: one bad stream sample never poisons a flight. A
 //! target fix stamped far from the frames, or implausibly far from the target's previous
 //! fix, is rejected and counted as its own reason without blocking the frames after it;
 //! same-stamp samples of one stream that disagree are all rejected as such. Offline
@@ -22,7 +22,7 @@ use swarm_sim::simulate;
 
 const VEHICLE: &str = "uav-1";
 const TARGET: &str = "ugv-1";
-/// 11.6 days, the stamp error issue 12 measured.
+/// 11.6 days, a stamp error seen in a real bridge's output (docs/RELIABILITY.md).
 const DAYS_AHEAD_NS: u64 = 1_002_240 * 1_000_000_000;
 
 fn id(s: &str) -> VehicleId {
@@ -133,7 +133,7 @@ fn a_target_fix_stamped_days_ahead_is_counted_and_blocks_nothing() {
     assert_eq!(count(&cal.rejected_samples(), "geo_stamp_implausible"), 1);
     assert_eq!(count(&report.rejected_samples, "geo_stamp_implausible"), 1);
     // Without the check the fix brackets every later frame of ugv-1 with a gap of days:
-    // online, they are all `target_geo_gap` (issue 12: 6 374 frames until restart).
+    // online, they are all `target_geo_gap` until a restart.
     let mut unchecked = OnlineConfig::default();
     unchecked.calibration.sync.max_geo_stamp_skew_s = f64::INFINITY;
     let (_, blind) = online(&dirty, unchecked);

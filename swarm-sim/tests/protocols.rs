@@ -1,4 +1,4 @@
-//! Issue 10, item 5: the rotary take-off protocol (`scenarios/rotary-takeoff.toml`) flown
+//! The rotary take-off protocol (`scenarios/rotary-takeoff.toml`) flown
 //! through the engine's online calibrator with standard and with RTK positioning
 //! (`swarm_sim::experiments::protocols`; the full table is `swarm-sim experiment
 //! protocols`, docs/EXPERIMENTS.md).

@@ -1,4 +1,4 @@
-//! Issue 10, item 3: a cooperative target whose broadcast positions disagree with what the
+//! A cooperative target whose broadcast positions disagree with what the
 //! pod sees is named in `suspect_targets`, left out, and the calibration is the honest
 //! target's; honest targets are never named.
 //!
@@ -189,7 +189,7 @@ fn a_target_with_a_displaced_broadcast_is_named_and_left_out_online() {
     }
 }
 
-/// Honest flights: no target is suspect, and (issue 10 item 4) the model fits, so there is
+/// Honest flights: no target is suspect, and the model fits, so there is
 /// no diagnosis either.
 #[test]
 fn honest_flights_have_no_suspect_and_no_diagnosis() {

@@ -1,5 +1,5 @@
 //! A flood of 100 000 garbage messages per second on a key the calibrator subscribes to
-//! (issue 12, item 7): the geo key of the target it tracks, during a real flight (uav-1
+//! the geo key of the target it tracks, during a real flight (uav-1
 //! of the demo swarm: `boresight serve` + `boresight replay` at 2×, real zenoh on 127.0.0.1 with multicast off, iceoryx2 under
 //! a root of this test's own). The garbage is counted and dropped; the calibrator's CPU
 //! stays bounded; the good data (the target's fixes on the same key) are not delayed by

@@ -1,5 +1,5 @@
-//! A vehicle's own streams as its calibrator sees them, through real processes (issue 12,
-//! item 3): a calibrator stopped (SIGSTOP) while its producer goes on loses samples to
+//! A vehicle's own streams as its calibrator sees them, through real processes: a
+//! calibrator stopped (SIGSTOP) while its producer goes on loses samples to
 //! iceoryx2's safe overflow — `Status.lost_own_samples` counts them exactly as the
 //! producers' counts say; a second producer of the same vehicle's streams (a second
 //! `replay`) sets `Status.multiple_producers` and is warned about once, while a producer

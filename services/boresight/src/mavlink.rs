@@ -23,7 +23,8 @@ pub struct Args {
     /// The vehicle whose calibrator gets the streams.
     #[arg(long)]
     pub vehicle: String,
-    /// TOML configuration (namespace, zenoh).
+    /// TOML configuration: the `[serve] root` and `[zenoh]` session of the swarm
+    /// (services/boresight/boresight.toml lists every key).
     #[arg(long)]
     pub config: Option<std::path::PathBuf>,
     /// MAVLink bridge configuration (TOML, docs/MAVLINK.md).

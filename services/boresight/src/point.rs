@@ -39,7 +39,8 @@ pub struct Args {
     /// Seconds to wait for the bridge.
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
-    /// TOML configuration (namespace, zenoh).
+    /// TOML configuration: the `[serve] root` and `[zenoh]` session of the swarm
+    /// (services/boresight/boresight.toml lists every key).
     #[arg(long)]
     pub config: Option<PathBuf>,
 }

@@ -38,8 +38,8 @@ pub struct SyncConfig {
     /// A fix stamped further than this from the frames is rejected, s (default 30):
     /// offline, from the span of the vehicle's tracks; live, from the newest sample of the
     /// vehicle's attitude and gimbal streams. One fix stamped days ahead would otherwise
-    /// bracket every later frame with a gap too long (issue 12: 6 374 frames
-    /// `target_geo_gap` until restart).
+    /// bracket every later frame with a gap too long, and every frame until a
+    /// restart would be `target_geo_gap`.
     pub max_geo_stamp_skew_s: f64,
     /// A fix implying a speed above this from the stream's previous accepted fix is
     /// rejected, m/s (default 300), beyond [`GEO_JUMP_TOLERANCE_M`] of position noise.

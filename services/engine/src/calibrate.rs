@@ -50,7 +50,7 @@ pub struct CalibrationConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GnssErrorPersistence {
-    /// Constant over the whole log (the model before issue 10; too optimistic when the
+    /// Constant over the whole log (too optimistic when the
     /// error drifts over the flight: it partly cancels, a drift does not).
     Constant,
     /// The worst of a constant bias and first-order Gauss–Markov errors of each correlation

@@ -41,8 +41,8 @@ pub struct OnlineConfig {
     /// observable and its own σ along the newest ray is at most that frame's σ
     /// ([`WARMUP_SETTLED_RATIO`] times it), or until `warmup_max_observations`: gating one
     /// frame at a time against an estimate that is itself uncertain by more than a frame's
-    /// noise opens the gate so wide that wrong locks pass (with the honest σ of issue 10,
-    /// the demo's uav-1 took in every one of its early wrong-lock frames).
+    /// noise opens the gate so wide that wrong locks pass (an honest σ is wide this early:
+    /// the demo's uav-1 would take in every one of its early wrong-lock frames).
     pub warmup_observations: usize,
     /// Most observations held in the warm-up set (default 1800: 30 s of 60 Hz frames,
     /// ~200 kB).

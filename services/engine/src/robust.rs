@@ -5,7 +5,8 @@
 //! agree with each other: a tracker that follows a decoy for seconds at a time gives a
 //! second cluster of frames, consistent within each stretch, that pulls the least-squares
 //! solution between the two and inflates the residuals' scale until nothing is rejected
-//! (issue 10: at 45 % decoy frames the estimate was 1.45° off with 0 frames rejected).
+//! (docs/ESTIMATOR.md, "Decoys", has the figures of a plain least-squares solve against
+//! the share of decoy frames).
 //!
 //! A decoy at a fixed place near the target is consistent with one rotation only while the
 //! geometry stays put: its offset from the target is seen from a changing range and

@@ -251,7 +251,7 @@ impl BiasSensitivity {
     /// Gauss–Markov over each of [`GNSS_CORRELATION_TIMES_S`]), yaw and pitch (≈ body z
     /// and y for a mounting error of a few degrees) each judged on its own.
     ///
-    /// Why per axis (issue 10, the demo's seed 6 uav-1 at 3.03σ): the hypotheses differ in
+    /// Why per axis: the hypotheses differ in
     /// *which* axis they hurt. A short correlation time hurts pitch most, a long or
     /// constant one yaw; choosing one hypothesis by the sum of the two variances let the
     /// larger (pitch) decide, and yaw got the mildest hypothesis for yaw — there σ yaw

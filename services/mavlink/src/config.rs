@@ -433,3 +433,33 @@ impl BridgeConfig {
         self.systems.iter().find(|s| s.system_id == system_id)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = include_str!("../bridge.example.toml");
+    const GUIDE: &str = include_str!("../../../docs/MAVLINK.md");
+
+    /// The shipped example is a configuration the bridge takes, and the guide shows it as
+    /// it is: neither can drift from the other or from the config types.
+    #[test]
+    fn the_shipped_example_parses_validates_and_is_the_guides() {
+        let config: BridgeConfig = toml::from_str(EXAMPLE).expect("example parses");
+        config.validate().expect("example validates");
+        assert_eq!(config.systems.len(), 2);
+        let uav = config.system(1).expect("system 1");
+        assert_eq!(uav.vehicle.as_str(), "uav-1");
+        assert_eq!(uav.gimbals.len(), 2);
+        assert!(config.signing.is_some());
+        let lines: String = EXAMPLE
+            .lines()
+            .skip_while(|l| l.starts_with('#'))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert!(
+            GUIDE.contains(&format!("```toml\n{lines}```")),
+            "docs/MAVLINK.md's Configuration block differs from bridge.example.toml"
+        );
+    }
+}

@@ -1,4 +1,4 @@
-//! Breakdown under structured wrong locks (issue 10, item 2): the tracker follows a decoy
+//! Breakdown under structured wrong locks: the tracker follows a decoy
 //! 47 m from the cooperative target for contiguous stretches of seconds, for a share of
 //! the frames from 0 to 70 %, and the true error of the offline and the online calibration
 //! is measured against that share.

@@ -1,4 +1,4 @@
-//! Monte Carlo coverage of the reported σ (issue 10, item 1): many simulated flights over
+//! Monte Carlo coverage of the reported σ: many simulated flights over
 //! varied geometry, each judged at every solve, online and offline.
 //!
 //! A flight is one of [`FlightKind`] with its parameters drawn from a seeded ChaCha

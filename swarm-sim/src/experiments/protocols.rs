@@ -228,7 +228,7 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
 }
 
 // ---------------------------------------------------------------------------------------
-// Online, with standard and with RTK positioning (issue 10, item 5).
+// Online, with standard and with RTK positioning.
 // ---------------------------------------------------------------------------------------
 
 /// Positioning grade of every receiver and surveyed point of a protocol flight.
