@@ -71,7 +71,8 @@ pub fn bin(name: &str) -> PathBuf {
 pub fn exclusive() -> MutexGuard<'static, ()> {
     static LOCK: Mutex<()> = Mutex::new(());
     // A test that panicked while holding it leaves nothing to repair.
-    LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Runs a command to completion, killing it after `timeout`.

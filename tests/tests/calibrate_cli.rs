@@ -280,3 +280,187 @@ fn a_recording_calibrates_as_its_log_and_a_cut_one_up_to_the_cut() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+fn calibrate_args(args: &[&OsStr]) -> (bool, String, String) {
+    let mut all = vec![OsStr::new("calibrate")];
+    all.extend_from_slice(args);
+    let out = boresight(&all);
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Each way a first calibration goes wrong says what to do about it.
+#[test]
+fn errors_say_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        7,
+        dir.path(),
+    );
+    let (ok, _, stderr) = calibrate_args(&[log.as_os_str()]);
+    assert!(
+        !ok && stderr.contains("--vehicle ID") && stderr.contains("--all"),
+        "{stderr}"
+    );
+
+    let (ok, _, stderr) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-9"),
+    ]);
+    assert!(
+        !ok && stderr.contains("vehicles with tracks: uav-1"),
+        "{stderr}"
+    );
+
+    // The target's GNSS left out of the inputs: every frame is `unknown_target`, and the
+    // error names the target and how to add it.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let blind = dir.path().join("no-target-geo.jsonl");
+    let kept: String = text
+        .lines()
+        .filter(|l| !(l.contains(r#""type":"geo""#) && l.contains(r#""vehicle":"car-1""#)))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(kept.len() < text.len(), "the fixture has car-1's fixes");
+    std::fs::write(&blind, kept).unwrap();
+    let (ok, _, stderr) = calibrate_args(&[
+        blind.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains("unknown_target")
+            && stderr.contains("position of target car-1")
+            && stderr.contains("car-1=FILE"),
+        "{stderr}"
+    );
+
+    // `--prior` takes the JSON Lines of `--all --json`, the line of the vehicle calibrated.
+    let (ok, line, stderr) =
+        calibrate_args(&[log.as_os_str(), OsStr::new("--all"), OsStr::new("--json")]);
+    assert!(ok, "{stderr}");
+    let prior = dir.path().join("all.jsonl");
+    std::fs::write(
+        &prior,
+        format!("{{\"vehicle\":\"uav-0\",\"error\":\"cannot calibrate uav-0\"}}\n{line}"),
+    )
+    .unwrap();
+    let (ok, with_prior, stderr) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+        OsStr::new("--json"),
+        OsStr::new("--prior"),
+        prior.as_os_str(),
+    ]);
+    assert!(ok, "{stderr}");
+    let with_prior: Value = serde_json::from_str(&with_prior).unwrap();
+    let alone: Value = serde_json::from_str(&line).unwrap();
+    // An observable pass: the prior holds no axis, the answer is the same to 1e-3 σ.
+    for k in ["yaw_deg", "pitch_deg", "roll_deg"] {
+        let (a, b) = (
+            alone["optimal"][k].as_f64().unwrap(),
+            with_prior["optimal"][k].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() < 1e-4, "{k}: {a} vs {b}");
+    }
+    let (ok, _, stderr) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-0"),
+        OsStr::new("--prior"),
+        prior.as_os_str(),
+    ]);
+    assert!(
+        !ok && stderr.contains("uav-0 could not be calibrated"),
+        "{stderr}"
+    );
+
+    // The statistical method is shown on request, with what it is.
+    let (ok, table, _) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
+    assert!(ok && !table.contains("statistical"), "{table}");
+    let (ok, table, _) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+        OsStr::new("--statistical"),
+    ]);
+    assert!(ok && table.contains("small-angle"), "{table}");
+}
+
+/// The README's `calibrate` samples are what the command prints for the README's own
+/// commands: the table verbatim, the JSON key by key at the digits it shows.
+#[test]
+fn the_readme_samples_are_what_calibrate_prints() {
+    let readme = std::fs::read_to_string(workspace().join("README.md")).unwrap();
+    let command = "calibrate out/level-pass/log.jsonl --vehicle uav-1\n```\n\n```\n";
+    let start = readme
+        .find(command)
+        .expect("the README's calibrate command")
+        + command.len();
+    let table_sample = &readme[start..start + readme[start..].find("```").unwrap()];
+    let json_start = start + readme[start..].find("```json\n").expect("the JSON sample") + 8;
+    let json_sample = &readme[json_start..json_start + readme[json_start..].find("```").unwrap()];
+
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &scenario("swarm-sim/scenarios/level-pass.toml"),
+        1,
+        dir.path(),
+    );
+    let (ok, table, stderr) = calibrate_args(&[
+        log.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1"),
+    ]);
+    assert!(ok, "{stderr}");
+    assert_eq!(
+        table, table_sample,
+        "README.md's calibrate table differs from the output"
+    );
+    let (json, _) = calibrate_json(&log);
+    let sample: Value = serde_json::from_str(json_sample).expect("the README's JSON parses");
+    same_at_shown_digits(&sample, &json, json_sample, "");
+}
+
+/// Every key of `sample` is in `actual` with the same value, numbers to the digits the
+/// sample's text shows.
+fn same_at_shown_digits(sample: &Value, actual: &Value, text: &str, path: &str) {
+    match (sample, actual) {
+        (Value::Object(s), Value::Object(a)) => {
+            for (k, v) in s {
+                let got = a
+                    .get(k)
+                    .unwrap_or_else(|| panic!("{path}.{k} is not in the output"));
+                same_at_shown_digits(v, got, text, &format!("{path}.{k}"));
+            }
+        }
+        (Value::Array(s), Value::Array(a)) => {
+            assert_eq!(s.len(), a.len(), "{path}");
+            for (i, (v, got)) in s.iter().zip(a).enumerate() {
+                same_at_shown_digits(v, got, text, &format!("{path}[{i}]"));
+            }
+        }
+        (Value::Number(s), Value::Number(a)) => {
+            let shown = s.to_string();
+            let digits = shown.split_once('.').map_or(0, |(_, f)| f.len());
+            let half_ulp = 0.5 * 10f64.powi(-(digits as i32));
+            let (s, a) = (s.as_f64().unwrap(), a.as_f64().unwrap());
+            assert!(
+                (s - a).abs() <= half_ulp * (1.0 + 1e-9),
+                "{path}: README {shown}, output {a}"
+            );
+        }
+        _ => assert_eq!(sample, actual, "{path}"),
+    }
+}

@@ -9,17 +9,19 @@
 //! cannot be calibrated is `{"vehicle": ID, "error": TEXT}`), or one table block per
 //! vehicle; the exit status is non-zero when any selected vehicle failed.
 
-use std::collections::BTreeMap;
+use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use boresight_engine::calibrate::CalibrationReport;
+use boresight_engine::calibrate::{CalibrateError, CalibrationReport};
 use boresight_engine::diagnose::{MisfitCause, OffsetStream};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::streaming::{
     LogCalibration, LogError, Selection, StreamConfig, calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::{Message, VehicleId};
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
@@ -31,7 +33,7 @@ pub struct Args {
     #[command(flatten)]
     pub input: crate::sources::InputArgs,
     /// A vehicle whose pod to calibrate (repeatable: all of them from one reading).
-    #[arg(long = "vehicle", required_unless_present = "all", value_name = "ID")]
+    #[arg(long = "vehicle", value_name = "ID")]
     pub vehicles: Vec<String>,
     /// Calibrate every vehicle that has tracks in the log, from one reading.
     #[arg(long, conflicts_with = "vehicles")]
@@ -43,9 +45,16 @@ pub struct Args {
     /// TOML configuration (services/boresight/boresight.toml lists every key and default).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// A previous `calibrate --json` output: the prior an unobservable axis is held at.
+    /// A previous `calibrate --json` output (one vehicle's object, or the JSON Lines of
+    /// `--all --json`, from which the line of the vehicle calibrated is taken): the prior
+    /// an unobservable axis is held at.
     #[arg(long)]
     pub prior: Option<PathBuf>,
+    /// Also show the paper's statistical method in the table (mean azimuth and elevation
+    /// differences: a small-angle approximation, degrees off for a pod mounted a few
+    /// degrees off or seen from a banked or pitched vehicle; `--json` always has it).
+    #[arg(long)]
+    pub statistical: bool,
     /// Also write DIR/report.md with SVG plots: residuals per target, convergence, the
     /// body-frame lines of sight (made if missing).
     #[arg(long, value_name = "DIR")]
@@ -76,6 +85,10 @@ pub struct Output {
     /// the estimate (worst first).
     #[serde(default)]
     pub suspect_targets: Vec<Suspect>,
+    /// Targets this vehicle tracked whose positions no input carries (their frames are
+    /// `unknown_target`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unknown_targets: Vec<String>,
     /// When the residuals are far above the noise: by how much and the likely causes.
     /// Absent when the model fits.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -188,6 +201,12 @@ pub struct Mae {
 
 /// Runs the command.
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    if args.vehicles.is_empty() && !args.all {
+        bail!(
+            "name the vehicles to calibrate: --vehicle ID (repeatable), or --all for every \
+             vehicle with tracks in the inputs"
+        );
+    }
     let vehicles = crate::vehicle_args(&args.vehicles)?;
     let single = !args.all && vehicles.len() == 1;
     let selection = if args.all {
@@ -198,8 +217,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let config = Config::load_or_default(args.config.as_deref())?;
     let inputs = args.input.open()?;
     let prior = match &args.prior {
-        Some(path) => prior_from_output(path, config.prior.sigma_deg)?,
+        Some(path) => prior_from_output(path, &args.vehicles, config.prior.sigma_deg)?,
         None => config.prior.to_prior(),
+    };
+    let table = Table {
+        statistical: args.statistical,
     };
     if args.report.is_some() && !single {
         bail!("--report DIR writes the report of one vehicle: give exactly one --vehicle");
@@ -212,7 +234,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
     if single {
         let mut results = Vec::new();
-        let bad = calibrate_file(&inputs, selection, &config, &prior, |r, _| results.push(r))?;
+        let seen = RefCell::new(Seen::default());
+        let bad = calibrate_file(&inputs, selection, &config, &prior, &seen, |r, _| {
+            results.push(r);
+        })?;
+        let seen = seen.into_inner();
         let LogCalibration {
             vehicle, result, ..
         } = results
@@ -222,16 +248,18 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         let report = match result {
             Ok(report) => report,
             Err(e) => bail!(
-                "cannot calibrate {vehicle} from {}: {e}{}",
+                "cannot calibrate {vehicle} from {}: {e}{}{}",
                 inputs.describe(),
-                skipped(bad)
+                skipped(bad),
+                seen.what_to_do(&vehicle, &e)
             ),
         };
-        let output = to_output(&report, bad);
+        let mut output = to_output(&report, bad);
+        output.unknown_targets = seen.unknown_targets(&vehicle);
         if args.json {
             println!("{}", serde_json::to_string(&output)?);
         } else {
-            print_table(&output);
+            print_table(&output, table);
         }
         if let Some(dir) = report_dir {
             // The plots replay every frame: the one vehicle's log is read whole for them.
@@ -267,7 +295,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut emitted = 0usize;
     let mut failed = 0usize;
     let mut written: anyhow::Result<()> = Ok(());
-    let bad = calibrate_file(&inputs, selection, &config, &prior, |r, bad| {
+    let seen = RefCell::new(Seen::default());
+    let bad = calibrate_file(&inputs, selection, &config, &prior, &seen, |r, bad| {
         let LogCalibration {
             vehicle, result, ..
         } = r;
@@ -278,7 +307,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         match result {
             Ok(report) => {
-                let output = to_output(&report, bad);
+                let mut output = to_output(&report, bad);
+                output.unknown_targets = seen.borrow().unknown_targets(&vehicle);
                 if args.json {
                     written = serde_json::to_string(&output)
                         .map(|line| println!("{line}"))
@@ -287,12 +317,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                     if i > 0 {
                         println!();
                     }
-                    print_table(&output);
+                    print_table(&output, table);
                 }
             }
             Err(e) => {
                 failed += 1;
-                let text = format!("cannot calibrate {vehicle}: {e}");
+                let text = format!(
+                    "cannot calibrate {vehicle}: {e}{}",
+                    seen.borrow().what_to_do(&vehicle, &e)
+                );
                 if args.json {
                     println!(
                         "{}",
@@ -321,6 +354,108 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The calibration to take as the prior from a `--json` output: its one object, or, from
+/// the JSON Lines of several vehicles, the line of the one vehicle calibrated.
+fn prior_line(text: &str, vehicles: &[String]) -> anyhow::Result<Output> {
+    let whole = serde_json::from_str::<Output>(text);
+    let lines = text.lines().filter(|l| !l.trim().is_empty()).count();
+    if whole.is_ok() || lines <= 1 {
+        return whole.context("it does not parse");
+    }
+    let [vehicle] = vehicles else {
+        bail!(
+            "it holds several vehicles' calibrations: give exactly one --vehicle to take \
+             that vehicle's line as the prior"
+        );
+    };
+    for (i, line) in text.lines().enumerate() {
+        let value: serde_json::Value =
+            serde_json::from_str(line).with_context(|| format!("line {} does not parse", i + 1))?;
+        if value.get("vehicle").and_then(serde_json::Value::as_str) == Some(vehicle.as_str()) {
+            if value.get("error").is_some() {
+                bail!("line {} says {vehicle} could not be calibrated", i + 1);
+            }
+            return serde_json::from_value(value)
+                .with_context(|| format!("line {} does not parse", i + 1));
+        }
+    }
+    bail!("it has no line for {vehicle}")
+}
+
+/// What the inputs held, as `calibrate` needs it to say what to do: which vehicles have
+/// tracks, and which of their targets have no position.
+#[derive(Default)]
+struct Seen {
+    /// Track messages per observer and target.
+    tracked: BTreeMap<VehicleId, BTreeMap<VehicleId, u64>>,
+    /// Vehicles with a GNSS fix.
+    located: BTreeSet<VehicleId>,
+}
+
+impl Seen {
+    fn note(&mut self, message: &Message) {
+        match message {
+            Message::Track(t) => {
+                let targets = match self.tracked.get_mut(&t.vehicle) {
+                    Some(targets) => targets,
+                    None => self.tracked.entry(t.vehicle.clone()).or_default(),
+                };
+                match targets.get_mut(&t.target) {
+                    Some(n) => *n += 1,
+                    None => {
+                        targets.insert(t.target.clone(), 1);
+                    }
+                }
+            }
+            Message::Geo(g) if !self.located.contains(&g.vehicle) => {
+                self.located.insert(g.vehicle.clone());
+            }
+            _ => {}
+        }
+    }
+
+    /// Targets `vehicle` tracked that no input locates.
+    fn unknown_targets(&self, vehicle: &VehicleId) -> Vec<String> {
+        self.tracked
+            .get(vehicle)
+            .into_iter()
+            .flat_map(BTreeMap::keys)
+            .filter(|t| !self.located.contains(*t))
+            .map(ToString::to_string)
+            .collect()
+    }
+
+    /// A sentence to append to why `vehicle` could not be calibrated.
+    fn what_to_do(&self, vehicle: &VehicleId, error: &CalibrateError) -> String {
+        match error {
+            CalibrateError::NoTracks(_) if self.tracked.is_empty() => {
+                "; no vehicle in the inputs has tracks".to_owned()
+            }
+            CalibrateError::NoTracks(_) => {
+                let with: Vec<String> = self.tracked.keys().map(ToString::to_string).collect();
+                format!("; vehicles with tracks: {} (or --all)", with.join(", "))
+            }
+            _ => {
+                let unknown = self.unknown_targets(vehicle);
+                if unknown.is_empty() {
+                    String::new()
+                } else {
+                    format!("; {}", unknown_targets_advice(&unknown))
+                }
+            }
+        }
+    }
+}
+
+fn unknown_targets_advice(unknown: &[String]) -> String {
+    format!(
+        "no input gives the position of target {}: add its GNSS as an input \
+         ({}=FILE: a GPX or NMEA track, or its own log)",
+        unknown.join(", "),
+        unknown.first().map_or("ID", String::as_str)
+    )
+}
+
 fn skipped(bad: usize) -> String {
     if bad == 0 {
         String::new()
@@ -338,6 +473,7 @@ fn calibrate_file(
     selection: Selection,
     config: &Config,
     prior: &Prior,
+    seen: &RefCell<Seen>,
     mut emit: impl FnMut(LogCalibration, usize),
 ) -> anyhow::Result<usize> {
     let bad = std::cell::Cell::new(None);
@@ -350,9 +486,15 @@ fn calibrate_file(
         prior,
         Some(Box::new(spill)),
         |sink| {
-            let read = inputs.stream(config, sink)?;
+            let first = bad.get().is_none();
+            let read = inputs.stream(config, |m| {
+                if first {
+                    seen.borrow_mut().note(m);
+                }
+                sink(m);
+            })?;
             // The second reading (if any) finds the same bad records: report them once.
-            if bad.get().is_none() {
+            if first {
                 for line in &read.report {
                     eprintln!("{line}");
                 }
@@ -380,11 +522,15 @@ fn calibrate_file(
     Ok(bad.get().unwrap_or(0))
 }
 
-fn prior_from_output(path: &PathBuf, sigma_deg: f64) -> anyhow::Result<Prior> {
+fn prior_from_output(path: &PathBuf, vehicles: &[String], sigma_deg: f64) -> anyhow::Result<Prior> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read prior {}", path.display()))?;
-    let previous: Output = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a `calibrate --json` output", path.display()))?;
+    let previous = prior_line(&text, vehicles).with_context(|| {
+        format!(
+            "{} is not a `calibrate --json` output of the vehicle calibrated",
+            path.display()
+        )
+    })?;
     let o = &previous.optimal;
     Ok(Prior {
         pod_from_body: nalgebra::UnitQuaternion::from_rotation_matrix(&from_euler_321(
@@ -456,6 +602,7 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
                 median_residual_deg: deg(s.median_residual_rad),
             })
             .collect(),
+        unknown_targets: Vec::new(),
         diagnosis: report.diagnosis.as_ref().map(|d| DiagnosisOut {
             unit_weight_sigma: d.unit_weight_sigma,
             outlier_share: d.outlier_share,
@@ -483,7 +630,14 @@ fn stream_text(stream: OffsetStream) -> &'static str {
     }
 }
 
-fn print_table(o: &Output) {
+/// What the table shows beyond the estimate.
+#[derive(Clone, Copy)]
+struct Table {
+    /// The paper's statistical method's row.
+    statistical: bool,
+}
+
+fn print_table(o: &Output, table: Table) {
     let opt = &o.optimal;
     println!("pod installation error of {}", o.vehicle);
     println!(
@@ -512,6 +666,9 @@ fn print_table(o: &Output) {
             .collect();
         println!("  stream samples left out: {}", samples.join(", "));
     }
+    if !o.unknown_targets.is_empty() {
+        println!("  {}", unknown_targets_advice(&o.unknown_targets));
+    }
     for s in &o.suspect_targets {
         println!(
             "  SUSPECT target {}: its broadcast positions disagree with the pod ({:.0} % of its \
@@ -535,10 +692,17 @@ fn print_table(o: &Output) {
         "  {:<12} {:>10.4} {:>10.4} {:>10.4}",
         "  1σ", opt.sigma_deg[0], opt.sigma_deg[1], opt.sigma_deg[2]
     );
-    println!(
-        "  {:<12} {:>10.4} {:>10.4} {:>10}",
-        "statistical", o.statistical.yaw_deg, o.statistical.pitch_deg, "-"
-    );
+    if table.statistical {
+        println!(
+            "  {:<12} {:>10.4} {:>10.4} {:>10}",
+            "statistical", o.statistical.yaw_deg, o.statistical.pitch_deg, "-"
+        );
+        println!(
+            "  (statistical: the paper's mean azimuth and elevation differences, a small-angle \
+             method that holds only for a pod mounted within a fraction of a degree, seen \
+             from level flight; no roll)"
+        );
+    }
     println!();
     println!(
         "  residual MAE: azimuth {:.4}°, elevation {:.4}°",
