@@ -430,25 +430,25 @@ fn the_readme_samples_are_what_calibrate_prints() {
     );
     let (json, _) = calibrate_json(&log);
     let sample: Value = serde_json::from_str(json_sample).expect("the README's JSON parses");
-    same_at_shown_digits(&sample, &json, json_sample, "");
+    same_at_shown_digits(&sample, &json, "");
 }
 
 /// Every key of `sample` is in `actual` with the same value, numbers to the digits the
 /// sample's text shows.
-fn same_at_shown_digits(sample: &Value, actual: &Value, text: &str, path: &str) {
+fn same_at_shown_digits(sample: &Value, actual: &Value, path: &str) {
     match (sample, actual) {
         (Value::Object(s), Value::Object(a)) => {
             for (k, v) in s {
                 let got = a
                     .get(k)
                     .unwrap_or_else(|| panic!("{path}.{k} is not in the output"));
-                same_at_shown_digits(v, got, text, &format!("{path}.{k}"));
+                same_at_shown_digits(v, got, &format!("{path}.{k}"));
             }
         }
         (Value::Array(s), Value::Array(a)) => {
             assert_eq!(s.len(), a.len(), "{path}");
             for (i, (v, got)) in s.iter().zip(a).enumerate() {
-                same_at_shown_digits(v, got, text, &format!("{path}[{i}]"));
+                same_at_shown_digits(v, got, &format!("{path}[{i}]"));
             }
         }
         (Value::Number(s), Value::Number(a)) => {
