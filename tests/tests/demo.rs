@@ -5,19 +5,65 @@ use std::fs::File;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use boresight_e2e::{bin, exclusive, run};
+use boresight_e2e::{Child, bin, boresight, exclusive, wait_for};
 use serde_json::Value;
 
 #[test]
 fn demo_calibrates_every_uav_of_the_swarm() {
     let _alone = exclusive();
+    let dir = tempfile::tempdir().unwrap();
+    let (stdout_path, stderr_path) = (dir.path().join("stdout"), dir.path().join("stderr"));
     let mut c = Command::new(bin("boresight"));
     // 4× keeps CI short; the estimate depends on the data, not on the replay speed.
-    c.args(["demo", "--json", "--speed", "4"]);
-    let out = run(c, Duration::from_secs(240));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "demo failed:\n{stderr}");
-    let summary: Value = serde_json::from_slice(&out.stdout).expect("one JSON array on stdout");
+    c.args(["demo", "--json", "--speed", "4"])
+        .stdin(Stdio::null())
+        .stdout(File::create(&stdout_path).unwrap())
+        .stderr(File::create(&stderr_path).unwrap());
+    // Killed when dropped, should an assertion fail first.
+    let mut child = Child {
+        process: c.spawn().expect("demo starts"),
+        log: stderr_path.clone(),
+    };
+    // The demo says where its swarm is, and the configuration it wrote reaches it.
+    let client = wait_for(
+        "the demo's client configuration",
+        Duration::from_secs(60),
+        || {
+            let text = std::fs::read_to_string(&stderr_path).ok()?;
+            let line = text
+                .lines()
+                .find(|l| l.starts_with("boresight demo: zenoh on tcp/127.0.0.1:"))?;
+            let path = line.split("--config ").nth(1)?.trim_end_matches('`');
+            Some(std::path::PathBuf::from(path))
+        },
+    );
+    let rows = wait_for(
+        "status through the demo's client configuration",
+        Duration::from_secs(120),
+        || {
+            // Before the first solve nobody answers, and status says so with a failure.
+            let out = boresight(&[
+                "status".as_ref(),
+                "--json".as_ref(),
+                "--config".as_ref(),
+                client.as_os_str(),
+            ]);
+            let rows: Vec<Value> = serde_json::from_slice(&out.stdout).ok()?;
+            (out.status.success() && rows.len() == 6).then_some(rows)
+        },
+    );
+    assert!(
+        rows.iter()
+            .all(|r| r["vehicle"].as_str().is_some_and(|v| v.starts_with("uav-"))),
+        "{rows:?}"
+    );
+    let status = wait_for("the demo to end", Duration::from_secs(240), || {
+        child.process.try_wait().ok().flatten()
+    });
+    let stderr = std::fs::read_to_string(&stderr_path).unwrap();
+    assert!(status.success(), "demo failed:\n{stderr}");
+    let summary: Value = serde_json::from_slice(&std::fs::read(&stdout_path).unwrap())
+        .expect("one JSON array on stdout");
     let rows = summary.as_array().expect("array");
     assert!(rows.len() >= 6, "{summary}");
     for row in rows {
@@ -34,8 +80,20 @@ fn demo_calibrates_every_uav_of_the_swarm() {
         assert!(err < 0.12, "{row}");
         assert_eq!(row["converged"], Value::Bool(true), "{row}");
     }
-    // The live table went to stderr, not into the JSON.
-    assert!(stderr.contains("boresight demo"), "{stderr}");
+    // Into a file the live view is a line every ten seconds on stderr, not a table each
+    // two.
+    let views = stderr
+        .lines()
+        .filter(|l| l.starts_with("── boresight demo"))
+        .count();
+    assert!(
+        (1..=6).contains(&views),
+        "{views} live-view lines:\n{stderr}"
+    );
+    assert!(
+        !stderr.contains("estimate y/p/r"),
+        "a table went to a file:\n{stderr}"
+    );
 }
 
 /// A generated swarm of 100 UAVs (17 cells of mixed fixed-wing and rotary UAVs, ground

@@ -52,6 +52,12 @@ pub struct Args {
     /// flies, e.g. 127.0.0.1:8080.
     #[arg(long)]
     pub view: Option<std::net::SocketAddr>,
+    /// TOML configuration (services/boresight/boresight.toml): the calibrators'
+    /// `[calibration]`, `[online]` and `[ros2]` settings, `[serve] root`, and `[zenoh]`
+    /// (without the file: loopback on a free port, multicast off, a root of this run's
+    /// own).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
 }
 
 /// One line of the summary.
@@ -89,6 +95,8 @@ pub struct RunFigures {
 #[derive(Default)]
 struct Live {
     calibrations: BTreeMap<VehicleId, Calibration>,
+    /// When each vehicle's latest calibration arrived.
+    received: BTreeMap<VehicleId, Instant>,
     statuses: BTreeMap<VehicleId, Status>,
 }
 
@@ -132,6 +140,62 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
 /// Above this many UAVs the live view and the summary are aggregates, not rows.
 const TABLE_ROWS: usize = 12;
 
+/// Where and how often the live view is drawn.
+struct LiveView {
+    /// On stdout (a terminal, no `--json`), else on stderr.
+    to_stdout: bool,
+    /// The table of every UAV (to a terminal), else one line of aggregates.
+    table: bool,
+    period: Duration,
+}
+
+impl LiveView {
+    fn of(args: &Args) -> Self {
+        use std::io::IsTerminal;
+        let to_stdout = !args.json && std::io::stdout().is_terminal();
+        let table = to_stdout || std::io::stderr().is_terminal();
+        // Into a file or a pipe, a line every ten seconds is a log, not a flood of tables.
+        let period = Duration::from_secs(if table { 2 } else { 10 });
+        Self {
+            to_stdout,
+            table,
+            period,
+        }
+    }
+}
+
+/// Says on stderr where the demo's swarm can be reached, and writes the configuration
+/// that reaches it (`boresight status|record|view --config FILE`).
+fn announce(config: &Config, locators: &[String], dir: &std::path::Path) -> anyhow::Result<()> {
+    let path = dir.join("client.toml");
+    let endpoints: Vec<&String> = locators.iter().filter(|l| l.starts_with("tcp/")).collect();
+    let text = format!(
+        "# The running demo's swarm (written by `boresight demo`, removed when it ends).\n\
+         [serve]\nroot = {}\n\n[zenoh]\nconnect = {}\nlisten = [\"tcp/127.0.0.1:0\"]\n\
+         multicast_scouting = false\n",
+        toml::Value::String(config.serve.root.clone()),
+        toml::Value::Array(
+            endpoints
+                .iter()
+                .map(|e| toml::Value::String((*e).clone()))
+                .collect()
+        ),
+    );
+    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!(
+        "boresight demo: zenoh on {}, keys under {}/; watch or record it with \
+         `boresight status|view|record --config {}`",
+        endpoints
+            .iter()
+            .map(|e| e.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        config.serve.root,
+        path.display()
+    );
+    Ok(())
+}
+
 fn scenario_of(args: &Args) -> anyhow::Result<swarm_sim::Scenario> {
     match args.uavs {
         None => swarm_sim::Scenario::from_toml(swarm_sim::scenario::DEMO_SCENARIO)
@@ -165,28 +229,43 @@ pub fn run(args: &Args) -> anyhow::Result<(Vec<Summary>, RunFigures)> {
         .collect();
     let uavs: Vec<VehicleId> = truth.keys().cloned().collect();
 
+    let config = Config::load_or_default(args.config.as_deref())?;
     let state_dir = std::env::temp_dir().join(format!("boresight-demo-{}", std::process::id()));
     let runtime = crate::runtime()?;
-    let result = runtime.block_on(fly(args, stream, &uavs, &truth, &state_dir));
+    let result = runtime.block_on(fly(args, config, stream, &uavs, &truth, &state_dir));
     std::fs::remove_dir_all(&state_dir).ok();
     result
 }
 
 async fn fly(
     args: &Args,
+    mut config: Config,
     stream: FlightStream,
     uavs: &[VehicleId],
     truth: &BTreeMap<VehicleId, [f64; 3]>,
     state_dir: &std::path::Path,
 ) -> anyhow::Result<(Vec<Summary>, RunFigures)> {
     let cpu_at_start = process_cpu_s();
-    let mut config = Config::default();
-    config.serve.root = format!("boresight-demo/{}", std::process::id());
+    if args.config.is_none() {
+        config.serve.root = format!("boresight-demo/{}", std::process::id());
+    }
     config.serve.state_dir = state_dir.to_path_buf();
     config.serve.inputs = InputShape::Fleet;
-    // Everything on loopback, multicast off, in a namespace of this process's own.
-    let monitor = Bus::open(&ZenohSettings::loopback(vec![]), config.names()).await?;
-    config.zenoh = ZenohSettings::loopback(monitor.locators().await);
+    std::fs::create_dir_all(state_dir)
+        .with_context(|| format!("cannot make {}", state_dir.display()))?;
+    // Without a file everything is on loopback, multicast off, in a namespace of this
+    // process's own; the monitor's session is the one others connect to.
+    let own = if args.config.is_some() {
+        config.zenoh.clone()
+    } else {
+        ZenohSettings::loopback(vec![])
+    };
+    let monitor = Bus::open(&own, config.names()).await?;
+    let locators = monitor.locators().await;
+    if args.config.is_none() {
+        config.zenoh = ZenohSettings::loopback(locators.clone());
+    }
+    announce(&config, &locators, state_dir)?;
     let (view_stop, view_stopped) = tokio::sync::watch::channel(false);
     let view = args.view.map(|listen| {
         let (zenoh, names) = (config.zenoh.clone(), config.names());
@@ -214,6 +293,7 @@ async fn fly(
         monitor
             .subscribe_every::<Calibration>(move |c| {
                 if let (Ok(c), Ok(mut l)) = (c, live.lock()) {
+                    l.received.insert(c.vehicle.clone(), Instant::now());
                     l.calibrations.insert(c.vehicle.clone(), c);
                 }
             })
@@ -259,9 +339,15 @@ async fn fly(
     };
 
     let started = Instant::now();
+    let live_view = LiveView::of(args);
+    let mut drawn = Instant::now();
     while !flyer.is_finished() {
-        tokio::time::sleep(Duration::from_secs(2)).await;
-        let view = if uavs.len() <= TABLE_ROWS {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        if drawn.elapsed() < live_view.period {
+            continue;
+        }
+        drawn = Instant::now();
+        let view = if uavs.len() <= TABLE_ROWS && live_view.table {
             render_table(&live, uavs, truth, started.elapsed())
         } else {
             render_aggregate(
@@ -273,11 +359,11 @@ async fn fly(
                 cpu_at_start,
             )
         };
-        if args.json {
-            eprint!("{view}");
-        } else {
+        if live_view.to_stdout {
             print!("{view}");
             std::io::stdout().flush().ok();
+        } else {
+            eprint!("{view}");
         }
     }
     let flown = flyer
@@ -285,22 +371,44 @@ async fn fly(
         .map_err(|_| anyhow::anyhow!("the flyer thread panicked"))?;
     stop.store(true, Ordering::Relaxed);
     let flown = flown?;
+    let ended = Instant::now();
     tracing::info!(
         messages = flown.messages,
         wall_s = flown.wall_s,
         "flight finished"
     );
-    // The calibrators align their last frames once the streams have been quiet for
-    // frame_wait_s, then publish on their next solve.
-    tokio::time::sleep(Duration::from_secs_f64(config.online.frame_wait_s + 1.5)).await;
-
-    let answers = monitor
-        .query_calibrations(None, Duration::from_secs(10))
-        .await?;
-    for c in &answers.conflicts {
-        tracing::warn!(vehicle = %c.vehicle, answers = c.answers.len(), "different calibrations answered for one vehicle");
+    // A machine too busy for the speed leaves the calibrators behind the flight: the
+    // summary waits (bounded) until they have taken every own message the flight sent
+    // (or counted it lost), then until each has aligned its last frames, which it does
+    // once its streams have been quiet for frame_wait_s, and published them.
+    let drained = |l: &Live| {
+        l.statuses
+            .values()
+            .map(|s| s.own_messages + s.lost_own_samples)
+            .sum::<u64>()
+            >= flown.own_messages
+    };
+    let deadline = ended + Duration::from_secs(60);
+    while !live.lock().is_ok_and(|l| drained(&l)) && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let final_calibrations = answers.calibrations;
+    let settled = Instant::now() + Duration::from_secs_f64(config.online.frame_wait_s);
+    let deadline = settled + Duration::from_secs(5);
+    loop {
+        let fresh = live.lock().map_or(0, |l| {
+            uavs.iter()
+                .filter(|u| l.received.get(*u).is_some_and(|t| *t > settled))
+                .count()
+        });
+        if fresh == uavs.len() || Instant::now() > deadline {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let final_calibrations: Vec<Calibration> = live
+        .lock()
+        .map(|l| l.calibrations.values().cloned().collect())
+        .unwrap_or_default();
     shutdown_tx.send(true).ok();
     match host.await {
         Ok(Ok(report)) => tracing::info!(
@@ -319,6 +427,8 @@ async fn fly(
             Err(e) => tracing::warn!("the view task failed: {e}"),
         }
     }
+    drop(flown.presence);
+    flown.bus.close().await?;
     monitor.close().await?;
 
     let by_vehicle: BTreeMap<&VehicleId, &Calibration> =
@@ -364,7 +474,13 @@ struct Progress {
 
 struct Flown {
     messages: u64,
+    /// Of them, the UAVs' own (over iceoryx2).
+    own_messages: u64,
     wall_s: f64,
+    /// The flyer's session and the ground units' liveliness, kept until the calibrators
+    /// have answered: the end of the simulation is not the targets' loss.
+    bus: Bus,
+    presence: Vec<boresight_transport::bus::Presence>,
 }
 
 /// The most simulated time one batch of the live flight covers, ns.
@@ -397,6 +513,7 @@ fn fly_live(
     let started = Instant::now();
     let mut batch = Vec::new();
     let mut messages = 0u64;
+    let mut own_messages = 0u64;
     let mut flown_to_ns = start_ns;
     while !stream.is_done() && !stop.load(Ordering::Relaxed) {
         // Behind real time (a machine too busy for this speed), the flight falls further
@@ -412,6 +529,7 @@ fn fly_live(
             let vehicle = message.vehicle();
             if own.contains(vehicle) {
                 fleet.push(message);
+                own_messages += 1;
             } else if let Message::Geo(_) = message {
                 if !geo_pubs.contains_key(vehicle) {
                     geo_pubs.insert(vehicle.clone(), bus.publisher_wait::<Message>(vehicle)?);
@@ -438,9 +556,13 @@ fn fly_live(
         std::thread::sleep(period);
     }
     let wall_s = started.elapsed().as_secs_f64();
-    drop(presence);
-    bus.close_wait()?;
-    Ok(Flown { messages, wall_s })
+    Ok(Flown {
+        messages,
+        own_messages,
+        wall_s,
+        bus,
+        presence,
+    })
 }
 
 /// Waits (bounded) until every UAV's calibrator has a liveliness token.
@@ -609,7 +731,7 @@ fn render_aggregate(
     let cpu = process_cpu_s() - cpu_at_start;
     let states: Vec<String> = states.iter().map(|(s, n)| format!("{s} {n}")).collect();
     format!(
-        "── {:>5.0} s · flown {:>5.1} s (lag {:.2} s) · {} UAVs: {} · error of converged: median {:.3}°, worst {:.3}° · CPU {:.1} s ({:.0}% of a core)\n",
+        "── boresight demo · {:>5.0} s · flown {:>5.1} s (lag {:.2} s) · {} UAVs: {} · error of converged: median {:.3}°, worst {:.3}° · CPU {:.1} s ({:.0}% of a core)\n",
         elapsed.as_secs_f64(),
         progress.flown_ns.load(Ordering::Relaxed) as f64 * 1e-9,
         progress.lag_ns.load(Ordering::Relaxed) as f64 * 1e-9,
