@@ -392,6 +392,39 @@ pub fn load_mcap(path: &Path) -> anyhow::Result<Loaded> {
     })
 }
 
+/// What the MAVLink config lacks for the messages the bridge dropped, each with the lines
+/// to add (docs/MAVLINK.md, "Configuration").
+fn config_gaps(path: &Path, stats: &boresight_mavlink::bridge::BridgeStats) -> Vec<String> {
+    let mut gaps = Vec::new();
+    for (system_id, n) in &stats.unmapped_systems {
+        gaps.push(format!(
+            "{}: {n} messages of MAVLink system {system_id} dropped (unmapped_system): it is \
+             not in the MAVLink config; to use it add\n  [[systems]]\n  system_id = \
+             {system_id}\n  vehicle = \"uav-{system_id}\"   # its boresight vehicle id",
+            path.display()
+        ));
+    }
+    for ((system_id, component_id, what), n) in &stats.unconfigured_components {
+        let lines = match *what {
+            "gimbal" => format!(
+                "  [[systems.gimbals]]   # under system_id = {system_id}\n  component_id = \
+                 {component_id}\n  kind = {{ type = \"joint_angles\" }}   # or \
+                 horizon_stabilised: docs/MAVLINK.md"
+            ),
+            _ => format!(
+                "  tracker = {{ component_id = {component_id}, target = \"ID\" }}   # in \
+                 system_id = {system_id}'s table, with its camera = {{ ... }}"
+            ),
+        };
+        gaps.push(format!(
+            "{}: {n} {what} messages of system {system_id} component {component_id} dropped \
+             ({what}_unconfigured); to use them add\n{lines}",
+            path.display()
+        ));
+    }
+    gaps
+}
+
 /// Reads a tlog and maps it with the bridge. Refused frames (checksum, garbage, unknown
 /// ids, truncation) and fields the bridge refused (`invalid_*`: NaN, out of range) are the
 /// bad records; other bridge drops (a duplicate attitude source, unconfigured systems) are
@@ -425,9 +458,45 @@ pub fn load_tlog(path: &Path, config: BridgeConfig) -> anyhow::Result<Loaded> {
             list.join(", ")
         ));
     }
+    report.extend(config_gaps(path, &stats));
     Ok(Loaded {
         messages,
         bad,
         report,
     })
+}
+
+#[cfg(test)]
+mod config_gap_tests {
+    use super::*;
+
+    /// The lines suggested for a config gap are lines the MAVLink config takes.
+    #[test]
+    fn the_suggested_config_lines_parse() {
+        let mut stats = boresight_mavlink::bridge::BridgeStats::default();
+        stats.unmapped_systems.insert(7, 42);
+        stats.unconfigured_components.insert((1, 154, "gimbal"), 22);
+        let gaps = config_gaps(Path::new("flight.tlog"), &stats);
+        assert_eq!(gaps.len(), 2, "{gaps:?}");
+        assert!(
+            gaps[0].contains("42 messages of MAVLink system 7"),
+            "{}",
+            gaps[0]
+        );
+        assert!(gaps[1].contains("system 1 component 154"), "{}", gaps[1]);
+        let lines = |gap: &str| -> String {
+            gap.lines()
+                .skip(1)
+                .map(|l| format!("{}\n", l.trim_start()))
+                .collect()
+        };
+        let system: BridgeConfig = toml::from_str(&lines(&gaps[0])).expect("[[systems]] parses");
+        assert_eq!(system.systems[0].system_id, 7);
+        let gimbal = format!(
+            "[[systems]]\nsystem_id = 1\nvehicle = \"uav-1\"\n{}",
+            lines(&gaps[1])
+        );
+        let gimbal: BridgeConfig = toml::from_str(&gimbal).expect("[[systems.gimbals]] parses");
+        assert_eq!(gimbal.systems[0].gimbals[0].component_id, 154);
+    }
 }

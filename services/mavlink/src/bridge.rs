@@ -40,6 +40,12 @@ pub struct BridgeStats {
     pub datum: BTreeMap<&'static str, u64>,
     /// Noteworthy events that drop nothing (`gimbal_yaw_frame_switched`).
     pub events: BTreeMap<&'static str, u64>,
+    /// Of the `unmapped_system` drops, how many each system id sent: the `[[systems]]`
+    /// a configuration lacks.
+    pub unmapped_systems: BTreeMap<u8, u64>,
+    /// Of the `gimbal_unconfigured` and `tracker_unconfigured` drops, how many each
+    /// (system id, component id) sent, by what it is (`gimbal`, `tracker`).
+    pub unconfigured_components: BTreeMap<(u8, u8, &'static str), u64>,
 }
 
 impl BridgeStats {
@@ -350,6 +356,7 @@ impl Bridge {
             return VehicleId::new(format!("mav-{system_id}")).ok();
         }
         self.stats.drop("unmapped_system");
+        *self.stats.unmapped_systems.entry(system_id).or_default() += 1;
         None
     }
 
@@ -622,6 +629,7 @@ impl Bridge {
     ) {
         let Some(system) = self.config.system(sys) else {
             self.stats.drop("unmapped_system");
+            *self.stats.unmapped_systems.entry(sys).or_default() += 1;
             return;
         };
         let vehicle = system.vehicle.clone();
@@ -630,6 +638,11 @@ impl Bridge {
         });
         let Some(index) = found else {
             self.stats.drop("gimbal_unconfigured");
+            *self
+                .stats
+                .unconfigured_components
+                .entry((sys, comp, "gimbal"))
+                .or_default() += 1;
             return;
         };
         let kind = system.gimbals[index].kind.clone();
@@ -701,14 +714,25 @@ impl Bridge {
     ) {
         let Some(system) = self.config.system(sys) else {
             self.stats.drop("unmapped_system");
+            *self.stats.unmapped_systems.entry(sys).or_default() += 1;
             return;
         };
         let (Some(tracker), Some(camera)) = (&system.tracker, &system.camera) else {
             self.stats.drop("tracker_unconfigured");
+            *self
+                .stats
+                .unconfigured_components
+                .entry((sys, comp, "tracker"))
+                .or_default() += 1;
             return;
         };
         if tracker.component_id.is_some_and(|c| c != comp) {
             self.stats.drop("tracker_unconfigured");
+            *self
+                .stats
+                .unconfigured_components
+                .entry((sys, comp, "tracker"))
+                .or_default() += 1;
             return;
         }
         let flags = d.tracking_status;

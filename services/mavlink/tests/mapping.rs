@@ -292,6 +292,20 @@ fn gimbal_kinds_map_to_their_own_streams() {
             .is_empty()
     );
     assert_eq!(b.stats().dropped.get("gimbal_unconfigured"), Some(&1));
+    // ... and named by system and component, so the config lines can be given.
+    assert_eq!(
+        b.stats().unconfigured_components,
+        std::collections::BTreeMap::from([((1, 200, "gimbal"), 1)])
+    );
+    // A system the config does not list: its gimbal is dropped under its system id.
+    assert!(
+        b.push(T0_NS, 9, 154, &status(GimbalDeviceFlags::empty()))
+            .is_empty()
+    );
+    assert_eq!(
+        b.stats().unmapped_systems,
+        std::collections::BTreeMap::from([(9, 1)])
+    );
 }
 
 #[test]
