@@ -167,6 +167,16 @@ fn check_markdown(md: &str, json: &Value) {
             f(&s["median_residual_deg"]),
             "suspect median residual",
         );
+        // When it turned inconsistent, on the plots' time axis, and the reading says so.
+        let from_s: f64 = suspect[3].parse().unwrap();
+        assert!((0.0..3600.0).contains(&from_s), "{}", rows[1]);
+        assert!(
+            md.contains(&format!(
+                "{target} is a suspect target: from {} s after the first frame on",
+                suspect[3]
+            )),
+            "{md}"
+        );
     }
     for name in [
         "residual-azimuth.svg",
@@ -261,14 +271,30 @@ fn report_numbers_equal_json_and_its_plots_hold_every_frame() {
     used_per_target.sort_unstable();
 
     let svgs = svg_summary(&dir);
+    // The residual plots also draw each suspect target's left-out frames, in its colour.
+    let suspects = json["suspect_targets"].as_array().unwrap();
+    let mut residual_lines = used_per_target.clone();
+    residual_lines.extend(suspects.iter().map(|s| s["observations"].as_u64().unwrap()));
+    residual_lines.sort_unstable();
     for name in ["residual-azimuth.svg", "residual-elevation.svg"] {
         let svg = &svgs[name];
         assert!(svg.is_object(), "{name} missing: {svgs}");
         assert_eq!(
             points_per_colour(svg),
-            used_per_target,
-            "{name}: points per target line vs frames used per target"
+            residual_lines,
+            "{name}: points per target line vs frames used per target (and a suspect's left out)"
         );
+        for s in suspects {
+            let legend = format!(
+                "{}: suspect, {} frames left out",
+                s["target"].as_str().unwrap(),
+                s["observations"]
+            );
+            assert!(
+                texts(svg).contains(&legend),
+                "{name}: legend lacks {legend}"
+            );
+        }
         assert_eq!(
             rejected_markers(svg),
             rejected_frames,

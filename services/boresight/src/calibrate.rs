@@ -630,6 +630,19 @@ fn stream_text(stream: OffsetStream) -> &'static str {
     }
 }
 
+/// A GNSS stamp as the UTC time of day an operator reads off a clock, `hh:mm:ss.s UTC`.
+fn utc_time_of_day(gnss_ns: u64) -> String {
+    let utc_ns = boresight_inputs::clock::gnss_to_utc_ns(gnss_ns);
+    let of_day_ds = (utc_ns / 100_000_000).rem_euclid(864_000);
+    format!(
+        "{:02}:{:02}:{:02}.{} UTC",
+        of_day_ds / 36_000,
+        of_day_ds / 600 % 60,
+        of_day_ds / 10 % 60,
+        of_day_ds % 10
+    )
+}
+
 /// What the table shows beyond the estimate.
 #[derive(Clone, Copy)]
 struct Table {
@@ -671,9 +684,11 @@ fn print_table(o: &Output, table: Table) {
     }
     for s in &o.suspect_targets {
         println!(
-            "  SUSPECT target {}: its broadcast positions disagree with the pod ({:.0} % of its \
-             frames from then on, median residual {:.3}°); its {} frames are left out",
+            "  SUSPECT target {}: its broadcast positions disagree with the pod from {} on \
+             ({:.0} % of its frames from then, median residual {:.3}°); its {} frames are left \
+             out",
             s.target,
+            utc_time_of_day(s.inconsistent_from_ns),
             100.0 * s.inconsistent_share,
             s.median_residual_deg,
             s.observations
@@ -751,5 +766,18 @@ fn print_table(o: &Output, table: Table) {
              determine it.",
             opt.los_spread_deg, a[0], a[1], a[2]
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_gnss_stamp_reads_as_the_utc_time_of_day() {
+        // 2026-06-01 12:34:56.7 UTC is 18 leap seconds later in GNSS time.
+        let utc_s = boresight_inputs::clock::unix_s_of(2026, 6, 1, 12, 34, 56);
+        let gnss_ns = (utc_s + 18) as u64 * 1_000_000_000 + 700_000_000;
+        assert_eq!(utc_time_of_day(gnss_ns), "12:34:56.7 UTC");
     }
 }

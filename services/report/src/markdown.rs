@@ -80,6 +80,11 @@ fn target_rows(
 }
 
 /// The report's text.
+/// Seconds from `first_ns` to `stamp_ns`, the plots' time axis.
+fn since_s(stamp_ns: u64, first_ns: u64) -> f64 {
+    stamp_ns.saturating_sub(first_ns) as f64 * 1e-9
+}
+
 pub(crate) fn render(
     inputs: &Inputs<'_>,
     frames: &[Frame],
@@ -96,6 +101,8 @@ pub(crate) fn render(
     let rejected_frames = r.rejected_total();
     let rows = target_rows(inputs, frames, targets);
     let log_name = inputs.log.display();
+    // The plots' time axis: seconds since the first frame.
+    let first_ns = frames.iter().map(|f| f.stamp_ns).min().unwrap_or(0);
     let mut o = String::new();
     let mut line = |text: String| {
         o.push_str(&text);
@@ -201,14 +208,14 @@ pub(crate) fn render(
     if !r.suspect_targets.is_empty() {
         line("### Suspect targets".into());
         line(String::new());
-        line("| target | frames left out | inconsistent from (ns) | inconsistent share | median residual ° |".into());
+        line("| target | frames left out | inconsistent from, s after the first frame | inconsistent share | median residual ° |".into());
         line("|---|---:|---:|---:|---:|".into());
         for st in &r.suspect_targets {
             line(format!(
-                "| {} | {} | {} | {:.3} | {:.4} |",
+                "| {} | {} | {:.1} | {:.3} | {:.4} |",
                 st.target,
                 st.observations,
-                st.inconsistent_from_ns,
+                since_s(st.inconsistent_from_ns, first_ns),
                 st.inconsistent_share,
                 deg(st.median_residual_rad)
             ));
@@ -253,7 +260,7 @@ pub(crate) fn render(
 
     line("## Reading".into());
     line(String::new());
-    for paragraph in reading(inputs, &rows, points, spread, needed) {
+    for paragraph in reading(inputs, &rows, points, spread, needed, first_ns) {
         line(paragraph);
         line(String::new());
     }
@@ -315,6 +322,7 @@ fn reading(
     points: &[PrefixSolution],
     spread: f64,
     needed: f64,
+    first_ns: u64,
 ) -> Vec<String> {
     let r = inputs.report;
     let s = &r.optimal;
@@ -382,9 +390,11 @@ fn reading(
         for st in &r.suspect_targets {
             let _ = write!(
                 text,
-                " {} is a suspect target: its broadcast positions disagree with what the pod \
-                 sees (median residual {:.3}°), so all its {} frames are excluded.",
+                " {} is a suspect target: from {:.1} s after the first frame on, its broadcast \
+                 positions disagree with what the pod sees (median residual {:.3}°), so all \
+                 its {} frames are excluded.",
                 st.target,
+                since_s(st.inconsistent_from_ns, first_ns),
                 deg(st.median_residual_rad),
                 st.observations
             );

@@ -6,6 +6,7 @@
 //! point per frame; rejected frames are filled red `<polygon>` triangles, one per frame;
 //! legends use rectangles only. Values beyond a panel's range are drawn at its edge.
 
+use boresight_engine::align::RejectReason;
 use boresight_engine::rotation::{azimuth_elevation, wrap_pi};
 use boresight_schemas::VehicleId;
 use nalgebra::{Rotation3, Vector3};
@@ -99,7 +100,34 @@ fn svg(
         draw(&root)?;
         root.present()?;
     }
-    Ok(out)
+    Ok(without_negative_zero(&out))
+}
+
+/// The SVG with every tick label that reads as a negative zero (`-0`, `-0.0`, `-0.00`:
+/// a tick a rounding error below zero) written as zero.
+fn without_negative_zero(svg: &str) -> String {
+    let mut out = String::with_capacity(svg.len());
+    let mut rest = svg;
+    while let Some(at) = rest.find('>') {
+        let (head, tail) = rest.split_at(at + 1);
+        out.push_str(head);
+        let text_end = tail.find('<').unwrap_or(tail.len());
+        let text = &tail[..text_end];
+        let label = text.trim();
+        let negative_zero = label.strip_prefix("-0").is_some_and(|r| {
+            r.is_empty()
+                || r.strip_prefix('.')
+                    .is_some_and(|z| z.bytes().all(|b| b == b'0'))
+        });
+        if negative_zero {
+            out.push_str(&text.replacen("-0", "0", 1));
+        } else {
+            out.push_str(text);
+        }
+        rest = &tail[text_end..];
+    }
+    out.push_str(rest);
+    out
 }
 
 /// Splits a target's points into runs without gaps longer than [`GAP_S`] (and, for
@@ -166,6 +194,8 @@ pub fn residuals(
             .x_desc("time since the first frame, s")
             .y_desc(format!("{} residual, °", component.name()))
             .draw()?;
+        // Off-scale frames sit just inside the edges, clear of the caption above.
+        let inside = (0.97 * y.0, 0.97 * y.1);
         for (i, target) in targets.iter().enumerate() {
             let colour = target_colour(i);
             // Each axis of this plot is one coordinate: the time is the run key.
@@ -174,6 +204,28 @@ pub fn residuals(
                 .filter(|f| &f.target == target && f.outcome == Outcome::Used)
                 .filter_map(|f| res(f).map(|r| (t_s(f), t_s(f), r)))
                 .collect();
+            // A suspect target's frames are all left out: its own thin line shows how far
+            // off they are.
+            let suspect: Vec<(f64, f64, f64)> = frames
+                .iter()
+                .filter(|f| {
+                    &f.target == target
+                        && f.outcome == Outcome::Rejected(RejectReason::SuspectTarget)
+                })
+                .filter_map(|f| res(f).map(|r| (t_s(f), t_s(f), clamp(r, inside))))
+                .collect();
+            let left_out = suspect.len();
+            for (k, run) in runs(&suspect, f64::INFINITY).into_iter().enumerate() {
+                let drawn =
+                    chart.draw_series(LineSeries::new(run, colour.mix(0.5).stroke_width(1)))?;
+                if k == 0 {
+                    drawn
+                        .label(format!("{target}: suspect, {left_out} frames left out"))
+                        .legend(move |(x, y)| {
+                            Rectangle::new([(x, y - 1), (x + 14, y + 1)], colour.mix(0.5).filled())
+                        });
+                }
+            }
             let n = points.len();
             for (k, run) in runs(&points, f64::INFINITY).into_iter().enumerate() {
                 let drawn = chart.draw_series(LineSeries::new(run, colour.stroke_width(1)))?;
@@ -189,7 +241,7 @@ pub fn residuals(
         let rejected: Vec<(f64, f64)> = frames
             .iter()
             .filter(|f| matches!(f.outcome, Outcome::Rejected(_)))
-            .map(|f| (t_s(f), res(f).map_or(y.0, |r| clamp(r, y))))
+            .map(|f| (t_s(f), res(f).map_or(inside.0, |r| clamp(r, inside))))
             .collect();
         if !rejected.is_empty() {
             let n = rejected.len();
@@ -200,7 +252,8 @@ pub fn residuals(
                         .map(|p| TriangleMarker::new(p, 4, REJECTED.filled())),
                 )?
                 .label(format!(
-                    "rejected: {n} frames (those without an observation on the lower edge)"
+                    "rejected: {n} frames (off the scale: on its edges; without an \
+                     observation: on the lower edge)"
                 ))
                 .legend(|(x, y)| Rectangle::new([(x, y - 4), (x + 14, y + 4)], REJECTED.filled()));
         }
@@ -436,4 +489,20 @@ pub fn lines_of_sight(
             .draw()?;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_negative_zero_tick_reads_as_zero_and_nothing_else_changes() {
+        let svg = "<text x=\"1\">\n-0.0\n</text><text>-0.05</text><text>-0</text>\
+                   <text>-0.000</text><text>-10.0</text><text>a -0.0 b</text>";
+        assert_eq!(
+            without_negative_zero(svg),
+            "<text x=\"1\">\n0.0\n</text><text>-0.05</text><text>0</text>\
+             <text>0.000</text><text>-10.0</text><text>a -0.0 b</text>"
+        );
+    }
 }
