@@ -224,6 +224,9 @@ struct Gated {
     settled: bool,
     /// Size of the warm-up set at the last refresh of `provisional`.
     refreshed_len: usize,
+    /// Observations `provisional` rests on (the accumulated ones and the warm-up set's
+    /// that its gate kept).
+    provisional_used: u64,
 }
 
 /// What a gate did with an observation.
@@ -244,6 +247,7 @@ impl Gated {
             provisional: None,
             settled: false,
             refreshed_len: 0,
+            provisional_used: 0,
         }
     }
 
@@ -299,6 +303,16 @@ impl Gated {
             _ => false,
         };
         self.provisional = solution;
+        self.provisional_used = trial.segment.used;
+    }
+
+    /// Observations in the estimate [`Self::solve`] gives.
+    fn used(&self) -> u64 {
+        if self.latest.is_none() && !self.warmup.is_empty() && self.provisional.is_some() {
+            self.provisional_used
+        } else {
+            self.segment.used
+        }
     }
 
     fn offer(
@@ -751,7 +765,7 @@ impl OnlineCalibrator {
             converged: s.sigma_rad[0] <= self.config.converge_sigma_rad
                 && s.sigma_rad[1] <= self.config.converge_sigma_rad,
             change_detected: self.change_detected,
-            observations_used: segment.used,
+            observations_used: self.total.used(),
             observations_rejected: self.rejected.values().sum(),
             statistical_yaw_rad: stat.map_or(f64::NAN, |s| s.yaw_rad),
             statistical_pitch_rad: stat.map_or(f64::NAN, |s| s.pitch_rad),

@@ -138,3 +138,29 @@ fn frames_without_their_streams_are_counted_not_kept_forever() {
     );
     assert_eq!(online.pending(), 0);
 }
+
+/// During the warm-up the estimate rests on the warm-up set: its count says so, never
+/// "0 observations" beside an estimate.
+#[test]
+fn an_estimate_in_the_warm_up_counts_what_it_rests_on() {
+    let messages = Flight::default().messages();
+    let mut sorted: Vec<&Message> = messages.iter().collect();
+    sorted.sort_by_key(|m| m.stamp_ns());
+    let mut online = OnlineCalibrator::new(uav(), OnlineConfig::default(), Prior::default());
+    let mut first = None;
+    for (i, m) in sorted.iter().enumerate() {
+        online.push(m);
+        if i % 50 == 0 {
+            online.process();
+            if let Some(c) = online.solve() {
+                first = Some(c);
+                break;
+            }
+        }
+    }
+    // The first estimate comes from the warm-up set (200 frames by default), before
+    // anything is accumulated.
+    let cal = first.expect("an estimate during the flight");
+    let min = CalibrationConfig::default().min_observations as u64;
+    assert!(cal.observations_used >= min, "{cal:?}");
+}
