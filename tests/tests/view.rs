@@ -271,6 +271,12 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     for v in UAVS.iter().chain(&GROUND) {
         assert!(listed.contains(v), "{v} not listed: {listed:?}");
     }
+    // The top bar counts the ground units as targets.
+    let top = watched["aggregates_text"].as_str().unwrap();
+    assert!(
+        top.contains("6 calibrating") && top.contains("2 targets"),
+        "{top}"
+    );
     // The map drew every vehicle and ground unit, with a scale bar.
     assert!(watched["map_drawn"].as_u64().unwrap() >= 8, "{watched}");
     assert!(watched["scale_bar_m"].as_f64().unwrap() > 0.0);
@@ -289,7 +295,9 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         .filter(|r| {
             r["id"] == "ugv-1"
                 || r["cells"]["targets"].as_str().unwrap().contains("ugv-1 ")
-                || r["cells"]["current_target"] == "ugv-1"
+                || r["cells"]["current_target"]
+                    .as_str()
+                    .is_some_and(|t| t.starts_with("ugv-1"))
         })
         .filter_map(|r| r["id"].as_str())
         .collect();
@@ -410,14 +418,11 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
                 c["targets"]
             );
         }
-        // After the flight the ground units' tokens are gone: a converged UAV that
-        // tracked one says its target is lost; none is anything but those two.
+        // After the flight the ground units' tokens are gone: a UAV that tracked one
+        // has its target lost, and its calibration still reads converged.
         if c["converged"] == Value::Bool(true) {
             let state = row["state"].as_str().unwrap();
-            assert!(
-                state == "converged" || state == "target_lost",
-                "{v}: {state}"
-            );
+            assert_eq!(state, "converged", "{v}");
         }
         // The JSON API: the same numbers, not rounded.
         let api_row = rows.iter().find(|r| r["id"] == v).unwrap();
@@ -435,6 +440,21 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         api["aggregates"]
     );
     assert_eq!(api["aggregates"]["vehicles"].as_u64().unwrap(), 8);
+    // The ground units are targets, not vehicles without a calibrator.
+    assert_eq!(api["aggregates"]["calibrators"].as_u64().unwrap(), 6);
+    assert_eq!(api["aggregates"]["targets"].as_u64().unwrap(), 2);
+    for g in GROUND {
+        let row = rows.iter().find(|r| r["id"] == g).unwrap();
+        assert_eq!(row["state"], "target", "{row}");
+    }
+    for r in rows.iter().filter(|r| r["tracking"] == "lost") {
+        assert!(
+            r["current_target"]
+                .as_str()
+                .is_some_and(|t| GROUND.contains(&t)),
+            "only the ground units went away: {r}"
+        );
+    }
 
     // The history kept server-side: σ shrank over the flight.
     let (code, history) = http_get(addr, "/api/vehicle/uav-1/history");
@@ -450,7 +470,7 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     assert_eq!(
         points.last().unwrap()["state"]
             .as_str()
-            .map(|s| s == "converged" || s == "target_lost"),
+            .map(|s| s == "converged"),
         Some(true)
     );
 

@@ -3,11 +3,14 @@
 // only when their text changes); the map is one canvas redrawn at most once per frame.
 "use strict";
 
-const STATES = ["conflict", "learning", "held_axis", "converged", "change_detected", "target_lost", "no_calibrator"];
+const STATES = ["conflict", "learning", "held_axis", "converged", "change_detected", "target"];
 const STATE_LABEL = {
   conflict: "conflict", learning: "learning", held_axis: "held axis", converged: "converged",
-  change_detected: "change detected", target_lost: "target lost", no_calibrator: "no calibrator",
+  change_detected: "change detected", target: "target",
 };
+// Whether the tracker has its target in view is apart from the calibration's state: the
+// end of a flight loses every target and changes no calibration.
+const TRACKING_LABEL = { in_view: "", lost: "target lost", idle: "" };
 const css = getComputedStyle(document.documentElement);
 const COLOUR = Object.fromEntries(STATES.map(s => [s, css.getPropertyValue("--" + s).trim() || "#888"]));
 const COLS = ["id", "state", "yaw_deg", "pitch_deg", "roll_deg", "sigma_yaw_deg", "sigma_pitch_deg",
@@ -55,6 +58,7 @@ function cellText(r, col) {
   switch (col) {
     case "id": return r.id;
     case "state": return STATE_LABEL[r.state] || r.state;
+    case "current_target": return r.current_target ? r.current_target + (r.tracking === "lost" ? " (lost)" : "") : "";
     case "yaw_deg":
       // In conflict no answer is the vehicle's: show every answer's yaw.
       if (r.conflict_answers_deg.length) return r.conflict_answers_deg.map(a => a[0].toFixed(4)).join(" | ");
@@ -67,7 +71,6 @@ function cellText(r, col) {
     case "observations": return r.observations === null ? "–" : String(r.observations);
     case "rejected": return r.rejected === null ? "–" : String(r.rejected);
     case "targets": return r.targets.map(([t, n]) => t + " " + n).join(", ");
-    case "current_target": return r.current_target || "";
     case "age_s": return ageS(r).toFixed(1);
   }
   return "";
@@ -80,6 +83,7 @@ function matches(r) {
   const f = view.filter;
   return r.id.toLowerCase().includes(f) || r.state.includes(f)
     || (STATE_LABEL[r.state] || "").includes(f)
+    || (TRACKING_LABEL[r.tracking] || "").includes(f)
     || r.targets.some(([t]) => t.toLowerCase().includes(f))
     || (r.current_target || "").toLowerCase().includes(f);
 }
@@ -112,6 +116,7 @@ function upsert(r) {
   }
   e.row = r;
   if (e.tr.dataset.state !== r.state) e.tr.dataset.state = r.state;
+  if (e.tr.dataset.tracking !== r.tracking) e.tr.dataset.tracking = r.tracking;
   e.tr.classList.toggle("dead", r.alive === false);
   for (const col of COLS) {
     if (col === "state") {
@@ -162,8 +167,9 @@ function refreshShown() {
 }
 
 function renderAggregates(a) {
-  document.getElementById("agg-vehicles").textContent = a.vehicles;
   document.getElementById("agg-calibrators").textContent = a.calibrators;
+  document.getElementById("agg-targets").textContent = a.targets;
+  document.getElementById("agg-lost").textContent = a.target_lost;
   document.getElementById("agg-alive").textContent = a.alive;
   const box = document.getElementById("agg-states");
   for (const s of STATES) {
@@ -310,7 +316,7 @@ function drawMap() {
     g.strokeStyle = r.id === view.selected ? "#000" : "#fff";
     g.lineWidth = r.id === view.selected ? 2.5 : 1;
     g.beginPath();
-    if (r.state === "no_calibrator") g.rect(x - 5, y - 5, 10, 10); else g.arc(x, y, 5, 0, 2 * Math.PI);
+    if (r.state === "target") g.rect(x - 5, y - 5, 10, 10); else g.arc(x, y, 5, 0, 2 * Math.PI);
     if (r.alive === false) { g.strokeStyle = COLOUR[r.state]; g.stroke(); } else { g.fill(); g.stroke(); }
     if (labels) { g.fillStyle = "#1d2430"; g.fillText(r.id, x + 7, y - 6); }
   }

@@ -60,22 +60,48 @@ pub enum State {
     Converged,
     /// The data disagree with the persisted calibration: recalibrating.
     ChangeDetected,
-    /// The target the tracker follows has vanished (liveliness lost or geo silent).
-    TargetLost,
     /// No calibrator publishes for it: a ground unit or another cooperative target.
-    NoCalibrator,
+    Target,
+}
+
+/// Whether a calibrating vehicle's tracker has its target in view now: apart from the
+/// calibration's [`State`], which a target gone out of view (the end of a flight) does
+/// not change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tracking {
+    /// The target the tracker follows is there.
+    InView,
+    /// The target the tracker follows has vanished (liveliness lost or geo silent).
+    Lost,
+    /// No target followed (or no status heard).
+    Idle,
+}
+
+impl Tracking {
+    /// From a calibrator's status.
+    pub fn of(status: Option<&Status>) -> Self {
+        let Some(s) = status else {
+            return Self::Idle;
+        };
+        match &s.current_target {
+            Some(t) if s.lost_targets.contains(t) => Self::Lost,
+            Some(_) => Self::InView,
+            None if !s.lost_targets.is_empty() => Self::Lost,
+            None => Self::Idle,
+        }
+    }
 }
 
 impl State {
     /// Every state, in the order the page lists them.
-    pub const ALL: [State; 7] = [
+    pub const ALL: [State; 6] = [
         Self::Conflict,
         Self::Learning,
         Self::HeldAxis,
         Self::Converged,
         Self::ChangeDetected,
-        Self::TargetLost,
-        Self::NoCalibrator,
+        Self::Target,
     ];
 
     /// The name on the wire (JSON).
@@ -86,28 +112,19 @@ impl State {
             Self::HeldAxis => "held_axis",
             Self::Converged => "converged",
             Self::ChangeDetected => "change_detected",
-            Self::TargetLost => "target_lost",
-            Self::NoCalibrator => "no_calibrator",
+            Self::Target => "target",
         }
     }
 
-    /// The state of a vehicle from what it published; the order of precedence is that
-    /// of alarms first: a change, a lost target, then the calibration's own verdict.
+    /// The state of a vehicle's calibration from what it published: a change first, then
+    /// the calibration's own verdict. Whether its target is in view now is
+    /// [`Tracking`], apart.
     pub fn of(calibration: Option<&Calibration>, status: Option<&Status>) -> Self {
         if calibration.is_none() && status.is_none() {
-            return Self::NoCalibrator;
+            return Self::Target;
         }
         if calibration.is_some_and(|c| c.change_detected) {
             return Self::ChangeDetected;
-        }
-        if let Some(s) = status {
-            let lost = match &s.current_target {
-                Some(t) => s.lost_targets.contains(t),
-                None => !s.lost_targets.is_empty(),
-            };
-            if lost {
-                return Self::TargetLost;
-            }
         }
         match calibration {
             Some(c) if c.converged => Self::Converged,
@@ -211,8 +228,10 @@ impl Entry {
 pub struct Row {
     /// The vehicle.
     pub id: String,
-    /// Its state.
+    /// Its calibration's state.
     pub state: State,
+    /// Whether its tracker has its target in view now.
+    pub tracking: Tracking,
     /// In conflict: every answer's [yaw, pitch, roll], degrees (else empty).
     pub conflict_answers_deg: Vec<[f64; 3]>,
     /// Whether its liveliness token is up (`None`: never heard of one).
@@ -250,10 +269,14 @@ pub struct Row {
 /// The fleet in numbers, for the top of the page.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Aggregates {
-    /// Vehicles known.
+    /// Vehicles known: those with a calibrator and the targets.
     pub vehicles: usize,
     /// Vehicles with a calibrator.
     pub calibrators: usize,
+    /// Vehicles without one: ground units and other cooperative targets.
+    pub targets: usize,
+    /// Calibrating vehicles whose tracker has lost its target.
+    pub target_lost: usize,
     /// Vehicles whose liveliness token is up.
     pub alive: usize,
     /// Vehicles per state (every state listed, zeros included).
@@ -536,6 +559,7 @@ impl Fleet {
         Row {
             id: id.to_string(),
             state: e.state(),
+            tracking: Tracking::of(s),
             conflict_answers_deg: e.conflict.as_ref().map_or_else(Vec::new, |c| {
                 c.answers_rad
                     .iter()
@@ -572,13 +596,16 @@ impl Fleet {
         let mut by_state: BTreeMap<&'static str, usize> =
             State::ALL.iter().map(|s| (s.as_str(), 0)).collect();
         let mut worst: [Option<(String, f64)>; 3] = [None, None, None];
-        let (mut calibrators, mut alive) = (0, 0);
+        let (mut calibrators, mut alive, mut target_lost) = (0, 0, 0);
         let (mut sum_e, mut sum_n, mut sum_u, mut placed) = (0.0, 0.0, 0.0, 0usize);
         for (id, e) in &self.vehicles {
             let state = e.state();
             *by_state.entry(state.as_str()).or_default() += 1;
-            if state != State::NoCalibrator {
+            if state != State::Target {
                 calibrators += 1;
+                if Tracking::of(e.status.as_ref()) == Tracking::Lost {
+                    target_lost += 1;
+                }
             }
             if e.alive == Some(true) {
                 alive += 1;
@@ -609,6 +636,8 @@ impl Fleet {
         Aggregates {
             vehicles: self.vehicles.len(),
             calibrators,
+            targets: self.vehicles.len() - calibrators,
+            target_lost,
             alive,
             by_state,
             worst_sigma_deg: worst,
@@ -805,16 +834,28 @@ mod tests {
     #[test]
     fn states_follow_precedence() {
         let mut c = cal("uav-1", 1, 0.5, false);
-        assert_eq!(State::of(None, None), State::NoCalibrator);
+        assert_eq!(State::of(None, None), State::Target);
         assert_eq!(State::of(Some(&c), None), State::Learning);
         c.observable = false;
         assert_eq!(State::of(Some(&c), None), State::HeldAxis);
         c.converged = true;
         assert_eq!(State::of(Some(&c), None), State::Converged);
+        // A lost target leaves the calibration's state alone and shows in `Tracking`.
         let lost = status("uav-1", Some("ugv-1"), &["ugv-1"]);
-        assert_eq!(State::of(Some(&c), Some(&lost)), State::TargetLost);
+        assert_eq!(State::of(Some(&c), Some(&lost)), State::Converged);
+        assert_eq!(Tracking::of(Some(&lost)), Tracking::Lost);
         let other_lost = status("uav-1", Some("ugv-2"), &["ugv-1"]);
         assert_eq!(State::of(Some(&c), Some(&other_lost)), State::Converged);
+        assert_eq!(Tracking::of(Some(&other_lost)), Tracking::InView);
+        assert_eq!(
+            Tracking::of(Some(&status("uav-1", None, &["ugv-1"]))),
+            Tracking::Lost
+        );
+        assert_eq!(
+            Tracking::of(Some(&status("uav-1", None, &[]))),
+            Tracking::Idle
+        );
+        assert_eq!(Tracking::of(None), Tracking::Idle);
         c.change_detected = true;
         assert_eq!(State::of(Some(&c), Some(&lost)), State::ChangeDetected);
         assert_eq!(
@@ -836,7 +877,8 @@ mod tests {
         assert!(all.full);
         assert_eq!(all.rows.len(), 2);
         assert_eq!(all.aggregates.by_state["learning"], 1);
-        assert_eq!(all.aggregates.by_state["no_calibrator"], 1);
+        assert_eq!(all.aggregates.by_state["target"], 1);
+        assert_eq!(all.aggregates.targets, 1);
         let p = all.rows[1].position.unwrap();
         assert!(p.east_m.abs() < 1e-6 && p.north_m.abs() < 1e-6);
 

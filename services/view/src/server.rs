@@ -333,7 +333,7 @@ mod tests {
         assert!(get(addr, "/app.js").await.contains("EventSource"));
         let fleet_json = get(addr, "/api/fleet").await;
         assert!(fleet_json.contains("\"id\":\"ugv-1\""), "{fleet_json}");
-        assert!(fleet_json.contains("\"no_calibrator\":1"), "{fleet_json}");
+        assert!(fleet_json.contains("\"target\":1"), "{fleet_json}");
         assert!(
             get(addr, "/api/vehicle/ugv-1/history")
                 .await
