@@ -225,8 +225,9 @@ struct Gated {
     /// Size of the warm-up set at the last refresh of `provisional`.
     refreshed_len: usize,
     /// Observations `provisional` rests on (the accumulated ones and the warm-up set's
-    /// that its gate kept).
+    /// that its gate kept), and the newest one's stamp.
     provisional_used: u64,
+    provisional_newest_ns: u64,
 }
 
 /// What a gate did with an observation.
@@ -248,6 +249,7 @@ impl Gated {
             settled: false,
             refreshed_len: 0,
             provisional_used: 0,
+            provisional_newest_ns: 0,
         }
     }
 
@@ -304,14 +306,29 @@ impl Gated {
         };
         self.provisional = solution;
         self.provisional_used = trial.segment.used;
+        self.provisional_newest_ns = trial.segment.newest_ns;
+    }
+
+    /// Whether [`Self::solve`] gives the warm-up set's provisional estimate.
+    fn provisional_in_use(&self) -> bool {
+        self.latest.is_none() && !self.warmup.is_empty() && self.provisional.is_some()
     }
 
     /// Observations in the estimate [`Self::solve`] gives.
     fn used(&self) -> u64 {
-        if self.latest.is_none() && !self.warmup.is_empty() && self.provisional.is_some() {
+        if self.provisional_in_use() {
             self.provisional_used
         } else {
             self.segment.used
+        }
+    }
+
+    /// Exposure time of the newest frame in the estimate [`Self::solve`] gives, ns.
+    fn newest_ns(&self) -> u64 {
+        if self.provisional_in_use() {
+            self.provisional_newest_ns
+        } else {
+            self.segment.newest_ns
         }
     }
 
@@ -754,7 +771,7 @@ impl OnlineCalibrator {
         let stat = segment.statistical.solve();
         Calibration {
             vehicle: self.vehicle.clone(),
-            stamp_ns: segment.newest_ns,
+            stamp_ns: self.total.newest_ns(),
             pod_from_body_wxyz: [q.w, q.i, q.j, q.k],
             yaw_rad: s.euler.yaw_rad,
             pitch_rad: s.euler.pitch_rad,

@@ -147,9 +147,10 @@ fn an_estimate_in_the_warm_up_counts_what_it_rests_on() {
     let mut sorted: Vec<&Message> = messages.iter().collect();
     sorted.sort_by_key(|m| m.stamp_ns());
     let mut online = OnlineCalibrator::new(uav(), OnlineConfig::default(), Prior::default());
-    let mut first = None;
+    let (mut first, mut fed) = (None, 0);
     for (i, m) in sorted.iter().enumerate() {
         online.push(m);
+        fed = m.stamp_ns();
         if i % 50 == 0 {
             online.process();
             if let Some(c) = online.solve() {
@@ -163,4 +164,6 @@ fn an_estimate_in_the_warm_up_counts_what_it_rests_on() {
     let cal = first.expect("an estimate during the flight");
     let min = CalibrationConfig::default().min_observations as u64;
     assert!(cal.observations_used >= min, "{cal:?}");
+    // Stamped by its newest frame, among the messages fed so far.
+    assert!(cal.stamp_ns > 0 && cal.stamp_ns <= fed, "{cal:?}");
 }
