@@ -4,6 +4,7 @@
 
 pub mod calibrate;
 pub mod config;
+pub mod config_check;
 pub mod convert;
 #[cfg(feature = "demo")]
 pub mod demo;
@@ -19,19 +20,29 @@ pub mod serve;
 pub mod sources;
 pub mod spill;
 pub mod status;
+pub mod swarm;
+pub mod tls_refusals;
 pub mod view;
 
 use anyhow::Context;
 
-/// Logs to stderr (`RUST_LOG` filters; zenoh at warn by default).
+/// Logs to stderr (`RUST_LOG` filters; zenoh at warn by default), a refused TLS
+/// certificate in plain words (`tls_refusals`).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     use std::io::IsTerminal;
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(std::io::stderr().is_terminal()),
+        )
+        // zenoh's refused TLS handshakes, said in plain words as well.
+        .with(tls_refusals::TlsRefusals)
         .init();
 }
 

@@ -7,7 +7,8 @@ use std::process::ExitCode;
 #[cfg(feature = "demo")]
 use boresight::demo;
 use boresight::{
-    calibrate, convert, init_logging, mavlink, point, record, replay, router, serve, status, view,
+    calibrate, config_check, convert, init_logging, mavlink, point, record, replay, router, serve,
+    status, swarm, view,
 };
 use clap::{Parser, Subcommand};
 
@@ -25,6 +26,9 @@ enum Command {
     /// recording, or a MAVLink .tlog with --mavlink-config): one, several, or --all from
     /// one reading.
     Calibrate(calibrate::Args),
+    /// Check a configuration file: valid or not, what the node may publish and query,
+    /// where it listens and connects, and every setting that leaves it open.
+    Config(config_check::Args),
     /// Convert a MAVLink telemetry log (or a log, or a recording) to log format v1 (JSON
     /// Lines), for inspection, or to an MCAP recording (--to mcap).
     Convert(convert::Args),
@@ -51,6 +55,9 @@ enum Command {
     Router(router::Args),
     /// Print the latest calibration of one or all vehicles, asked over zenoh.
     Status(status::Args),
+    /// Set up an authenticated swarm: an authority, and per node a certificate, its key
+    /// and a boresight.toml with mutual TLS and the swarm's access table.
+    Swarm(swarm::Args),
     /// Serve the ground station's live web page of the swarm's calibration: map, table,
     /// per-vehicle history, fed from zenoh.
     View(view::Args),
@@ -93,6 +100,7 @@ fn main() -> ExitCode {
     // The long-running services log; the one-shot commands print their answer.
     let result = match cli.command {
         Command::Calibrate(args) => calibrate::execute(args),
+        Command::Config(args) => config_check::execute(args),
         Command::Convert(args) => convert::execute(args),
         Command::Mavlink(args) => {
             init_logging();
@@ -121,6 +129,7 @@ fn main() -> ExitCode {
             boresight::runtime().and_then(|rt| rt.block_on(router::execute(args)))
         }
         Command::Status(args) => status::execute(args),
+        Command::Swarm(args) => swarm::execute(args),
         Command::View(args) => {
             init_logging();
             view::execute(args)

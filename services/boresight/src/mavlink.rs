@@ -35,6 +35,10 @@ pub struct Args {
     /// Seconds between counter reports in the log.
     #[arg(long, default_value_t = 10.0)]
     pub stats_period_s: f64,
+    /// Run open without the start-up warning (listening or connecting beyond loopback
+    /// without mutual TLS or an access table is deliberate); also `[zenoh] allow_insecure`.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// Runs the bridge until SIGINT/SIGTERM.
@@ -48,6 +52,9 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
             .context("--stats-period-s")?,
     };
     let config = Config::load_or_default(args.config.as_deref())?;
+    config
+        .zenoh
+        .warn_if_open(&config.serve.root, args.insecure, None);
     let bridge_config = crate::input::load_bridge_config(&args.mavlink_config)?;
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let rt = crate::runtime()?;

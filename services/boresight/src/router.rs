@@ -30,6 +30,10 @@ pub struct Args {
     /// section is used (listen, connect, scouting, TLS; its `mode` is ignored).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// Run open without the start-up warning (listening or connecting beyond loopback
+    /// without mutual TLS or an access table is deliberate); also `[zenoh] allow_insecure`.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// The zenoh settings of a router from its arguments: the file first, then the command
@@ -77,6 +81,12 @@ pub fn zenoh_config(settings: &ZenohSettings) -> anyhow::Result<zenoh::Config> {
 /// Runs the router until SIGINT or SIGTERM. Needs a multi-threaded tokio runtime.
 pub async fn execute(args: Args) -> anyhow::Result<()> {
     let settings = settings(&args)?;
+    let root = settings
+        .access
+        .as_ref()
+        .and_then(|a| a.root.clone())
+        .unwrap_or_else(|| boresight_transport::names::DEFAULT_ROOT.to_string());
+    settings.warn_if_open(&root, args.insecure, Some("router"));
     let config = zenoh_config(&settings)?;
     let session = zenoh::open(config)
         .await

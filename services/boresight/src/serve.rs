@@ -34,6 +34,10 @@ pub struct Args {
     /// TOML configuration (services/boresight/boresight.toml lists every key and default).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Run open without the start-up warning (listening or connecting beyond loopback
+    /// without mutual TLS or an access table is deliberate); also `[zenoh] allow_insecure`.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// `--inputs`.
@@ -48,6 +52,9 @@ pub enum Inputs {
 /// Runs the host until SIGINT/SIGTERM.
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let mut config = Config::load_or_default(args.config.as_deref())?;
+    config
+        .zenoh
+        .warn_if_open(&config.serve.root, args.insecure, None);
     if let Some(inputs) = args.inputs {
         config.serve.inputs = match inputs {
             Inputs::Vehicle => InputShape::Vehicle,

@@ -17,11 +17,18 @@ pub struct Args {
     /// TOML configuration: the `[serve] root` and `[zenoh]` of the swarm to watch.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Run open without the start-up warning (listening or connecting beyond loopback
+    /// without mutual TLS or an access table is deliberate); also `[zenoh] allow_insecure`.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// Serves the view until SIGINT/SIGTERM.
 pub fn execute(args: Args) -> anyhow::Result<()> {
     let config = Config::load_or_default(args.config.as_deref())?;
+    config
+        .zenoh
+        .warn_if_open(&config.serve.root, args.insecure, None);
     let options = ViewOptions {
         listen: args.listen,
         limits: Limits::default(),

@@ -310,6 +310,106 @@ impl AccessSettings {
     }
 }
 
+/// What one identity may do under a table, read back from the generated zenoh rules.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Permissions {
+    /// The identity's role(s) in the table, in words.
+    pub roles: Vec<&'static str>,
+    /// Keys it may publish on (put, delete, queryable, reply, liveliness token); with the
+    /// kinds allowed where they are fewer than all of those.
+    pub publish: Vec<String>,
+    /// Keys it may query.
+    pub query: Vec<String>,
+    /// Keys it may subscribe to.
+    pub subscribe: Vec<String>,
+    /// Keys denied to it whatever else allows them.
+    pub denied: Vec<String>,
+}
+
+impl AccessSettings {
+    /// What `name` (a certificate's common name) may do, or None when the table does not
+    /// name it (then it is refused everything).
+    pub fn permissions(&self, name: &str) -> Result<Option<Permissions>, AccessError> {
+        let acl = self.to_acl()?;
+        let Some(policy) = acl["policies"]
+            .as_array()
+            .and_then(|p| p.iter().find(|p| p["id"] == name))
+        else {
+            return Ok(None);
+        };
+        let ids: Vec<&str> = policy["rules"]
+            .as_array()
+            .map(|r| r.iter().filter_map(Value::as_str).collect())
+            .unwrap_or_default();
+        let mut out = Permissions::default();
+        let role = |yes: bool, word: &'static str, out: &mut Permissions| {
+            if yes {
+                out.roles.push(word);
+            }
+        };
+        role(self.vehicles.iter().any(|v| v == name), "vehicle", &mut out);
+        role(
+            self.calibrators.contains_key(name),
+            "calibrator host",
+            &mut out,
+        );
+        role(self.producers.contains_key(name), "producer", &mut out);
+        role(
+            self.ground_stations.iter().any(|v| v == name),
+            "ground station",
+            &mut out,
+        );
+        role(self.routers.iter().any(|v| v == name), "router", &mut out);
+        for rule in acl["rules"].as_array().into_iter().flatten() {
+            if !rule["id"].as_str().is_some_and(|id| ids.contains(&id))
+                || !rule["flows"]
+                    .as_array()
+                    .is_some_and(|f| f.contains(&json!("ingress")))
+            {
+                continue;
+            }
+            let messages: Vec<&str> = rule["messages"]
+                .as_array()
+                .map(|m| m.iter().filter_map(Value::as_str).collect())
+                .unwrap_or_default();
+            let keys: Vec<String> = rule["key_exprs"]
+                .as_array()
+                .map(|k| {
+                    k.iter()
+                        .filter_map(Value::as_str)
+                        .map(str::to_string)
+                        .collect()
+                })
+                .unwrap_or_default();
+            if rule["permission"] == "deny" {
+                out.denied.extend(keys);
+                continue;
+            }
+            let publishes: Vec<&str> = PUBLISH
+                .iter()
+                .copied()
+                .filter(|m| messages.contains(m))
+                .collect();
+            if !publishes.is_empty() {
+                let suffix = if publishes.len() == PUBLISH.len() {
+                    String::new()
+                } else {
+                    format!(" ({})", publishes.join(", "))
+                };
+                out.publish
+                    .extend(keys.iter().map(|k| format!("{k}{suffix}")));
+            }
+            if messages.contains(&"query") {
+                out.query.extend(keys.iter().cloned());
+            }
+            if messages.contains(&"declare_subscriber") {
+                out.subscribe.extend(keys.iter().cloned());
+            }
+        }
+        Ok(Some(out))
+    }
+}
+
 fn parse_vehicles(role: &'static str, list: &[String]) -> Result<Vec<VehicleId>, AccessError> {
     list.iter()
         .map(|name| {
@@ -425,6 +525,26 @@ mod tests {
                 .iter()
                 .all(|r| r["permission"] == "allow")
         );
+    }
+
+    #[test]
+    fn permissions_read_back_the_rules() {
+        let s = swarm();
+        let uav2 = s.permissions("uav-2").unwrap().unwrap();
+        assert_eq!(uav2.roles, ["vehicle"]);
+        assert_eq!(uav2.publish, ["bs/t/uav-2/**"]);
+        assert_eq!(uav2.denied, ["bs/t/uav-2/calibration", "bs/t/uav-2/status"]);
+        assert_eq!(uav2.query, ["bs/t/*/calibration", "bs/t/*/status"]);
+        let replay = s.permissions("replay").unwrap().unwrap();
+        assert_eq!(
+            replay.publish,
+            [
+                "bs/t/marker-1/geo (put, liveliness_token)",
+                "bs/t/marker-1/alive (put, liveliness_token)"
+            ]
+        );
+        assert!(s.permissions("ground").unwrap().unwrap().publish.is_empty());
+        assert_eq!(s.permissions("stranger").unwrap(), None);
     }
 
     #[test]

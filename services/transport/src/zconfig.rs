@@ -25,6 +25,11 @@ pub struct ZenohSettings {
     pub multicast_scouting: Option<bool>,
     /// Gossip scouting: peers tell each other their locators (zenoh's default: on).
     pub gossip_scouting: Option<bool>,
+    /// Run open without a warning: listening or connecting beyond loopback without mutual
+    /// TLS and an access table is then deliberate (a lab network). Default false: such a
+    /// node logs once, at start-up, what anyone on its network could do.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub allow_insecure: bool,
     /// TLS files for `tls/` endpoints.
     pub tls: Option<TlsSettings>,
     /// zenoh access control generated from the swarm's identities (certificate common
@@ -100,6 +105,17 @@ impl ZenohSettings {
             multicast_scouting: Some(false),
             gossip_scouting: Some(true),
             ..Self::default()
+        }
+    }
+
+    /// Logs one warning when the node these settings configure reaches beyond loopback
+    /// without mutual TLS or without an access table, unless `insecure` (the command's
+    /// `--insecure`) or `allow_insecure` says that is deliberate. `mode` overrides the
+    /// configured one (a router). A configuration zenoh refuses is not judged here: the
+    /// session's own opening reports it.
+    pub fn warn_if_open(&self, root: &str, insecure: bool, mode: Option<&str>) {
+        if let Ok(config) = self.to_zenoh() {
+            Exposure::of(&config, mode).warn_if_open(root, insecure || self.allow_insecure);
         }
     }
 
@@ -192,6 +208,164 @@ impl ZenohSettings {
     }
 }
 
+/// What a node's zenoh configuration leaves open to whoever reaches it, read from the
+/// configuration zenoh will run with (so a `config_file`'s settings count too).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Exposure {
+    /// The session's mode (`peer`, `client`, `router`).
+    pub mode: String,
+    /// Endpoints listened on.
+    pub listen: Vec<String>,
+    /// Endpoints connected to.
+    pub connect: Vec<String>,
+    /// Multicast scouting: the node announces itself to, and links with, whoever answers on
+    /// the local network.
+    pub multicast_scouting: bool,
+    /// Mutual TLS: the other side must show a certificate of `root_ca_certificate`.
+    pub mutual_tls: bool,
+    /// An access-control table is enabled.
+    pub access_control: bool,
+}
+
+impl Exposure {
+    /// Reads `config` as zenoh will run it, in `mode` when the configuration names none
+    /// (a router is a router whatever its file says).
+    pub fn of(config: &zenoh::Config, mode: Option<&str>) -> Self {
+        let get = |key: &str| -> serde_json::Value {
+            config
+                .get_json(key)
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok())
+                .unwrap_or(serde_json::Value::Null)
+        };
+        let mode = mode.map(str::to_string).unwrap_or_else(|| {
+            get("mode")
+                .as_str()
+                .map_or_else(|| "peer".to_string(), str::to_string)
+        });
+        // A list, or zenoh's per-mode default: {"router": [...], "peer": [...], ...}.
+        let endpoints = |v: serde_json::Value| -> Vec<String> {
+            let list = match v {
+                serde_json::Value::Object(by_mode) => by_mode
+                    .get(&mode)
+                    .cloned()
+                    .unwrap_or(serde_json::Value::Null),
+                other => other,
+            };
+            list.as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|e| e.as_str().map(str::to_string))
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        let flag = |v: serde_json::Value, default: bool| v.as_bool().unwrap_or(default);
+        let tls_files = [
+            "root_ca_certificate",
+            "connect_certificate",
+            "listen_certificate",
+        ]
+        .iter()
+        .all(|k| get(&format!("transport/link/tls/{k}")).is_string());
+        Self {
+            listen: endpoints(get("listen/endpoints")),
+            connect: endpoints(get("connect/endpoints")),
+            multicast_scouting: flag(get("scouting/multicast/enabled"), true),
+            mutual_tls: tls_files && flag(get("transport/link/tls/enable_mtls"), false),
+            access_control: flag(get("access_control/enabled"), false),
+            mode,
+        }
+    }
+
+    /// The endpoints that are not mutual-TLS ones (`tls/` with `enable_mtls`).
+    pub fn plain_endpoints(&self) -> Vec<&String> {
+        self.listen
+            .iter()
+            .chain(&self.connect)
+            .filter(|e| !self.mutual_tls || !e.starts_with("tls/"))
+            .collect()
+    }
+
+    /// Where the node reaches beyond this machine: endpoints not on loopback, multicast.
+    pub fn beyond_loopback(&self) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .listen
+            .iter()
+            .filter(|e| !is_loopback(e))
+            .map(|e| format!("listens on {e}"))
+            .chain(
+                self.connect
+                    .iter()
+                    .filter(|e| !is_loopback(e))
+                    .map(|e| format!("connects to {e}")),
+            )
+            .collect();
+        if self.multicast_scouting {
+            out.push("scouts by multicast (links with whoever answers)".into());
+        }
+        out
+    }
+
+    /// Every setting that leaves the node open, in words (empty: authenticated, or on
+    /// loopback only).
+    pub fn open_settings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.beyond_loopback().is_empty() {
+            return out;
+        }
+        if !self.mutual_tls {
+            out.push(
+                "no mutual TLS ([zenoh.tls] enable_mtls with a CA and this node's certificate): anyone may link"
+                    .to_string(),
+            );
+        }
+        let plain = self.plain_endpoints();
+        if self.mutual_tls && !plain.is_empty() {
+            out.push(format!("endpoints without TLS: {plain:?}"));
+        }
+        if !self.access_control {
+            out.push(
+                "no access table ([zenoh.access]): every member may publish any key".to_string(),
+            );
+        }
+        if self.multicast_scouting {
+            out.push(
+                "multicast scouting on (zenoh's access control does not filter multicast)".into(),
+            );
+        }
+        out
+    }
+
+    /// Logs one warning when the node is open beyond loopback, unless `allowed`.
+    pub fn warn_if_open(&self, root: &str, allowed: bool) {
+        let open = self.open_settings();
+        if open.is_empty() || allowed {
+            return;
+        }
+        tracing::warn!(
+            reach = ?self.beyond_loopback(),
+            open = ?open,
+            "this node is open: anyone on that network may publish calibrations, statuses \
+             and target positions under {root}/**, read every one, and query {root}/*/point \
+             (aim a gimbal). Secure it with `boresight swarm init` (docs/TRANSPORT.md, \
+             \"Authenticated swarm\"), or silence this with --insecure or [zenoh] allow_insecure = true"
+        );
+    }
+}
+
+/// Whether an endpoint (`tcp/127.0.0.1:7447`, `tls/[::1]:0#iface=lo`) stays on this machine.
+pub fn is_loopback(endpoint: &str) -> bool {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let address = address.split(['#', '?']).next().unwrap_or(address);
+    let host = address.rsplit_once(':').map_or(address, |(h, _)| h);
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
 /// The locators a session listens on (with port 0, the ports the OS picked), so that
 /// another session can connect to it.
 pub async fn locators(session: &zenoh::Session) -> Vec<String> {
@@ -252,6 +426,25 @@ mod tests {
             "{text}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_open_default_is_seen_and_loopback_is_not() {
+        let open = Exposure::of(&ZenohSettings::default().to_zenoh().unwrap(), None);
+        assert_eq!(open.mode, "peer");
+        assert!(open.multicast_scouting, "{open:?}");
+        assert!(!open.mutual_tls && !open.access_control, "{open:?}");
+        assert!(open.open_settings().len() >= 2, "{open:?}");
+        let local = Exposure::of(&ZenohSettings::loopback(vec![]).to_zenoh().unwrap(), None);
+        assert!(local.open_settings().is_empty(), "{local:?}");
+        // A router's default endpoint comes from zenoh's per-mode table.
+        let router = Exposure::of(
+            &ZenohSettings::default().to_zenoh().unwrap(),
+            Some("router"),
+        );
+        assert!(!router.listen.is_empty(), "{router:?}");
+        assert!(is_loopback("tls/[::1]:7447") && is_loopback("tcp/localhost:1"));
+        assert!(!is_loopback("tcp/0.0.0.0:7447") && !is_loopback("tcp/[::]:7447"));
     }
 
     #[test]
