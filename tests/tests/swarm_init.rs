@@ -390,6 +390,12 @@ fn a_swarm_from_swarm_init_calibrates_and_refuses_another_authority() {
         calibrator.log_text()
     );
     router.terminate(Duration::from_secs(10));
+    // The impostor's attempts show in the router's log, in plain words too.
+    let router_log = router.log_text();
+    assert!(
+        router_log.contains("a TLS link was refused: a certificate is not signed by the authority"),
+        "{router_log}"
+    );
     // The generated nodes are not open: none warned.
     for log in [router.log_text(), calibrator.log_text(), replay.log_text()] {
         assert!(!log.contains("this node is open"), "{log}");

@@ -106,9 +106,10 @@ pub struct InitArgs {
     /// How long the authority's certificate is valid, days.
     #[arg(long, default_value_t = 3650, value_parser = clap::value_parser!(u32).range(1..=36500))]
     pub ca_days: u32,
-    /// The authority's common name.
-    #[arg(long, default_value = "boresight swarm authority")]
-    pub authority_name: String,
+    /// The authority's common name (default: `boresight swarm authority` and the first
+    /// bytes of its key's SHA-256, so that two swarms' authorities never share a name).
+    #[arg(long)]
+    pub authority_name: Option<String>,
 }
 
 /// `boresight swarm add`.
@@ -381,7 +382,8 @@ pub fn init(args: &InitArgs) -> anyhow::Result<()> {
     roster.check()?;
     std::fs::create_dir_all(&args.dir)
         .with_context(|| format!("cannot create {}", args.dir.display()))?;
-    let authority = Authority::open_or_create(&args.dir, &args.authority_name, args.ca_days)?;
+    let authority =
+        Authority::open_or_create(&args.dir, args.authority_name.as_deref(), args.ca_days)?;
     write_roster(&args.dir, &roster)?;
     write_nodes(&args.dir, &roster, &authority)
 }
@@ -576,7 +578,7 @@ impl Authority {
     }
 
     /// The authority of `dir`, made when there is none.
-    fn open_or_create(dir: &Path, name: &str, days: u32) -> anyhow::Result<Self> {
+    fn open_or_create(dir: &Path, name: Option<&str>, days: u32) -> anyhow::Result<Self> {
         let (pem_path, key_path) = Self::paths(dir);
         if key_path.exists() || pem_path.exists() {
             return Self::open(dir);
@@ -585,6 +587,17 @@ impl Authority {
             .context("generating the authority's key")?;
         let mut params = CertificateParams::default();
         params.distinguished_name = DistinguishedName::new();
+        let name = name.map_or_else(
+            || {
+                // The key identifier rcgen derives: SHA-256 of the public key.
+                let short: String = params.key_identifier(&key)[..4]
+                    .iter()
+                    .map(|b| format!("{b:02x}"))
+                    .collect();
+                format!("boresight swarm authority {short}")
+            },
+            str::to_string,
+        );
         params.distinguished_name.push(DnType::CommonName, name);
         params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
         params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];

@@ -38,7 +38,13 @@ impl Visit for MessageText {
 /// refused certificate.
 pub fn plain_words(zenoh_message: &str) -> Option<&'static str> {
     let m = zenoh_message;
-    if m.contains("UnknownIssuer") || m.contains("UnknownCA") || m.contains("BadSignature") {
+    // DecryptError: the other side's certificate names this node's authority but is not
+    // signed by its key (another authority of the same name).
+    if m.contains("UnknownIssuer")
+        || m.contains("UnknownCA")
+        || m.contains("BadSignature")
+        || m.contains("DecryptError")
+    {
         Some(
             "a TLS link was refused: a certificate is not signed by the authority this node \
              trusts (root_ca_certificate): an impostor, or a node given another swarm's ca.pem",
