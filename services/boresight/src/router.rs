@@ -201,6 +201,7 @@ mod tests {
             listen: vec!["tcp/127.0.0.1:2".into()],
             connect: vec!["tcp/10.9.0.2:7447".into(), "tcp/10.9.0.3:7447".into()],
             config: Some(toml),
+            ..Args::default()
         })
         .unwrap();
         assert_eq!(overridden.listen, Some(vec!["tcp/127.0.0.1:2".into()]));
