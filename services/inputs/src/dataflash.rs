@@ -103,8 +103,9 @@ use boresight_schemas::{Attitude, Geo, Gimbal, Message, VehicleId};
 use nalgebra::UnitQuaternion;
 
 use crate::clock::{BootClock, gps_week_to_gnss_ns};
+use crate::geoid::GeoidGrid;
 use crate::source::{Bad, OpenError, Record, Summary};
-use crate::vehicle::{GimbalKind, ReadOptions, amsl_to_ellipsoid_m};
+use crate::vehicle::{GimbalKind, ReadOptions};
 
 /// The two bytes every message starts with.
 pub const HEAD: [u8; 2] = [0xA3, 0x95];
@@ -803,6 +804,8 @@ pub struct DataFlashReader<R> {
     /// A `GPS` geo waiting for the `GPA` of its instance and `TimeUS`: (offset, boot µs,
     /// geo).
     pending_geo: Option<(u64, u64, Geo)>,
+    /// `POS` and `GPS` heights are AMSL: EGM96 through this file's own grid.
+    geoid: GeoidGrid,
     summary: Summary,
     done: bool,
 }
@@ -934,6 +937,7 @@ impl<R: Read + Seek> DataFlashReader<R> {
             attitudes: VecDeque::with_capacity(ATT_HISTORY),
             pending: VecDeque::with_capacity(MAX_PENDING_GIMBALS),
             pending_geo: None,
+            geoid: GeoidGrid::new(),
             summary,
             done: false,
         })
@@ -1204,7 +1208,7 @@ impl<R: Read> DataFlashReader<R> {
             stamp_ns,
             lat_deg: lat,
             lon_deg: lon,
-            alt_m: amsl_to_ellipsoid_m(lat, lon, alt_amsl),
+            alt_m: self.geoid.amsl_to_ellipsoid_m(lat, lon, alt_amsl),
             vel_ned_mps: None,
             h_acc_m: None,
             v_acc_m: None,

@@ -101,7 +101,8 @@ impl Stamper {
 /// Height above the WGS84 ellipsoid of a fix whose height above mean sea level is
 /// `amsl_m`: with the receiver's own geoid height (GPX `geoidheight`, GGA's geoid
 /// separation: "height of geoid above WGS84 ellipsoid") where the file gives it, else
-/// EGM96 ([`amsl_to_ellipsoid_m`]).
+/// EGM96 ([`amsl_to_ellipsoid_m`], the exact series; the readers interpolate it through
+/// [`crate::geoid::GeoidGrid`], within [`crate::geoid::MAX_ERROR_M`]).
 pub fn ellipsoid_height_m(lat_deg: f64, lon_deg: f64, amsl_m: f64, geoid_m: Option<f64>) -> f64 {
     match geoid_m {
         Some(n) => amsl_m + n,
@@ -134,6 +135,7 @@ pub(crate) fn geo_of(
     vehicle: &VehicleId,
     options: &ReadOptions,
     stamper: &mut Stamper,
+    geoid: &mut crate::geoid::GeoidGrid,
     offset: u64,
     line: Option<u64>,
 ) -> Result<Message, Bad> {
@@ -154,7 +156,11 @@ pub(crate) fn geo_of(
                 ),
             )
         })?;
-    let alt_m = ellipsoid_height_m(fix.lat_deg, fix.lon_deg, fix.amsl_m, fix.geoid_m);
+    // The receiver's own geoid height where given, else EGM96 through the reader's grid.
+    let alt_m = match fix.geoid_m {
+        Some(n) => fix.amsl_m + n,
+        None => geoid.amsl_to_ellipsoid_m(fix.lat_deg, fix.lon_deg, fix.amsl_m),
+    };
     let message = Message::Geo(Geo {
         vehicle: vehicle.clone(),
         stamp_ns,

@@ -14,6 +14,7 @@
 //! allocates by a length the file claims before checking it against what is left.
 
 pub mod clock;
+pub mod geoid;
 pub mod merge;
 pub mod source;
 pub mod vehicle;

@@ -179,7 +179,9 @@ pub fn attitude_angles(q_wxyz: [f32; 4]) -> Result<[f64; 3], &'static str> {
     })
 }
 
-/// EGM96 geoid undulation N at a point (ellipsoid height = AMSL + N), metres.
+/// EGM96 geoid undulation N at a point (ellipsoid height = AMSL + N), metres: the exact
+/// degree-360 series (~0.7 ms). The readers use [`crate::geoid::GeoidGrid`], which
+/// interpolates it.
 pub fn egm96_undulation_m(lat_deg: f64, lon_deg: f64) -> f64 {
     egm96::egm96_compute_altitude_offset(lat_deg, lon_deg)
 }

@@ -161,6 +161,7 @@ struct State {
     dops_seen: bool,
     done: bool,
     stamper: Stamper,
+    geoid: crate::geoid::GeoidGrid,
 }
 
 /// A streaming GPX reader: an iterator of [`Record`]s (geo messages of the vehicle, bad
@@ -210,6 +211,7 @@ impl<R: BufRead> GpxReader<R> {
                 dops_seen: false,
                 done: false,
                 stamper: Stamper::default(),
+                geoid: crate::geoid::GeoidGrid::new(),
             },
         }
     }
@@ -499,6 +501,7 @@ impl State {
             &self.options.vehicle,
             &self.options,
             &mut self.stamper,
+            &mut self.geoid,
             point.offset,
             None,
         ) {
@@ -661,7 +664,9 @@ mod tests {
         assert_eq!((a.h_acc_m, a.v_acc_m, a.vel_ned_mps), (None, None, None));
         let b = geo(&records[1]);
         assert_eq!((b.lat_deg, b.lon_deg), (-31.461, 104.681));
-        assert!((b.alt_m - 500.0 - egm96_undulation_m(-31.461, 104.681)).abs() < 1e-9);
+        // EGM96 through the reader's grid: within its bound of the exact series.
+        let n = egm96_undulation_m(-31.461, 104.681);
+        assert!((b.alt_m - 500.0 - n).abs() < crate::geoid::MAX_ERROR_M);
         assert_eq!(
             b.stamp_ns,
             (utc - NS / 8 + 19 * NS) as u64,

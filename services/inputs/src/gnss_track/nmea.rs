@@ -126,6 +126,7 @@ pub struct NmeaReader<R: BufRead = BufReader<File>> {
     gga_seen: bool,
     done: bool,
     stamper: Stamper,
+    geoid: crate::geoid::GeoidGrid,
 }
 
 /// What one line held.
@@ -165,6 +166,7 @@ impl<R: BufRead> NmeaReader<R> {
             gga_seen: false,
             done: false,
             stamper: Stamper::default(),
+            geoid: crate::geoid::GeoidGrid::new(),
         }
     }
 
@@ -230,6 +232,7 @@ impl<R: BufRead> NmeaReader<R> {
             &self.options.vehicle,
             &self.options,
             &mut self.stamper,
+            &mut self.geoid,
             offset,
             Some(line),
         ) {

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::cdr::{Item, Program, Value};
 use super::msgdef;
 use crate::clock::{self, BootClock};
+use crate::geoid::GeoidGrid;
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::{self, VehicleSettings};
 
@@ -566,6 +567,8 @@ struct State {
     distortion_noted: BTreeSet<VehicleId>,
     log_time_noted: BTreeSet<VehicleId>,
     profile: Option<String>,
+    /// AMSL heights of px4_msgs without `alt_ellipsoid`: EGM96 through this grid.
+    geoid: GeoidGrid,
     summary: Summary,
     out: VecDeque<Record>,
     items: Vec<Item>,
@@ -979,7 +982,7 @@ impl State {
         let alt_m = m
             .f64(5)
             .filter(|h| h.is_finite())
-            .unwrap_or_else(|| vehicle::amsl_to_ellipsoid_m(lat_deg, lon_deg, amsl));
+            .unwrap_or_else(|| self.geoid.amsl_to_ellipsoid_m(lat_deg, lon_deg, amsl));
         let acc = |v: Option<f64>| v.filter(|a| a.is_finite() && *a >= 0.0);
         let vel = match (m.f64(8), m.f64(9), m.f64(10)) {
             (Some(n), Some(e), Some(d)) if n.is_finite() && e.is_finite() && d.is_finite() => {
@@ -1283,6 +1286,7 @@ pub fn open_bag(
         distortion_noted: BTreeSet::new(),
         log_time_noted: BTreeSet::new(),
         profile: None,
+        geoid: GeoidGrid::new(),
         summary: Summary::default(),
         out: VecDeque::new(),
         items: Vec::new(),

@@ -83,6 +83,7 @@ use std::path::{Path, PathBuf};
 use boresight_schemas::{Attitude, Geo, Gimbal, Message, VehicleId};
 
 use crate::clock::{self, BootClock};
+use crate::geoid::GeoidGrid;
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::{self, GimbalKind, ReadOptions};
 use wire::{Field, Formats, LayoutError, Next, Prim, Stream};
@@ -149,6 +150,8 @@ struct State {
     kinds: [u64; 256],
     /// Topics whose unusable definition was already noted (bit per [`Role`] kind).
     noted: u8,
+    /// `alt` is AMSL where `alt_ellipsoid` is not logged: EGM96 through this grid.
+    geoid: GeoidGrid,
     summary: Summary,
     done: bool,
 }
@@ -551,6 +554,7 @@ impl<R: Read> UlogReader<R> {
                 dropout_ms: 0,
                 kinds: [0; 256],
                 noted: 0,
+                geoid: GeoidGrid::new(),
                 summary,
                 done: false,
             },
@@ -908,7 +912,7 @@ impl State {
                 };
                 let alt_m = match l.alt_ellipsoid.and_then(|f| f.f64_at(data, 0)) {
                     Some(h) => h,
-                    None => vehicle::amsl_to_ellipsoid_m(lat_deg, lon_deg, alt),
+                    None => self.geoid.amsl_to_ellipsoid_m(lat_deg, lon_deg, alt),
                 };
                 let accuracy = |f: Option<Field>| {
                     f.and_then(|f| f.f64_at(data, 0))
