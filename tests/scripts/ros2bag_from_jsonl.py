@@ -4,6 +4,7 @@ the `rosbags` library's own writer and CDR serializer, then reads it back with r
 reader and checks it.
 
     ros2bag_from_jsonl.py IN.jsonl OUT_BAG_DIR --vehicle uav-1 [--undulation N]
+        [--detections-topic TOPIC]
 
 Topics, under each vehicle's namespace (as PX4's uXRCE-DDS bridge and a companion
 computer publish them):
@@ -12,7 +13,8 @@ computer publish them):
   /<uav>/fmu/out/gimbal_device_attitude_status  px4_msgs/msg/GimbalDeviceAttitudeStatus
   /<uav>/fmu/out/vehicle_gps_position           px4_msgs/msg/SensorGps (the clock)
   /<uav>/camera/camera_info                     sensor_msgs/msg/CameraInfo
-  /<uav>/tracker/detections                     vision_msgs/msg/Detection2DArray (4.x)
+  /<uav>/tracker/detections                     vision_msgs/msg/Detection2DArray (4.x;
+                                                --detections-topic names another)
   /<other>/fix                                  sensor_msgs/msg/NavSatFix
 
 The px4_msgs definitions follow PX4's msg/*.msg (VehicleAttitude and GimbalDeviceAttitudeStatus as of
@@ -173,6 +175,8 @@ def main():
     ap.add_argument("--vehicle", required=True, help="the vehicle whose PX4 topics are written")
     ap.add_argument("--undulation", type=float, default=0.0,
                     help="geoid undulation (m): alt AMSL = alt_ellipsoid - N")
+    ap.add_argument("--detections-topic", default="tracker/detections",
+                    help="the tracker's topic under the vehicle's namespace")
     args = ap.parse_args()
 
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -276,7 +280,7 @@ def main():
         dets = [D2(header=header(t), results=[], bbox=BB(
             center=P2(position=Pt2(x=m["pixel"][0], y=m["pixel"][1]), theta=0.0),
             size_x=20.0, size_y=12.0), id=m["target"]) for m in group]
-        out.append((t, f"/{uav}/tracker/detections", D2A, D2A(header=header(t), detections=dets)))
+        out.append((t, f"/{uav}/{args.detections_topic}", D2A, D2A(header=header(t), detections=dets)))
     if camera is not None:
         fx = camera["focal_length_m"] / camera["pixel_pitch_m"][0]
         fy = camera["focal_length_m"] / camera["pixel_pitch_m"][1]

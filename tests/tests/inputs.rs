@@ -8,7 +8,10 @@
 //! the containers round attitude to float32, ~1e-7 rad, and positions to the format's
 //! decimals, far below that) and lie within 3σ of the simulator's truth.
 //!
-//! Without a `.venv` holding the writers' packages the test prints SKIPPED, unless
+//! The same flight as one ROS 2 bag (rosbags-written) calibrates alike from the command
+//! line, and a concatenation of per-vehicle logs is read once, as the interleaved log.
+//!
+//! Without a `.venv` holding the writers' packages the tests that need them print SKIPPED, unless
 //! `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails instead.
 
 use std::ffi::OsStr;
@@ -24,12 +27,12 @@ fn python() -> Option<PathBuf> {
     let python = workspace().join(".venv/bin/python");
     let ok = python.exists()
         && Command::new(&python)
-            .args(["-c", "import pyulog, gpxpy, pynmea2, pymavlink"])
+            .args(["-c", "import pyulog, gpxpy, pynmea2, pymavlink, rosbags"])
             .status()
             .is_ok_and(|s| s.success());
     assert!(
         ok || std::env::var_os("BORESIGHT_REQUIRE_PEER").is_none(),
-        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pyulog, gpxpy and pynmea2",
+        "BORESIGHT_REQUIRE_PEER is set but {} has no .venv with pyulog, gpxpy, pynmea2, pymavlink and rosbags",
         workspace().display()
     );
     ok.then_some(python)
@@ -238,5 +241,171 @@ fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
     assert!(
         stderr.contains("[vehicles.uav-1]") && stderr.contains("joint_angles"),
         "{stderr}"
+    );
+}
+
+/// A whole flight in one ROS 2 bag as a companion computer records it (PX4's topics
+/// through the uXRCE-DDS bridge, the camera's CameraInfo, the tracker's detections, the
+/// target's NavSatFix), written by `rosbags` (tests/scripts/ros2bag_from_jsonl.py, its
+/// own CDR serializer) with the tracker on a topic of its own name: `boresight calibrate
+/// BAG --vehicle uav-1 --config boresight.toml` gives the JSONL twin's answer (within
+/// 0.001° per axis: the bag rounds attitude and the gimbal to float32, ~1e-7 rad) once the
+/// config names that topic in `[ros2.topics]`, and says which topic it lacks before.
+#[test]
+fn a_ros2_bag_from_the_command_line_calibrates_as_its_twin() {
+    let Some(python) = python() else {
+        eprintln!("SKIPPED: no .venv with the writers' packages (`.ci/run` makes it)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &workspace().join("swarm-sim/scenarios/level-pass.toml"),
+        1,
+        &dir.path().join("sim"),
+    );
+    let twin = calibrate_json(&log, "uav-1");
+    let messages: Vec<Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let first_fix = messages
+        .iter()
+        .find(|v| v["type"] == "geo" && v["vehicle"] == "uav-1")
+        .expect("uav-1 has fixes");
+    // The bag's alt (AMSL) is the writer's ellipsoidal height less this; the reader takes
+    // alt_ellipsoid, which the bag carries, so the value only has to be plausible.
+    let undulation = boresight_inputs::vehicle::egm96_undulation_m(
+        first_fix["lat_deg"].as_f64().unwrap(),
+        first_fix["lon_deg"].as_f64().unwrap(),
+    )
+    .to_string();
+    let bag = dir.path().join("exercise_bag");
+    write(
+        &python,
+        "ros2bag_from_jsonl.py",
+        &[
+            log.as_os_str(),
+            bag.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--undulation"),
+            OsStr::new(&undulation),
+            OsStr::new("--detections-topic"),
+            OsStr::new("yolo/detections"),
+        ],
+    );
+    // What no topic carries: the gimbal's kind and the lever arm (the simulator's mount
+    // line), as a user writes them.
+    let mount = messages
+        .iter()
+        .find(|v| v["type"] == "mount" && v["vehicle"] == "uav-1")
+        .expect("uav-1 has a mount line");
+    let vehicles = format!(
+        "[vehicles.uav-1]\ngimbal = {{ type = \"joint_angles\" }}\nlever_arm_m = {}\n",
+        mount["lever_arm_m"]
+    );
+    let calibrate = |bag: &Path, config: &Path| {
+        boresight(&[
+            OsStr::new("calibrate"),
+            bag.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--json"),
+            OsStr::new("--config"),
+            config.as_os_str(),
+        ])
+    };
+
+    // The default topics: the tracker's is not there, and the message says which.
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(&plain, &vehicles).unwrap();
+    let out = calibrate(&bag, &plain);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "calibrated with no tracks: {stderr}");
+    assert!(stderr.contains("tracker/detections"), "{stderr}");
+
+    // `[ros2.topics]` names it: the bag (its directory, then its .mcap file) gives the
+    // twin's answer.
+    let config = dir.path().join("boresight.toml");
+    std::fs::write(
+        &config,
+        format!("{vehicles}\n[ros2.topics]\ndetections = \"yolo/detections\"\n"),
+    )
+    .unwrap();
+    let mcap = std::fs::read_dir(&bag)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("the bag has its .mcap");
+    for path in [&bag, &mcap] {
+        let out = calibrate(path, &config);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{}: {stderr}", path.display());
+        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        eprintln!("{}: {}\n{stderr}", path.display(), got["optimal"]);
+        for (k, (a, b)) in angles(&got).iter().zip(angles(&twin)).enumerate() {
+            assert!(
+                (a - b).abs() <= 0.001,
+                "{} axis {k}: {a} from the bag vs {b} from the twin",
+                path.display()
+            );
+        }
+        assert_eq!(got["observations"]["used"], twin["observations"]["used"]);
+    }
+}
+
+/// Per-vehicle logs joined into one exercise file (`cat uav-*.jsonl > exercise.jsonl`):
+/// `calibrate exercise.jsonl --all` reads it once, its stretches side by side and merged
+/// by stamp, and gives every vehicle the answer of the interleaved log. Read in file order
+/// instead, each vehicle after the first breaks the order the streaming pass needs and is
+/// calibrated from a second reading (which stderr says).
+#[test]
+fn a_concatenated_exercise_file_is_read_once_and_answers_as_the_interleaved_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = simulate(
+        &workspace().join("swarm-sim/scenarios/swarm-demo.toml"),
+        11,
+        &dir.path().join("sim"),
+    );
+    let mut per_vehicle: std::collections::BTreeMap<String, String> = Default::default();
+    for line in std::fs::read_to_string(&log).unwrap().lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        let text = per_vehicle
+            .entry(v["vehicle"].as_str().unwrap().to_string())
+            .or_default();
+        text.push_str(line);
+        text.push('\n');
+    }
+    let uavs = per_vehicle.keys().filter(|k| k.starts_with("uav")).count();
+    assert!(uavs >= 3, "the scenario has {uavs} UAVs");
+    let joined = dir.path().join("exercise.jsonl");
+    std::fs::write(&joined, per_vehicle.values().cloned().collect::<String>()).unwrap();
+
+    let all = |path: &Path| {
+        let out = boresight(&[
+            OsStr::new("calibrate"),
+            path.as_os_str(),
+            OsStr::new("--all"),
+            OsStr::new("--json"),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{}: {stderr}", path.display());
+        let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (lines, stderr)
+    };
+    let (interleaved, _) = all(&log);
+    let (concatenated, stderr) = all(&joined);
+    assert_eq!(interleaved.len(), uavs, "one line per UAV");
+    assert_eq!(
+        concatenated, interleaved,
+        "the joined file differs from the interleaved log"
+    );
+    assert!(
+        !stderr.contains("second reading"),
+        "the joined file was read twice: {stderr}"
     );
 }

@@ -15,6 +15,10 @@
 //! - What a file does not carry about a vehicle comes from `[vehicles.<id>]` of
 //!   boresight.toml: its camera and lever arm as messages valid from the start, which a
 //!   file's own later messages supersede.
+//! - A log format v1 file made of stretches each in stamp order (per-vehicle logs joined
+//!   with `cat`) is read as that many inputs side by side, one reader per stretch, and
+//!   merged like several files ([`jsonl_runs`]): one reading, in stamp order, memory
+//!   bounded by the number of stretches, not by their lengths.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,7 +26,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use boresight_inputs::merge::{DEFAULT_WINDOW_NS, Merge};
 use boresight_inputs::source::{Bad, Record, Summary};
-use boresight_schemas::jsonl::LogReader;
+use boresight_schemas::jsonl::{LogReader, MAX_LINE_BYTES};
 use boresight_schemas::{Message, VehicleId};
 
 use crate::config::Config;
@@ -240,6 +244,117 @@ fn shifted(mut message: Message, offset_ns: Option<i128>) -> Message {
     message
 }
 
+/// Most stretches one log format v1 file is read as, side by side (each a reader thread
+/// with its buffers, ~1 MB). A file with more is read in file order, as one stream.
+pub const MAX_RUNS: usize = 256;
+
+/// Where one stretch of a log format v1 file in stamp order starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Run {
+    /// Byte offset of its first line.
+    pub offset: u64,
+    /// Line number (1-based) of its first line.
+    pub first_line: u64,
+}
+
+/// The `stamp_ns` of one log format v1 line, read without parsing the line: the digits
+/// after its `"stamp_ns"` key (every writer puts it among the first keys). `None` when
+/// the key is not there as plain text (the parser then judges the line).
+pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
+    const KEY: &[u8] = b"\"stamp_ns\"";
+    let at = line.windows(KEY.len()).position(|w| w == KEY)? + KEY.len();
+    let mut rest = line[at..].iter().skip_while(|b| b.is_ascii_whitespace());
+    if rest.next() != Some(&b':') {
+        return None;
+    }
+    let mut value: u64 = 0;
+    let mut digits = 0;
+    for &b in rest.skip_while(|b| b.is_ascii_whitespace()) {
+        if !b.is_ascii_digit() {
+            break;
+        }
+        value = value.checked_mul(10)?.checked_add(u64::from(b - b'0'))?;
+        digits += 1;
+    }
+    (digits > 0).then_some(value)
+}
+
+/// The stretches of a log format v1 file in stamp order: a new one starts at each line
+/// stamped more than `window_ns` before the newest stamp of the stretch before it
+/// (disorder within the window is the merge's reorder window's). One interleaved log is
+/// one stretch; `cat uav-*.jsonl` is one per file. A scan of the bytes for the stamps
+/// (no parsing), a line at a time through one buffer; a line longer than the reader's
+/// limit is skipped as the reader skips it.
+pub fn jsonl_runs(path: &Path, window_ns: u64) -> anyhow::Result<Vec<Run>> {
+    use std::io::BufRead;
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
+    let mut runs = vec![Run {
+        offset: 0,
+        first_line: 1,
+    }];
+    let mut line = Vec::with_capacity(1024);
+    let (mut offset, mut number, mut newest) = (0u64, 0u64, 0u64);
+    loop {
+        line.clear();
+        let n = std::io::Read::take(&mut reader, MAX_LINE_BYTES as u64 + 1)
+            .read_until(b'\n', &mut line)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        if n == 0 {
+            return Ok(runs);
+        }
+        number += 1;
+        let start = offset;
+        offset += n as u64;
+        if line.last() != Some(&b'\n') && line.len() > MAX_LINE_BYTES {
+            offset += reader
+                .skip_until(b'\n')
+                .with_context(|| format!("cannot read {}", path.display()))?
+                as u64;
+            continue;
+        }
+        let Some(stamp) = line_stamp_ns(&line) else {
+            continue;
+        };
+        if stamp.saturating_add(window_ns) < newest {
+            runs.push(Run {
+                offset: start,
+                first_line: number,
+            });
+            newest = stamp;
+        } else {
+            newest = newest.max(stamp);
+        }
+    }
+}
+
+/// One stretch of a log format v1 file as records, its lines numbered as in the file.
+fn jsonl_run<'a>(
+    path: &Path,
+    run: Run,
+    end: Option<u64>,
+    offset_ns: Option<i128>,
+) -> anyhow::Result<Source<'a>> {
+    use std::io::{Read, Seek};
+    let mut file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    file.seek(std::io::SeekFrom::Start(run.offset))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = file.take(end.map_or(u64::MAX, |e| e - run.offset));
+    let reader = LogReader::new(std::io::BufReader::with_capacity(1 << 16, bytes));
+    let before = run.first_line - 1;
+    Ok(Box::new(reader.map(move |item| match item {
+        Ok((_, message)) => Record::Message(shifted(message, offset_ns)),
+        Err(rejected) => Record::Bad(Bad {
+            offset: 0,
+            line: Some(rejected.line as u64 + before),
+            reason: "bad_line",
+            detail: rejected.error.to_string(),
+        }),
+    })))
+}
+
 impl Inputs {
     /// The inputs' paths, for messages ("a.jsonl, b.ulg").
     pub fn describe(&self) -> String {
@@ -279,18 +394,19 @@ impl Inputs {
         out
     }
 
-    /// One input as records in its own order (a recording or a tlog is read whole and
+    /// One input as records in its own order, one source per stretch of a log format v1
+    /// file in stamp order ([`jsonl_runs`]; a recording or a tlog is read whole and
     /// sorted; the other formats stream).
-    fn open_source<'a>(
+    fn open_sources<'a>(
         &'a self,
         input: &'a Input,
         config: &'a Config,
         summaries: &'a std::sync::Mutex<Vec<(usize, Summary)>>,
         index: usize,
         loaded_bad: &std::sync::atomic::AtomicUsize,
-    ) -> anyhow::Result<Source<'a>> {
+    ) -> anyhow::Result<Vec<Source<'a>>> {
         let offset = input.clock_offset_ns;
-        let whole = |loaded: crate::input::Loaded| -> Source<'a> {
+        let whole = |loaded: crate::input::Loaded| -> Vec<Source<'a>> {
             // A file read whole has counted and described its bad records already.
             loaded_bad.fetch_add(loaded.bad, std::sync::atomic::Ordering::Relaxed);
             let notes = loaded.report;
@@ -304,27 +420,41 @@ impl Inputs {
                     .unwrap_or_else(|e| e.into_inner())
                     .push((index, summary));
             }
-            Box::new(
+            vec![Box::new(
                 loaded
                     .messages
                     .into_iter()
                     .map(move |m| Record::Message(shifted(m, offset))),
-            )
+            )]
         };
         Ok(match input.kind {
             InputKind::Jsonl => {
-                let file = std::fs::File::open(&input.path)
-                    .with_context(|| format!("cannot open {}", input.path.display()))?;
-                let reader = LogReader::new(std::io::BufReader::with_capacity(1 << 18, file));
-                Box::new(reader.map(move |item| match item {
-                    Ok((_, message)) => Record::Message(shifted(message, offset)),
-                    Err(rejected) => Record::Bad(Bad {
-                        offset: 0,
-                        line: Some(rejected.line as u64),
-                        reason: "bad_line",
-                        detail: rejected.error.to_string(),
-                    }),
-                }))
+                let mut runs = jsonl_runs(&input.path, DEFAULT_WINDOW_NS)?;
+                if runs.len() > MAX_RUNS {
+                    summaries.lock().unwrap_or_else(|e| e.into_inner()).push((
+                        index,
+                        Summary {
+                            notes: vec![format!(
+                                "has {} stretches in stamp order, more than the {MAX_RUNS} \
+                                 read side by side: read in file order (sort it by stamp_ns, \
+                                 or give its parts as files of their own)",
+                                runs.len()
+                            )],
+                            ..Summary::default()
+                        },
+                    ));
+                    runs.truncate(1);
+                }
+                let ends: Vec<Option<u64>> = runs
+                    .iter()
+                    .skip(1)
+                    .map(|r| Some(r.offset))
+                    .chain([None])
+                    .collect();
+                runs.iter()
+                    .zip(ends)
+                    .map(|(run, end)| jsonl_run(&input.path, *run, end, offset))
+                    .collect::<anyhow::Result<_>>()?
             }
             InputKind::Mcap => whole(crate::input::load_mcap(&input.path)?),
             InputKind::Tlog => whole(crate::input::load_as(
@@ -332,16 +462,21 @@ impl Inputs {
                 &input.path,
                 self.mavlink_config.as_deref(),
             )?),
-            other => crate::formats::open(other, input, config, summaries, index)?,
+            other => vec![crate::formats::open(
+                other, input, config, summaries, index,
+            )?],
         })
     }
 
     /// Hands every usable message of every input to `sink`, merged in GNSS-time order
-    /// (one log format v1 file alone: in file order, as [`crate::input::stream`] reads
-    /// it). Bad records, what each file lacks and how its clock was mapped are in the
-    /// returned [`Read`]; reading is never stopped by them.
+    /// (one log format v1 file alone, in stamp order as one stretch: in file order, as
+    /// [`crate::input::stream`] reads it). Bad records, what each file lacks and how its
+    /// clock was mapped are in the returned [`Read`]; reading is never stopped by them.
     pub fn stream(&self, config: &Config, mut sink: impl FnMut(&Message)) -> anyhow::Result<Read> {
-        if self.single_jsonl() && config.vehicles.is_empty() {
+        if self.single_jsonl()
+            && config.vehicles.is_empty()
+            && jsonl_runs(&self.inputs[0].path, DEFAULT_WINDOW_NS)?.len() == 1
+        {
             let read =
                 crate::input::stream(&self.inputs[0].path, self.mavlink_config.as_deref(), sink)?;
             return Ok(Read {
@@ -352,18 +487,24 @@ impl Inputs {
         }
         let summaries = std::sync::Mutex::new(Vec::new());
         let loaded_bad = std::sync::atomic::AtomicUsize::new(0);
+        // Each source with the input it reads (none: the configured messages).
+        let mut owners: Vec<Option<usize>> = vec![None];
         let mut sources: Vec<Source<'_>> = vec![Box::new(Self::configured(config).into_iter())];
         for (i, input) in self.inputs.iter().enumerate() {
-            sources.push(self.open_source(input, config, &summaries, i, &loaded_bad)?);
+            for source in self.open_sources(input, config, &summaries, i, &loaded_bad)? {
+                owners.push(Some(i));
+                sources.push(source);
+            }
         }
         let mut bad = BadRecords::default();
         let mut messages = 0u64;
+        let many = sources.len() > 8;
         let late = std::thread::scope(|scope| {
-            // Each input is read on a thread of its own, in batches; the merge and the
+            // Each source is read on a thread of its own, in batches; the merge and the
             // sink run here.
             let threaded: Vec<Source<'_>> = sources
                 .into_iter()
-                .map(|source| threaded(scope, source))
+                .map(|source| threaded(scope, source, many))
                 .collect();
             let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
             for (i, record) in &mut merge {
@@ -373,7 +514,7 @@ impl Inputs {
                         sink(&m);
                     }
                     Record::Bad(b) => {
-                        if let Some(input) = i.checked_sub(1).and_then(|k| self.inputs.get(k)) {
+                        if let Some(input) = owners[i].and_then(|k| self.inputs.get(k)) {
                             bad.add(input, &b);
                         }
                     }
@@ -423,15 +564,19 @@ impl Inputs {
 }
 
 /// Runs `source` on a thread of `scope`, handing its records over in batches.
+/// With `many` sources, fewer batches wait per source: memory stays bounded by the number
+/// of sources times two batches.
 fn threaded<'scope, 'env>(
     scope: &'scope std::thread::Scope<'scope, 'env>,
     source: Source<'env>,
+    many: bool,
 ) -> Source<'env>
 where
     'env: 'scope,
 {
     const BATCH: usize = 1024;
-    let (batches, received) = std::sync::mpsc::sync_channel::<Vec<Record>>(8);
+    let (batches, received) =
+        std::sync::mpsc::sync_channel::<Vec<Record>>(if many { 1 } else { 8 });
     scope.spawn(move || {
         let mut batch = Vec::with_capacity(BATCH);
         for record in source {
@@ -470,6 +615,120 @@ mod tests {
         std::fs::write(&odd, b"").unwrap();
         assert_eq!(split_input(&odd.display().to_string()).0, None);
         assert_eq!(stem_of(&file), "flight");
+    }
+
+    #[test]
+    fn a_stamp_is_read_from_the_line_without_parsing_it() {
+        let line =
+            br#"{"type":"geo","vehicle":"uav-1","stamp_ns":1780000000000000000,"lat_deg":1}"#;
+        assert_eq!(line_stamp_ns(line), Some(1_780_000_000_000_000_000));
+        assert_eq!(
+            line_stamp_ns(br#"{"stamp_ns" : 7 ,"type":"mount"}"#),
+            Some(7)
+        );
+        assert_eq!(line_stamp_ns(br#"{"stamp_ns":"7"}"#), None);
+        assert_eq!(line_stamp_ns(br#"{"stamp_ns":99999999999999999999}"#), None);
+        assert_eq!(line_stamp_ns(b"garbage"), None);
+    }
+
+    #[test]
+    fn a_concatenation_is_found_as_its_stretches_and_an_interleaving_as_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = 1_000_000_000u64;
+        let line = |v: &str, t: u64| {
+            format!(
+                "{{\"type\":\"attitude\",\"vehicle\":\"{v}\",\"stamp_ns\":{t},\
+                 \"yaw_rad\":0,\"pitch_rad\":0,\"roll_rad\":0}}\n"
+            )
+        };
+        // Two vehicles' logs one after the other, each with a "from the start" line.
+        let mut text = String::new();
+        let mut second = 0;
+        for v in ["uav-1", "uav-2"] {
+            if v == "uav-2" {
+                second = text.len() as u64;
+            }
+            text.push_str(&format!(
+                "{{\"type\":\"mount\",\"vehicle\":\"{v}\",\"stamp_ns\":0,\"lever_arm_m\":[0,0,0]}}\n"
+            ));
+            for k in 1..=100 {
+                text.push_str(&line(v, 1_780_000_000 * s + k * s / 10));
+            }
+        }
+        // Disorder within the window, a bad line and a blank one stay in their stretch.
+        text.push_str(&line("uav-2", 1_780_000_000 * s + 9 * s));
+        text.push_str("not json\n\n");
+        let path = dir.path().join("cat.jsonl");
+        std::fs::write(&path, &text).unwrap();
+        let runs = jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap();
+        assert_eq!(
+            runs,
+            [
+                Run {
+                    offset: 0,
+                    first_line: 1
+                },
+                Run {
+                    offset: second,
+                    first_line: 102
+                }
+            ]
+        );
+        // The same lines in stamp order: one stretch.
+        let mut sorted: Vec<&str> = text
+            .lines()
+            .filter(|l| line_stamp_ns(l.as_bytes()).is_some())
+            .collect();
+        sorted.sort_by_key(|l| line_stamp_ns(l.as_bytes()));
+        let path = dir.path().join("sorted.jsonl");
+        std::fs::write(&path, sorted.join("\n")).unwrap();
+        assert_eq!(jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn a_concatenated_file_streams_in_stamp_order_with_its_line_numbers() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = 1_000_000_000u64;
+        let mut text = String::new();
+        for v in ["uav-1", "uav-2", "uav-3"] {
+            for k in 1..=50u64 {
+                text.push_str(&format!(
+                    "{{\"type\":\"attitude\",\"vehicle\":\"{v}\",\"stamp_ns\":{},\
+                     \"yaw_rad\":0,\"pitch_rad\":0,\"roll_rad\":0}}\n",
+                    1_780_000_000 * s + k * s
+                ));
+            }
+            text.push_str("{\"type\":\"nonsense\"}\n");
+        }
+        let path = dir.path().join("all.jsonl");
+        std::fs::write(&path, &text).unwrap();
+        let args = InputArgs {
+            inputs: vec![path.display().to_string()],
+            formats: vec![],
+            clock_offsets: vec![],
+            mavlink_config: None,
+        };
+        let inputs = args.open().unwrap();
+        let mut stamps = Vec::new();
+        let read = inputs
+            .stream(&Config::default(), |m| stamps.push(m.stamp_ns()))
+            .unwrap();
+        assert_eq!(stamps.len(), 150);
+        assert!(
+            stamps.windows(2).all(|w| w[0] <= w[1]),
+            "not in stamp order"
+        );
+        assert_eq!(read.bad, 3);
+        // The bad lines are named by their lines in the file, not in their stretch.
+        for line in [51, 102, 153] {
+            assert!(
+                read.report
+                    .iter()
+                    .any(|r| r.contains(&format!(":line {line}:"))),
+                "{:?}",
+                read.report
+            );
+        }
     }
 
     #[test]
