@@ -323,7 +323,11 @@ fn a_ros2_bag_from_the_command_line_calibrates_as_its_twin() {
     let out = calibrate(&bag, &plain);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "calibrated with no tracks: {stderr}");
-    assert!(stderr.contains("tracker/detections"), "{stderr}");
+    assert!(
+        stderr.contains("/uav-1/tracker/detections is not in the bag")
+            && stderr.contains("[ros2.topics]"),
+        "{stderr}"
+    );
 
     // `[ros2.topics]` names it: the bag (its directory, then its .mcap file) gives the
     // twin's answer.

@@ -1405,6 +1405,14 @@ fn lacks(state: &mut State) {
                 ));
             }
         }
+        if !has(Role::Detections) && (has(Role::CameraInfo) || roles.iter().any(|r| r.is_px4())) {
+            state.note(format!(
+                "/{v}/{} is not in the bag: {v} has no tracks; name its tracker's \
+                 vision_msgs/msg/Detection2DArray topic in [ros2.topics] of boresight.toml \
+                 (detections = \"…\", under /{v}/), or give the tracks in another file",
+                t.detections
+            ));
+        }
         if roles.iter().any(|r| r.is_px4()) && !has(Role::Gps) {
             state.note(format!(
                 "/{v}/{} is not in the bag: {v}'s PX4 messages are stamped with the bag's log \
