@@ -39,6 +39,17 @@ pub struct Config {
     /// ROS 2: what the calibrator hosts publish over rmw_zenoh (docs/INTEGRATION.md), and
     /// the topics a bag is read from (docs/inputs/ros2.md).
     pub ros2: Ros2Table,
+    /// `boresight view`: what it serves besides the page.
+    pub view: ViewTable,
+}
+
+/// The `[view]` table.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ViewTable {
+    /// Serve Foxglove live (the Foxglove WebSocket protocol) on this address, e.g.
+    /// `"127.0.0.1:8765"`, Foxglove's usual port (off unless set; docs/INTEGRATION.md).
+    pub foxglove_listen: Option<std::net::SocketAddr>,
 }
 
 /// The `[ros2]` table.

@@ -207,7 +207,12 @@ impl Shared {
     }
 
     /// Logs `encoded` on `stream` of `channels`; counts a value that could not be encoded.
-    fn log(&self, channels: &VehicleChannels, stream: Stream, encoded: Result<Vec<u8>, ChannelError>) {
+    fn log(
+        &self,
+        channels: &VehicleChannels,
+        stream: Stream,
+        encoded: Result<Vec<u8>, ChannelError>,
+    ) {
         match encoded {
             Ok(bytes) => {
                 if let Some(channel) = channels.channels.get(&stream) {

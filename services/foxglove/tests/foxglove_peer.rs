@@ -120,7 +120,9 @@ async fn a_foxglove_client_sees_the_calibration_live() {
     let uav = VehicleId::new("uav-1").unwrap();
     let lever_arm_frd_m = Vector3::new(0.30, 0.05, 0.20);
     let mut options = FoxgloveOptions::new("127.0.0.1:0".parse().unwrap());
-    options.lever_arms_body_m.insert(uav.clone(), lever_arm_frd_m);
+    options
+        .lever_arms_body_m
+        .insert(uav.clone(), lever_arm_frd_m);
     let live = boresight_foxglove::start(&ground, options).await.unwrap();
     let addr = live.local_addr();
     assert_ne!(addr.port(), 0);
@@ -140,7 +142,10 @@ async fn a_foxglove_client_sees_the_calibration_live() {
             let mut stamp_ns = 1_704_067_218_250_000_000u64;
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 stamp_ns += 200_000_000;
-                calibrations.put(&calibration(&uav, stamp_ns)).await.unwrap();
+                calibrations
+                    .put(&calibration(&uav, stamp_ns))
+                    .await
+                    .unwrap();
                 let status: Status = serde_json::from_value(serde_json::json!({
                     "vehicle": "uav-1", "stamp_ns": stamp_ns, "current_target": "uav-2",
                     "subscribed_targets": ["uav-2"], "lost_targets": [], "own_messages": 10,
@@ -206,6 +211,7 @@ async fn a_foxglove_client_sees_the_calibration_live() {
     // through nalgebra here and JSON's shortest round-trip decimal, so 1e-6 rad (the
     // issue's target) leaves 8 orders of magnitude for rounding.
     let err = report["tf_error_rad"].as_f64().unwrap();
+    eprintln!("tf error {err:e} rad; counters {:?}", live.counters());
     assert!(err < 1e-6, "tf off by {err} rad");
     let latest = &report["latest"];
     // UTC = GNSS − 18 s (the newest calibration's stamp).

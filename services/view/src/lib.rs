@@ -64,8 +64,23 @@ pub async fn run(
     shutdown: watch::Receiver<bool>,
 ) -> Result<(), RunError> {
     let bus = Bus::open(zenoh, names).await.map_err(RunError::Open)?;
+    let served = run_on(&bus, options, on_listen, shutdown).await;
+    if let Err(e) = bus.close().await {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    served
+}
+
+/// Like [`run`] on a session the caller opened (and closes), for a process that serves
+/// more than the page from it.
+pub async fn run_on(
+    bus: &Bus,
+    options: ViewOptions,
+    on_listen: impl FnOnce(SocketAddr),
+    shutdown: watch::Receiver<bool>,
+) -> Result<(), RunError> {
     let fleet: SharedFleet = Arc::new(Mutex::new(Fleet::new(options.limits)));
-    let feed = feed::start(&bus, fleet.clone())
+    let feed = feed::start(bus, fleet.clone())
         .await
         .map_err(RunError::Feed)?;
     let bound = server::bind(options.listen).await.map_err(RunError::Bind)?;
@@ -75,8 +90,5 @@ pub async fn run(
         .await
         .map_err(RunError::Serve);
     drop(feed);
-    if let Err(e) = bus.close().await {
-        tracing::warn!("closing the zenoh session: {e}");
-    }
     served
 }

@@ -127,14 +127,14 @@ async def run(args):
                 counts[stream] += 1
             # Once every stream has come twice, send malformed frames; the server must
             # answer with an error status and keep sending.
-            if all(counts[s] >= 2 for s in STREAMS):
+            if all(counts[s] >= 2 for s in args.streams):
                 if not sent_garbage:
                     sent_garbage = True
                     counts_at_garbage = dict(counts)
                     await ws.send("{ this is not json")
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": "nope"}))
                     await ws.send(b"\x07\xff\xff")
-                elif status_errors and all(counts[s] > counts_at_garbage[s] for s in ("calibration", "geo")):
+                elif status_errors and all(counts[s] > counts_at_garbage[s] for s in args.streams):
                     break
 
     out["server_name"] = server_info and server_info.get("name")
@@ -154,7 +154,7 @@ async def run(args):
         and channels[f"/{args.vehicle}/{s}"]["encoding"] == "json"
         for s in STREAMS
     )
-    checks["every_stream_received"] = all(counts[s] > 0 for s in STREAMS)
+    checks["every_stream_received"] = all(counts[s] > 0 for s in args.streams)
     checks["garbage_refused_with_error_status"] = sent_garbage and any(
         s.get("level") == 2 for s in status_errors
     )
@@ -190,6 +190,12 @@ def main():
     p.add_argument("--angles-deg", type=float, nargs=3, required=True, metavar=("YAW", "PITCH", "ROLL"))
     p.add_argument("--lever-arm-frd-m", type=float, nargs=3, default=[0.0, 0.0, 0.0])
     p.add_argument("--timeout-s", type=float, default=20.0)
+    p.add_argument(
+        "--streams",
+        type=lambda s: s.split(","),
+        default=STREAMS,
+        help="the streams that must arrive (comma separated; every one by default)",
+    )
     args = p.parse_args()
     sys.exit(asyncio.run(run(args)))
 
