@@ -16,12 +16,13 @@
 //! and websockets; without it the test prints SKIPPED and passes, unless
 //! `BORESIGHT_REQUIRE_PEER` is set (`.ci/run` sets it), when it fails.
 
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use boresight_e2e::{
-    Child, bin, seed_session, serve, simulate, status_json, unique_root, wait_for, wait_for_tokens,
+    Child, bin, boresight, seed_session, serve, simulate, unique_root, wait_for, wait_for_tokens,
     workspace, write_config,
 };
 use boresight_transport::names::Names;
@@ -160,7 +161,21 @@ fn ros2_and_foxglove_see_what_status_says_after_a_flight() {
     // The calibrators align their last frames once the streams go quiet, and /tf_static
     // goes out at most once a second after a change.
     std::thread::sleep(Duration::from_secs(5));
-    let rows = status_json(&config);
+    let out = boresight(&[
+        OsStr::new("status"),
+        OsStr::new("--json"),
+        OsStr::new("--timeout-s"),
+        OsStr::new("10"),
+        OsStr::new("--config"),
+        config.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "status: {}\nserve's log:\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        host.log_text()
+    );
+    let rows: Vec<Value> = serde_json::from_slice(&out.stdout).expect("status --json prints JSON");
     let converged: Vec<&Value> = rows.iter().filter(|r| r["converged"] == true).collect();
     assert!(
         converged.len() >= 4,

@@ -43,7 +43,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use boresight_schemas::wire::decode_message;
-use boresight_schemas::{Calibration, Message, Status, VehicleId};
+use boresight_schemas::{Calibration, Geo, Message, Status, VehicleId};
 use boresight_transport::bus::{Bus, BusError, Subscription};
 use boresight_transport::names::Topic;
 use foxglove::{ChannelBuilder, Context, RawChannel, Schema, WebSocketServer};
@@ -256,12 +256,8 @@ impl Shared {
         });
     }
 
-    fn on_fix(&self, by: &VehicleId, stream: Stream, m: &Message) {
-        let Message::Geo(g) = m else {
-            Self::count(&self.counters.bad_payloads);
-            return;
-        };
-        self.with_vehicle(by, |ch| self.log(ch, stream, channels::location_fix(g)));
+    fn on_fix(&self, by: &VehicleId, stream: Stream, fix: &Geo) {
+        self.with_vehicle(by, |ch| self.log(ch, stream, channels::location_fix(fix)));
     }
 }
 
@@ -364,13 +360,7 @@ pub async fn start(bus: &Bus, options: FoxgloveOptions) -> Result<FoxgloveLive, 
         let s = shared.clone();
         subscriptions.push(
             bus.subscribe::<Message>(None, move |r| match r {
-                Ok(m @ Message::Geo(_)) => {
-                    let by = match &m {
-                        Message::Geo(g) => g.vehicle.clone(),
-                        _ => return,
-                    };
-                    s.on_fix(&by, Stream::Geo, &m);
-                }
+                Ok(Message::Geo(g)) => s.on_fix(&g.vehicle, Stream::Geo, &g),
                 Ok(_) => Shared::count(&s.counters.bad_payloads),
                 Err(e) => bad(&s, &e),
             })
@@ -394,10 +384,9 @@ pub async fn start(bus: &Bus, options: FoxgloveOptions) -> Result<FoxgloveLive, 
                     Some((v, Topic::TargetFix)) => v,
                     _ => return Shared::count(&s.counters.bad_payloads),
                 };
+                // decode_message validates what it decodes.
                 match decode_message(&sample.payload().to_bytes()) {
-                    Ok(m @ Message::Geo(_)) if m.validate().is_ok() => {
-                        s.on_fix(&by, Stream::TargetFix, &m)
-                    }
+                    Ok(Message::Geo(g)) => s.on_fix(&by, Stream::TargetFix, &g),
                     _ => Shared::count(&s.counters.bad_payloads),
                 }
             })
