@@ -96,7 +96,6 @@ fn quaternion(row: &Value) -> nalgebra::UnitQuaternion<f64> {
 }
 
 #[test]
-#[ignore = "with [ros2] enabled, serve stops answering status after the replayed flight (without it the same flight converges and answers); run with --ignored"]
 fn ros2_and_foxglove_see_what_status_says_after_a_flight() {
     let Some(python) = python(&workspace()) else {
         eprintln!("SKIPPED: no .venv with eclipse-zenoh, rosbags, xxhash and websockets");

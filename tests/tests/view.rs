@@ -447,13 +447,11 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         let row = rows.iter().find(|r| r["id"] == g).unwrap();
         assert_eq!(row["state"], "target", "{row}");
     }
-    for r in rows.iter().filter(|r| r["tracking"] == "lost") {
-        assert!(
-            r["current_target"]
-                .as_str()
-                .is_some_and(|t| GROUND.contains(&t)),
-            "only the ground units went away: {r}"
-        );
+    // The replay has ended: every target has gone quiet, which the rows say apart from
+    // their (converged) state.
+    for u in UAVS {
+        let row = rows.iter().find(|r| r["id"] == u).unwrap();
+        assert_eq!(row["tracking"], "lost", "{row}");
     }
 
     // The history kept server-side: σ shrank over the flight.
