@@ -71,6 +71,8 @@ pub struct Summary {
     pub estimate_deg: [f64; 3],
     /// Angle of the rotation between estimate and truth, degrees.
     pub error_deg: f64,
+    /// The estimate's 1σ [yaw, pitch, roll], degrees.
+    pub sigma_deg: [f64; 3],
     /// Whether yaw and pitch σ reached the convergence threshold.
     pub converged: bool,
 }
@@ -436,19 +438,21 @@ async fn fly(
     let mut summary = Vec::new();
     for uav in uavs {
         let truth_deg = truth.get(uav).copied().unwrap_or([f64::NAN; 3]);
-        let (estimate_deg, error, converged) = match by_vehicle.get(uav) {
+        let (estimate_deg, sigma_deg, error, converged) = match by_vehicle.get(uav) {
             Some(c) => (
                 [c.yaw_rad, c.pitch_rad, c.roll_rad].map(f64::to_degrees),
+                c.sigma_rad.map(f64::to_degrees),
                 error_deg(c, truth_deg),
                 c.converged,
             ),
-            None => ([f64::NAN; 3], f64::NAN, false),
+            None => ([f64::NAN; 3], [f64::NAN; 3], f64::NAN, false),
         };
         summary.push(Summary {
             vehicle: uav.to_string(),
             truth_deg,
             estimate_deg,
             error_deg: error,
+            sigma_deg,
             converged,
         });
     }
