@@ -18,7 +18,9 @@ def main(path):
                 stages.append((m.group(1), int(m.group(2))))
             m = re.match(r"\s+Running (?:unittests )?(\S+) \(target/\S+/deps/([^)]+)\)", line)
             if m:
-                current = m.group(1)
+                # `unittests src/lib.rs` says nothing alone: the deps name carries the crate.
+                crate = m.group(2).rsplit("-", 1)[0]
+                current = f"{crate}: {m.group(1)}"
                 continue
             m = re.match(r"\s*Doc-tests (\S+)", line)
             if m:
