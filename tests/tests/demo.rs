@@ -103,8 +103,10 @@ fn demo_calibrates_every_uav_of_the_swarm() {
 /// 0.0503° even offline, from every frame of the log (`calibrate --vehicle uav-25`), a
 /// hair above the 0.05° bar, so the live calibration may end either side of it. Such a
 /// UAV must say it is not converged and be within 10 % of the bar; at most one may be.
-/// Three-quarter speed keeps a debug build of simulator, transports and 100 calibrators
-/// inside real time on CI's two cores; the estimate depends on the data, not the speed.
+/// A debug build of 100 calibrators on CI's two cores cannot keep up with even
+/// three-quarter speed: the flight waits for them (the demo's backpressure) instead of
+/// overflowing their buffers, so every frame reaches them and the estimate depends on the
+/// data, not the machine (a 120 s flight takes ~290 s here).
 #[test]
 fn a_generated_hundred_uav_swarm_converges() {
     let _alone = exclusive();

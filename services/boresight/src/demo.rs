@@ -301,11 +301,20 @@ async fn fly(
             })
             .await?
     };
+    let progress = Arc::new(Progress::default());
     let mut statuses = {
-        let live = live.clone();
+        let (live, progress) = (live.clone(), progress.clone());
         monitor
             .subscribe_every::<Status>(move |s| {
                 if let (Ok(s), Ok(mut l)) = (s, live.lock()) {
+                    let taken = |s: &Status| s.own_messages + s.lost_own_samples;
+                    let before = l.statuses.get(&s.vehicle).map_or(0, taken);
+                    let now = taken(&s);
+                    if now >= before {
+                        progress.taken.fetch_add(now - before, Ordering::Relaxed);
+                    } else {
+                        progress.taken.fetch_sub(before - now, Ordering::Relaxed);
+                    }
                     l.statuses.insert(s.vehicle.clone(), s);
                 }
             })
@@ -323,7 +332,6 @@ async fn fly(
         shutdown_rx,
     ));
 
-    let progress = Arc::new(Progress::default());
     let stop = Arc::new(AtomicBool::new(false));
     let flight_s = stream.duration_ns() as f64 * 1e-9;
     let flyer = {
@@ -474,6 +482,8 @@ struct Progress {
     flown_ns: AtomicU64,
     /// How far behind real time (× speed) the flight is, ns.
     lag_ns: AtomicU64,
+    /// Own messages the calibrators have taken or counted lost, by their statuses.
+    taken: AtomicU64,
 }
 
 struct Flown {
@@ -489,6 +499,12 @@ struct Flown {
 
 /// The most simulated time one batch of the live flight covers, ns.
 const MAX_STEP_NS: u64 = 1_000_000_000;
+
+/// The most flight the calibrators may be behind before the flight waits for them, ns.
+const MAX_BACKLOG_NS: u64 = 1_000_000_000;
+
+/// The longest the flight waits for them at once.
+const MAX_PAUSE: Duration = Duration::from_secs(10);
 
 /// Streams the flight into the transports in real time (scaled by `speed`): the UAVs'
 /// own streams on the iceoryx2 fleet services, everyone else's GNSS on zenoh.
@@ -515,16 +531,40 @@ fn fly_live(
     let start_ns = stream.start_ns();
     let period = Duration::from_millis(10);
     let started = Instant::now();
+    // Backpressure: the calibrators' fleet buffers hold ~2.5 s of batches, and what
+    // overflows is lost to the calibration. While they are more than MAX_BACKLOG_NS of
+    // flight behind (by their statuses, themselves up to a tick old), the flight waits
+    // for them and its clock stands still. A wait longer than MAX_PAUSE goes on anyway.
+    let mut paused = Duration::ZERO;
+    let mut pause_began: Option<Instant> = None;
+    let mut marks: std::collections::VecDeque<(u64, u64)> = std::collections::VecDeque::new();
     let mut batch = Vec::new();
     let mut messages = 0u64;
     let mut own_messages = 0u64;
     let mut flown_to_ns = start_ns;
     while !stream.is_done() && !stop.load(Ordering::Relaxed) {
+        let taken = progress.taken.load(Ordering::Relaxed);
+        while marks.front().is_some_and(|&(sent, _)| sent <= taken) {
+            marks.pop_front();
+        }
+        let backlog_ns = marks
+            .front()
+            .map_or(0, |&(_, at_ns)| flown_to_ns.saturating_sub(at_ns));
+        let waited = pause_began.map_or(Duration::ZERO, |at| at.elapsed());
+        if backlog_ns > MAX_BACKLOG_NS && waited < MAX_PAUSE {
+            pause_began.get_or_insert_with(Instant::now);
+            std::thread::sleep(period);
+            continue;
+        }
+        if let Some(at) = pause_began.take() {
+            paused += at.elapsed();
+        }
+        let elapsed = started.elapsed().saturating_sub(paused);
         // Behind real time (a machine too busy for this speed), the flight falls further
         // behind instead of catching up in ever larger batches: one batch holds at most
         // MAX_STEP_NS of the swarm's messages. (Uncapped, a soak at 20× on a loaded
         // machine built batches of minutes of flight and grew to 3 GB.)
-        let due_ns = (start_ns + (started.elapsed().as_secs_f64() * speed * 1e9) as u64)
+        let due_ns = (start_ns + (elapsed.as_secs_f64() * speed * 1e9) as u64)
             .min(flown_to_ns.saturating_add(MAX_STEP_NS));
         flown_to_ns = due_ns;
         batch.clear();
@@ -545,13 +585,13 @@ fn fly_live(
             }
         }
         fleet.flush()?;
+        marks.push_back((own_messages, flown_to_ns));
         messages += batch.len() as u64;
         let flown_ns = due_ns.saturating_sub(start_ns);
         progress.flown_ns.store(flown_ns, Ordering::Relaxed);
         // Behind real time by however long simulating and sending this batch took
         // beyond the period.
-        let behind = started
-            .elapsed()
+        let behind = elapsed
             .as_secs_f64()
             .mul_add(speed * 1e9, -(flown_ns as f64));
         progress
