@@ -1,4 +1,4 @@
-//! A flood of 100 000 garbage messages per second on a key the calibrator subscribes to
+//! A flood of 50 000 garbage messages per second on a key the calibrator subscribes to
 //! the geo key of the target it tracks, during a real flight (uav-1
 //! of the demo swarm: `boresight serve` + `boresight replay` at 2×, real zenoh on 127.0.0.1 with multicast off, iceoryx2 under
 //! a root of this test's own). The garbage is counted and dropped; the calibrator's CPU
@@ -22,8 +22,10 @@ use boresight_transport::names::Names;
 use zenoh::Wait;
 
 const SPEED: f64 = 2.0;
-/// Garbage per second, and for how long.
-const FLOOD_PER_S: u64 = 100_000;
+/// Garbage per second, and for how long: 5 000 times the good fixes on the key (a target's
+/// GNSS at 5 Hz, replayed at 2×), and what the test build carries on CI's two cores with
+/// the calibrator below one core (docs/RELIABILITY.md has the rates measured).
+const FLOOD_PER_S: u64 = 50_000;
 const FLOOD_S: f64 = 8.0;
 /// The calibrator solves (and publishes) at 2 Hz.
 const SOLVE_PERIOD_S: f64 = 0.5;

@@ -411,19 +411,23 @@ impl Fleet {
                 None => true,
                 Some(last) => {
                     let period_ns = u64::try_from(limits.history_period.as_nanos()).unwrap_or(0);
-                    // A stamp that went back (a restarted replay) starts a new series.
+                    // A stamp that went back replaces the points after it (below).
                     sample.stamp_ns < last.stamp_ns
                         || sample.stamp_ns - last.stamp_ns >= period_ns
                         || sample.state != last.state
                 }
             };
         if due {
-            if entry
+            // The history stays in stamp order: a stamp that went back drops the points
+            // newer than it. A restarted replay drops them all; an estimator that moves
+            // from its warm-up set to its gated set (whose newest frame can be a little
+            // older) drops only the last few.
+            while entry
                 .history
                 .back()
                 .is_some_and(|last| sample.stamp_ns < last.stamp_ns)
             {
-                entry.history.clear();
+                entry.history.pop_back();
             }
             if entry.history.len() >= limits.history_len {
                 entry.history.pop_front();
@@ -952,5 +956,27 @@ mod tests {
         empty.observations_used = 0;
         f.on_calibration(empty, 0);
         assert_eq!(f.history(&id("uav-2")).unwrap().len(), 0);
+    }
+
+    #[test]
+    fn a_stamp_a_little_back_drops_only_the_newer_points() {
+        let mut f = Fleet::new(Limits::default());
+        let mut c = cal("uav-1", 10, 0.5, false);
+        for k in 0..5u64 {
+            c.stamp_ns = 10_000_000_000 + k * 1_000_000_000;
+            f.on_calibration(c.clone(), 0);
+        }
+        assert_eq!(f.history(&id("uav-1")).unwrap().len(), 5);
+        // The gated set's newest frame is 1.5 s older than the warm-up set's: the two
+        // points after it go, the three before stay.
+        c.stamp_ns = 12_500_000_000;
+        c.converged = true;
+        f.on_calibration(c.clone(), 0);
+        let h = f.history(&id("uav-1")).unwrap();
+        let stamps: Vec<u64> = h.iter().map(|p| p.stamp_ns).collect();
+        assert_eq!(
+            stamps,
+            [10_000_000_000, 11_000_000_000, 12_000_000_000, 12_500_000_000]
+        );
     }
 }
