@@ -42,14 +42,16 @@ pub fn bin(name: &str) -> PathBuf {
             }
         }
         let status = cargo
+            // The whole workspace with its tests, as the README's test command builds it:
+            // the same selection and features resolve to the same units, so this build is
+            // a no-op after that one. `-p boresight -p swarm-sim` would unify features
+            // over two packages only and build every dependency a second time.
             .args([
                 "build",
                 "--quiet",
+                "--workspace",
                 "--bins",
-                "-p",
-                "boresight",
-                "-p",
-                "swarm-sim",
+                "--tests",
                 "--features",
                 "boresight/demo",
             ])
