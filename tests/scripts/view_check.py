@@ -96,17 +96,38 @@ def watch(args):
             "[p.dataset.panel, p.dataset.axis, p.getAttribute('d').split('L').length])"
         )
         out["plot_title"] = page.inner_text("#plot-title")
+        out["plot_time_ticks"] = page.evaluate(
+            "() => [...document.querySelectorAll('#plot text.plot-tick')].map(t => t.textContent)"
+        )
+        out["plot_converge_lines"] = page.evaluate(
+            "() => [...document.querySelectorAll('#plot line.converge-line')].map(l => "
+            "Number(l.dataset.sigmaDeg))"
+        )
+        out["plot_panel_labels"] = page.evaluate(
+            "() => [...document.querySelectorAll('#plot text[data-panel]')].map(t => t.textContent)"
+        )
         time.sleep(0.5)
         out["map_drawn"] = int(page.get_attribute("#map", "data-drawn") or 0)
         out["scale_bar_m"] = float(page.get_attribute("#map", "data-scale-bar-m") or 0)
+        out["map_trails"] = int(page.get_attribute("#map", "data-trails") or 0)
         out["aggregates_text"] = page.inner_text("#aggregates")
+        out["flight_text"] = page.inner_text("#agg-flight")
         out["connection"] = page.inner_text("#conn")
-        # The filter box narrows the table.
+        # The filter box narrows the table; the map keeps every vehicle and its scale,
+        # also while the filter is half typed.
+        page.fill("#filter", args.filter[:1])
+        time.sleep(0.3)
+        out["map_drawn_partial_filter"] = int(page.get_attribute("#map", "data-drawn") or 0)
         page.fill("#filter", args.filter)
         time.sleep(0.3)
         out["filtered_visible"] = [
             r["id"] for r in page.evaluate(READ_TABLE) if not r["hidden"]
         ]
+        out["map_drawn_filtered"] = int(page.get_attribute("#map", "data-drawn") or 0)
+        out["map_matching_filtered"] = int(page.get_attribute("#map", "data-matching") or 0)
+        out["scale_bar_m_filtered"] = float(
+            page.get_attribute("#map", "data-scale-bar-m") or 0
+        )
         page.fill("#filter", "")
         # Sorting by σ yaw, descending (two clicks).
         page.click('#fleet th[data-key="sigma_yaw_deg"]')

@@ -287,6 +287,56 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         series.iter().all(|s| s[2].as_u64().unwrap() >= 5),
         "{series:?}"
     );
+    // Each angle is plotted as its offset from its latest value (sub-0.1° changes show),
+    // over a labelled time axis, with the convergence line at the calibrators' σ.
+    let labels: Vec<&str> = watched["plot_panel_labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    assert!(
+        labels.iter().any(|l| l.contains("latest")),
+        "{labels:?}"
+    );
+    let ticks: Vec<f64> = watched["plot_time_ticks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            let t = t.as_str().unwrap();
+            t.strip_suffix(" s").and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("tick {t:?}"))
+        })
+        .collect();
+    assert!(
+        ticks.len() >= 3 && ticks.windows(2).all(|w| w[1] > w[0]) && ticks[0] == 0.0,
+        "{ticks:?}"
+    );
+    let converge: Vec<f64> = watched["plot_converge_lines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    // The calibrators' default `[online] converge_sigma_rad`, as the view was configured.
+    let default_converge_deg = boresight_engine::online::OnlineConfig::default()
+        .converge_sigma_rad
+        .to_degrees();
+    assert!(
+        converge.len() == 1 && (converge[0] - default_converge_deg).abs() < 1e-9,
+        "{converge:?}"
+    );
+    // Trails: every UAV has moved on the map.
+    assert!(watched["map_trails"].as_u64().unwrap() >= 6, "{watched}");
+    // The flight's elapsed time, m:ss: the page read it after every UAV converged, past
+    // ten seconds of flight.
+    let flight = watched["flight_text"].as_str().unwrap();
+    let flight_s = flight
+        .strip_prefix("flight ")
+        .and_then(|t| t.split_once(':'))
+        .and_then(|(m, s)| Some(m.parse::<u64>().ok()? * 60 + s.parse::<u64>().ok()?))
+        .unwrap_or_else(|| panic!("{flight:?}"));
+    assert!(flight_s >= 10, "{flight}");
     // Filter (on "ugv-1": the ground unit and the UAVs that tracked it) and sort.
     let mut expected: Vec<&str> = watched["table"]
         .as_array()
@@ -302,6 +352,14 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         .filter_map(|r| r["id"].as_str())
         .collect();
     expected.sort();
+    // The filter narrows the table and dims the map, neither emptying nor rescaling it
+    // (the bar is 1, 2 or 5 × 10ⁿ m: a neighbouring step is within 2.5×, as vehicles move).
+    let drawn = watched["map_drawn"].as_u64().unwrap();
+    assert_eq!(watched["map_drawn_partial_filter"].as_u64(), Some(drawn));
+    assert_eq!(watched["map_drawn_filtered"].as_u64(), Some(drawn));
+    let bar_ratio = watched["scale_bar_m_filtered"].as_f64().unwrap()
+        / watched["scale_bar_m"].as_f64().unwrap();
+    assert!((0.4..=2.5).contains(&bar_ratio), "{watched}");
     let mut filtered: Vec<&str> = watched["filtered_visible"]
         .as_array()
         .unwrap()
@@ -311,6 +369,11 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
     filtered.sort();
     assert!(expected.len() >= 2, "{expected:?}");
     assert_eq!(filtered, expected);
+    assert_eq!(
+        watched["map_matching_filtered"].as_u64(),
+        Some(filtered.len() as u64),
+        "{watched}"
+    );
     let by_sigma: Vec<f64> = watched["sorted_by_sigma_yaw_desc"]
         .as_array()
         .unwrap()

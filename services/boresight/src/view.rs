@@ -61,7 +61,10 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
     let options = ViewOptions {
         listen: args.listen,
         limits: Limits::default(),
-        server: ServerOptions::default(),
+        server: ServerOptions {
+            converge_sigma_rad: config.online().converge_sigma_rad,
+            ..ServerOptions::default()
+        },
     };
     let foxglove = args.foxglove.or(config.view.foxglove_listen);
     crate::runtime()?.block_on(async {

@@ -29,6 +29,26 @@ const view = {
 };
 window.boresightView = view;
 
+// A short trail per vehicle: its last positions, one per half metre moved at least.
+const TRAIL_LEN = 40;
+function recordTrail(e) {
+  const p = e.row.position;
+  if (!p) return;
+  const t = e.trail || (e.trail = []);
+  const last = t[t.length - 1];
+  if (last && Math.hypot(p.east_m - last.east_m, p.north_m - last.north_m) < 0.5) return;
+  t.push({ east_m: p.east_m, north_m: p.north_m });
+  if (t.length > TRAIL_LEN) t.shift();
+}
+
+// Seconds as m:ss (h:mm:ss past an hour).
+function clock(s) {
+  if (s === null || s === undefined || !isFinite(s)) return "–";
+  const t = Math.floor(s), h = Math.floor(t / 3600), m = Math.floor(t / 60) % 60, sec = t % 60;
+  const pad = n => String(n).padStart(2, "0");
+  return h > 0 ? `${h}:${pad(m)}:${pad(sec)}` : `${m}:${pad(sec)}`;
+}
+
 const fmt = (v, digits) => (v === null || v === undefined || !isFinite(v)) ? "–" : v.toFixed(digits);
 
 function sortValue(r, key) {
@@ -115,6 +135,7 @@ function upsert(r) {
     view.orderDirty = true;
   }
   e.row = r;
+  recordTrail(e);
   if (e.tr.dataset.state !== r.state) e.tr.dataset.state = r.state;
   if (e.tr.dataset.tracking !== r.tracking) e.tr.dataset.tracking = r.tracking;
   e.tr.classList.toggle("dead", r.alive === false);
@@ -171,6 +192,7 @@ function renderAggregates(a) {
   document.getElementById("agg-targets").textContent = a.targets;
   document.getElementById("agg-lost").textContent = a.target_lost;
   document.getElementById("agg-alive").textContent = a.alive;
+  setCell(document.getElementById("agg-flight"), "flight " + clock(a.flight_s));
   const box = document.getElementById("agg-states");
   for (const s of STATES) {
     let chip = box.querySelector(`[data-state="${s}"]`);
@@ -278,7 +300,9 @@ function drawMap() {
   const a = view.aggregates;
   const c = a && a.centroid;
   if (!c) { g.fillStyle = "#888"; g.fillText("no positions yet", 10, 20); return; }
-  const placed = [...view.rows.values()].filter(e => e.row.position && !e.tr.hidden);
+  // Every vehicle is placed and scales the map; the filter dims the ones it hides, so
+  // typing in it never empties the map or rescales it.
+  const placed = [...view.rows.values()].filter(e => e.row.position);
   let half = 100;
   for (const e of placed) {
     const p = e.row.position;
@@ -289,9 +313,25 @@ function drawMap() {
   const X = e => w / 2 + (e - c.east_m) * scale;
   const Y = n => h / 2 - (n - c.north_m) * scale;
   const byId = new Map(placed.map(e => [e.row.id, e.row]));
+  // short trails, the newest segment giving the heading
+  let trails = 0;
+  g.lineWidth = 1.5;
+  for (const e of placed) {
+    const t = e.trail;
+    if (!t || t.length < 2) continue;
+    trails++;
+    g.strokeStyle = COLOUR[e.row.state];
+    g.globalAlpha = e.tr.hidden ? 0.08 : 0.35;
+    g.beginPath();
+    t.forEach((p, i) => (i ? g.lineTo : g.moveTo).call(g, X(p.east_m), Y(p.north_m)));
+    g.lineTo(X(e.row.position.east_m), Y(e.row.position.north_m));
+    g.stroke();
+  }
+  g.globalAlpha = 1;
   // lines of sight: each UAV to the target it tracks
   g.lineWidth = 1;
   for (const e of placed) {
+    if (e.tr.hidden) continue;
     const r = e.row, t = r.current_target && (byId.get(r.current_target) || (view.rows.get(r.current_target) || {}).row);
     if (!t || !t.position) continue;
     g.strokeStyle = COLOUR[r.state];
@@ -303,7 +343,7 @@ function drawMap() {
   // target fixes (MAVLink bridges' located objects)
   for (const e of placed) {
     const f = e.row.target_fix;
-    if (!f) continue;
+    if (!f || e.tr.hidden) continue;
     g.strokeStyle = COLOUR[e.row.state];
     const x = X(f.east_m), y = Y(f.north_m);
     g.beginPath(); g.moveTo(x - 4, y - 4); g.lineTo(x + 4, y + 4); g.moveTo(x - 4, y + 4); g.lineTo(x + 4, y - 4); g.stroke();
@@ -312,14 +352,16 @@ function drawMap() {
   g.font = "11px system-ui, sans-serif";
   for (const e of placed) {
     const r = e.row, x = X(r.position.east_m), y = Y(r.position.north_m);
+    g.globalAlpha = e.tr.hidden ? 0.25 : 1;
     g.fillStyle = COLOUR[r.state];
     g.strokeStyle = r.id === view.selected ? "#000" : "#fff";
     g.lineWidth = r.id === view.selected ? 2.5 : 1;
     g.beginPath();
     if (r.state === "target") g.rect(x - 5, y - 5, 10, 10); else g.arc(x, y, 5, 0, 2 * Math.PI);
     if (r.alive === false) { g.strokeStyle = COLOUR[r.state]; g.stroke(); } else { g.fill(); g.stroke(); }
-    if (labels) { g.fillStyle = "#1d2430"; g.fillText(r.id, x + 7, y - 6); }
+    if (labels && !e.tr.hidden) { g.fillStyle = "#1d2430"; g.fillText(r.id, x + 7, y - 6); }
   }
+  g.globalAlpha = 1;
   // scale bar and north
   const bar = niceLength(w / 5 / scale);
   const bx = 12, by = h - 14;
@@ -329,6 +371,8 @@ function drawMap() {
   g.fillText(bar >= 1000 ? (bar / 1000) + " km" : bar + " m", bx + 4, by - 6);
   g.fillText("N ↑", w - 30, 16);
   canvas.dataset.drawn = String(placed.length);
+  canvas.dataset.matching = String(placed.filter(e => !e.tr.hidden).length);
+  canvas.dataset.trails = String(trails);
   canvas.dataset.scaleBarM = String(bar);
 }
 window.addEventListener("resize", () => { view.mapDirty = true; });
@@ -364,57 +408,101 @@ function el(name, attrs, text) {
   return n;
 }
 
+// A step of 1, 2 or 5 times a power of ten, near `span / n`.
+function niceStep(span, n) {
+  const raw = span / n, p = Math.pow(10, Math.floor(Math.log10(raw)));
+  for (const k of [1, 2, 5]) if (k * p >= raw) return k * p;
+  return 10 * p;
+}
+
+// A tick's text with as many decimals as its step needs, and never "-0".
+function tickText(v, step) {
+  const dec = Math.max(0, Math.min(6, Math.ceil(-Math.log10(step))));
+  const t = (Math.abs(v) < step * 1e-6 ? 0 : v).toFixed(dec);
+  return /^-0\.?0*$/.test(t) ? t.slice(1) : t;
+}
+
 function drawHistory(h) {
   const title = document.getElementById("plot-title");
   title.innerHTML = "";
   title.append("history of " + h.id + " ");
   const sub = document.createElement("span");
   sub.className = "sub";
-  sub.textContent = h.points.length + " points (yaw blue, pitch red, roll green)";
+  const pts = h.points;
+  const last = pts[pts.length - 1];
+  sub.textContent = pts.length + " points (yaw blue, pitch red, roll green)"
+    + (last ? "; latest " + ["yaw", "pitch", "roll"].map((a, k) => a + " " + last.estimate_deg[k].toFixed(4) + "°").join(", ") : "");
   title.appendChild(sub);
   while (plot.firstChild) plot.removeChild(plot.firstChild);
-  const W = 640, H = 480, L = 62, R = 10;
-  const pts = h.points;
+  const W = 640, H = 480, L = 70, R = 10;
   if (pts.length === 0) { plot.appendChild(el("text", { x: 20, y: 30, class: "plot-label" }, "no calibration yet")); return; }
   const t0 = pts[0].stamp_ns;
   const ts = pts.map(p => (p.stamp_ns - t0) / 1e9);
   const tMax = Math.max(1, ts[ts.length - 1]);
   const X = t => L + (W - L - R) * t / tMax;
+  const converge = h.converge_sigma_deg;
+  // Each angle as its offset from its latest value: changes of a thousandth of a degree
+  // show, whatever the angles' sizes.
   const panels = [
-    { top: 12, bottom: 222, label: "estimate °", get: (p, k) => p.estimate_deg[k], log: false },
-    { top: 258, bottom: 452, label: "1σ ° (log)", get: (p, k) => p.sigma_deg[k], log: true },
+    { name: "estimate", top: 12, bottom: 218, label: "estimate − latest, °", get: (p, k) => p.estimate_deg[k] - last.estimate_deg[k], log: false },
+    { name: "sigma", top: 250, bottom: 448, label: "1σ, ° (log)", get: (p, k) => p.sigma_deg[k], log: true },
   ];
+  const tStep = niceStep(tMax, 5);
   for (const pn of panels) {
     let lo = Infinity, hi = -Infinity;
+    const value = (p, k) => { const v = pn.get(p, k); return pn.log ? Math.log10(Math.max(v, 1e-6)) : v; };
     for (const p of pts) for (let k = 0; k < 3; k++) {
-      let v = pn.get(p, k);
-      if (pn.log) v = Math.log10(Math.max(v, 1e-6));
+      const v = value(p, k);
       if (isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
     }
     if (!isFinite(lo)) continue;
-    if (hi - lo < 1e-3) { lo -= 0.5e-3; hi += 0.5e-3; }
+    const line = pn.log && converge > 0 ? Math.log10(converge) : null;
+    if (line !== null) { lo = Math.min(lo, line); hi = Math.max(hi, line); }
+    if (hi - lo < 1e-4) { lo -= 0.5e-4; hi += 0.5e-4; }
     const pad = (hi - lo) * 0.05; lo -= pad; hi += pad;
     const Y = v => pn.bottom - (pn.bottom - pn.top) * (v - lo) / (hi - lo);
     plot.appendChild(el("line", { x1: L, y1: pn.bottom, x2: W - R, y2: pn.bottom, class: "plot-axis" }));
     plot.appendChild(el("line", { x1: L, y1: pn.top, x2: L, y2: pn.bottom, class: "plot-axis" }));
-    for (let i = 0; i <= 4; i++) {
-      const v = lo + (hi - lo) * i / 4, y = Y(v);
-      plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "plot-grid" }));
-      const shown = pn.log ? Math.pow(10, v).toPrecision(2) : v.toFixed(3);
-      plot.appendChild(el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "plot-label" }, shown));
+    for (let t = 0; t <= tMax + 1e-9; t += tStep) {
+      plot.appendChild(el("line", { x1: X(t), y1: pn.top, x2: X(t), y2: pn.bottom, class: "plot-grid" }));
+      if (pn.name === "sigma") {
+        plot.appendChild(el("text", { x: X(t), y: pn.bottom + 13, "text-anchor": "middle", class: "plot-label plot-tick", "data-t-s": String(t) }, tickText(t, tStep) + " s"));
+      }
     }
-    plot.appendChild(el("text", { x: L + 4, y: pn.top + 10, class: "plot-label" }, pn.label));
+    if (pn.log) {
+      // Decades, and the 2 and 5 between them when the range is short.
+      const decades = hi - lo;
+      for (let d = Math.floor(lo); d <= Math.ceil(hi); d++) for (const m of decades < 2 ? [1, 2, 5] : [1]) {
+        const v = d + Math.log10(m);
+        if (v < lo || v > hi) continue;
+        const y = Y(v);
+        plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "plot-grid" }));
+        plot.appendChild(el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "plot-label" }, String(Number(Math.pow(10, v).toPrecision(1)))));
+      }
+    } else {
+      const step = niceStep(hi - lo, 4);
+      for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
+        const y = Y(v);
+        plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "plot-grid" }));
+        plot.appendChild(el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "plot-label" }, tickText(v, step)));
+      }
+    }
+    plot.appendChild(el("text", { x: L + 4, y: pn.top + 10, class: "plot-label", "data-panel": pn.name }, pn.label));
+    if (line !== null) {
+      const y = Y(line);
+      plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "converge-line", "data-sigma-deg": String(converge) }));
+      plot.appendChild(el("text", { x: W - R - 4, y: y - 4, "text-anchor": "end", class: "plot-label" }, "converged: yaw and pitch ≤ " + converge.toPrecision(2) + "°"));
+    }
     ["yaw", "pitch", "roll"].forEach((axis, k) => {
       let d = "";
       pts.forEach((p, i) => {
-        let v = pn.get(p, k);
-        if (pn.log) v = Math.log10(Math.max(v, 1e-6));
+        const v = value(p, k);
         if (!isFinite(v)) return;
         d += (d ? "L" : "M") + X(ts[i]).toFixed(1) + "," + Y(v).toFixed(1);
       });
-      if (d) plot.appendChild(el("path", { d, class: "series " + axis, "data-axis": axis, "data-panel": pn.log ? "sigma" : "estimate" }));
+      if (d) plot.appendChild(el("path", { d, class: "series " + axis, "data-axis": axis, "data-panel": pn.name }));
     });
   }
-  plot.appendChild(el("text", { x: W - R, y: H - 6, "text-anchor": "end", class: "plot-label" },
-    "s since first point (" + tMax.toFixed(0) + " s)"));
+  plot.appendChild(el("text", { x: L, y: H - 2, class: "plot-label" },
+    "GNSS time since the first point (" + tMax.toFixed(0) + " s)"));
 }

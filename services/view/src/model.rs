@@ -292,6 +292,9 @@ pub struct Aggregates {
     pub bad_payloads: u64,
     /// Vehicles ignored because the model was full.
     pub refused_vehicles: u64,
+    /// GNSS time from the oldest stamp seen to the newest, s: the flight's elapsed time
+    /// (`None` before the first).
+    pub flight_s: Option<f64>,
 }
 
 /// What changed since an earlier moment.
@@ -321,6 +324,9 @@ pub struct Fleet {
     removals: VecDeque<(u64, VehicleId)>,
     bad_payloads: u64,
     refused_vehicles: u64,
+    /// The oldest and newest GNSS stamps seen (own fixes and calibrations), ns: the
+    /// flight's elapsed time.
+    stamps_ns: Option<(u64, u64)>,
 }
 
 /// Wall clock, ms since the Unix epoch (0 if the clock is before it).
@@ -345,7 +351,19 @@ impl Fleet {
             removals: VecDeque::new(),
             bad_payloads: 0,
             refused_vehicles: 0,
+            stamps_ns: None,
         }
+    }
+
+    /// Widens the span of stamps seen by `stamp_ns` (0: none).
+    fn saw_stamp(&mut self, stamp_ns: u64) {
+        if stamp_ns == 0 {
+            return;
+        }
+        self.stamps_ns = Some(match self.stamps_ns {
+            None => (stamp_ns, stamp_ns),
+            Some((first, newest)) => (first.min(stamp_ns), newest.max(stamp_ns)),
+        });
     }
 
     /// Vehicles known.
@@ -384,6 +402,11 @@ impl Fleet {
     /// A calibration arrived (already checked against its key) at model time `now_ns`.
     pub fn on_calibration(&mut self, calibration: Calibration, now_ns: u64) {
         let limits = self.limits;
+        if self.vehicles.contains_key(&calibration.vehicle)
+            || self.vehicles.len() < self.limits.max_vehicles
+        {
+            self.saw_stamp(calibration.stamp_ns);
+        }
         let Some(entry) = self.touch(&calibration.vehicle.clone(), now_ns) else {
             return;
         };
@@ -464,6 +487,7 @@ impl Fleet {
             return;
         }
         let position = self.local(geo);
+        self.saw_stamp(geo.stamp_ns);
         if let Some(entry) = self.touch(&geo.vehicle, now_ns) {
             entry.position = Some(position);
         }
@@ -651,6 +675,9 @@ impl Fleet {
                 .map(|a| [a.lat_rad.to_degrees(), a.lon_rad.to_degrees(), a.alt_m]),
             bad_payloads: self.bad_payloads,
             refused_vehicles: self.refused_vehicles,
+            flight_s: self
+                .stamps_ns
+                .map(|(first, newest)| (newest - first) as f64 * 1e-9),
         }
     }
 
@@ -956,6 +983,28 @@ mod tests {
         empty.observations_used = 0;
         f.on_calibration(empty, 0);
         assert_eq!(f.history(&id("uav-2")).unwrap().len(), 0);
+    }
+
+    #[test]
+    fn the_flight_time_spans_the_stamps_seen() {
+        let mut f = Fleet::new(Limits::default());
+        assert_eq!(f.aggregates().flight_s, None);
+        let mut c = cal("uav-1", 100, 0.5, false);
+        f.on_calibration(c.clone(), 0);
+        assert_eq!(f.aggregates().flight_s, Some(0.0));
+        c.stamp_ns += 2_500_000_000;
+        f.on_calibration(c.clone(), 0);
+        // An older stamp (another vehicle's late estimate) widens the span backwards.
+        let mut g = cal("uav-2", 99, 0.5, false);
+        g.stamp_ns -= 500_000_000;
+        f.on_calibration(g, 0);
+        let flight_s = f.aggregates().flight_s.unwrap();
+        assert!((flight_s - 4.0).abs() < 1e-9, "{flight_s}");
+        // A calibration published before its first frame carries no stamp.
+        let mut empty = cal("uav-3", 0, 5.0, false);
+        empty.observations_used = 0;
+        f.on_calibration(empty, 0);
+        assert!((f.aggregates().flight_s.unwrap() - 4.0).abs() < 1e-9);
     }
 
     #[test]

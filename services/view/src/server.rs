@@ -4,7 +4,7 @@
 //! |---|---|
 //! | `/` , `/app.js`, `/style.css` | the page (embedded in the binary, nothing fetched) |
 //! | `/api/fleet` | every vehicle's [`Row`](crate::model::Row) and the aggregates, JSON |
-//! | `/api/vehicle/<id>/history` | one vehicle's estimate and σ over time, JSON |
+//! | `/api/vehicle/<id>/history` | one vehicle's estimate and σ over time, and the σ its calibrator calls converged, JSON |
 //! | `/api/stream` | server-sent events: `fleet` events, each a [`Delta`](crate::model::Delta) (the first one full, then only the rows that changed), at the tick rate while anything changes and at least every 2 s |
 //!
 //! Bad input gets a status code and a JSON error, never a crash: an id that is not a
@@ -38,6 +38,10 @@ pub struct ServerOptions {
     pub tick: Duration,
     /// Live streams at most at once.
     pub max_streams: usize,
+    /// The 1σ a calibrator calls converged at (yaw and pitch), rad: the history plot's
+    /// convergence line. The calibrators' `[online] converge_sigma_rad` of the same
+    /// configuration.
+    pub converge_sigma_rad: f64,
 }
 
 impl Default for ServerOptions {
@@ -45,6 +49,7 @@ impl Default for ServerOptions {
         Self {
             tick: Duration::from_millis(250),
             max_streams: 64,
+            converge_sigma_rad: boresight_engine::online::OnlineConfig::default().converge_sigma_rad,
         }
     }
 }
@@ -197,8 +202,12 @@ async fn history(State(state): State<AppState>, Path(id): Path<String>) -> Respo
     let points = lock(&state.fleet).history(&vehicle);
     match points {
         Some(points) => no_store(
-            axum::Json(serde_json::json!({ "id": vehicle.as_str(), "points": points }))
-                .into_response(),
+            axum::Json(serde_json::json!({
+                "id": vehicle.as_str(),
+                "converge_sigma_deg": state.options.converge_sigma_rad.to_degrees(),
+                "points": points,
+            }))
+            .into_response(),
         ),
         None => json_error(StatusCode::NOT_FOUND, format!("no vehicle {vehicle}")),
     }
