@@ -295,17 +295,16 @@ fn the_web_view_shows_a_flying_swarm_converge_in_chromium() {
         .iter()
         .filter_map(Value::as_str)
         .collect();
-    assert!(
-        labels.iter().any(|l| l.contains("latest")),
-        "{labels:?}"
-    );
+    assert!(labels.iter().any(|l| l.contains("latest")), "{labels:?}");
     let ticks: Vec<f64> = watched["plot_time_ticks"]
         .as_array()
         .unwrap()
         .iter()
         .map(|t| {
             let t = t.as_str().unwrap();
-            t.strip_suffix(" s").and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("tick {t:?}"))
+            t.strip_suffix(" s")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("tick {t:?}"))
         })
         .collect();
     assert!(

@@ -451,7 +451,10 @@ function drawHistory(h) {
   for (const pn of panels) {
     let lo = Infinity, hi = -Infinity;
     const value = (p, k) => { const v = pn.get(p, k); return pn.log ? Math.log10(Math.max(v, 1e-6)) : v; };
-    for (const p of pts) for (let k = 0; k < 3; k++) {
+    // The estimate's range is its newer half's, so that the settled estimate's small
+    // changes fill the panel; the warm-up's larger offsets are drawn clipped at its edge.
+    const from = pn.log ? 0 : Math.min(Math.floor(pts.length / 2), Math.max(0, pts.length - 5));
+    for (const p of pts.slice(from)) for (let k = 0; k < 3; k++) {
       const v = value(p, k);
       if (isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
     }
@@ -460,7 +463,8 @@ function drawHistory(h) {
     if (line !== null) { lo = Math.min(lo, line); hi = Math.max(hi, line); }
     if (hi - lo < 1e-4) { lo -= 0.5e-4; hi += 0.5e-4; }
     const pad = (hi - lo) * 0.05; lo -= pad; hi += pad;
-    const Y = v => pn.bottom - (pn.bottom - pn.top) * (v - lo) / (hi - lo);
+    const Y = v => pn.bottom - (pn.bottom - pn.top) * (Math.min(hi, Math.max(lo, v)) - lo) / (hi - lo);
+    const clipped = pts.some(p => [0, 1, 2].some(k => { const v = value(p, k); return v < lo || v > hi; }));
     plot.appendChild(el("line", { x1: L, y1: pn.bottom, x2: W - R, y2: pn.bottom, class: "plot-axis" }));
     plot.appendChild(el("line", { x1: L, y1: pn.top, x2: L, y2: pn.bottom, class: "plot-axis" }));
     for (let t = 0; t <= tMax + 1e-9; t += tStep) {
@@ -480,14 +484,15 @@ function drawHistory(h) {
         plot.appendChild(el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "plot-label" }, String(Number(Math.pow(10, v).toPrecision(1)))));
       }
     } else {
-      const step = niceStep(hi - lo, 4);
+      const step = niceStep(hi - lo, 5);
       for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
         const y = Y(v);
         plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "plot-grid" }));
         plot.appendChild(el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "plot-label" }, tickText(v, step)));
       }
     }
-    plot.appendChild(el("text", { x: L + 4, y: pn.top + 10, class: "plot-label", "data-panel": pn.name }, pn.label));
+    plot.appendChild(el("text", { x: L + 4, y: pn.top + 10, class: "plot-label", "data-panel": pn.name },
+      pn.label + (clipped ? " (earlier points clipped at the edge)" : "")));
     if (line !== null) {
       const y = Y(line);
       plot.appendChild(el("line", { x1: L, y1: y, x2: W - R, y2: y, class: "converge-line", "data-sigma-deg": String(converge) }));

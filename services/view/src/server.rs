@@ -49,7 +49,8 @@ impl Default for ServerOptions {
         Self {
             tick: Duration::from_millis(250),
             max_streams: 64,
-            converge_sigma_rad: boresight_engine::online::OnlineConfig::default().converge_sigma_rad,
+            converge_sigma_rad: boresight_engine::online::OnlineConfig::default()
+                .converge_sigma_rad,
         }
     }
 }
@@ -332,6 +333,7 @@ mod tests {
             ServerOptions {
                 tick: Duration::from_millis(50),
                 max_streams: 1,
+                converge_sigma_rad: 0.03f64.to_radians(),
             },
             rx,
         ));
@@ -343,11 +345,16 @@ mod tests {
         let fleet_json = get(addr, "/api/fleet").await;
         assert!(fleet_json.contains("\"id\":\"ugv-1\""), "{fleet_json}");
         assert!(fleet_json.contains("\"target\":1"), "{fleet_json}");
-        assert!(
-            get(addr, "/api/vehicle/ugv-1/history")
-                .await
-                .contains("\"points\":[]")
-        );
+        let history = get(addr, "/api/vehicle/ugv-1/history").await;
+        assert!(history.contains("\"points\":[]"), "{history}");
+        // The options' convergence σ, in degrees (0.03° → 0.03 up to rounding).
+        let converge: f64 = history
+            .split("\"converge_sigma_deg\":")
+            .nth(1)
+            .and_then(|t| t.split([',', '}']).next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{history}"));
+        assert!((converge - 0.03).abs() < 1e-12, "{history}");
         assert!(
             get(addr, "/api/vehicle/ghost/history")
                 .await
