@@ -211,7 +211,8 @@ fn a_dataflash_flight_reads_like_its_jsonl_twin_and_calibrates_alike() {
     }
     assert!(worst < angle_tol, "joint angles off by {worst} rad");
     // Positions: Lat/Lng are 1e-7° integers (≤ 5e-8° rounding); Alt an f32 of AMSL metres
-    // (ulp 6e-5 m at 700 m) through the same undulation both ways.
+    // (ulp 6e-5 m at 700 m), written with the EGM96 series' undulation and read back
+    // through the reader's gridded geoid, which the series holds to MAX_ERROR_M.
     let twin_geo = by_stamp(&sim.messages, &vehicle, |m| match m {
         Message::Geo(g) => Some([g.lat_deg, g.lon_deg, g.alt_m]),
         _ => None,
@@ -227,7 +228,10 @@ fn a_dataflash_flight_reads_like_its_jsonl_twin_and_calibrates_alike() {
             (w[0] - g[0]).abs() < 6e-8 && (w[1] - g[1]).abs() < 6e-8,
             "{w:?} {g:?}"
         );
-        assert!((w[2] - g[2]).abs() < 2e-4, "{w:?} {g:?}");
+        assert!(
+            (w[2] - g[2]).abs() < 2e-4 + boresight_inputs::geoid::MAX_ERROR_M,
+            "{w:?} {g:?}"
+        );
     }
 
     // Calibrate both: the .bin's attitude, geo and gimbal, everything else from the twin.

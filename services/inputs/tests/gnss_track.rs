@@ -214,11 +214,12 @@ fn check_against_twin(geo: &[Geo], stamp_tol_ns: u64, deg_tol: f64) {
         } else {
             // EGM96 at the fix against EGM96 at the origin, where the writer took it:
             // the geoid's slope over the track (a reader that ignored the geoid would be
-            // N ≈ −31 m off).
+            // N ≈ −31 m off), and the reader's gridded geoid against the series.
             let slope = (egm96_undulation_m(t.lat_deg, t.lon_deg) - n0).abs();
             worst_egm = worst_egm.max(slope);
             assert!(
-                (g.alt_m - t.alt_m).abs() <= slope + rounding,
+                (g.alt_m - t.alt_m).abs()
+                    <= slope + rounding + boresight_inputs::geoid::MAX_ERROR_M,
                 "{i}: {} vs {}",
                 g.alt_m,
                 t.alt_m
