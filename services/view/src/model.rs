@@ -402,11 +402,7 @@ impl Fleet {
     /// A calibration arrived (already checked against its key) at model time `now_ns`.
     pub fn on_calibration(&mut self, calibration: Calibration, now_ns: u64) {
         let limits = self.limits;
-        if self.vehicles.contains_key(&calibration.vehicle)
-            || self.vehicles.len() < self.limits.max_vehicles
-        {
-            self.saw_stamp(calibration.stamp_ns);
-        }
+        let stamp_ns = calibration.stamp_ns;
         let Some(entry) = self.touch(&calibration.vehicle.clone(), now_ns) else {
             return;
         };
@@ -458,6 +454,7 @@ impl Fleet {
             entry.history.push_back(sample);
         }
         entry.calibration = Some(calibration);
+        self.saw_stamp(stamp_ns);
     }
 
     /// A calibrator's status arrived.
@@ -487,9 +484,9 @@ impl Fleet {
             return;
         }
         let position = self.local(geo);
-        self.saw_stamp(geo.stamp_ns);
         if let Some(entry) = self.touch(&geo.vehicle, now_ns) {
             entry.position = Some(position);
+            self.saw_stamp(geo.stamp_ns);
         }
     }
 
