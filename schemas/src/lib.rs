@@ -25,7 +25,7 @@ pub mod validate;
 pub mod wire;
 
 pub use calibration::{Calibration, StateWriteError, StateWriteErrorKind, Status, TargetCount};
-pub use gimbal::{GimbalKind, YawFrame};
+pub use gimbal::{GimbalKind, GimbalYaw, YawFrame, device_flags};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};
 pub use point::{PointReply, PointRequest};

@@ -24,6 +24,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use boresight_inputs::horizon::References;
 use boresight_inputs::merge::{DEFAULT_WINDOW_NS, Merge};
 use boresight_inputs::source::{Bad, Record, Summary};
 use boresight_schemas::jsonl::{LogReader, MAX_LINE_BYTES};
@@ -498,6 +499,7 @@ impl Inputs {
         }
         let mut bad = BadRecords::default();
         let mut messages = 0u64;
+        let mut references = References::new(&config.vehicles)?;
         let many = sources.len() > 8;
         let late = std::thread::scope(|scope| {
             // Each source is read on a thread of its own, in batches; the merge and the
@@ -508,7 +510,7 @@ impl Inputs {
                 .collect();
             let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
             for (i, record) in &mut merge {
-                match record {
+                references.push(record, &mut |record| match record {
                     Record::Message(m) => {
                         messages += 1;
                         sink(&m);
@@ -518,7 +520,9 @@ impl Inputs {
                             bad.add(input, &b);
                         }
                     }
-                }
+                    // `references` turns every sample into its reference vehicle's gimbal.
+                    Record::Horizon(_) => {}
+                });
             }
             merge.late()
         });
@@ -540,6 +544,7 @@ impl Inputs {
                 report.push(format!("{path}: clock: {clock}"));
             }
         }
+        report.extend(references.report());
         if late > 0 {
             report.push(format!(
                 "{late} messages came more than {} s out of stamp order in their file and were \

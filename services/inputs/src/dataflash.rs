@@ -1327,10 +1327,7 @@ impl<R: Read> Iterator for DataFlashReader<R> {
     fn next(&mut self) -> Option<Record> {
         loop {
             if let Some(record) = self.out.pop_front() {
-                match &record {
-                    Record::Message(m) => self.summary.count_message(m),
-                    Record::Bad(b) => self.summary.count_bad(b),
-                }
+                self.summary.count(&record);
                 return Some(record);
             }
             if self.done {
@@ -1448,7 +1445,7 @@ mod tests {
             .iter()
             .filter_map(|r| match r {
                 Record::Message(m) => Some(m),
-                Record::Bad(_) => None,
+                _ => None,
             })
             .collect()
     }
@@ -1458,7 +1455,7 @@ mod tests {
             .iter()
             .filter_map(|r| match r {
                 Record::Bad(b) => Some(b.reason),
-                Record::Message(_) => None,
+                _ => None,
             })
             .collect()
     }

@@ -333,6 +333,7 @@ mod tests {
                 match r {
                     Record::Message(m) => assert!(m.validate().is_ok(), "{m:?}"),
                     Record::Bad(b) => assert!(b.offset as usize <= bytes.len(), "{b:?}"),
+                    Record::Horizon(h) => panic!("a GNSS track has no gimbal: {h:?}"),
                 }
             }
         }

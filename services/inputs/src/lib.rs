@@ -15,6 +15,7 @@
 
 pub mod clock;
 pub mod geoid;
+pub mod horizon;
 pub mod merge;
 pub mod source;
 pub mod vehicle;

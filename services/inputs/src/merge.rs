@@ -122,21 +122,22 @@ impl<I: Iterator<Item = Record>> Iterator for Reorder<I> {
             }
             match self.inner.next() {
                 None => self.done = true,
-                Some(Record::Message(m)) => {
-                    let stamp_ns = m.stamp_ns();
+                Some(record) => {
+                    let Some(stamp_ns) = record.stamp_ns() else {
+                        return Some(record);
+                    };
                     if stamp_ns < self.released_ns {
                         self.late += 1;
-                        return Some(Record::Message(m));
+                        return Some(record);
                     }
                     self.newest_ns = self.newest_ns.max(stamp_ns);
                     self.seq += 1;
                     self.held.push(Reverse(Held {
                         stamp_ns,
                         seq: self.seq,
-                        record: Record::Message(m),
+                        record,
                     }));
                 }
-                Some(bad) => return Some(bad),
             }
         }
     }
@@ -180,13 +181,13 @@ impl<I: Iterator<Item = Record>> Merge<I> {
     /// `pending`.
     fn advance(&mut self, i: usize) {
         for record in self.inputs[i].by_ref() {
-            match record {
-                Record::Message(m) => {
-                    self.order.push(Reverse((m.stamp_ns(), i)));
-                    self.heads[i] = Some(Record::Message(m));
+            match record.stamp_ns() {
+                Some(stamp_ns) => {
+                    self.order.push(Reverse((stamp_ns, i)));
+                    self.heads[i] = Some(record);
                     return;
                 }
-                bad => self.pending.push_back((i, bad)),
+                None => self.pending.push_back((i, record)),
             }
         }
     }
@@ -241,7 +242,7 @@ mod tests {
         records
             .filter_map(|(i, r)| match r {
                 Record::Message(m) => Some((i, m.stamp_ns())),
-                Record::Bad(_) => None,
+                _ => None,
             })
             .collect()
     }

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use boresight_schemas::Message;
+use boresight_schemas::{Gimbal, GimbalYaw, Message};
 
 /// The formats this crate reads (the caller's `--format` names, and what detection finds).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -71,8 +71,34 @@ pub struct Bad {
 pub enum Record {
     /// A usable message, its stamp in GNSS time.
     Message(Message),
+    /// A horizon-stabilised gimbal's sample, for [`crate::horizon::References`].
+    Horizon(HorizonSample),
     /// A record that was skipped.
     Bad(Bad),
+}
+
+impl Record {
+    /// GNSS time of a message or sample; `None` for a bad record.
+    pub fn stamp_ns(&self) -> Option<u64> {
+        match self {
+            Record::Message(m) => Some(m.stamp_ns()),
+            Record::Horizon(h) => Some(h.gimbal.stamp_ns),
+            Record::Bad(_) => None,
+        }
+    }
+}
+
+/// One sample of a horizon-stabilised gimbal (docs/MAVLINK.md, "Gimbal kinds"): the
+/// 3-2-1 angles of `R_cam_G`, where G is level with the carrying vehicle's heading or
+/// with north as `yaw` says. `gimbal.vehicle` is the vehicle that carries the gimbal:
+/// the sample becomes its reference vehicle's `gimbal` only together with that vehicle's
+/// attitude, position, lever arm, camera and tracks, which may come from other files.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HorizonSample {
+    /// The carrying vehicle, the stamp (GNSS time) and the angles of `R_cam_G`.
+    pub gimbal: Gimbal,
+    /// The frame the yaw is measured in.
+    pub yaw: GimbalYaw,
 }
 
 /// What a reader tells once it has finished (or stopped early).
@@ -98,6 +124,15 @@ impl Summary {
     /// Counts one handed-over message.
     pub fn count_message(&mut self, message: &Message) {
         *self.messages.entry(message.kind().as_str()).or_default() += 1;
+    }
+
+    /// Counts one record: a horizon-stabilised gimbal's sample as a `gimbal`.
+    pub fn count(&mut self, record: &Record) {
+        match record {
+            Record::Message(m) => self.count_message(m),
+            Record::Horizon(_) => *self.messages.entry("gimbal").or_default() += 1,
+            Record::Bad(b) => self.count_bad(b),
+        }
     }
 
     /// Counts one bad record.

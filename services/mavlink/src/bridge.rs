@@ -7,20 +7,18 @@ use std::collections::BTreeMap;
 
 use boresight_engine::geodesy::Geodetic;
 use boresight_engine::rotation::Euler321;
-use boresight_schemas::{Attitude, Geo, Gimbal, Message, Track, VehicleId};
+use boresight_schemas::{Attitude, Geo, Gimbal, GimbalYaw, Message, Track, VehicleId};
 use mavlink::Message as _;
 use mavlink::dialects::common::{
     ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, CAMERA_TRACKING_IMAGE_STATUS_DATA,
     CameraTrackingStatusFlags, FOLLOW_TARGET_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
-    GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, GimbalDeviceFlags, MavMessage, TIMESYNC_DATA,
+    GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, MavMessage, TIMESYNC_DATA,
 };
 use nalgebra::{Rotation3, Vector3};
 
 use crate::angles::{QuaternionError, euler_of};
 use crate::clock::{ClockMap, ClockSource};
-use crate::config::{
-    AttitudeSource, BridgeConfig, ConfigError, GimbalKind, SystemConfig, YawFrame,
-};
+use crate::config::{AttitudeSource, BridgeConfig, ConfigError, GimbalKind, SystemConfig};
 use crate::datum::{Datum, DatumSource};
 
 /// What the bridge did with its input, for the operator and the tests.
@@ -59,19 +57,12 @@ impl BridgeStats {
     }
 }
 
-/// The resolved yaw frame of a horizon-stabilised gimbal.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ResolvedYaw {
-    Vehicle,
-    Earth,
-}
-
 /// Run-time state of one configured horizon-stabilised gimbal.
 #[derive(Clone, Debug)]
 struct ReferenceFrame {
     gimbal_index: usize,
     vehicle: VehicleId,
-    yaw: Option<ResolvedYaw>,
+    yaw: Option<GimbalYaw>,
 }
 
 /// Run-time state of one configured system.
@@ -114,15 +105,8 @@ impl Bridge {
             for (gimbal_index, gimbal) in system.gimbals.iter().enumerate() {
                 if let Some(vehicle) = gimbal.reference_vehicle(&system.vehicle)? {
                     let yaw = match &gimbal.kind {
-                        GimbalKind::HorizonStabilised {
-                            yaw_frame: YawFrame::Vehicle,
-                            ..
-                        } => Some(ResolvedYaw::Vehicle),
-                        GimbalKind::HorizonStabilised {
-                            yaw_frame: YawFrame::Earth,
-                            ..
-                        } => Some(ResolvedYaw::Earth),
-                        _ => None,
+                        GimbalKind::HorizonStabilised { yaw_frame, .. } => yaw_frame.forced(),
+                        GimbalKind::JointAngles => None,
                     };
                     state.references.push(ReferenceFrame {
                         gimbal_index,
@@ -179,7 +163,7 @@ impl Bridge {
             .flat_map(|s| &s.references)
             .find(|r| &r.vehicle == reference)
             .and_then(|r| r.yaw)
-            .map(|y| y == ResolvedYaw::Earth)
+            .map(|y| y == GimbalYaw::Earth)
     }
 
     /// Builds a TIMESYNC request to send to the vehicles now (`now_ns`, receiver UTC). Their
@@ -493,15 +477,15 @@ impl Bridge {
         // A horizon-stabilised gimbal's reference frame, sampled at the vehicle's attitude
         // times so the engine interpolates it like any attitude: level, with the vehicle's
         // heading (vehicle-frame yaw) or north (earth-frame yaw).
-        let references: Vec<(VehicleId, Option<ResolvedYaw>)> = state
+        let references: Vec<(VehicleId, Option<GimbalYaw>)> = state
             .references
             .iter()
             .map(|r| (r.vehicle.clone(), r.yaw))
             .collect();
         for (vehicle, yaw) in references {
             let yaw_rad = match yaw {
-                Some(ResolvedYaw::Vehicle) => euler.yaw_rad,
-                Some(ResolvedYaw::Earth) => 0.0,
+                Some(GimbalYaw::Vehicle) => euler.yaw_rad,
+                Some(GimbalYaw::Earth) => 0.0,
                 None => {
                     self.stats.drop("reference_yaw_frame_unknown");
                     continue;
@@ -672,11 +656,7 @@ impl Bridge {
         match kind {
             GimbalKind::JointAngles => self.emit(Message::Gimbal(gimbal(vehicle)), out),
             GimbalKind::HorizonStabilised { yaw_frame, .. } => {
-                let resolved = match yaw_frame {
-                    YawFrame::Vehicle => ResolvedYaw::Vehicle,
-                    YawFrame::Earth => ResolvedYaw::Earth,
-                    YawFrame::FromFlags => yaw_from_flags(d.flags),
-                };
+                let resolved = yaw_frame.resolve(d.flags.bits());
                 let Some(state) = self.systems.get_mut(&sys) else {
                     return;
                 };
@@ -839,20 +819,6 @@ fn quaternion_reason(kind: &str, e: QuaternionError) -> String {
     match e {
         QuaternionError::NonFinite => format!("invalid_{kind}:non_finite"),
         QuaternionError::NotUnit(_) => format!("invalid_{kind}:quaternion_not_unit"),
-    }
-}
-
-/// The yaw frame from the flags, as the message definition says: the explicit frame
-/// flags if set, else (older devices) YAW_LOCK = earth frame, no lock = vehicle frame.
-fn yaw_from_flags(flags: GimbalDeviceFlags) -> ResolvedYaw {
-    if flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) {
-        ResolvedYaw::Earth
-    } else if flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME) {
-        ResolvedYaw::Vehicle
-    } else if flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_LOCK) {
-        ResolvedYaw::Earth
-    } else {
-        ResolvedYaw::Vehicle
     }
 }
 

@@ -294,10 +294,7 @@ impl<R: BufRead> Iterator for GpxReader<R> {
             };
             self.buf = buf;
             if let Some(record) = record {
-                match &record {
-                    Record::Message(m) => self.state.summary.count_message(m),
-                    Record::Bad(b) => self.state.summary.count_bad(b),
-                }
+                self.state.summary.count(&record);
                 return Some(record);
             }
         }

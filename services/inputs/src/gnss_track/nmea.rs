@@ -706,7 +706,7 @@ mod tests {
             .iter()
             .map(|r| match r {
                 Record::Bad(b) => b.reason,
-                Record::Message(_) => "geo",
+                _ => "geo",
             })
             .collect()
     }
@@ -862,7 +862,7 @@ mod tests {
             .iter()
             .map(|r| match r {
                 Record::Bad(b) => b.line.unwrap(),
-                Record::Message(_) => 0,
+                _ => 0,
             })
             .collect();
         assert_eq!(lines[0], 2);

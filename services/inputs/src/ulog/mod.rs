@@ -23,6 +23,7 @@
 //! | `vehicle_global_position.eph`/`epv` | `geo.h_acc_m`/`v_acc_m` | as is |
 //! | `vehicle_global_position.vel_n`/`vel_e`/`vel_d` where logged | `geo.vel_ned_mps` | as is |
 //! | `gimbal_device_attitude_status.q`, instance `gimbal_instance` | `gimbal` | [`vehicle::joint_gimbal_angles`] for a `joint_angles` gimbal |
+//! | the same with `device_flags`, a `horizon_stabilised` gimbal | the reference vehicle's `gimbal` | a [`HorizonSample`] (the same angles, the yaw frame by [`YawFrame::resolve`]) for [`crate::horizon::References`] |
 //! | `vehicle_gps_position` or `sensor_gps` `time_utc_usec` against `timestamp`, instance `gps_instance` | the clock | [`clock::utc_to_gnss_ns`] into a [`BootClock`] |
 //!
 //! A sample's time is its `timestamp_sample` where the topic has one, else its
@@ -30,8 +31,7 @@
 //! [`ReadOptions::clock_offset_ns`] when given. A `vehicle_global_position` sample whose
 //! `lat_lon_valid` or `alt_valid` is false is refused (`geo_not_valid`), a gimbal sample
 //! with a fault in `failure_flags` (the bridge's `GIMBAL_FAULT_BITS`) too
-//! (`gimbal_failure`). A `horizon_stabilised` gimbal is not yet read from files (its yaw
-//! frame and reference stream need the bridge's state machine): opening says so.
+//! (`gimbal_failure`).
 //!
 //! The clock needs the GPS topic before the first sample it maps, so [`open`] makes a
 //! first pass over the file decoding only the GPS topic (its knots are kept once per
@@ -84,8 +84,8 @@ use boresight_schemas::{Attitude, Geo, Gimbal, Message, VehicleId};
 
 use crate::clock::{self, BootClock};
 use crate::geoid::GeoidGrid;
-use crate::source::{Bad, OpenError, Record, Summary};
-use crate::vehicle::{self, GimbalKind, ReadOptions};
+use crate::source::{Bad, HorizonSample, OpenError, Record, Summary};
+use crate::vehicle::{self, GimbalKind, ReadOptions, YawFrame};
 use wire::{Field, Formats, LayoutError, Next, Prim, Stream};
 
 pub use wire::MAGIC;
@@ -140,6 +140,8 @@ struct State {
     path: PathBuf,
     vehicle: VehicleId,
     gimbal_instance: u8,
+    /// The yaw setting of a horizon-stabilised gimbal; `None` for joint angles.
+    horizon: Option<YawFrame>,
     formats: Formats,
     /// By `msg_id` (at most 65 536 entries).
     subs: Vec<Option<Box<Sub>>>,
@@ -204,6 +206,7 @@ struct GimbalLayout {
     stamp: StampLayout,
     q: Field,
     failure_flags: Option<Field>,
+    device_flags: Option<Field>,
 }
 
 #[derive(Debug)]
@@ -492,20 +495,12 @@ impl<R: Read> UlogReader<R> {
 
         // The gimbal: its kind must be configured when the log has it.
         let gimbal_instance = settings.gimbal_instance;
+        let mut horizon = None;
         if scan.has(GIMBAL, gimbal_instance) {
-            match settings.gimbal_kind(path, vehicle)? {
-                GimbalKind::JointAngles => {}
-                GimbalKind::HorizonStabilised { .. } => {
-                    return Err(OpenError::Settings {
-                        path: path.to_path_buf(),
-                        why: format!(
-                            "{vehicle}'s gimbal is configured horizon_stabilised, which is not yet read \
-                             from files (its yaw frame and reference stream are the MAVLink bridge's): \
-                             use `gimbal = {{ type = \"joint_angles\" }}` if the pod logs joint angles, \
-                             or run the MAVLink bridge on the live or replayed stream"
-                        ),
-                    });
-                }
+            if let GimbalKind::HorizonStabilised { yaw_frame, .. } =
+                settings.gimbal_kind(path, vehicle)?
+            {
+                horizon = Some(*yaw_frame);
             }
         } else {
             let others = scan.instances(GIMBAL);
@@ -547,6 +542,7 @@ impl<R: Read> UlogReader<R> {
                 path: path.to_path_buf(),
                 vehicle: vehicle.clone(),
                 gimbal_instance,
+                horizon,
                 formats: Formats::default(),
                 subs: Vec::new(),
                 clock,
@@ -621,9 +617,9 @@ impl<R: Read> Iterator for UlogReader<R> {
                 self.stream.set_appended(offsets);
             }
             match record {
-                Some(Ok(message)) => {
-                    self.state.summary.count_message(&message);
-                    return Some(Record::Message(message));
+                Some(Ok(record)) => {
+                    self.state.summary.count(&record);
+                    return Some(record);
                 }
                 Some(Err(bad)) => {
                     self.state.summary.count_bad(&bad);
@@ -635,7 +631,7 @@ impl<R: Read> Iterator for UlogReader<R> {
     }
 }
 
-type Mapped = Option<Result<Message, Bad>>;
+type Mapped = Option<Result<Record, Bad>>;
 
 fn bad(offset: u64, reason: &'static str, detail: String) -> Bad {
     Bad {
@@ -712,10 +708,20 @@ impl State {
                 }))
             }),
             GIMBAL if multi_id == self.gimbal_instance => stamp_layout(f, name).and_then(|stamp| {
+                let device_flags = optional(f, name, "device_flags");
+                if self.horizon == Some(YawFrame::FromFlags) && device_flags.is_none() {
+                    return Err(format!(
+                        "{name} has no device_flags, which say the yaw frame of a gimbal with \
+                         yaw_frame = \"from_flags\": set yaw_frame = \"vehicle\" or \"earth\" in \
+                         [vehicles.{}] gimbal",
+                        self.vehicle
+                    ));
+                }
                 Ok(Role::Gimbal(GimbalLayout {
                     stamp,
                     q: quaternion(f, name)?,
                     failure_flags: optional(f, name, "failure_flags"),
+                    device_flags,
                 }))
             }),
             _ => Ok(Role::Ignored),
@@ -836,6 +842,7 @@ impl State {
             )
         };
         let vehicle = self.vehicle.clone();
+        let mut horizon = None;
         let message = match &sub.role {
             Role::Ignored => return None,
             Role::Attitude(l) => {
@@ -878,6 +885,10 @@ impl State {
                     Ok(s) => s,
                     Err(b) => return Some(Err(b)),
                 };
+                if let Some(frame) = self.horizon {
+                    let flags = l.device_flags.and_then(|f| f.u64_at(data, 0)).unwrap_or(0);
+                    horizon = Some(frame.resolve(u16::try_from(flags).unwrap_or(0)));
+                }
                 match vehicle::joint_gimbal_angles(q) {
                     Ok([yaw_rad, pitch_rad, roll_rad]) => Message::Gimbal(Gimbal {
                         vehicle,
@@ -935,7 +946,12 @@ impl State {
             }
         };
         Some(match message.validate() {
-            Ok(()) => Ok(message),
+            Ok(()) => Ok(match (horizon, message) {
+                (Some(yaw), Message::Gimbal(gimbal)) => {
+                    Record::Horizon(HorizonSample { gimbal, yaw })
+                }
+                (_, message) => Record::Message(message),
+            }),
             Err(e) => Err(bad(offset, "invalid", format!("{}: {e}", sub.name))),
         })
     }

@@ -173,7 +173,7 @@ fn messages(records: &[Record]) -> Vec<&Message> {
         .iter()
         .filter_map(|r| match r {
             Record::Message(m) => Some(m),
-            Record::Bad(_) => None,
+            _ => None,
         })
         .collect()
 }
@@ -183,7 +183,7 @@ fn bads(records: &[Record]) -> Vec<&Bad> {
         .iter()
         .filter_map(|r| match r {
             Record::Bad(b) => Some(b),
-            Record::Message(_) => None,
+            _ => None,
         })
         .collect()
 }
@@ -288,16 +288,10 @@ fn no_gps_time_is_no_clock_and_names_what_is_logged() {
 }
 
 #[test]
-fn a_gimbal_needs_its_kind_and_horizon_stabilised_is_refused_for_now() {
+fn a_gimbal_needs_its_kind() {
     let err = read(&full_log(), &options(None)).unwrap_err();
     assert!(matches!(err, OpenError::Settings { .. }));
     assert!(err.to_string().contains("[vehicles.uav-1]"), "{err}");
-    let horizon = GimbalKind::HorizonStabilised {
-        yaw_frame: YawFrame::FromFlags,
-        reference_vehicle: None,
-    };
-    let err = read(&full_log(), &options(Some(horizon))).unwrap_err();
-    assert!(err.to_string().contains("not yet read from files"), "{err}");
     // Another instance configured: no gimbal stream, the kind not needed, a note says why.
     let mut o = options(None);
     o.settings.gimbal_instance = 1;
@@ -307,6 +301,83 @@ fn a_gimbal_needs_its_kind_and_horizon_stabilised_is_refused_for_now() {
             .notes
             .iter()
             .any(|n| n.contains("only as instance(s) [0]")),
+        "{:?}",
+        summary.notes
+    );
+}
+
+/// A horizon-stabilised gimbal's samples are handed on with the yaw frame its
+/// `device_flags` say (or the configured one), the angles those of a joint-angle gimbal.
+#[test]
+fn a_horizon_stabilised_gimbal_gives_samples_with_their_yaw_frame() {
+    use boresight_schemas::GimbalYaw;
+    let mut w = W::new();
+    w.format(ATT_DEF)
+        .format(GPS_DEF)
+        .format(GIM_DEF)
+        .add(0, 0, "vehicle_attitude")
+        .add(0, 1, "sensor_gps")
+        .add(0, 4, "gimbal_device_attitude_status");
+    // 30° about z, then the flags: earth frame, vehicle frame, the lock alone, none.
+    let (s, c) = (15f32.to_radians().sin(), 15f32.to_radians().cos());
+    let q = [c, 0.0, 0.0, s];
+    for (k, flags) in [64u16, 32, 16, 0].into_iter().enumerate() {
+        let t = 1_000_000 + k as u64 * 1_000_000;
+        w.data(1, &gps(t, 0));
+        w.data(0, &attitude(t + 100, LEVEL));
+        w.data(
+            4,
+            &P::default().u64(t + 300).u16(flags).u16(0).q(q).u32(0).0,
+        );
+    }
+    let frames = |yaw_frame| {
+        let kind = GimbalKind::HorizonStabilised {
+            yaw_frame,
+            reference_vehicle: None,
+        };
+        let (records, summary) = read(&w.0, &options(Some(kind))).unwrap();
+        assert_eq!(summary.messages.get("gimbal"), Some(&4), "{summary:?}");
+        records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Horizon(h) => {
+                    assert_eq!(h.gimbal.vehicle.as_str(), "uav-1");
+                    // q rotates camera vectors into G: the camera is 30° right of G's x.
+                    assert!((h.gimbal.yaw_rad - 30f64.to_radians()).abs() < 1e-6);
+                    Some(h.yaw)
+                }
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    use GimbalYaw::{Earth, Vehicle};
+    assert_eq!(
+        frames(YawFrame::FromFlags),
+        [Earth, Vehicle, Earth, Vehicle]
+    );
+    assert_eq!(frames(YawFrame::Vehicle), [Vehicle; 4]);
+    assert_eq!(frames(YawFrame::Earth), [Earth; 4]);
+
+    // Without device_flags, `from_flags` cannot be read: said, and the gimbal not used.
+    let mut w = W::new();
+    w.format(ATT_DEF)
+        .format(GPS_DEF)
+        .format("gimbal_device_attitude_status:uint64_t timestamp;float[4] q;")
+        .add(0, 1, "sensor_gps")
+        .add(0, 4, "gimbal_device_attitude_status")
+        .data(1, &gps(1_000_000, 0))
+        .data(4, &P::default().u64(1_000_300).q(q).0);
+    let kind = GimbalKind::HorizonStabilised {
+        yaw_frame: YawFrame::FromFlags,
+        reference_vehicle: None,
+    };
+    let (records, summary) = read(&w.0, &options(Some(kind))).unwrap();
+    assert!(!records.iter().any(|r| matches!(r, Record::Horizon(_))));
+    assert!(
+        summary
+            .notes
+            .iter()
+            .any(|n| n.contains("has no device_flags")),
         "{:?}",
         summary.notes
     );
