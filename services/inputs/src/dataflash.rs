@@ -46,12 +46,17 @@
 //! | `ATT` Roll, Pitch, Yaw (deg) | `attitude` (rad, yaw wrapped to (−π, π]) |
 //! | `POS` Lat, Lng (deg), Alt (m AMSL) | `geo` (ellipsoidal height through EGM96) |
 //! | `GPS` (instance `gps_instance`), only when the file has no `POS` | `geo`, `h_acc_m`/`v_acc_m` from `GPA` of the same instance and `TimeUS` |
-//! | `MNT` (instance `gimbal_instance`) Roll, Pitch, YawE (deg) | `gimbal`: `R_cam_pod = R_cam_ned · R_body_nedᵀ`, `ATT` slerped at the `MNT` stamp |
+//! | `MNT` (instance `gimbal_instance`) Roll, Pitch, YawE (deg), a `joint_angles` gimbal | `gimbal`: `R_cam_pod = R_cam_ned · R_body_nedᵀ`, `ATT` slerped at the `MNT` stamp |
+//! | `MNT` YawB, Pitch, Roll, a `horizon_stabilised` gimbal with `yaw_frame = "vehicle"` | the reference vehicle's `gimbal` (a [`HorizonSample`]: `R_cam_G`, G level + the heading) |
+//! | `MNT` YawE, Pitch, Roll, `yaw_frame = "earth"` | the same, G level + north |
 //! | `GPS` GWk, GMS against TimeUS | the clock ([`BootClock`]) |
 //!
 //! The joint-angle recovery assumes what ArduPilot itself assumes when it composes `MNT`
 //! for a gimbal that reports joint angles: the pod base aligned with the body, so that
-//! `R_cam_ned = R_cam_pod · R_body_ned`. Only `joint_angles` gimbals are read this round.
+//! `R_cam_ned = R_cam_pod · R_body_ned`. A horizon-stabilised gimbal needs no recovery:
+//! `MNT`'s angles are already against its frame G, so its samples go to
+//! [`crate::horizon::References`] as they are. `MNT` carries no device flags, so its yaw
+//! frame must be configured (`vehicle` or `earth`): `from_flags` is refused at opening.
 //!
 //! # Clock
 //!
@@ -99,12 +104,12 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use boresight_engine::rotation::{from_euler_321, to_euler_321, wrap_pi};
-use boresight_schemas::{Attitude, Geo, Gimbal, Message, VehicleId};
+use boresight_schemas::{Attitude, Geo, Gimbal, GimbalYaw, Message, VehicleId};
 use nalgebra::UnitQuaternion;
 
 use crate::clock::{BootClock, gps_week_to_gnss_ns};
 use crate::geoid::GeoidGrid;
-use crate::source::{Bad, OpenError, Record, Summary};
+use crate::source::{Bad, HorizonSample, OpenError, Record, Summary};
 use crate::vehicle::{GimbalKind, ReadOptions};
 
 /// The two bytes every message starts with.
@@ -241,7 +246,7 @@ impl Role {
                 b"TimeUS", b"I", b"Status", b"GWk", b"GMS", b"Lat", b"Lng", b"Alt",
             ],
             Self::Gpa(_) => &[b"TimeUS", b"I", b"HAcc", b"VAcc"],
-            Self::Mnt => &[b"TimeUS", b"I", b"Roll", b"Pitch", b"YawE"],
+            Self::Mnt => &[b"TimeUS", b"I", b"Roll", b"Pitch", b"YawE", b"YawB"],
             Self::Other => &[],
         }
     }
@@ -709,6 +714,7 @@ enum Extracted {
         instance: i128,
         t: Option<u64>,
         values: Option<[f64; 3]>,
+        yaw_b: Option<f64>,
     },
 }
 
@@ -794,6 +800,8 @@ pub struct DataFlashReader<R> {
     clock: BootClock,
     use_pos: bool,
     read_gimbal: bool,
+    /// The yaw frame of a horizon-stabilised gimbal; `None` for joint angles.
+    horizon: Option<GimbalYaw>,
     gps_instance: u8,
     gimbal_instance: u8,
     out: VecDeque<Record>,
@@ -872,18 +880,25 @@ impl<R: Read + Seek> DataFlashReader<R> {
             ));
             scan.clock
         };
+        let mut horizon = None;
         let read_gimbal = if scan.has_mnt {
             match settings.gimbal_kind(&path, &options.vehicle)? {
                 GimbalKind::JointAngles => true,
-                GimbalKind::HorizonStabilised { .. } => {
-                    return Err(OpenError::Settings {
-                        path,
-                        why: format!(
-                            "{}'s gimbal is configured horizon_stabilised, which is not yet \
-                             read from DataFlash files (MNT is read for joint_angles gimbals)",
-                            options.vehicle
-                        ),
-                    });
+                GimbalKind::HorizonStabilised { yaw_frame, .. } => {
+                    let Some(yaw) = yaw_frame.forced() else {
+                        return Err(OpenError::Settings {
+                            path,
+                            why: format!(
+                                "MNT carries no gimbal device flags, so {0}'s horizon-stabilised \
+                                 gimbal cannot take its yaw frame from them: set `yaw_frame = \
+                                 \"vehicle\"` (MNT YawB, against the heading) or `yaw_frame = \
+                                 \"earth\"` (YawE, against north) in [vehicles.{0}] gimbal",
+                                options.vehicle
+                            ),
+                        });
+                    };
+                    horizon = Some(yaw);
+                    true
                 }
             }
         } else {
@@ -931,6 +946,7 @@ impl<R: Read + Seek> DataFlashReader<R> {
             clock,
             use_pos: scan.has_pos,
             read_gimbal,
+            horizon,
             gps_instance: settings.gps_instance,
             gimbal_instance: settings.gimbal_instance,
             out,
@@ -1026,6 +1042,7 @@ impl<R: Read> DataFlashReader<R> {
                 instance: instance(0),
                 t,
                 values: three(2, 3, 4),
+                yaw_b: def.value(5, p),
             },
             _ => Extracted::Skip,
         }
@@ -1106,6 +1123,7 @@ impl<R: Read> DataFlashReader<R> {
                 instance,
                 t,
                 values,
+                yaw_b,
             } => {
                 if instance != i128::from(self.gimbal_instance) {
                     return;
@@ -1118,6 +1136,10 @@ impl<R: Read> DataFlashReader<R> {
                     );
                     return;
                 };
+                if let Some(frame) = self.horizon {
+                    self.horizon_sample(offset, t, frame, [yaw_e, pitch, roll], yaw_b);
+                    return;
+                }
                 let angles = [yaw_e, pitch, roll].map(f64::to_radians);
                 if !angles.iter().all(|v| v.is_finite()) {
                     self.push_bad(offset, "gimbal_not_finite", format!(
@@ -1136,6 +1158,52 @@ impl<R: Read> DataFlashReader<R> {
                     self.pending.push_back((offset, t, angles));
                 }
             }
+        }
+    }
+
+    /// A horizon-stabilised gimbal's `MNT`: (YawB, Pitch, Roll) are the 3-2-1 angles of
+    /// `R_cam_G` with G level + the heading, (YawE, Pitch, Roll) with G level + north.
+    fn horizon_sample(
+        &mut self,
+        offset: u64,
+        t: u64,
+        yaw: GimbalYaw,
+        [yaw_e, pitch, roll]: [f64; 3],
+        yaw_b: Option<f64>,
+    ) {
+        let gimbal_yaw = match yaw {
+            GimbalYaw::Earth => yaw_e,
+            GimbalYaw::Vehicle => {
+                let Some(yaw_b) = yaw_b else {
+                    self.push_bad(
+                        offset,
+                        "mnt_columns",
+                        "MNT lacks YawB, which a gimbal with yaw_frame = \"vehicle\" needs".into(),
+                    );
+                    return;
+                };
+                yaw_b
+            }
+        };
+        let [yaw_rad, pitch_rad, roll_rad] = [gimbal_yaw, pitch, roll].map(f64::to_radians);
+        let Some(stamp_ns) = self.stamp(t) else {
+            self.push_bad(offset, "stamp_unmapped", format!("TimeUS {t}"));
+            return;
+        };
+        let gimbal = Gimbal {
+            vehicle: self.vehicle.clone(),
+            stamp_ns,
+            yaw_rad: wrap_pi(yaw_rad),
+            pitch_rad,
+            roll_rad,
+        };
+        let message = Message::Gimbal(gimbal);
+        match (message.validate(), message) {
+            (Ok(()), Message::Gimbal(gimbal)) => self
+                .out
+                .push_back(Record::Horizon(HorizonSample { gimbal, yaw })),
+            (Err(e), _) => self.push_bad(offset, "invalid_gimbal", e.to_string()),
+            (Ok(()), _) => {}
         }
     }
 
@@ -1167,7 +1235,7 @@ impl<R: Read> DataFlashReader<R> {
                 roll_rad: roll,
             }),
         );
-        if !self.read_gimbal {
+        if !self.read_gimbal || self.horizon.is_some() {
             return;
         }
         let q = UnitQuaternion::from_rotation_matrix(&from_euler_321(yaw, pitch, roll));
@@ -1458,6 +1526,90 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    /// A horizon-stabilised mount's MNT is its frame's angles as logged: (YawB, Pitch,
+    /// Roll) against the heading or (YawE, Pitch, Roll) against north, no ATT needed; the
+    /// yaw frame must be configured, as MNT has no flags.
+    #[test]
+    fn a_horizon_stabilised_mount_gives_its_angles_as_logged() {
+        use boresight_schemas::{GimbalYaw, YawFrame};
+        let mut f = Vec::new();
+        fmt(
+            &mut f,
+            128,
+            89,
+            "FMT",
+            "BBnNZ",
+            "Type,Length,Name,Format,Columns",
+        );
+        fmt(
+            &mut f,
+            2,
+            3 + 28,
+            "GPS",
+            "QBBIHLLe",
+            "TimeUS,I,Status,GMS,GWk,Lat,Lng,Alt",
+        );
+        fmt(
+            &mut f,
+            3,
+            3 + 25,
+            "MNT",
+            "QBffff",
+            "TimeUS,I,Roll,Pitch,YawB,YawE",
+        );
+        gps(&mut f, 5_000_000, 0, 3);
+        let mut p = 5_500_000u64.to_le_bytes().to_vec();
+        p.push(0);
+        for v in [2.0f32, -30.0, 15.0, 105.0] {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        msg(&mut f, 3, &p);
+        gps(&mut f, 6_000_000, 0, 3);
+        let read = |yaw_frame| {
+            let mut o = options();
+            o.settings.gimbal = Some(GimbalKind::HorizonStabilised {
+                yaw_frame,
+                reference_vehicle: None,
+            });
+            let mut r = DataFlashReader::new(Cursor::new(&f), Path::new("t.bin"), &o)?;
+            let records: Vec<Record> = r.by_ref().collect();
+            Ok::<_, OpenError>(records)
+        };
+        for (frame, yaw, yaw_deg) in [
+            (YawFrame::Vehicle, GimbalYaw::Vehicle, 15.0f64),
+            (YawFrame::Earth, GimbalYaw::Earth, 105.0),
+        ] {
+            let records = read(frame).unwrap();
+            let samples: Vec<&HorizonSample> = records
+                .iter()
+                .filter_map(|r| match r {
+                    Record::Horizon(h) => Some(h),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(samples.len(), 1, "{records:?}");
+            let g = &samples[0].gimbal;
+            assert_eq!(samples[0].yaw, yaw);
+            assert_eq!(g.stamp_ns, gnss0() + 500_000_000);
+            for (got, want) in [
+                (g.yaw_rad, yaw_deg),
+                (g.pitch_rad, -30.0),
+                (g.roll_rad, 2.0),
+            ] {
+                assert!(
+                    (got - want.to_radians()).abs() < 1e-6,
+                    "{frame:?}: {got} vs {want}°"
+                );
+            }
+        }
+        let err = read(YawFrame::FromFlags).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("MNT carries no gimbal device flags"),
+            "{err}"
+        );
     }
 
     #[test]

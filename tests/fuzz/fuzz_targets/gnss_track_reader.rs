@@ -19,6 +19,7 @@ fn check(records: impl Iterator<Item = Record>, len: usize) {
         match record {
             Record::Message(m) => assert!(m.validate().is_ok(), "{m:?}"),
             Record::Bad(b) => assert!(b.offset as usize <= len, "{b:?} past {len}"),
+            Record::Horizon(h) => panic!("a GNSS track has no gimbal: {h:?}"),
         }
     }
 }

@@ -7,9 +7,10 @@
 
 use std::path::Path;
 
+use boresight_inputs::horizon::References;
 use boresight_inputs::source::Record;
 use boresight_inputs::ulog::{MAGIC, UlogReader};
-use boresight_inputs::vehicle::{GimbalKind, ReadOptions, VehicleSettings};
+use boresight_inputs::vehicle::{GimbalKind, ReadOptions, VehicleSettings, YawFrame};
 use boresight_schemas::VehicleId;
 use libfuzzer_sys::fuzz_target;
 
@@ -50,6 +51,13 @@ fn prefix() -> Vec<u8> {
     out
 }
 
+/// What the reference vehicle's builder hands on must be as valid as what it was given.
+fn checked(record: Record) {
+    if let Record::Message(m) = record {
+        m.validate().expect("the reference vehicle's messages are valid");
+    }
+}
+
 fuzz_target!(|bytes: &[u8]| {
     let owned;
     let input = if bytes.starts_with(&MAGIC) {
@@ -58,14 +66,27 @@ fuzz_target!(|bytes: &[u8]| {
         owned = [prefix().as_slice(), bytes].concat();
         &owned[..]
     };
+    // Odd lengths read the gimbal as horizon-stabilised, its yaw frame from the flags,
+    // and pass every record through the reference vehicle's builder.
+    let horizon = bytes.len() % 2 == 1;
+    let gimbal = if horizon {
+        GimbalKind::HorizonStabilised {
+            yaw_frame: YawFrame::FromFlags,
+            reference_vehicle: None,
+        }
+    } else {
+        GimbalKind::JointAngles
+    };
     let options = ReadOptions {
         vehicle: VehicleId::new("uav-1").unwrap(),
         settings: VehicleSettings {
-            gimbal: Some(GimbalKind::JointAngles),
+            gimbal: Some(gimbal),
+            lever_arm_m: Some([0.5, 0.0, 0.2]),
             ..VehicleSettings::default()
         },
         clock_offset_ns: None,
     };
+    let mut references = References::new([(&options.vehicle, &options.settings)]).unwrap();
     let Ok(mut reader) = UlogReader::new(Path::new("fuzz.ulg"), input, input, &options) else {
         return;
     };
@@ -76,6 +97,12 @@ fuzz_target!(|bytes: &[u8]| {
             Record::Message(m) => {
                 m.validate().expect("only valid messages are handed over");
                 good += 1;
+                references.push(Record::Message(m), &mut checked);
+            }
+            Record::Horizon(h) => {
+                assert!(horizon, "joint angles give no horizon samples");
+                good += 1;
+                references.push(Record::Horizon(h), &mut checked);
             }
             Record::Bad(b) => {
                 assert!(b.offset < input.len() as u64, "{b:?}");
