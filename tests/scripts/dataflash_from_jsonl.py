@@ -17,7 +17,12 @@ for a gimbal whose pod is aligned with the body: R_cam_ned = R_cam_pod . R_body_
 attitude slerped at the gimbal stamp); Roll, Pitch, YawE are its 3-2-1 angles and
 YawB = wrap_180(YawE - vehicle yaw) (AP_Mount_Backend::write_log).
 
+With --mnt-horizon the JSONL's gimbal angles are a horizon-stabilised gimbal's (3-2-1 of
+R_cam_G, G level + the vehicle's heading: tests/scripts/horizon_from_jsonl.py): Roll, Pitch
+and YawB are written as they are and YawE = wrap_180(YawB + vehicle yaw).
+
 usage: dataflash_from_jsonl.py IN.jsonl VEHICLE OUT.bin --undulations N.json [--no-pos]
+                               [--mnt-horizon]
   N.json: {"<geo stamp_ns>": EGM96 undulation in m} for the vehicle's geo fixes (the AMSL
   heights ArduPilot logs are the ellipsoidal heights minus it).
 Prints a JSON summary of what DFReader read back.
@@ -150,6 +155,7 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--undulations", required=True)
     ap.add_argument("--no-pos", action="store_true")
+    ap.add_argument("--mnt-horizon", action="store_true")
     args = ap.parse_args()
 
     with open(args.undulations) as f:
@@ -211,10 +217,14 @@ def main():
         (t0, q0, _), (t1, q1, _) = att_q[j], att_q[j + 1]
         q = slerp(q0, q1, (t - t0) / (t1 - t0) if t1 > t0 else 0.0)
         body_ned = quat_to_matrix(q)
-        cam_ned = matmul(euler_to_matrix(g["yaw_rad"], g["pitch_rad"], g["roll_rad"]), body_ned)
-        yaw_e, pitch, roll = (math.degrees(v) for v in matrix_to_euler(cam_ned))
         vehicle_yaw = math.degrees(matrix_to_euler(body_ned)[0])
-        yaw_b = wrap_180(yaw_e - vehicle_yaw)
+        if args.mnt_horizon:
+            yaw_b, pitch, roll = (math.degrees(g[k]) for k in ("yaw_rad", "pitch_rad", "roll_rad"))
+            yaw_e = wrap_180(yaw_b + vehicle_yaw)
+        else:
+            cam_ned = matmul(euler_to_matrix(g["yaw_rad"], g["pitch_rad"], g["roll_rad"]), body_ned)
+            yaw_e, pitch, roll = (math.degrees(v) for v in matrix_to_euler(cam_ned))
+            yaw_b = wrap_180(yaw_e - vehicle_yaw)
         rows.append((t, 6, message(14, us(t), 0, roll, roll, pitch, pitch, yaw_b, yaw_b, yaw_e, yaw_e, float("nan"))))
         # A second mount, which the reader must leave alone.
         rows.append((t, 7, message(14, us(t), 1, 0.0, 10.0, 0.0, -20.0, 0.0, 30.0, 0.0, 40.0, float("nan"))))

@@ -8,7 +8,7 @@ definitions (with padding fields, a trailing one not logged), info, parameter, a
 subscriptions (two sensor_gps instances), data, a logged string, sync and a dropout.
 
     ulog_from_jsonl.py IN.jsonl OUT.ulg --vehicle uav-1 [--boot-offset-ns N]
-                       [--no-alt-ellipsoid --undulation-m N]
+                       [--no-alt-ellipsoid --undulation-m N] [--device-flags N]
 
 Mapping (log format v1 -> PX4 topic):
   attitude yaw/pitch/roll (3-2-1 of R_body_ned) -> vehicle_attitude.q (Hamilton, FRD->NED)
@@ -138,6 +138,8 @@ def main():
     ap.add_argument("--boot-offset-ns", type=int, default=1_780_000_000_000_000_000 - 37_000_000)
     ap.add_argument("--no-alt-ellipsoid", action="store_true")
     ap.add_argument("--undulation-m", type=float, default=0.0)
+    # GIMBAL_DEVICE_FLAGS of every gimbal sample (32: yaw in the vehicle frame, 64: earth).
+    ap.add_argument("--device-flags", type=int, default=0)
     args = ap.parse_args()
     if args.boot_offset_ns % 1000:
         sys.exit("the boot offset must be whole microseconds")
@@ -170,7 +172,8 @@ def main():
                 t = boot_us(m["stamp_ns"])
                 q = quat_321(m["yaw_rad"], m["pitch_rad"], m["roll_rad"])
                 events.append((t, 0, 2, {"timestamp": t, "q": q, "target_system": 1,
-                                         "target_component": 154, "gimbal_device_id": 1}))
+                                         "target_component": 154, "gimbal_device_id": 1,
+                                         "device_flags": args.device_flags}))
                 expected["gimbal_device_attitude_status"].append((t, q))
             elif kind == "geo":
                 t = boot_us(m["stamp_ns"])
@@ -242,6 +245,7 @@ def main():
     for i in range(4):
         assert np.array_equal(d[f"q[{i}]"], np.array([q[i] for _, q in exp], dtype=np.float32))
     assert not d["failure_flags"].any()
+    assert (d["device_flags"] == args.device_flags).all()
     d = check("vehicle_global_position")
     exp = expected["vehicle_global_position"]
     assert np.array_equal(d["timestamp_sample"], [t for t, _, _ in exp])

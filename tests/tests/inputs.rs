@@ -244,6 +244,170 @@ fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
     );
 }
 
+/// A horizon-stabilised gimbal (gimbal protocol v2) on the same pass flown north-east: its attitude
+/// against its own level frame G, off nominal by a known reference error E
+/// (tests/scripts/horizon_from_jsonl.py, numpy, from the simulator's pod truth), logged
+/// in a ULog with GIMBAL_DEVICE_FLAGS (vehicle frame, then earth frame, read "from_flags")
+/// and in a DataFlash MNT (YawB, the frame configured). Calibrating the gimbal's
+/// reference vehicle (`uav-1-gimbal`) gives E within 3σ in every case, and the two
+/// containers agree within 0.002° (float32 quaternions against float degrees).
+#[test]
+fn a_horizon_stabilised_gimbal_from_ulog_and_dataflash_calibrates_its_reference_error() {
+    let Some(python) = python() else {
+        eprintln!("SKIPPED: no .venv with pyulog and pymavlink (`.ci/run` makes it)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // The pass flown on a course of 60°, so that the vehicle's heading and north differ:
+    // a yaw frame read wrongly shows as a 60° error.
+    let level_pass =
+        std::fs::read_to_string(workspace().join("swarm-sim/scenarios/level-pass.toml")).unwrap();
+    let old = "start_m = [-1800.0, 150.0, 200.0], course_deg = 0.0";
+    assert!(
+        level_pass.contains(old),
+        "level-pass.toml changed: update this test"
+    );
+    let scenario = dir.path().join("level-pass-60.toml");
+    std::fs::write(
+        &scenario,
+        level_pass.replace(
+            old,
+            "start_m = [-1029.9, -1483.8, 200.0], course_deg = 60.0",
+        ),
+    )
+    .unwrap();
+    let log = simulate(&scenario, 1, &dir.path().join("sim"));
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("sim/truth.json")).unwrap())
+            .unwrap();
+    let pod_deg: Vec<String> = (0..3)
+        .map(|k| truth["vehicles"]["uav-1"]["mount_deg"][k].to_string())
+        .collect();
+    let error_deg = [1.2, 0.4, -0.3];
+    let error_args: Vec<String> = error_deg.iter().map(f64::to_string).collect();
+    let tracker = dir.path().join("tracker.jsonl");
+    filtered(&log, &tracker, |v| {
+        !(v["vehicle"] == "uav-1"
+            && matches!(v["type"].as_str(), Some("attitude" | "geo" | "gimbal")))
+    });
+    let horizon = |frame: &str| {
+        let out = dir.path().join(format!("horizon-{frame}.jsonl"));
+        let mut args: Vec<&OsStr> = vec![
+            log.as_os_str(),
+            out.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--yaw-frame"),
+            OsStr::new(frame),
+            OsStr::new("--pod-deg"),
+        ];
+        args.extend(pod_deg.iter().map(OsStr::new));
+        args.push(OsStr::new("--error-deg"));
+        args.extend(error_args.iter().map(OsStr::new));
+        write(&python, "horizon_from_jsonl.py", &args);
+        out
+    };
+    let calibrate = |file: &Path, yaw_frame: &str| -> Value {
+        let config = dir.path().join(format!("boresight-{yaw_frame}.toml"));
+        std::fs::write(
+            &config,
+            format!(
+                "[vehicles.uav-1]\ngimbal = {{ type = \"horizon_stabilised\", yaw_frame = \"{yaw_frame}\" }}\n"
+            ),
+        )
+        .unwrap();
+        let arg = format!("uav-1={}", file.display());
+        let out = boresight(&[
+            OsStr::new("calibrate"),
+            OsStr::new(&arg),
+            tracker.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1-gimbal"),
+            OsStr::new("--json"),
+            OsStr::new("--config"),
+            config.as_os_str(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{}: {stderr}", file.display());
+        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        eprintln!(
+            "{} ({yaw_frame}): {}\n{stderr}",
+            file.display(),
+            got["optimal"]
+        );
+        for (k, a) in angles(&got).iter().enumerate() {
+            let sigma = got["optimal"]["sigma_deg"][k].as_f64().unwrap();
+            assert!(
+                (a - error_deg[k]).abs() <= 3.0 * sigma,
+                "{} ({yaw_frame}) axis {k}: {a} vs the gimbal's error {} (σ {sigma})",
+                file.display(),
+                error_deg[k]
+            );
+        }
+        got
+    };
+
+    let mut results = Vec::new();
+    for (frame, flags) in [("vehicle", "32"), ("earth", "64")] {
+        let ulog = dir.path().join(format!("flight-{frame}.ulg"));
+        write(
+            &python,
+            "ulog_from_jsonl.py",
+            &[
+                horizon(frame).as_os_str(),
+                ulog.as_os_str(),
+                OsStr::new("--vehicle"),
+                OsStr::new("uav-1"),
+                OsStr::new("--device-flags"),
+                OsStr::new(flags),
+            ],
+        );
+        let got = calibrate(&ulog, "from_flags");
+        if frame == "vehicle" {
+            results.push(got);
+        }
+    }
+
+    // ArduPilot logs the same gimbal in MNT; its yaw frame is configured.
+    let mut undulations = serde_json::Map::new();
+    for line in std::fs::read_to_string(&log).unwrap().lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        if v["type"] == "geo" && v["vehicle"] == "uav-1" {
+            let n = boresight_inputs::vehicle::egm96_undulation_m(
+                v["lat_deg"].as_f64().unwrap(),
+                v["lon_deg"].as_f64().unwrap(),
+            );
+            undulations.insert(v["stamp_ns"].to_string(), Value::from(n));
+        }
+    }
+    let und = dir.path().join("undulations.json");
+    std::fs::write(&und, Value::Object(undulations).to_string()).unwrap();
+    let bin = dir.path().join("00000043.BIN");
+    write(
+        &python,
+        "dataflash_from_jsonl.py",
+        &[
+            dir.path().join("horizon-vehicle.jsonl").as_os_str(),
+            OsStr::new("uav-1"),
+            bin.as_os_str(),
+            OsStr::new("--undulations"),
+            und.as_os_str(),
+            OsStr::new("--mnt-horizon"),
+        ],
+    );
+    results.push(calibrate(&bin, "vehicle"));
+    for (k, (a, b)) in angles(&results[0])
+        .iter()
+        .zip(angles(&results[1]))
+        .enumerate()
+    {
+        assert!(
+            (a - b).abs() <= 0.002,
+            "axis {k}: {a} from the ULog vs {b} from the DataFlash log"
+        );
+    }
+}
+
 /// A whole flight in one ROS 2 bag as a companion computer records it (PX4's topics
 /// through the uXRCE-DDS bridge, the camera's CameraInfo, the tracker's detections, the
 /// target's NavSatFix), written by `rosbags` (tests/scripts/ros2bag_from_jsonl.py, its

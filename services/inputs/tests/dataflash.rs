@@ -118,6 +118,7 @@ fn read(bin: &Path, options: &ReadOptions) -> (Vec<Message>, boresight_inputs::s
                 messages.push(m);
             }
             Record::Bad(b) => panic!("bad record in a clean file: {b:?}"),
+            Record::Horizon(h) => panic!("joint angles give no horizon samples: {h:?}"),
         }
     }
     (messages, reader.summary().clone())

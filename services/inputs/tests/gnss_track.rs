@@ -242,6 +242,7 @@ fn read_all(
             Record::Message(Message::Geo(g)) => geo.push(g),
             Record::Message(other) => panic!("not a geo: {other:?}"),
             Record::Bad(b) => bad.push(b),
+            Record::Horizon(h) => panic!("a GNSS track has no gimbal: {h:?}"),
         }
     }
     (geo, bad)

@@ -186,6 +186,7 @@ fn a_rosbags_bag_reads_as_its_jsonl_twin_and_calibrates_alike() {
         match r {
             Record::Message(m) => bag.push(m),
             Record::Bad(b) => panic!("bad record: {b:?}"),
+            Record::Horizon(h) => panic!("joint angles give no horizon samples: {h:?}"),
         }
     }
     let summary = reader.summary();

@@ -82,6 +82,7 @@ fn read(ulg: &Path, settings: VehicleSettings) -> (Vec<Message>, Summary) {
         match record {
             Record::Message(m) => messages.push(m),
             Record::Bad(b) => panic!("bad record: {b:?}"),
+            Record::Horizon(h) => panic!("joint angles give no horizon samples: {h:?}"),
         }
     }
     (messages, reader.summary().clone())

@@ -25,7 +25,7 @@ use super::cdr::{Item, Program, Value};
 use super::msgdef;
 use crate::clock::{self, BootClock};
 use crate::geoid::GeoidGrid;
-use crate::source::{Bad, OpenError, Record, Summary};
+use crate::source::{Bad, HorizonSample, OpenError, Record, Summary};
 use crate::vehicle::{self, VehicleSettings};
 
 /// The largest MCAP record, and chunk compressed or decompressed, that is read (64 MiB;
@@ -118,7 +118,13 @@ impl Role {
                 "vel_d",
             ],
             Self::Gps => &["timestamp", "time_utc_usec", "timestamp_time_relative"],
-            Self::Gimbal => &["timestamp", "timestamp_sample", "q", "failure_flags"],
+            Self::Gimbal => &[
+                "timestamp",
+                "timestamp_sample",
+                "q",
+                "failure_flags",
+                "device_flags",
+            ],
             Self::CameraInfo => &[
                 "header.stamp.sec",
                 "header.stamp.nanosec",
@@ -617,6 +623,20 @@ impl State {
         }
     }
 
+    /// A horizon-stabilised gimbal's sample, checked as the gimbal message it becomes.
+    fn emit_horizon(&mut self, offset: u64, topic: &str, sample: HorizonSample) {
+        let message = Message::Gimbal(sample.gimbal);
+        match (message.validate(), message) {
+            (Ok(()), Message::Gimbal(gimbal)) => {
+                let record = Record::Horizon(HorizonSample { gimbal, ..sample });
+                self.summary.count(&record);
+                self.out.push_back(record);
+            }
+            (Err(e), _) => self.bad(offset, "invalid", format!("{topic}: {e}")),
+            (Ok(()), _) => {}
+        }
+    }
+
     /// Counts a file's ignored channels into the summary and forgets its tables.
     fn end_file(&mut self) {
         let tables = std::mem::take(&mut self.tables);
@@ -1028,18 +1048,45 @@ impl State {
         let Some(stamp_ns) = self.px4_stamp(m, Self::sample_time(m)) else {
             return self.bad(m.offset, "no_clock", format!("{}: no time", m.topic));
         };
+        let horizon = match self.settings.get(m.vehicle).and_then(|s| s.gimbal.as_ref()) {
+            Some(GimbalKind::HorizonStabilised { yaw_frame, .. }) => Some(*yaw_frame),
+            _ => None,
+        };
+        let yaw = match horizon {
+            None => None,
+            Some(frame) => match (frame.forced(), m.get(4).and_then(Value::u64)) {
+                (Some(forced), _) => Some(forced),
+                (None, Some(flags)) => Some(frame.resolve(u16::try_from(flags).unwrap_or(0))),
+                (None, None) => {
+                    return self.bad(
+                        m.offset,
+                        "gimbal_no_device_flags",
+                        format!(
+                            "{}: no device_flags, which say the yaw frame of a gimbal with \
+                             yaw_frame = \"from_flags\": set yaw_frame = \"vehicle\" or \
+                             \"earth\" in [vehicles.{}] gimbal",
+                            m.topic, m.vehicle
+                        ),
+                    );
+                }
+            },
+        };
         match vehicle::joint_gimbal_angles(q.map(|v| v as f32)) {
-            Ok([yaw_rad, pitch_rad, roll_rad]) => self.emit(
-                m.offset,
-                m.topic,
-                Message::Gimbal(Gimbal {
+            Ok([yaw_rad, pitch_rad, roll_rad]) => {
+                let gimbal = Gimbal {
                     vehicle: m.vehicle.clone(),
                     stamp_ns,
                     yaw_rad,
                     pitch_rad,
                     roll_rad,
-                }),
-            ),
+                };
+                match yaw {
+                    None => self.emit(m.offset, m.topic, Message::Gimbal(gimbal)),
+                    Some(yaw) => {
+                        self.emit_horizon(m.offset, m.topic, HorizonSample { gimbal, yaw })
+                    }
+                }
+            }
             Err(reason) => self.bad(m.offset, reason, format!("{}: q = {q:?}", m.topic)),
         }
     }
@@ -1263,7 +1310,7 @@ pub struct BagReader {
 ///
 /// Refused: a file that is not MCAP, a directory whose storage is not mcap, an MCAP file
 /// whose profile is not `ros2`, and a vehicle that logs gimbal attitude with no gimbal
-/// kind configured (or a `horizon_stabilised` one, not yet read from files).
+/// kind configured.
 pub fn open_bag(
     path: &Path,
     settings: &dyn Fn(&VehicleId) -> VehicleSettings,
@@ -1316,19 +1363,7 @@ pub fn open_bag(
         let s = settings(v);
         let roles = state.inventory.get(v).cloned().unwrap_or_default();
         if roles.contains(&Role::Gimbal) {
-            match s.gimbal_kind(path, v)? {
-                GimbalKind::JointAngles => {}
-                GimbalKind::HorizonStabilised { .. } => {
-                    return Err(OpenError::Settings {
-                        path: path.to_path_buf(),
-                        why: format!(
-                            "{v}'s gimbal is configured horizon_stabilised, which is not yet \
-                             read from files (only joint_angles is): give its gimbal angles \
-                             through the MAVLink bridge, or as joint angles"
-                        ),
-                    });
-                }
-            }
+            s.gimbal_kind(path, v)?;
         }
         state.settings.insert(v.clone(), s);
     }
