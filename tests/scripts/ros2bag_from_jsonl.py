@@ -177,6 +177,8 @@ def main():
                     help="geoid undulation (m): alt AMSL = alt_ellipsoid - N")
     ap.add_argument("--detections-topic", default="tracker/detections",
                     help="the tracker's topic under the vehicle's namespace")
+    ap.add_argument("--device-flags", type=int, default=0,
+                    help="GIMBAL_DEVICE_FLAGS of every gimbal sample (32 vehicle, 64 earth yaw)")
     args = ap.parse_args()
 
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -232,7 +234,8 @@ def main():
         elif kind == "gimbal" and v == uav:
             q = quaternion(m["yaw_rad"], m["pitch_rad"], m["roll_rad"])
             out.append((t, f"/{v}/fmu/out/gimbal_device_attitude_status", GDAS, GDAS(
-                timestamp=boot_us(t), target_system=0, target_component=0, device_flags=0,
+                timestamp=boot_us(t), target_system=0, target_component=0,
+                device_flags=args.device_flags,
                 q=f32(q), angular_velocity_x=0.0, angular_velocity_y=0.0,
                 angular_velocity_z=0.0, failure_flags=0, delta_yaw=float("nan"),
                 delta_yaw_velocity=float("nan"), gimbal_device_id=1,

@@ -248,9 +248,10 @@ fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
 /// against its own level frame G, off nominal by a known reference error E
 /// (tests/scripts/horizon_from_jsonl.py, numpy, from the simulator's pod truth), logged
 /// in a ULog with GIMBAL_DEVICE_FLAGS (vehicle frame, then earth frame, read "from_flags")
-/// and in a DataFlash MNT (YawB, the frame configured). Calibrating the gimbal's
-/// reference vehicle (`uav-1-gimbal`) gives E within 3σ in every case, and the two
-/// containers agree within 0.002° (float32 quaternions against float degrees).
+/// in a DataFlash MNT (YawB, the frame configured) and in a ROS 2 bag (rosbags, with the
+/// flags). Calibrating the gimbal's reference vehicle (`uav-1-gimbal`) gives E within 3σ
+/// from the ULogs and the DataFlash log, and the three containers agree within 0.002°
+/// (float32 quaternions against float degrees).
 #[test]
 fn a_horizon_stabilised_gimbal_from_ulog_and_dataflash_calibrates_its_reference_error() {
     let Some(python) = python() else {
@@ -396,15 +397,59 @@ fn a_horizon_stabilised_gimbal_from_ulog_and_dataflash_calibrates_its_reference_
         ],
     );
     results.push(calibrate(&bin, "vehicle"));
-    for (k, (a, b)) in angles(&results[0])
-        .iter()
-        .zip(angles(&results[1]))
-        .enumerate()
-    {
-        assert!(
-            (a - b).abs() <= 0.002,
-            "axis {k}: {a} from the ULog vs {b} from the DataFlash log"
-        );
+
+    // A companion computer's bag of the same flight (PX4's topics with the flags, the
+    // camera, the tracker, the target's NavSatFix): the lever arm from the config.
+    let mount = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .find(|v| v["type"] == "mount" && v["vehicle"] == "uav-1")
+        .expect("uav-1 has a mount line");
+    let bag = dir.path().join("horizon_bag");
+    write(
+        &python,
+        "ros2bag_from_jsonl.py",
+        &[
+            dir.path().join("horizon-vehicle.jsonl").as_os_str(),
+            bag.as_os_str(),
+            OsStr::new("--vehicle"),
+            OsStr::new("uav-1"),
+            OsStr::new("--device-flags"),
+            OsStr::new("32"),
+        ],
+    );
+    let config = dir.path().join("boresight-bag.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[vehicles.uav-1]\ngimbal = {{ type = \"horizon_stabilised\" }}\nlever_arm_m = {}\n",
+            mount["lever_arm_m"]
+        ),
+    )
+    .unwrap();
+    let out = boresight(&[
+        OsStr::new("calibrate"),
+        bag.as_os_str(),
+        OsStr::new("--vehicle"),
+        OsStr::new("uav-1-gimbal"),
+        OsStr::new("--json"),
+        OsStr::new("--config"),
+        config.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bag: {stderr}");
+    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("bag (from_flags): {}\n{stderr}", got["optimal"]);
+    results.push(got);
+
+    for (name, other) in [("DataFlash log", &results[1]), ("bag", &results[2])] {
+        for (k, (a, b)) in angles(&results[0]).iter().zip(angles(other)).enumerate() {
+            assert!(
+                (a - b).abs() <= 0.002,
+                "axis {k}: {a} from the ULog vs {b} from the {name}"
+            );
+        }
     }
 }
 

@@ -936,7 +936,7 @@ impl<R: Read + Seek> DataFlashReader<R> {
         match settings.mount(&options.vehicle) {
             Some(mount) => out.push_back(Record::Message(Message::Mount(mount))),
             None => summary.notes.push(format!(
-                "carries no lever arm: set lever_arm_m in [vehicles.{}] (zero is used)",
+                "carries no lever arm: set lever_arm_m in [vehicles.{}] or give a mount in another file (else zero is used)",
                 options.vehicle
             )),
         }
