@@ -65,7 +65,7 @@ impl GeoidGrid {
     /// own answer (not a number).
     pub fn undulation_m(&mut self, lat_deg: f64, lon_deg: f64) -> f64 {
         if !lat_deg.is_finite() || !lon_deg.is_finite() {
-            return crate::vehicle::egm96_undulation_m(lat_deg, lon_deg);
+            return series(lat_deg, lon_deg);
         }
         let lat = lat_deg.clamp(-90.0, 90.0);
         // Longitude in [-180, 180): the cell grid wraps, the series is periodic.
@@ -121,11 +121,25 @@ impl GeoidGrid {
         }
         let lat = key.0 as f64 * CELL_DEG - 90.0;
         let lon = key.1 as f64 * CELL_DEG - 180.0;
-        let n = crate::vehicle::egm96_undulation_m(lat, lon);
+        let n = series(lat, lon);
         self.exact_evaluations += 1;
         self.corners.insert(key, n);
         n
     }
+}
+
+/// The exact series ([`crate::vehicle::egm96_undulation_m`]).
+#[cfg(not(fuzzing))]
+fn series(lat_deg: f64, lon_deg: f64) -> f64 {
+    crate::vehicle::egm96_undulation_m(lat_deg, lon_deg)
+}
+
+/// Under the fuzzer, a smooth stand-in of the same size: the series is the `egm96` crate's,
+/// not the readers' code, and instrumented for coverage it took four fifths of every ULog
+/// execution (docs/RELIABILITY.md). The grid around it is what the fuzzer exercises.
+#[cfg(fuzzing)]
+fn series(lat_deg: f64, lon_deg: f64) -> f64 {
+    30.0 * lat_deg.to_radians().sin() * lon_deg.to_radians().cos()
 }
 
 #[cfg(test)]
@@ -224,3 +238,4 @@ mod tests {
         );
     }
 }
+
