@@ -265,9 +265,11 @@ fn a_swarm_from_swarm_init_calibrates_and_refuses_another_authority() {
     wait_for("the router", Duration::from_secs(60), || {
         router.log_text().contains("router listening").then_some(())
     });
+    // No `--vehicle`: the node's config names what it calibrates, as the packaged
+    // `boresight-serve@uav-1` unit runs it (`serve --config /etc/boresight/uav-1.toml`).
     let mut calibrator = boresight_e2e::serve(
         &swarm.join("uav-1/boresight.toml"),
-        &["uav-1"],
+        &[],
         &d.join("uav-1.log"),
     );
     let ground = zenoh::open(

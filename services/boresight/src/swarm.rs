@@ -526,6 +526,31 @@ fn write_config(
         bail!("{}: [serve] is not a table", path.display());
     };
     serve.insert("root".into(), roster.root.clone().into());
+    // What this node calibrates, so that `serve --config FILE` (the packaged unit's
+    // command) needs no `--vehicle`.
+    let calibrates: Vec<String> = match role {
+        // A vehicle a host calibrates may not publish its own calibration.
+        Role::Vehicle
+            if !roster
+                .access
+                .calibrators
+                .values()
+                .any(|hosted| hosted.iter().any(|v| v == name)) =>
+        {
+            vec![name.to_string()]
+        }
+        Role::Vehicle => Vec::new(),
+        Role::Host => roster
+            .access
+            .calibrators
+            .get(name)
+            .cloned()
+            .unwrap_or_default(),
+        Role::Producer | Role::Ground | Role::Router => Vec::new(),
+    };
+    if !calibrates.is_empty() {
+        serve.insert("vehicles".into(), calibrates.into());
+    }
     if let Some(state) = &roster.state_dir {
         serve.insert("state_dir".into(), state.display().to_string().into());
     }
@@ -709,5 +734,45 @@ mod tests {
         };
         let e = roster.check().unwrap_err().to_string();
         assert!(e.contains("\"x\""), "{e}");
+    }
+
+    /// Each calibrating node's config names what it calibrates: a vehicle itself unless a
+    /// host calibrates it, a host its vehicles, nobody else anything.
+    #[test]
+    fn a_node_config_names_the_vehicles_it_calibrates() {
+        let roster = Roster {
+            root: "r".into(),
+            bind: "0.0.0.0".parse().unwrap(),
+            port: 7447,
+            install_dir: None,
+            state_dir: None,
+            days: 1,
+            routers: [("router".to_string(), "10.0.0.1:7447".to_string())].into(),
+            access: AccessSettings {
+                vehicles: vec!["uav-1".into(), "uav-2".into()],
+                calibrators: [("gh".to_string(), vec!["uav-2".to_string()])].into(),
+                ground_stations: vec!["ground".into()],
+                routers: vec!["router".into()],
+                ..Default::default()
+            },
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let vehicles = |name: &str, role: Role| -> Option<toml::Value> {
+            let path = dir.path().join(format!("{name}.toml"));
+            write_config(&path, &roster, name, role, dir.path()).unwrap();
+            let table: toml::Table =
+                toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+            table["serve"].get("vehicles").cloned()
+        };
+        let list = |names: &[&str]| {
+            Some(toml::Value::from(
+                names.iter().map(|n| n.to_string()).collect::<Vec<_>>(),
+            ))
+        };
+        assert_eq!(vehicles("uav-1", Role::Vehicle), list(&["uav-1"]));
+        assert_eq!(vehicles("uav-2", Role::Vehicle), None);
+        assert_eq!(vehicles("gh", Role::Host), list(&["uav-2"]));
+        assert_eq!(vehicles("ground", Role::Ground), None);
+        assert_eq!(vehicles("router", Role::Router), None);
     }
 }

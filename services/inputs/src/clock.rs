@@ -190,7 +190,13 @@ impl BootClock {
                 let (b0, o0) = self.knots[i - 1];
                 let (b1, o1) = self.knots[i];
                 let span = i128::from(b1 - b0);
-                o0 + (o1 - o0) * i128::from(boot_ns - b0) / span
+                let done = i128::from(boot_ns - b0);
+                match (o1 - o0).checked_mul(done) {
+                    Some(product) => o0 + product / span,
+                    // Knots minutes apart with offsets that differ by years (a file's
+                    // junk): the product passes i128; f64 keeps it within microseconds.
+                    None => o0 + ((o1 - o0) as f64 * (done as f64 / span as f64)) as i128,
+                }
             }
         };
         u64::try_from(i128::from(boot_ns) + offset).ok()
@@ -202,6 +208,19 @@ mod tests {
     use super::*;
 
     const S: i128 = 1_000_000_000;
+
+    /// Found by the DataFlash fuzzer: interpolating between knots whose offsets differ by
+    /// most of the u64 range overflowed i128 (a debug panic).
+    #[test]
+    fn knots_far_apart_with_wild_offsets_interpolate_without_overflow() {
+        let mut clock = BootClock::new();
+        assert!(clock.add(0, u64::MAX));
+        assert!(clock.add(u64::MAX - 1, 0));
+        // Half way: the offset is half way between 2^64 - 1 and -(2^64 - 2), about 0.
+        let q = (u64::MAX - 1) / 2;
+        let gnss = clock.to_gnss_ns(q).expect("after the epoch");
+        assert!(gnss.abs_diff(q) <= 10_000, "{gnss} vs {q}");
+    }
 
     #[test]
     fn civil_dates_against_known_unix_times() {

@@ -9,8 +9,9 @@ use std::io::Cursor;
 use std::path::Path;
 
 use boresight_inputs::dataflash::DataFlashReader;
+use boresight_inputs::horizon::References;
 use boresight_inputs::source::Record;
-use boresight_inputs::vehicle::{GimbalKind, ReadOptions, VehicleSettings};
+use boresight_inputs::vehicle::{GimbalKind, ReadOptions, VehicleSettings, YawFrame};
 use boresight_schemas::VehicleId;
 use libfuzzer_sys::fuzz_target;
 
@@ -64,7 +65,20 @@ fuzz_target!(|bytes: &[u8]| {
     let options = ReadOptions {
         vehicle: VehicleId::new("uav-1").unwrap(),
         settings: VehicleSettings {
-            gimbal: Some(GimbalKind::JointAngles),
+            // Bits 3-4: the mount as joint angles, or horizon-stabilised in the vehicle's
+            // or the earth's yaw frame.
+            gimbal: Some(match (choice >> 3) & 3 {
+                1 => GimbalKind::HorizonStabilised {
+                    yaw_frame: YawFrame::Vehicle,
+                    reference_vehicle: None,
+                },
+                2 => GimbalKind::HorizonStabilised {
+                    yaw_frame: YawFrame::Earth,
+                    reference_vehicle: None,
+                },
+                _ => GimbalKind::JointAngles,
+            }),
+            lever_arm_m: Some([0.5, 0.0, 0.2]),
             gps_instance: (choice >> 1) & 1,
             ..VehicleSettings::default()
         },
@@ -74,12 +88,18 @@ fuzz_target!(|bytes: &[u8]| {
     else {
         return;
     };
+    let mut references = References::new([(&options.vehicle, &options.settings)]).unwrap();
     let mut n = 0u64;
     for record in reader.by_ref() {
         n += 1;
-        if let Record::Message(m) = record {
+        if let Record::Message(m) = &record {
             m.validate().expect("handed-over messages validate");
         }
+        references.push(record, &mut |r| {
+            if let Record::Message(m) = r {
+                m.validate().expect("the reference vehicle's messages validate");
+            }
+        });
     }
     let summary = reader.summary();
     let counted: u64 = summary.messages.values().sum::<u64>() + summary.bad.values().sum::<u64>();
