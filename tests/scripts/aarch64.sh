@@ -32,7 +32,11 @@ export CARGO_INCREMENTAL=0
 
 if [ "$what" = tests ] || [ "$what" = all ]; then
     start=$SECONDS
-    cargo test --locked --target "$target" -p boresight-schemas -p boresight-engine -p boresight-mavlink
+    # qemu-user does not implement the termios2 ioctls the serialport crate configures a
+    # line with (ENOSYS, "Function not implemented"): the pseudo-terminal test alone is
+    # left to the native build.
+    cargo test --locked --target "$target" -p boresight-schemas -p boresight-engine -p boresight-mavlink \
+        -- --skip a_serial_line_carries_frames_both_ways_and_is_reopened_after_a_hangup
     echo "aarch64: schemas, engine and mavlink tests passed under qemu in $((SECONDS - start)) s"
 fi
 

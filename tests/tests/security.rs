@@ -1,5 +1,7 @@
-//! An authenticated swarm: mutual TLS on every zenoh link and zenoh access control
-//! generated from `[zenoh.access]` (docs/TRANSPORT.md, "Authenticated swarm"). Real
+//! An authenticated swarm: mutual TLS on every zenoh link (QUIC, `quic/`: the secure
+//! recipe, whose certificate common names reach access control as those of `tls/` links
+//! do) and zenoh access control generated from `[zenoh.access]` (docs/TRANSPORT.md,
+//! "Authenticated swarm"). Real
 //! processes — a `boresight router`, a `boresight serve` peer calibrating uav-1, a
 //! `boresight replay` client playing the flight, `boresight status` of the ground station
 //! — with certificates made at run time by `openssl` (an authority, one certificate per
@@ -75,12 +77,12 @@ fn tls(who: &Identity, ca: &Path) -> TlsSettings {
     }
 }
 
-/// A peer listening on a free loopback TLS port, connecting to `router`, gossip on (it
+/// A peer listening on a free loopback QUIC port, connecting to `router`, gossip on (it
 /// links to every peer it learns of), multicast off.
 fn peer(who: &Identity, ca: &Path, router: &str) -> ZenohSettings {
     ZenohSettings {
         mode: Some(Mode::Peer),
-        listen: Some(vec!["tls/127.0.0.1:0".into()]),
+        listen: Some(vec!["quic/127.0.0.1:0".into()]),
         connect: Some(vec![router.to_string()]),
         multicast_scouting: Some(false),
         gossip_scouting: Some(true),
@@ -300,11 +302,11 @@ fn attack_as_rogue(
 fn router_locator(router: &Child) -> Option<String> {
     let log = router.log_text();
     let line = log.lines().find(|l| l.contains("router listening"))?;
-    let start = line.find("tls/127.0.0.1:")?;
+    let start = line.find("quic/127.0.0.1:")?;
     let rest = &line[start..];
     let end = rest
         .char_indices()
-        .skip("tls/127.0.0.1:".len())
+        .skip("quic/127.0.0.1:".len())
         .find(|(_, c)| !c.is_ascii_digit())
         .map_or(rest.len(), |(i, _)| i);
     Some(rest[..end].to_string())
@@ -344,7 +346,7 @@ fn only_the_right_identities_speak_in_an_authenticated_swarm() {
     };
     let router_config = write_config(&d.join("router.toml"), &root, &state, &router_settings);
     let mut c = Command::new(bin("boresight"));
-    c.args(["router", "--listen", "tls/127.0.0.1:0", "--config"])
+    c.args(["router", "--listen", "quic/127.0.0.1:0", "--config"])
         .arg(&router_config)
         .env("RUST_LOG", "info,zenoh=warn");
     let mut router = Child::spawn(c, d.join("router.log"));

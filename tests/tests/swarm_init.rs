@@ -213,8 +213,8 @@ fn a_swarm_from_swarm_init_calibrates_and_refuses_another_authority() {
         "identity: \"uav-1\"",
         &format!("may publish: {root}/uav-1/**"),
         &format!("may query: {root}/*/calibration, {root}/*/status"),
-        "listens on tls/127.0.0.1:0 (mutual TLS)",
-        &format!("connects to tls/{router_addr} (mutual TLS)"),
+        "listens on quic/127.0.0.1:0 (mutual TLS)",
+        &format!("connects to quic/{router_addr} (mutual TLS)"),
         "multicast scouting: off",
         "open settings: none",
     ] {

@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use boresight_transport::zconfig::Exposure;
+use boresight_transport::zconfig::{Exposure, is_tls_endpoint};
 
 use crate::config::Config;
 
@@ -197,9 +197,9 @@ pub fn check(file: &Path) -> anyhow::Result<(String, usize)> {
         .with_context(|| format!("{}: the [zenoh] table", file.display()))?;
     let exposure = Exposure::of(&zenoh_config, mode.as_deref());
     let secured = |e: &String| {
-        if exposure.mutual_tls && e.starts_with("tls/") {
+        if exposure.mutual_tls && is_tls_endpoint(e) {
             "mutual TLS"
-        } else if e.starts_with("tls/") {
+        } else if is_tls_endpoint(e) {
             "TLS without client certificates"
         } else {
             "no TLS"

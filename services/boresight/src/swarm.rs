@@ -1,8 +1,8 @@
 //! `boresight swarm init DIR …` and `boresight swarm add NAME …`: the authenticated swarm of
 //! docs/TRANSPORT.md ("Authenticated swarm") in one command: one authority, and per node a
 //! certificate whose common name is the node's identity, its key, the authority's
-//! certificate and a `boresight.toml` with `tls/` endpoints, `[zenoh.tls]` (mutual TLS) and
-//! the swarm's one `[zenoh.access]` table.
+//! certificate and a `boresight.toml` with `quic/` endpoints (or `tls/`, `--link`),
+//! `[zenoh.tls]` (mutual TLS) and the swarm's one `[zenoh.access]` table.
 //!
 //! Certificates are made with `rcgen` (X.509 v3 as RFC 5280 profiles it: ECDSA P-256 keys,
 //! PKCS#8 PEM, `basicConstraints` CA on the authority only, `extendedKeyUsage` serverAuth and
@@ -86,6 +86,10 @@ pub struct InitArgs {
     /// Root of the keys protected (`[serve] root` of every node).
     #[arg(long, default_value = DEFAULT_ROOT)]
     pub root: String,
+    /// The links' protocol: `quic` (mutual TLS 1.3 over QUIC, UDP) or `tls` (over TCP;
+    /// zenoh issue 2557 can crash a node under load there: docs/TRANSPORT.md).
+    #[arg(long, value_enum, default_value_t = Link::Quic)]
+    pub link: Link,
     /// Address the peers and routers listen on.
     #[arg(long, default_value = "0.0.0.0")]
     pub bind: IpAddr,
@@ -138,12 +142,41 @@ pub struct AddArgs {
     pub producer: Option<Vec<String>>,
 }
 
+/// The protocol of a swarm's links. Both carry mutual TLS and the certificate's common
+/// name to access control.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Link {
+    /// `quic/`: QUIC (quinn over UDP), TLS 1.3 with mutual authentication.
+    Quic,
+    /// `tls/`: TLS over TCP.
+    Tls,
+}
+
+impl Link {
+    /// The endpoint scheme, `quic` or `tls`.
+    pub fn scheme(self) -> &'static str {
+        match self {
+            Link::Quic => "quic",
+            Link::Tls => "tls",
+        }
+    }
+
+    /// What a roster written before the choice existed used.
+    fn before_the_choice() -> Self {
+        Link::Tls
+    }
+}
+
 /// The roster, `DIR/swarm.toml`: what `swarm add` and a re-run start from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Roster {
     /// Root of the keys protected.
     pub root: String,
+    /// The links' protocol.
+    #[serde(default = "Link::before_the_choice")]
+    pub link: Link,
     /// Address peers and routers listen on.
     pub bind: IpAddr,
     /// Port peers listen on.
@@ -240,7 +273,10 @@ impl Roster {
             .iter()
             .map(|(n, a)| {
                 let (ip, port) = parse_addr(a, self.port)?;
-                Ok((n.clone(), format!("tls/{}", endpoint(ip, port))))
+                Ok((
+                    n.clone(),
+                    format!("{}/{}", self.link.scheme(), endpoint(ip, port)),
+                ))
             })
             .collect::<anyhow::Result<_>>()?;
         let cert = files.join("cert.pem");
@@ -266,7 +302,11 @@ impl Roster {
         match role {
             Role::Router => {
                 let (_, port) = parse_addr(&self.routers[name], self.port)?;
-                z.listen = Some(vec![format!("tls/{}", endpoint(self.bind, port))]);
+                z.listen = Some(vec![format!(
+                    "{}/{}",
+                    self.link.scheme(),
+                    endpoint(self.bind, port)
+                )]);
                 // One link per pair of routers: each dials those before it.
                 z.connect = Some(
                     router_endpoints
@@ -279,7 +319,11 @@ impl Roster {
             }
             Role::Vehicle | Role::Host => {
                 z.mode = Some(Mode::Peer);
-                z.listen = Some(vec![format!("tls/{}", endpoint(self.bind, self.port))]);
+                z.listen = Some(vec![format!(
+                    "{}/{}",
+                    self.link.scheme(),
+                    endpoint(self.bind, self.port)
+                )]);
                 z.connect = Some(router_endpoints.into_iter().map(|(_, e)| e).collect());
                 z.gossip_scouting = Some(true);
             }
@@ -371,6 +415,7 @@ pub fn init(args: &InitArgs) -> anyhow::Result<()> {
     access.routers = routers.keys().cloned().collect();
     let roster = Roster {
         root: args.root.clone(),
+        link: args.link,
         bind: args.bind,
         port: args.port,
         install_dir: args.install_dir.clone(),
@@ -720,6 +765,7 @@ mod tests {
     fn a_name_in_two_roles_is_refused() {
         let roster = Roster {
             root: "r".into(),
+            link: Link::Quic,
             bind: "0.0.0.0".parse().unwrap(),
             port: 7447,
             install_dir: None,
@@ -742,6 +788,7 @@ mod tests {
     fn a_node_config_names_the_vehicles_it_calibrates() {
         let roster = Roster {
             root: "r".into(),
+            link: Link::Quic,
             bind: "0.0.0.0".parse().unwrap(),
             port: 7447,
             install_dir: None,

@@ -197,7 +197,7 @@ impl ZenohSettings {
                 .iter()
                 .chain(&self.connect)
                 .flatten()
-                .filter(|e| !e.starts_with("tls/"))
+                .filter(|e| !is_tls_endpoint(e))
                 .collect();
             if !plain.is_empty() {
                 tracing::warn!(
@@ -280,12 +280,12 @@ impl Exposure {
         }
     }
 
-    /// The endpoints that are not mutual-TLS ones (`tls/` with `enable_mtls`).
+    /// The endpoints that are not mutual-TLS ones (`tls/` or `quic/` with `enable_mtls`).
     pub fn plain_endpoints(&self) -> Vec<&String> {
         self.listen
             .iter()
             .chain(&self.connect)
-            .filter(|e| !self.mutual_tls || !e.starts_with("tls/"))
+            .filter(|e| !self.mutual_tls || !is_tls_endpoint(e))
             .collect()
     }
 
@@ -354,6 +354,13 @@ impl Exposure {
              \"Authenticated swarm\"), or silence this with --insecure or [zenoh] allow_insecure = true"
         );
     }
+}
+
+/// Whether an endpoint's link is TLS (`tls/`, or `quic/`, whose TLS 1.3 zenoh configures
+/// from the same `transport/link/tls` settings and whose certificate names access control
+/// reads alike).
+pub fn is_tls_endpoint(endpoint: &str) -> bool {
+    endpoint.starts_with("tls/") || endpoint.starts_with("quic/")
 }
 
 /// Whether an endpoint (`tcp/127.0.0.1:7447`, `tls/[::1]:0#iface=lo`) stays on this machine.
@@ -543,6 +550,14 @@ mod tests {
             "{text}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn quic_and_tls_endpoints_are_tls_and_nothing_else_is() {
+        assert!(is_tls_endpoint("quic/10.0.0.1:7447") && is_tls_endpoint("tls/[::1]:7447"));
+        for plain in ["tcp/10.0.0.1:7447", "udp/10.0.0.1:7447", "quicx/1.2.3.4:1", ""] {
+            assert!(!is_tls_endpoint(plain), "{plain}");
+        }
     }
 
     #[test]

@@ -224,9 +224,12 @@ fn a_refused_tcp_connection_is_retried_once_per_period() {
         reconnect_period: Duration::from_millis(300),
         ..LinkOptions::default()
     };
+    // From before the opening: each attempt's error is reported when the next receive
+    // runs, which a slow machine (an emulator) delays; attempt k cannot come before k
+    // periods after the first.
+    let start = Instant::now();
     let mut link = open_with(&LinkUrl::Tcp(address.to_string()), &options).unwrap();
     let (mut buf, mut attempts) = (vec![0u8; 1024], Vec::new());
-    let start = Instant::now();
     while start.elapsed() < Duration::from_millis(1000) {
         match link.receive(&mut buf) {
             Ok(Received::Nothing) => {}
@@ -243,11 +246,9 @@ fn a_refused_tcp_connection_is_retried_once_per_period() {
     }
     // At 0, 300, 600 and 900 ms: one attempt per period, not one per receive (~100).
     assert!((3..=4).contains(&attempts.len()), "{attempts:?}");
-    for pair in attempts.windows(2) {
-        assert!(
-            pair[1] - pair[0] >= options.reconnect_period,
-            "{attempts:?}"
-        );
+    for (k, at) in attempts.iter().enumerate() {
+        let periods = u32::try_from(k).unwrap();
+        assert!(*at >= options.reconnect_period * periods, "{attempts:?}");
     }
 }
 
