@@ -545,3 +545,225 @@ fn an_open_node_says_so_once_at_start_up() {
     let log = router.log_text();
     assert_eq!(log.matches("this node is open").count(), 1, "{log}");
 }
+
+/// The member flood (docs/RELIABILITY.md): two genuine members, uav-2 and uav-3, each put
+/// valid fixes on their own geo keys at ≥ 2 000 messages/s for the whole 60 s flight,
+/// subscribed to everything under the root (the load that aborted a `tls/` router 4 times
+/// out of 4, zenoh issue 2557), on the `swarm init` swarm's `quic/` links: a router, the
+/// calibrator of uav-1 and the replay of its flight. Nothing dies, and uav-1's calibration
+/// equals offline `calibrate` of the same log (0.02° per axis, as above). The ground
+/// station, a client of the router, counts the members' fixes the router carried.
+#[test]
+fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = simulate(
+        &workspace().join("tests/scenarios/steady-orbit.toml"),
+        12,
+        &d.join("sim"),
+    );
+    let offline = calibrate_json(&log, "uav-1");
+    let root = unique_root("member-flood");
+    let names = Names::new(root.clone());
+    let state = d.join("state");
+    let swarm = d.join("swarm");
+    let router_addr = format!("127.0.0.1:{}", free_port());
+    let init = [
+        "swarm",
+        "init",
+        &swarm.display().to_string(),
+        "--vehicles",
+        "uav-1,uav-2,uav-3",
+        "--ground",
+        "ground",
+        "--routers",
+        &format!("router={router_addr}"),
+        "--producers",
+        "replay=marker-1",
+        "--root",
+        &root,
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        "0",
+        "--state-dir",
+        &state.display().to_string(),
+    ]
+    .map(String::from)
+    .to_vec();
+    // The control run: `BORESIGHT_FLOOD_LINK=tls` floods the same swarm on `tls/` links.
+    let link = std::env::var("BORESIGHT_FLOOD_LINK").unwrap_or_else(|_| "quic".into());
+    let mut init = init;
+    init.extend(["--link".to_string(), link]);
+    let init: Vec<&str> = init.iter().map(String::as_str).collect();
+    let out = boresight(&init, &[]);
+    assert!(out.status.success(), "swarm init: {}", text(&out));
+
+    let mut c = Command::new(bin("boresight"));
+    c.args(["router", "--config"])
+        .arg(swarm.join("router/boresight.toml"))
+        .env("RUST_LOG", "info,zenoh=warn");
+    let mut router = Child::spawn(c, d.join("router.log"));
+    wait_for("the router", Duration::from_secs(60), || {
+        router.log_text().contains("router listening").then_some(())
+    });
+    let mut calibrator = boresight_e2e::serve(
+        &swarm.join("uav-1/boresight.toml"),
+        &[],
+        &d.join("uav-1.log"),
+    );
+    let ground = zenoh::open(
+        zenoh_of(&swarm.join("ground/boresight.toml"))
+            .to_zenoh()
+            .unwrap(),
+    )
+    .wait()
+    .expect("the ground's session");
+    boresight_e2e::wait_for_tokens(&ground, &names, 1, Duration::from_secs(60));
+    let at_ground = Arc::new(AtomicU64::new(0));
+    let _ground_counts = {
+        let at_ground = at_ground.clone();
+        ground
+            .declare_subscriber(format!("{}/*/geo", names.root()))
+            .callback(move |s| {
+                let key = s.key_expr().as_str();
+                if key.contains("/uav-2/") || key.contains("/uav-3/") {
+                    at_ground.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+
+    // The flooders: each in its own session under its own certificate.
+    const RATE_HZ: u64 = 2_500;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flooders: Vec<_> = ["uav-2", "uav-3"]
+        .into_iter()
+        .map(|member| {
+            let session = zenoh::open(
+                zenoh_of(&swarm.join(member).join("boresight.toml"))
+                    .to_zenoh()
+                    .unwrap(),
+            )
+            .wait()
+            .unwrap_or_else(|e| panic!("{member}'s session: {e}"));
+            let stop = stop.clone();
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let received = Arc::new(AtomicU64::new(0));
+                let counted = received.clone();
+                let _everything = session
+                    .declare_subscriber(format!("{}/**", names.root()))
+                    .allowed_origin(Locality::Remote)
+                    .callback(move |_| {
+                        counted.fetch_add(1, Ordering::Relaxed);
+                    })
+                    .wait()
+                    .unwrap();
+                let vehicle = VehicleId::new(member).unwrap();
+                let key = names.geo(&vehicle);
+                let publisher = session.declare_publisher(key).wait().unwrap();
+                let start = Instant::now();
+                let mut sent = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    // Paced: sent catches up with RATE_HZ × elapsed every millisecond.
+                    let due = RATE_HZ * start.elapsed().as_millis() as u64 / 1000;
+                    while sent < due {
+                        let fix = Message::Geo(boresight_schemas::Geo {
+                            vehicle: vehicle.clone(),
+                            stamp_ns: 1_780_000_000_000_000_000 + sent * 400_000,
+                            lat_deg: 31.46,
+                            lon_deg: 104.68,
+                            alt_m: 700.0,
+                            vel_ned_mps: None,
+                            h_acc_m: Some(1.0),
+                            v_acc_m: None,
+                        });
+                        publisher.put(encode(&fix).unwrap()).wait().unwrap();
+                        sent += 1;
+                    }
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                let rate = sent as f64 / start.elapsed().as_secs_f64();
+                session.close().wait().ok();
+                (member, rate, received.load(Ordering::Relaxed))
+            })
+        })
+        .collect();
+
+    let mut c = Command::new(bin("boresight"));
+    c.arg("replay")
+        .arg(&log)
+        .args([
+            "--speed",
+            "1",
+            "--wait-s",
+            "30",
+            "--vehicle",
+            "uav-1",
+            "--config",
+        ])
+        .arg(swarm.join("replay/boresight.toml"));
+    let mut replay = Child::spawn(c, d.join("replay.log"));
+    let start = Instant::now();
+    let replay_exit = loop {
+        if let Some(exit) = replay.process.try_wait().unwrap() {
+            break exit;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(240),
+            "the replay did not end: {}",
+            replay.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    // The state is rewritten at most every persist_period_s (5 s).
+    std::thread::sleep(Duration::from_secs(7));
+    stop.store(true, Ordering::Relaxed);
+    let rates: Vec<(&str, f64, u64)> = flooders.into_iter().map(|f| f.join().unwrap()).collect();
+    eprintln!(
+        "flooders (member, put/s, received): {rates:?}; the ground received {} of their fixes",
+        at_ground.load(Ordering::Relaxed)
+    );
+    assert!(replay_exit.success(), "replay: {}", replay.log_text());
+    assert!(
+        router.process.try_wait().unwrap().is_none(),
+        "the router died under the flood: {}",
+        router.log_text()
+    );
+    assert!(
+        calibrator.process.try_wait().unwrap().is_none(),
+        "the calibrator died under the flood: {}",
+        calibrator.log_text()
+    );
+    for (member, rate, _) in &rates {
+        assert!(*rate >= 2_000.0, "{member} put only {rate:.0}/s");
+    }
+    // The router carried both floods: a client of it (the ground) received nearly all of
+    // them (≥ 80 % of 2 × 2 000/s over the flight's 60 s).
+    let carried = at_ground.load(Ordering::Relaxed);
+    assert!(
+        carried >= 192_000,
+        "the ground received {carried} of the members' fixes"
+    );
+    let persisted: Value = serde_json::from_str(
+        &std::fs::read_to_string(state.join("uav-1.calibration.json")).expect("uav-1's state"),
+    )
+    .expect("state JSON");
+    let live = &persisted["calibration"];
+    for (axis, live_axis) in [
+        ("yaw_deg", "yaw_rad"),
+        ("pitch_deg", "pitch_rad"),
+        ("roll_deg", "roll_rad"),
+    ] {
+        let l = live[live_axis].as_f64().unwrap_or(f64::NAN).to_degrees();
+        let o = offline["optimal"][axis].as_f64().unwrap_or(f64::NAN);
+        eprintln!("uav-1 {axis}: live {l:.4} offline {o:.4}");
+        assert!(
+            (l - o).abs() <= 0.02,
+            "uav-1 {axis}: live {l:.4} vs offline {o:.4} under the flood"
+        );
+    }
+    ground.close().wait().ok();
+}

@@ -555,7 +555,12 @@ mod tests {
     #[test]
     fn quic_and_tls_endpoints_are_tls_and_nothing_else_is() {
         assert!(is_tls_endpoint("quic/10.0.0.1:7447") && is_tls_endpoint("tls/[::1]:7447"));
-        for plain in ["tcp/10.0.0.1:7447", "udp/10.0.0.1:7447", "quicx/1.2.3.4:1", ""] {
+        for plain in [
+            "tcp/10.0.0.1:7447",
+            "udp/10.0.0.1:7447",
+            "quicx/1.2.3.4:1",
+            "",
+        ] {
             assert!(!is_tls_endpoint(plain), "{plain}");
         }
     }
