@@ -64,6 +64,9 @@
 //! for record in &mut reader {
 //!     match record {
 //!         Record::Message(message) => println!("{message:?}"),
+//!         // A horizon-stabilised gimbal's sample (not with joint angles):
+//!         // `boresight_inputs::horizon::References` makes its reference vehicle.
+//!         Record::Horizon(sample) => println!("{sample:?}"),
 //!         Record::Bad(bad) => eprintln!("byte {}: {} ({})", bad.offset, bad.reason, bad.detail),
 //!     }
 //! }
