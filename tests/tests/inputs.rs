@@ -63,6 +63,25 @@ fn filtered(log: &Path, out: &Path, keep: impl Fn(&Value) -> bool) {
     std::fs::write(out, text).unwrap();
 }
 
+/// The EGM96 undulation at each of `vehicle`'s fixes in `log`, as the DataFlash writer
+/// takes them (`{"<stamp_ns>": N}`: ArduPilot logs AMSL heights), written into `dir`.
+fn undulations(log: &Path, vehicle: &str, dir: &Path) -> PathBuf {
+    let mut undulations = serde_json::Map::new();
+    for line in std::fs::read_to_string(log).unwrap().lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        if v["type"] == "geo" && v["vehicle"] == vehicle {
+            let n = boresight_inputs::vehicle::egm96_undulation_m(
+                v["lat_deg"].as_f64().unwrap(),
+                v["lon_deg"].as_f64().unwrap(),
+            );
+            undulations.insert(v["stamp_ns"].to_string(), Value::from(n));
+        }
+    }
+    let path = dir.join("undulations.json");
+    std::fs::write(&path, Value::Object(undulations).to_string()).unwrap();
+    path
+}
+
 fn angles(v: &Value) -> [f64; 3] {
     ["yaw_deg", "pitch_deg", "roll_deg"].map(|k| v["optimal"][k].as_f64().unwrap())
 }
@@ -177,19 +196,7 @@ fn a_flight_split_into_ulog_jsonl_and_a_gnss_track_calibrates_as_its_twin() {
     }
 
     // An ArduPilot flight: the DataFlash log instead of the ULog, the target's NMEA.
-    let mut undulations = serde_json::Map::new();
-    for line in std::fs::read_to_string(&log).unwrap().lines() {
-        let v: Value = serde_json::from_str(line).unwrap();
-        if v["type"] == "geo" && v["vehicle"] == "uav-1" {
-            let n = boresight_inputs::vehicle::egm96_undulation_m(
-                v["lat_deg"].as_f64().unwrap(),
-                v["lon_deg"].as_f64().unwrap(),
-            );
-            undulations.insert(v["stamp_ns"].to_string(), Value::from(n));
-        }
-    }
-    let und = dir.path().join("undulations.json");
-    std::fs::write(&und, Value::Object(undulations).to_string()).unwrap();
+    let und = undulations(&log, "uav-1", dir.path());
     let bin = dir.path().join("00000042.BIN");
     write(
         &python,
@@ -370,19 +377,7 @@ fn a_horizon_stabilised_gimbal_from_ulog_and_dataflash_calibrates_its_reference_
     }
 
     // ArduPilot logs the same gimbal in MNT; its yaw frame is configured.
-    let mut undulations = serde_json::Map::new();
-    for line in std::fs::read_to_string(&log).unwrap().lines() {
-        let v: Value = serde_json::from_str(line).unwrap();
-        if v["type"] == "geo" && v["vehicle"] == "uav-1" {
-            let n = boresight_inputs::vehicle::egm96_undulation_m(
-                v["lat_deg"].as_f64().unwrap(),
-                v["lon_deg"].as_f64().unwrap(),
-            );
-            undulations.insert(v["stamp_ns"].to_string(), Value::from(n));
-        }
-    }
-    let und = dir.path().join("undulations.json");
-    std::fs::write(&und, Value::Object(undulations).to_string()).unwrap();
+    let und = undulations(&log, "uav-1", dir.path());
     let bin = dir.path().join("00000043.BIN");
     write(
         &python,
