@@ -635,6 +635,22 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
             .unwrap()
     };
 
+    // The calibrator's CPU seconds (utime + stime, clock ticks of 1/100 s): what the
+    // flood costs it, reported beside the counts.
+    let cpu_s = |pid: u32| -> f64 {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let fields: Vec<&str> = stat
+            .rsplit_once(')')
+            .map_or(vec![], |(_, rest)| rest.split_whitespace().collect());
+        let tick = |i: usize| {
+            fields
+                .get(i)
+                .and_then(|f| f.parse::<f64>().ok())
+                .unwrap_or(0.0)
+        };
+        (tick(11) + tick(12)) / 100.0
+    };
+    let calibrator_cpu_before = cpu_s(calibrator.process.id());
     // The flooders: each in its own session under its own certificate.
     const RATE_HZ: u64 = 2_500;
     let stop = Arc::new(AtomicBool::new(false));
@@ -651,13 +667,19 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
             let stop = stop.clone();
             let names = names.clone();
             std::thread::spawn(move || {
+                // The other member's fixes, which reach this one over their direct peer
+                // link (the router's gossip linked them).
+                let other = if member == "uav-2" { "uav-3" } else { "uav-2" };
+                let other_geo = names.geo(&VehicleId::new(other).unwrap());
                 let received = Arc::new(AtomicU64::new(0));
                 let counted = received.clone();
                 let _everything = session
                     .declare_subscriber(format!("{}/**", names.root()))
                     .allowed_origin(Locality::Remote)
-                    .callback(move |_| {
-                        counted.fetch_add(1, Ordering::Relaxed);
+                    .callback(move |s| {
+                        if s.key_expr().as_str() == other_geo.as_str() {
+                            counted.fetch_add(1, Ordering::Relaxed);
+                        }
                     })
                     .wait()
                     .unwrap();
@@ -723,8 +745,10 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
     stop.store(true, Ordering::Relaxed);
     let rates: Vec<(&str, f64, u64)> = flooders.into_iter().map(|f| f.join().unwrap()).collect();
     eprintln!(
-        "flooders (member, put/s, received): {rates:?}; the ground received {} of their fixes",
-        at_ground.load(Ordering::Relaxed)
+        "flooders (member, put/s, the other's fixes received): {rates:?}; the ground received \
+         {} of their fixes; the calibrator used {:.1} s of CPU meanwhile",
+        at_ground.load(Ordering::Relaxed),
+        cpu_s(calibrator.process.id()) - calibrator_cpu_before
     );
     assert!(replay_exit.success(), "replay: {}", replay.log_text());
     assert!(
@@ -737,8 +761,14 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
         "the calibrator died under the flood: {}",
         calibrator.log_text()
     );
-    for (member, rate, _) in &rates {
+    for (member, rate, from_other) in &rates {
         assert!(*rate >= 2_000.0, "{member} put only {rate:.0}/s");
+        // Members hear each other (≥ 80 % of the other's 2 000/s over the 60 s flight):
+        // another UAV is a cooperative target.
+        assert!(
+            *from_other >= 96_000,
+            "{member} received {from_other} of the other member's fixes"
+        );
     }
     // The router carried both floods: a client of it (the ground) received nearly all of
     // them (≥ 80 % of 2 × 2 000/s over the flight's 60 s).

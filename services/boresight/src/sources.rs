@@ -263,7 +263,9 @@ pub struct Run {
 /// the key is not there as plain text (the parser then judges the line).
 pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
     const KEY: &[u8] = b"\"stamp_ns\"";
-    let at = line.windows(KEY.len()).position(|w| w == KEY)? + KEY.len();
+    static FINDER: std::sync::LazyLock<memchr::memmem::Finder<'static>> =
+        std::sync::LazyLock::new(|| memchr::memmem::Finder::new(KEY));
+    let at = FINDER.find(line)? + KEY.len();
     let mut rest = line[at..].iter().skip_while(|b| b.is_ascii_whitespace());
     if rest.next() != Some(&b':') {
         return None;
@@ -284,8 +286,8 @@ pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
 /// stamped more than `window_ns` before the newest stamp of the stretch before it
 /// (disorder within the window is the merge's reorder window's). One interleaved log is
 /// one stretch; `cat uav-*.jsonl` is one per file. A scan of the bytes for the stamps
-/// (no parsing), a line at a time through one buffer; a line longer than the reader's
-/// limit is skipped as the reader skips it.
+/// (no parsing), in the read buffer itself: only a line cut by the buffer's end is
+/// copied. A line longer than the reader's limit is skipped as the reader skips it.
 pub fn jsonl_runs(path: &Path, window_ns: u64) -> anyhow::Result<Vec<Run>> {
     use std::io::BufRead;
     let file =
@@ -295,28 +297,13 @@ pub fn jsonl_runs(path: &Path, window_ns: u64) -> anyhow::Result<Vec<Run>> {
         offset: 0,
         first_line: 1,
     }];
-    let mut line = Vec::with_capacity(1024);
-    let (mut offset, mut number, mut newest) = (0u64, 0u64, 0u64);
-    loop {
-        line.clear();
-        let n = std::io::Read::take(&mut reader, MAX_LINE_BYTES as u64 + 1)
-            .read_until(b'\n', &mut line)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        if n == 0 {
-            return Ok(runs);
-        }
+    let (mut number, mut newest) = (0u64, 0u64);
+    // One line (its newline included, if it has one) starting at byte `start`, or only
+    // counted when longer than the limit.
+    let mut on_line = |line: Option<&[u8]>, start: u64| {
         number += 1;
-        let start = offset;
-        offset += n as u64;
-        if line.last() != Some(&b'\n') && line.len() > MAX_LINE_BYTES {
-            offset += reader
-                .skip_until(b'\n')
-                .with_context(|| format!("cannot read {}", path.display()))?
-                as u64;
-            continue;
-        }
-        let Some(stamp) = line_stamp_ns(&line) else {
-            continue;
+        let Some(stamp) = line.and_then(line_stamp_ns) else {
+            return;
         };
         if stamp.saturating_add(window_ns) < newest {
             runs.push(Run {
@@ -327,6 +314,52 @@ pub fn jsonl_runs(path: &Path, window_ns: u64) -> anyhow::Result<Vec<Run>> {
         } else {
             newest = newest.max(stamp);
         }
+    };
+    let fits = |content_len: usize| content_len <= MAX_LINE_BYTES;
+    // A line cut by the end of the buffer: where it starts, how long it is so far, and
+    // its bytes while it fits the limit.
+    let mut cut: Vec<u8> = Vec::new();
+    let (mut cut_start, mut cut_len) = (0u64, 0usize);
+    let mut offset = 0u64;
+    loop {
+        let buf = reader
+            .fill_buf()
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        if buf.is_empty() {
+            if cut_len > 0 {
+                on_line(fits(cut_len).then_some(&cut[..]), cut_start);
+            }
+            return Ok(runs);
+        }
+        let mut from = 0;
+        while let Some(nl) = memchr::memchr(b'\n', &buf[from..]) {
+            let line = &buf[from..=from + nl];
+            if cut_len == 0 {
+                on_line(fits(nl).then_some(line), offset + from as u64);
+            } else {
+                cut_len += line.len();
+                if fits(cut_len - 1) {
+                    cut.extend_from_slice(line);
+                }
+                on_line(fits(cut_len - 1).then_some(&cut[..]), cut_start);
+                cut.clear();
+                cut_len = 0;
+            }
+            from += nl + 1;
+        }
+        let rest = &buf[from..];
+        if !rest.is_empty() {
+            if cut_len == 0 {
+                cut_start = offset + from as u64;
+            }
+            cut_len += rest.len();
+            if fits(cut_len) {
+                cut.extend_from_slice(rest);
+            }
+        }
+        let n = buf.len();
+        offset += n as u64;
+        reader.consume(n);
     }
 }
 
@@ -405,6 +438,7 @@ impl Inputs {
         summaries: &'a std::sync::Mutex<Vec<(usize, Summary)>>,
         index: usize,
         loaded_bad: &std::sync::atomic::AtomicUsize,
+        known_runs: Option<Vec<Run>>,
     ) -> anyhow::Result<Vec<Source<'a>>> {
         let offset = input.clock_offset_ns;
         let whole = |loaded: crate::input::Loaded| -> Vec<Source<'a>> {
@@ -430,7 +464,10 @@ impl Inputs {
         };
         Ok(match input.kind {
             InputKind::Jsonl => {
-                let mut runs = jsonl_runs(&input.path, DEFAULT_WINDOW_NS)?;
+                let mut runs = match known_runs {
+                    Some(runs) => runs,
+                    None => jsonl_runs(&input.path, DEFAULT_WINDOW_NS)?,
+                };
                 if runs.len() > MAX_RUNS {
                     summaries.lock().unwrap_or_else(|e| e.into_inner()).push((
                         index,
@@ -474,10 +511,12 @@ impl Inputs {
     /// [`crate::input::stream`] reads it). Bad records, what each file lacks and how its
     /// clock was mapped are in the returned [`Read`]; reading is never stopped by them.
     pub fn stream(&self, config: &Config, mut sink: impl FnMut(&Message)) -> anyhow::Result<Read> {
-        if self.single_jsonl()
-            && config.vehicles.is_empty()
-            && jsonl_runs(&self.inputs[0].path, DEFAULT_WINDOW_NS)?.len() == 1
-        {
+        // One scan of a lone log format v1 file's stretches, kept for the merge.
+        let mut first_runs = match self.single_jsonl() {
+            true => Some(jsonl_runs(&self.inputs[0].path, DEFAULT_WINDOW_NS)?),
+            false => None,
+        };
+        if config.vehicles.is_empty() && first_runs.as_ref().is_some_and(|r| r.len() == 1) {
             let read =
                 crate::input::stream(&self.inputs[0].path, self.mavlink_config.as_deref(), sink)?;
             return Ok(Read {
@@ -492,7 +531,10 @@ impl Inputs {
         let mut owners: Vec<Option<usize>> = vec![None];
         let mut sources: Vec<Source<'_>> = vec![Box::new(Self::configured(config).into_iter())];
         for (i, input) in self.inputs.iter().enumerate() {
-            for source in self.open_sources(input, config, &summaries, i, &loaded_bad)? {
+            let known_runs = if i == 0 { first_runs.take() } else { None };
+            for source in
+                self.open_sources(input, config, &summaries, i, &loaded_bad, known_runs)?
+            {
                 owners.push(Some(i));
                 sources.push(source);
             }
@@ -502,14 +544,32 @@ impl Inputs {
         let mut references = References::new(&config.vehicles)?;
         let many = sources.len() > 8;
         let late = std::thread::scope(|scope| {
-            // Each source is read on a thread of its own, in batches; the merge and the
-            // sink run here.
+            // Each source is read on a thread of its own, in batches, and the merge runs
+            // on another: the sink, here, is the calibration, the longest of the three.
             let threaded: Vec<Source<'_>> = sources
                 .into_iter()
                 .map(|source| threaded(scope, source, many))
                 .collect();
-            let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
-            for (i, record) in &mut merge {
+            let (batches, merged) = std::sync::mpsc::sync_channel::<Vec<(usize, Record)>>(4);
+            let merging = scope.spawn(move || {
+                let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
+                let mut batch = Vec::with_capacity(BATCH);
+                for item in &mut merge {
+                    batch.push(item);
+                    if batch.len() == BATCH
+                        && batches
+                            .send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)))
+                            .is_err()
+                    {
+                        break;
+                    }
+                }
+                if !batch.is_empty() {
+                    let _ = batches.send(batch);
+                }
+                merge.late()
+            });
+            for (i, record) in merged.into_iter().flatten() {
                 references.push(record, &mut |record| match record {
                     Record::Message(m) => {
                         messages += 1;
@@ -524,7 +584,9 @@ impl Inputs {
                     Record::Horizon(_) => {}
                 });
             }
-            merge.late()
+            merging
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
         });
         let bad_count = bad.count + loaded_bad.into_inner();
         let mut report = bad.into_report();
@@ -568,6 +630,9 @@ impl Inputs {
     }
 }
 
+/// Records handed from one thread to the next at a time.
+const BATCH: usize = 1024;
+
 /// Runs `source` on a thread of `scope`, handing its records over in batches.
 /// With `many` sources, fewer batches wait per source: memory stays bounded by the number
 /// of sources times two batches.
@@ -579,7 +644,6 @@ fn threaded<'scope, 'env>(
 where
     'env: 'scope,
 {
-    const BATCH: usize = 1024;
     let (batches, received) =
         std::sync::mpsc::sync_channel::<Vec<Record>>(if many { 1 } else { 8 });
     scope.spawn(move || {
@@ -688,6 +752,65 @@ mod tests {
         let path = dir.path().join("sorted.jsonl");
         std::fs::write(&path, sorted.join("\n")).unwrap();
         assert_eq!(jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn stretches_are_found_across_the_scan_buffers_and_past_an_overlong_line() {
+        // The scan reads 1 MiB at a time: stretches of a few MiB, whose lines fall across
+        // the buffers' ends, one line longer than the limit (counted, not read) and a last
+        // line without its newline, against the rule applied to the lines of the whole file.
+        let s = 1_000_000_000u64;
+        let mut text = Vec::new();
+        let mut k = 0u64;
+        for stretch in 0..4u64 {
+            for i in 0..9_000u64 {
+                k += 1;
+                let pad = "x".repeat((k * 37 % 200) as usize);
+                text.extend_from_slice(
+                    format!(
+                        "{{\"type\":\"attitude\",\"vehicle\":\"uav-{stretch}\",\"stamp_ns\":{},\"p\":\"{pad}\"}}\n",
+                        1_780_000_000 * s + i * s / 10
+                    )
+                    .as_bytes(),
+                );
+            }
+            if stretch == 1 {
+                let long = format!(
+                    "{{\"stamp_ns\":1,\"p\":\"{}\"}}\n",
+                    "y".repeat(MAX_LINE_BYTES + 10)
+                );
+                text.extend_from_slice(long.as_bytes());
+            }
+        }
+        text.extend_from_slice(b"{\"stamp_ns\":5}");
+        let mut expected = vec![Run {
+            offset: 0,
+            first_line: 1,
+        }];
+        let (mut offset, mut newest) = (0u64, 0u64);
+        for (i, line) in text.split_inclusive(|&b| b == b'\n').enumerate() {
+            let content = line.strip_suffix(b"\n").unwrap_or(line);
+            if content.len() <= MAX_LINE_BYTES
+                && let Some(stamp) = line_stamp_ns(line)
+            {
+                if stamp + DEFAULT_WINDOW_NS < newest {
+                    expected.push(Run {
+                        offset,
+                        first_line: i as u64 + 1,
+                    });
+                    newest = stamp;
+                } else {
+                    newest = newest.max(stamp);
+                }
+            }
+            offset += line.len() as u64;
+        }
+        assert_eq!(expected.len(), 5, "four stretches and the last line's");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("big.jsonl");
+        std::fs::write(&path, &text).unwrap();
+        assert!(text.len() > 4 << 20);
+        assert_eq!(jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap(), expected);
     }
 
     #[test]

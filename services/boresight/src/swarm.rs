@@ -315,7 +315,11 @@ impl Roster {
                         .map(|(_, e)| e.clone())
                         .collect(),
                 );
-                z.gossip_scouting = Some(false);
+                // A zenoh 1.10 router does not relay between the peers linked to it (it
+                // expects them meshed): its gossip is how they learn each other's
+                // locators and link directly. Routers do not dial what gossip names
+                // (zenoh's default autoconnect), so they still link only where told to.
+                z.gossip_scouting = Some(true);
             }
             Role::Vehicle | Role::Host => {
                 z.mode = Some(Mode::Peer);

@@ -40,6 +40,7 @@
 
 pub mod gpx;
 pub mod nmea;
+pub mod xml;
 
 pub use gpx::{GpxReader, is_gpx, open_gpx};
 pub use nmea::{NmeaReader, is_nmea, open_nmea};
@@ -179,19 +180,52 @@ pub(crate) fn geo_of(
 
 /// Parses a decimal number the way both formats write one (`-12.5`, `7`, `+0.25`; no
 /// exponent, no `inf`/`nan`), `None` otherwise.
+///
+/// The digits are gathered in one pass; when they fit 2⁵³ and at most 22 follow the
+/// point (every coordinate, height and time a logger writes), the value is the integer
+/// divided by a power of ten that `f64` holds exactly, which IEEE 754 rounds correctly
+/// (Clinger's fast path), so it equals `str::parse`'s result; anything longer goes to
+/// `str::parse`.
 pub(crate) fn decimal(text: &str) -> Option<f64> {
-    let digits = text.strip_prefix(['-', '+']).unwrap_or(text);
-    let mut dots = 0;
+    const POW10: [f64; 23] = [
+        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+        1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+    ];
+    let bytes = text.as_bytes();
+    let (negative, digits) = match bytes.first() {
+        Some(b'-') => (true, &bytes[1..]),
+        Some(b'+') => (false, &bytes[1..]),
+        _ => (false, bytes),
+    };
+    if digits.len() > 40 {
+        return None;
+    }
+    let (mut mantissa, mut significant, mut fraction) = (0u64, 0usize, None::<usize>);
     let mut any = false;
-    for b in digits.bytes() {
+    for &b in digits {
         match b {
-            b'0'..=b'9' => any = true,
-            b'.' => dots += 1,
+            b'0'..=b'9' => {
+                any = true;
+                if significant > 0 || b != b'0' {
+                    significant += 1;
+                }
+                mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
+                if let Some(f) = &mut fraction {
+                    *f += 1;
+                }
+            }
+            b'.' if fraction.is_none() => fraction = Some(0),
             _ => return None,
         }
     }
-    if !any || dots > 1 || digits.len() > 40 {
+    if !any {
         return None;
+    }
+    let scale = fraction.unwrap_or(0);
+    if significant <= 15 && scale < POW10.len() {
+        // At most 15 significant digits: below 2⁵³, exact in an f64.
+        let value = mantissa as f64 / POW10[scale];
+        return Some(if negative { -value } else { value });
     }
     text.parse().ok()
 }
@@ -344,8 +378,31 @@ mod tests {
         assert_eq!(decimal("-12.5"), Some(-12.5));
         assert_eq!(decimal("+7"), Some(7.0));
         assert_eq!(decimal(".5"), Some(0.5));
-        for bad in ["", "-", ".", "1e3", "inf", "NaN", "1.2.3", "1,5", " 1"] {
+        for bad in [
+            "", "-", ".", "1e3", "inf", "NaN", "1.2.3", "1,5", " 1", "--1", "1-",
+        ] {
             assert_eq!(decimal(bad), None, "{bad:?}");
+        }
+        // The fast path gives std's correctly rounded value, bit for bit: coordinates and
+        // heights as loggers write them, long fractions, leading zeros, 15 and more digits.
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for k in 0..200_000u64 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let text = match k % 5 {
+                0 => format!("{}.{:07}", (x % 360) as i64 - 180, x % 10_000_000),
+                1 => format!("-{}.{:09}", x % 100, (x >> 20) % 1_000_000_000),
+                2 => format!("{}", (x >> 11) % 1_000_000_000_000_000),
+                3 => format!("0.{:021}", x % 1_000_000_000_000_000_000),
+                _ => format!("+00{}.{}", x % 10_000, (x >> 30) % 100_000_000),
+            };
+            let want: f64 = text.parse().unwrap();
+            assert_eq!(
+                decimal(&text).map(f64::to_bits),
+                Some(want.to_bits()),
+                "{text}"
+            );
         }
         assert_eq!(fraction_ns(b"25"), Some(250_000_000));
         assert_eq!(fraction_ns(b"1234567899"), Some(123_456_789));

@@ -67,10 +67,16 @@ impl Ord for Held {
 }
 
 /// One input's records in stamp order within `window_ns`; bad records pass at once.
+///
+/// What it holds is a run in arrival order (`in_order`: each stamp at or after the one
+/// before, as a logger writes, so O(1) in and out) and a heap of the strays that arrived
+/// older than that run's newest: an input in stamp order never touches the heap, whose
+/// cost per message grows with the window's contents.
 pub struct Reorder<I> {
     inner: I,
     window_ns: u64,
-    held: BinaryHeap<Reverse<Held>>,
+    in_order: VecDeque<Held>,
+    strays: BinaryHeap<Reverse<Held>>,
     newest_ns: u64,
     released_ns: u64,
     seq: u64,
@@ -84,7 +90,8 @@ impl<I: Iterator<Item = Record>> Reorder<I> {
         Self {
             inner,
             window_ns,
-            held: BinaryHeap::new(),
+            in_order: VecDeque::new(),
+            strays: BinaryHeap::new(),
             newest_ns: 0,
             released_ns: 0,
             seq: 0,
@@ -98,8 +105,37 @@ impl<I: Iterator<Item = Record>> Reorder<I> {
         self.late
     }
 
+    /// The oldest held message's stamp.
+    fn oldest_ns(&self) -> Option<u64> {
+        match (self.in_order.front(), self.strays.peek()) {
+            (Some(a), Some(Reverse(b))) => Some(a.stamp_ns.min(b.stamp_ns)),
+            (a, b) => a.map(|h| h.stamp_ns).or(b.map(|Reverse(h)| h.stamp_ns)),
+        }
+    }
+
+    fn held(&self) -> usize {
+        self.in_order.len() + self.strays.len()
+    }
+
+    fn hold(&mut self, held: Held) {
+        match self.in_order.back() {
+            Some(last) if held.stamp_ns < last.stamp_ns => self.strays.push(Reverse(held)),
+            _ => self.in_order.push_back(held),
+        }
+    }
+
+    /// Hands on the oldest held message (ties: the first to arrive).
     fn release(&mut self) -> Option<Record> {
-        let Reverse(held) = self.held.pop()?;
+        let stray_first = match (self.in_order.front(), self.strays.peek()) {
+            (Some(a), Some(Reverse(b))) => b < a,
+            (None, _) => true,
+            (Some(_), None) => false,
+        };
+        let held = if stray_first {
+            self.strays.pop()?.0
+        } else {
+            self.in_order.pop_front()?
+        };
         self.released_ns = self.released_ns.max(held.stamp_ns);
         Some(held.record)
     }
@@ -110,10 +146,10 @@ impl<I: Iterator<Item = Record>> Iterator for Reorder<I> {
 
     fn next(&mut self) -> Option<Record> {
         loop {
-            if let Some(Reverse(oldest)) = self.held.peek()
+            if let Some(oldest_ns) = self.oldest_ns()
                 && (self.done
-                    || self.newest_ns - oldest.stamp_ns >= self.window_ns
-                    || self.held.len() >= MAX_HELD)
+                    || self.newest_ns - oldest_ns >= self.window_ns
+                    || self.held() >= MAX_HELD)
             {
                 return self.release();
             }
@@ -132,11 +168,12 @@ impl<I: Iterator<Item = Record>> Iterator for Reorder<I> {
                     }
                     self.newest_ns = self.newest_ns.max(stamp_ns);
                     self.seq += 1;
-                    self.held.push(Reverse(Held {
+                    let seq = self.seq;
+                    self.hold(Held {
                         stamp_ns,
-                        seq: self.seq,
+                        seq,
                         record,
-                    }));
+                    });
                 }
             }
         }
@@ -283,6 +320,47 @@ mod tests {
         assert_eq!(all.len(), 5);
         assert!(matches!(all[0], (0, Record::Bad(_))));
         assert_eq!(stamps(all.into_iter()), [(0, 2), (2, 3), (0, 4)]);
+    }
+
+    #[test]
+    fn disorder_within_the_window_comes_out_as_a_stable_sort_would() {
+        // A deterministic mix of runs in order, repeats and strays, all within the
+        // window: the output is the input sorted by stamp, file order among equals.
+        let mut x = 7u64;
+        let mut stamp = 1_000u64;
+        let mut input = Vec::new();
+        for k in 0..5_000u64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            stamp += (x >> 60) * 10;
+            // One in four arrives up to 150 units older than the newest so far.
+            let s = if (x >> 40).is_multiple_of(4) {
+                stamp.saturating_sub((x >> 20) % 150)
+            } else {
+                stamp
+            };
+            input.push((s, k));
+        }
+        let records = input.iter().map(|&(s, k)| at(&format!("a{}", k % 3), s));
+        let mut merge = Merge::new(vec![records], 1_000);
+        let got: Vec<u64> = stamps(&mut merge).into_iter().map(|(_, t)| t).collect();
+        let mut sorted = input.clone();
+        sorted.sort_by_key(|&(s, _)| s);
+        assert_eq!(got, sorted.iter().map(|&(s, _)| s).collect::<Vec<_>>());
+        assert_eq!(merge.late(), 0);
+        // File order among equal stamps: the vehicles (k % 3) come out as sorted.
+        let vehicles: Vec<String> = Merge::new(
+            vec![input.iter().map(|&(s, k)| at(&format!("a{}", k % 3), s))],
+            1_000,
+        )
+        .filter_map(|(_, r)| match r {
+            Record::Message(m) => Some(m.vehicle().to_string()),
+            _ => None,
+        })
+        .collect();
+        let expected: Vec<String> = sorted.iter().map(|&(_, k)| format!("a{}", k % 3)).collect();
+        assert_eq!(vehicles, expected);
     }
 
     #[test]

@@ -12,27 +12,26 @@
 //! `wpt` (waypoints) and `rtept` (route points) are the same XML type but not the logger's
 //! fixes (marked or planned points): they are counted in `ignored`, not handed over.
 //!
-//! The XML is tokenised by `quick-xml`'s streaming reader (the `gpx` crate builds the
-//! whole document in memory). Each token is read into one buffer reused for the next,
-//! through [`Bounded`], which refuses a token longer than [`MAX_TOKEN_BYTES`]: a run of
-//! binary junk without a `<`, or a tag that never closes, stops reading there
-//! ([`Summary::stopped_early`]) instead of growing the buffer. End tags are not matched
-//! by `quick-xml` (its stack of open names would grow with hostile nesting); a depth
-//! counter takes its place.
+//! The XML is cut into tokens by [`super::xml`], a tokenizer of XML's markup that reads
+//! into one fixed buffer and hands each token out as a slice of it (`quick-xml`'s general
+//! event reader alone was slower than the 1 M points/s this reader is held to; the `gpx`
+//! crate builds the whole document in memory). A token longer than [`MAX_TOKEN_BYTES`] —
+//! a run of binary junk without a `<`, a tag that never closes — stops reading there
+//! ([`Summary::stopped_early`]) instead of growing a buffer. End tags are not matched
+//! against their start tags (a stack of open names would grow with hostile nesting); a
+//! depth counter takes its place.
 
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 
-use quick_xml::events::{BytesStart, Event};
-
+use super::xml::{Token, Tokenizer, XmlError, attributes, local_name, trim};
 use super::{Fix, NS, Stamper, count_ignored, decimal, fraction_ns, geo_of};
 use crate::clock::{days_from_civil, unix_s_of};
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::ReadOptions;
 
-/// Longest XML token (a tag with its attributes, a text run, a comment) read, bytes.
-pub const MAX_TOKEN_BYTES: usize = 64 * 1024;
+pub use super::xml::MAX_TOKEN_BYTES;
 
 /// Longest text kept for one field of a point (`ele`, `time`, …), bytes.
 const MAX_FIELD_BYTES: usize = 128;
@@ -67,49 +66,6 @@ pub fn open_gpx(path: &Path, options: &ReadOptions) -> Result<GpxReader, OpenErr
         });
     }
     Ok(GpxReader::from_reader(read, options))
-}
-
-/// A [`BufRead`] that refuses to hand out more than [`MAX_TOKEN_BYTES`] between two
-/// [`Bounded::reset`]s: `quick-xml` reads a token until its delimiter into the caller's
-/// buffer, so this is what bounds that buffer.
-struct Bounded<R> {
-    inner: R,
-    taken: usize,
-}
-
-impl<R> Bounded<R> {
-    fn reset(&mut self) {
-        self.taken = 0;
-    }
-}
-
-impl<R: BufRead> Read for Bounded<R> {
-    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
-        let n = self.inner.read(out)?;
-        self.taken = self.taken.saturating_add(n);
-        Ok(n)
-    }
-}
-
-impl<R: BufRead> BufRead for Bounded<R> {
-    fn fill_buf(&mut self) -> io::Result<&[u8]> {
-        if self.taken > MAX_TOKEN_BYTES {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidData,
-                format!("an XML token longer than {MAX_TOKEN_BYTES} bytes"),
-            ));
-        }
-        // A `BufRead` may hand out far more than the limit at once (a slice does): only
-        // what the limit leaves is shown, so the next token's bytes come through here.
-        let room = MAX_TOKEN_BYTES + 1 - self.taken;
-        let buf = self.inner.fill_buf()?;
-        Ok(buf.get(..room.min(buf.len())).unwrap_or(buf))
-    }
-
-    fn consume(&mut self, n: usize) {
-        self.taken = self.taken.saturating_add(n);
-        self.inner.consume(n);
-    }
 }
 
 /// The fields of a point read by name (children of the point element).
@@ -167,23 +123,13 @@ struct State {
 /// A streaming GPX reader: an iterator of [`Record`]s (geo messages of the vehicle, bad
 /// points) in file order, then [`GpxReader::summary`].
 pub struct GpxReader<R: BufRead = BufReader<File>> {
-    xml: quick_xml::Reader<Bounded<R>>,
-    buf: Vec<u8>,
+    xml: Tokenizer<R>,
     state: State,
 }
 
 impl<R: BufRead> GpxReader<R> {
     /// Reads GPX from `read` (no format check: [`open_gpx`] makes it).
     pub fn from_reader(read: R, options: &ReadOptions) -> Self {
-        let mut xml = quick_xml::Reader::from_reader(Bounded {
-            inner: read,
-            taken: 0,
-        });
-        let config = xml.config_mut();
-        config.check_end_names = false;
-        config.expand_empty_elements = false;
-        // White space between elements is not a value: no event for it.
-        config.trim_text(true);
         let summary = Summary {
             clock: Some(match options.clock_offset_ns {
                 Some(offset) => format!(
@@ -195,8 +141,7 @@ impl<R: BufRead> GpxReader<R> {
             ..Summary::default()
         };
         Self {
-            xml,
-            buf: Vec::with_capacity(1024),
+            xml: Tokenizer::new(read),
             state: State {
                 options: options.clone(),
                 summary,
@@ -230,69 +175,54 @@ impl<R: BufRead> Iterator for GpxReader<R> {
             if self.state.done {
                 return None;
             }
-            let mut buf = std::mem::take(&mut self.buf);
-            buf.clear();
-            self.xml.get_mut().reset();
-            let at = self.xml.buffer_position();
-            let record = match self.xml.read_event_into(&mut buf) {
-                Err(e) => {
-                    let offset = match e {
-                        quick_xml::Error::Io(_) => at,
-                        _ => self.xml.error_position(),
-                    };
-                    Some(
-                        self.state
-                            .stop(offset, "xml", format!("not well-formed XML: {e}")),
-                    )
-                }
-                // The tag's own first byte: `at` may lie before white space skipped.
-                Ok(Event::Start(e)) => {
+            let at = self.xml.position();
+            let record = match self.xml.next_token() {
+                Err(XmlError::Truncated) => self.state.eof(at),
+                Err(e) => Some(
+                    self.state
+                        .stop(at, "xml", format!("not well-formed XML: {e}")),
+                ),
+                Ok(None) => self.state.eof(at),
+                Ok(Some((
+                    at,
+                    Token::Start {
+                        name,
+                        attributes,
+                        empty,
+                    },
+                ))) => {
                     self.state.depth += 1;
-                    let at = self
-                        .xml
-                        .buffer_position()
-                        .saturating_sub(e.len() as u64 + 2);
-                    self.state.start(&e, at)
+                    let started = self.state.start(local_name(name), attributes, at);
+                    if empty {
+                        let ended = self.state.end();
+                        self.state.depth -= 1;
+                        started.or(ended)
+                    } else {
+                        started
+                    }
                 }
-                Ok(Event::Empty(e)) => {
-                    self.state.depth += 1;
-                    let at = self
-                        .xml
-                        .buffer_position()
-                        .saturating_sub(e.len() as u64 + 3);
-                    let started = self.state.start(&e, at);
-                    let ended = self.state.end();
-                    self.state.depth -= 1;
-                    started.or(ended)
-                }
-                Ok(Event::End(_)) => {
+                Ok(Some((_, Token::End))) => {
                     let ended = self.state.end();
                     self.state.depth = self.state.depth.saturating_sub(1);
                     ended
                 }
-                // Text is decoded only inside a field: the white space between elements
+                // Text is looked at only inside a field: the white space between elements
                 // costs nothing.
-                Ok(Event::Text(t)) if self.state.field.is_some() => {
-                    let text = t.xml10_content();
-                    self.state.text(text.as_deref().ok());
-                    None
-                }
-                Ok(Event::CData(t)) if self.state.field.is_some() => {
-                    let text = t.xml10_content();
-                    self.state.text(text.as_deref().ok());
-                    None
-                }
-                Ok(Event::Text(_) | Event::CData(_)) => None,
-                Ok(Event::GeneralRef(_)) => {
-                    if self.state.field.is_some() {
+                Ok(Some((_, Token::Text(text)))) if self.state.field.is_some() => {
+                    let text = trim(text);
+                    if memchr::memchr(b'&', text).is_some() {
                         self.state.field_bad = Some("an entity reference");
+                    } else if !text.is_empty() {
+                        self.state.text(std::str::from_utf8(text).ok());
                     }
                     None
                 }
-                Ok(Event::Eof) => self.state.eof(at),
-                Ok(Event::Comment(_) | Event::Decl(_) | Event::PI(_) | Event::DocType(_)) => None,
+                Ok(Some((_, Token::CData(text)))) if self.state.field.is_some() => {
+                    self.state.text(std::str::from_utf8(trim(text)).ok());
+                    None
+                }
+                Ok(Some((_, Token::Text(_) | Token::CData(_) | Token::Skipped))) => None,
             };
-            self.buf = buf;
             if let Some(record) = record {
                 self.state.summary.count(&record);
                 return Some(record);
@@ -302,10 +232,9 @@ impl<R: BufRead> Iterator for GpxReader<R> {
 }
 
 impl State {
-    /// An element opens (at depth `self.depth`).
-    fn start(&mut self, e: &BytesStart<'_>, at: u64) -> Option<Record> {
-        let name = e.local_name();
-        let name = name.as_ref();
+    /// An element `name` (its local name) opens at depth `self.depth`; `attributes` as
+    /// its tag has them.
+    fn start(&mut self, name: &[u8], attributes: &[u8], at: u64) -> Option<Record> {
         if !self.root_seen {
             self.root_seen = true;
             if name != b"gpx" {
@@ -340,7 +269,7 @@ impl State {
                 self.point = Some(Point {
                     offset: at,
                     depth: self.depth,
-                    coords: Some(coords(e)),
+                    coords: Some(coords(attributes)),
                 });
             }
             b"wpt" | b"rtept" => count_ignored(
@@ -509,13 +438,11 @@ impl State {
 }
 
 /// The `lat` and `lon` attributes of a point.
-fn coords(e: &BytesStart<'_>) -> Coords {
+fn coords(raw: &[u8]) -> Coords {
     let (mut lat, mut lon) = (None, None);
-    // quick-xml's duplicate check allocates per element; a repeated lat or lon is
-    // refused here instead.
-    for attribute in e.attributes().with_checks(false) {
-        let attribute = attribute.map_err(|e| ("bad_attribute", e.to_string()))?;
-        let slot = match attribute.key.local_name().as_ref() {
+    for attribute in attributes(raw) {
+        let (name, value) = attribute.map_err(|e| ("bad_attribute", e.to_string()))?;
+        let slot = match local_name(name) {
             b"lat" => &mut lat,
             b"lon" => &mut lon,
             _ => continue,
@@ -523,7 +450,7 @@ fn coords(e: &BytesStart<'_>) -> Coords {
         if slot.is_some() {
             return Err(("bad_attribute", "a repeated lat or lon".to_string()));
         }
-        let text = std::str::from_utf8(&attribute.value).unwrap_or("");
+        let text = std::str::from_utf8(value).unwrap_or("");
         *slot = Some(decimal(text.trim()).ok_or_else(|| {
             (
                 "bad_position",
@@ -769,7 +696,7 @@ mod tests {
         let mut reader = GpxReader::from_reader(&text[..], &options());
         let records: Vec<_> = reader.by_ref().collect();
         assert_eq!(bad(&records[0]).reason, "xml");
-        assert!(reader.buf.capacity() <= 2 * MAX_TOKEN_BYTES + 16 * 1024);
+        assert!(reader.xml.buffer_bytes() <= 2 * MAX_TOKEN_BYTES);
 
         // Deep nesting keeps only a counter.
         let mut text = doc("");

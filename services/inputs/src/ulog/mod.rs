@@ -78,7 +78,7 @@
 
 mod wire;
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
@@ -146,8 +146,7 @@ struct State {
     /// The yaw setting of a horizon-stabilised gimbal; `None` for joint angles.
     horizon: Option<YawFrame>,
     formats: Formats,
-    /// By `msg_id` (at most 65 536 entries).
-    subs: Vec<Option<Box<Sub>>>,
+    subs: Subscriptions,
     clock: BootClock,
     dropouts: u64,
     dropout_ms: u64,
@@ -167,6 +166,50 @@ struct Sub {
     multi_id: u8,
     role: Role,
     count: u64,
+}
+
+/// The subscriptions by `msg_id`. PX4's logger numbers its subscriptions from 0 without
+/// gaps: those sit in `dense` at their own index. Any other numbering goes to `sparse`, so
+/// memory follows the subscriptions there are, not the largest `msg_id` (a table indexed
+/// by it would hold 65 536 slots for one subscription numbered 65 535), and no insertion
+/// shifts the others.
+#[derive(Debug, Default)]
+struct Subscriptions {
+    dense: Vec<Sub>,
+    sparse: BTreeMap<u16, Sub>,
+}
+
+impl Subscriptions {
+    fn get(&self, msg_id: u16) -> Option<&Sub> {
+        match self.dense.get(usize::from(msg_id)) {
+            Some(sub) => Some(sub),
+            None => self.sparse.get(&msg_id),
+        }
+    }
+
+    fn get_mut(&mut self, msg_id: u16) -> Option<&mut Sub> {
+        match self.dense.get_mut(usize::from(msg_id)) {
+            Some(sub) => Some(sub),
+            None => self.sparse.get_mut(&msg_id),
+        }
+    }
+
+    /// Adds `sub` as `msg_id`, handing back the subscription it replaces.
+    fn insert(&mut self, msg_id: u16, sub: Sub) -> Option<Sub> {
+        if let Some(old) = self.get_mut(msg_id) {
+            return Some(std::mem::replace(old, sub));
+        }
+        if usize::from(msg_id) == self.dense.len() {
+            self.dense.push(sub);
+        } else {
+            self.sparse.insert(msg_id, sub);
+        }
+        None
+    }
+
+    fn iter(&self) -> impl Iterator<Item = &Sub> {
+        self.dense.iter().chain(self.sparse.values())
+    }
 }
 
 #[derive(Debug)]
@@ -547,7 +590,7 @@ impl<R: Read> UlogReader<R> {
                 gimbal_instance,
                 horizon,
                 formats: Formats::default(),
-                subs: Vec::new(),
+                subs: Subscriptions::default(),
                 clock,
                 dropouts: 0,
                 dropout_ms: 0,
@@ -750,19 +793,15 @@ impl State {
                 "{GLOBAL_POSITION} has no alt_ellipsoid: heights above the ellipsoid are its alt (AMSL) plus the EGM96 undulation"
             ));
         }
-        let index = usize::from(msg_id);
-        if self.subs.len() <= index {
-            self.subs.resize_with(index + 1, || None);
-        }
-        let replaced = self.subs.get_mut(index).and_then(|slot| {
-            slot.replace(Box::new(Sub {
+        let previous = self.subs.insert(
+            msg_id,
+            Sub {
                 name: clip(name),
                 multi_id,
                 role,
                 count: 0,
-            }))
-        });
-        let previous = replaced?;
+            },
+        )?;
         self.fold(&previous);
         Some(Err(bad(
             offset,
@@ -825,7 +864,7 @@ impl State {
         };
         let msg_id = u16::from_le_bytes(msg_id);
         let data = body.get(2..).unwrap_or(&[]);
-        let Some(Some(sub)) = self.subs.get_mut(usize::from(msg_id)) else {
+        let Some(sub) = self.subs.get_mut(msg_id) else {
             return Some(Err(bad(
                 offset,
                 "unknown_msg_id",
@@ -833,10 +872,7 @@ impl State {
             )));
         };
         sub.count += 1;
-        let sub = self
-            .subs
-            .get(usize::from(msg_id))
-            .and_then(|s| s.as_deref())?;
+        let sub = self.subs.get(msg_id)?;
         let short = || {
             bad(
                 offset,
@@ -963,7 +999,7 @@ impl State {
         self.done = true;
         self.summary.stopped_early = why;
         let subs = std::mem::take(&mut self.subs);
-        for sub in subs.iter().flatten() {
+        for sub in subs.iter() {
             self.fold(sub);
         }
         for (kind, &n) in self.kinds.iter().enumerate() {

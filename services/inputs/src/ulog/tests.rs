@@ -451,6 +451,32 @@ fn faults_invalid_fixes_and_bad_quaternions_are_refused_by_name() {
 }
 
 #[test]
+fn msg_ids_in_any_order_and_up_to_65535_map_and_a_reused_one_is_refused() {
+    let mut w = W::new();
+    w.format(ATT_DEF)
+        .format(GPS_DEF)
+        .add(0, u16::MAX, "sensor_gps")
+        .data(u16::MAX, &gps(10, 0))
+        .add(0, 7, "vehicle_attitude")
+        .add(0, 0, "sensor_gps")
+        .data(7, &attitude(20, LEVEL))
+        .data(0, &gps(30, 0))
+        .add(0, 7, "vehicle_attitude")
+        .data(7, &attitude(40, LEVEL))
+        .data(1, &[0; 8]);
+    let (records, summary) = read(&w.0, &joint()).unwrap();
+    let reasons: Vec<&str> = bads(&records).iter().map(|b| b.reason).collect();
+    assert_eq!(reasons, ["duplicate_msg_id", "unknown_msg_id"]);
+    let stamps: Vec<u64> = messages(&records).iter().map(|m| m.stamp_ns()).collect();
+    assert_eq!(
+        stamps.len(),
+        2,
+        "both attitudes map, by the GPS of msg_id 65535"
+    );
+    assert_eq!(summary.bad.values().sum::<u64>(), 2);
+}
+
+#[test]
 fn without_alt_ellipsoid_the_height_goes_through_egm96() {
     let def = "vehicle_global_position:uint64_t timestamp;double lat;double lon;float alt;";
     let mut w = W::new();
