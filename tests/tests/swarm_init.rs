@@ -593,8 +593,19 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
     .to_vec();
     // The control run: `BORESIGHT_FLOOD_LINK=tls` floods the same swarm on `tls/` links.
     let link = std::env::var("BORESIGHT_FLOOD_LINK").unwrap_or_else(|_| "quic".into());
+    // swarm init's per-member rate limit; `BORESIGHT_FLOOD_MAX_RATE_HZ=0` floods the swarm
+    // without one (the stress on the router's links).
+    let max_rate_hz: f64 = std::env::var("BORESIGHT_FLOOD_MAX_RATE_HZ")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(200.0);
     let mut init = init;
-    init.extend(["--link".to_string(), link]);
+    init.extend([
+        "--link".to_string(),
+        link,
+        "--max-rate-hz".to_string(),
+        max_rate_hz.to_string(),
+    ]);
     let init: Vec<&str> = init.iter().map(String::as_str).collect();
     let out = boresight(&init, &[]);
     assert!(out.status.success(), "swarm init: {}", text(&out));
@@ -620,15 +631,18 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
     .wait()
     .expect("the ground's session");
     boresight_e2e::wait_for_tokens(&ground, &names, 1, Duration::from_secs(60));
-    let at_ground = Arc::new(AtomicU64::new(0));
+    // What the router carries of each flooding member, to the ground (its client).
+    let at_ground = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
     let _ground_counts = {
         let at_ground = at_ground.clone();
         ground
             .declare_subscriber(format!("{}/*/geo", names.root()))
             .callback(move |s| {
                 let key = s.key_expr().as_str();
-                if key.contains("/uav-2/") || key.contains("/uav-3/") {
-                    at_ground.fetch_add(1, Ordering::Relaxed);
+                if key.contains("/uav-2/") {
+                    at_ground[0].fetch_add(1, Ordering::Relaxed);
+                } else if key.contains("/uav-3/") {
+                    at_ground[1].fetch_add(1, Ordering::Relaxed);
                 }
             })
             .wait()
@@ -707,9 +721,14 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
                     }
                     std::thread::sleep(Duration::from_millis(1));
                 }
-                let rate = sent as f64 / start.elapsed().as_secs_f64();
+                let flood_s = start.elapsed().as_secs_f64();
                 session.close().wait().ok();
-                (member, rate, received.load(Ordering::Relaxed))
+                (
+                    member,
+                    sent as f64 / flood_s,
+                    received.load(Ordering::Relaxed),
+                    flood_s,
+                )
             })
         })
         .collect();
@@ -743,11 +762,13 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
     // The state is rewritten at most every persist_period_s (5 s).
     std::thread::sleep(Duration::from_secs(7));
     stop.store(true, Ordering::Relaxed);
-    let rates: Vec<(&str, f64, u64)> = flooders.into_iter().map(|f| f.join().unwrap()).collect();
+    let rates: Vec<(&str, f64, u64, f64)> =
+        flooders.into_iter().map(|f| f.join().unwrap()).collect();
+    let carried = [0, 1].map(|i| at_ground[i].load(Ordering::Relaxed));
     eprintln!(
-        "flooders (member, put/s, the other's fixes received): {rates:?}; the ground received \
-         {} of their fixes; the calibrator used {:.1} s of CPU meanwhile",
-        at_ground.load(Ordering::Relaxed),
+        "limit {max_rate_hz} Hz; flooders (member, put/s, the other's fixes received, \
+         seconds): {rates:?}; the ground received {carried:?} of their fixes; the calibrator \
+         used {:.1} s of CPU meanwhile",
         cpu_s(calibrator.process.id()) - calibrator_cpu_before
     );
     assert!(replay_exit.success(), "replay: {}", replay.log_text());
@@ -761,22 +782,39 @@ fn two_members_flooding_their_own_keys_over_quic_leave_the_swarm_calibrating() {
         "the calibrator died under the flood: {}",
         calibrator.log_text()
     );
-    for (member, rate, from_other) in &rates {
+    for (k, (member, rate, from_other, flood_s)) in rates.iter().enumerate() {
         assert!(*rate >= 2_000.0, "{member} put only {rate:.0}/s");
-        // Members hear each other (≥ 80 % of the other's 2 000/s over the 60 s flight):
-        // another UAV is a cooperative target.
-        assert!(
-            *from_other >= 96_000,
-            "{member} received {from_other} of the other member's fixes"
-        );
+        let carried = carried[k] as f64;
+        if max_rate_hz > 0.0 {
+            // Limited: what the first honest node passes on of a member's flood is at
+            // most the limit (one put per 1/limit on a key and link), and at least half
+            // of it — the flood does not starve the member's own allowance. Members hear
+            // each other (another UAV is a cooperative target) within the same bounds.
+            let most = max_rate_hz * flood_s * 1.02 + 20.0;
+            let least = max_rate_hz * flood_s * 0.5;
+            for (what, n) in [
+                ("the ground", carried),
+                ("the other member", *from_other as f64),
+            ] {
+                assert!(
+                    (least..=most).contains(&n),
+                    "{what} received {n} of {member}'s fixes over {flood_s:.1} s under a \
+                     {max_rate_hz} Hz limit"
+                );
+            }
+        } else {
+            // Unlimited: members hear each other, and the router carried both floods to a
+            // client of it (the ground): ≥ 80 % of 2 000/s each over the 60 s flight.
+            assert!(
+                *from_other >= 96_000,
+                "{member} received {from_other} of the other member's fixes"
+            );
+            assert!(
+                carried >= 96_000.0,
+                "the ground received {carried} of {member}'s fixes"
+            );
+        }
     }
-    // The router carried both floods: a client of it (the ground) received nearly all of
-    // them (≥ 80 % of 2 × 2 000/s over the flight's 60 s).
-    let carried = at_ground.load(Ordering::Relaxed);
-    assert!(
-        carried >= 192_000,
-        "the ground received {carried} of the members' fixes"
-    );
     let persisted: Value = serde_json::from_str(
         &std::fs::read_to_string(state.join("uav-1.calibration.json")).expect("uav-1's state"),
     )

@@ -187,6 +187,17 @@ pub fn check(file: &Path) -> anyhow::Result<(String, usize)> {
                 }
                 let _ = writeln!(out, "may query: {}", list(&p.query));
                 let _ = writeln!(out, "may subscribe to: {}", list(&p.subscribe));
+                let _ = match access.max_rate_hz.filter(|r| *r > 0.0) {
+                    Some(rate) => writeln!(
+                        out,
+                        "rate limit: at most {rate} messages/s per member on each key it \
+                         publishes (more, on one link, is dropped on arrival)"
+                    ),
+                    None => writeln!(
+                        out,
+                        "rate limit: none: a member may flood its own keys at any rate"
+                    ),
+                };
             }
         },
     }

@@ -90,6 +90,11 @@ pub struct InitArgs {
     /// zenoh issue 2557 can crash a node under load there: docs/TRANSPORT.md).
     #[arg(long, value_enum, default_value_t = Link::Quic)]
     pub link: Link,
+    /// Most messages a second a member may put on each of its keys, `[zenoh.access]
+    /// max_rate_hz` (0: no limit). Every node drops what comes faster on a link, so one
+    /// member's flood stops at the first honest node.
+    #[arg(long, default_value_t = DEFAULT_MAX_RATE_HZ, value_name = "HZ")]
+    pub max_rate_hz: f64,
     /// Address the peers and routers listen on.
     #[arg(long, default_value = "0.0.0.0")]
     pub bind: IpAddr,
@@ -115,6 +120,11 @@ pub struct InitArgs {
     #[arg(long)]
     pub authority_name: Option<String>,
 }
+
+/// `swarm init`'s limit on each member's rate per key: above what a vehicle puts (GNSS at
+/// 5–50 Hz, a target fix per tracked frame at ≤ 60 Hz, a calibration and a status at
+/// 1–10 Hz, a replay at a few times real time), far below a flood.
+pub const DEFAULT_MAX_RATE_HZ: f64 = 200.0;
 
 /// `boresight swarm add`.
 #[derive(Debug, clap::Args)]
@@ -385,10 +395,17 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
 
 /// `swarm init`: the roster from the arguments, then every file it calls for.
 pub fn init(args: &InitArgs) -> anyhow::Result<()> {
+    if !args.max_rate_hz.is_finite() || args.max_rate_hz < 0.0 {
+        bail!(
+            "--max-rate-hz {}: give messages a second (0 for no limit)",
+            args.max_rate_hz
+        );
+    }
     let mut access = AccessSettings {
         root: Some(args.root.clone()),
         vehicles: args.vehicles.clone(),
         ground_stations: args.ground.clone(),
+        max_rate_hz: (args.max_rate_hz > 0.0).then_some(args.max_rate_hz),
         ..AccessSettings::default()
     };
     let mut routers = BTreeMap::new();

@@ -49,6 +49,14 @@ pub struct AccessSettings {
     pub ground_stations: Vec<String>,
     /// Routers: trusted to forward what the first honest hop accepted.
     pub routers: Vec<String>,
+    /// Most messages a second a member may put on each key it publishes (a vehicle's
+    /// geo, calibration, status and target fix; a host's and a producer's for the
+    /// vehicles they publish). Every node carrying the table drops, on arrival, a put
+    /// that comes sooner than `1 / max_rate_hz` after the one before it on the same key
+    /// and link (zenoh's downsampling, [`AccessSettings::to_downsampling`]), so one
+    /// member's flood is cut at the first honest node instead of reaching everyone.
+    /// Unset or 0: no limit.
+    pub max_rate_hz: Option<f64>,
 }
 
 /// Why an access-control table could not be generated.
@@ -76,6 +84,9 @@ pub enum AccessError {
     /// Nobody is named: the table would refuse every link.
     #[error("access control: no identity is named ([zenoh.access] is empty)")]
     Empty,
+    /// `max_rate_hz` is negative or not a number.
+    #[error("access control: max_rate_hz = {0} is not a rate (messages a second, 0 for no limit)")]
+    BadRate(f64),
 }
 
 /// Every message kind zenoh's access control knows.
@@ -310,6 +321,55 @@ impl AccessSettings {
     }
 }
 
+impl AccessSettings {
+    /// The `downsampling` section of a zenoh configuration (JSON) for
+    /// [`AccessSettings::max_rate_hz`]: one rule per key some member may put, on ingress.
+    /// zenoh keeps each rule's clock per link, so the limit is per member on its own
+    /// link, and per key on a router's link to another router (which carries many
+    /// members, each on its own keys). `None` without a limit.
+    pub fn to_downsampling(&self) -> Result<Option<Value>, AccessError> {
+        let rate = match self.max_rate_hz {
+            None => return Ok(None),
+            Some(r) if !r.is_finite() || r < 0.0 => return Err(AccessError::BadRate(r)),
+            Some(r) if r == 0.0 => return Ok(None),
+            Some(r) => r,
+        };
+        let names = Names::new(self.root.as_deref().unwrap_or(DEFAULT_ROOT));
+        let mut keys = BTreeSet::new();
+        for v in parse_vehicles("vehicle", &self.vehicles)? {
+            keys.extend([
+                names.geo(&v),
+                names.calibration(&v),
+                names.status(&v),
+                names.target_fix(&v),
+            ]);
+        }
+        for list in self.calibrators.values() {
+            for v in parse_vehicles("calibrated vehicle", list)? {
+                keys.extend([names.geo(&v), names.calibration(&v), names.status(&v)]);
+            }
+        }
+        for list in self.producers.values() {
+            for v in parse_vehicles("produced vehicle", list)? {
+                keys.insert(names.geo(&v));
+            }
+        }
+        if keys.is_empty() {
+            return Ok(None);
+        }
+        let rules: Vec<Value> = keys
+            .iter()
+            .map(|k| json!({ "key_expr": k, "freq": rate }))
+            .collect();
+        Ok(Some(json!([{
+            "id": "per-member-rate",
+            "flows": ["ingress"],
+            "messages": ["put", "delete"],
+            "rules": rules,
+        }])))
+    }
+}
+
 /// What one identity may do under a table, read back from the generated zenoh rules.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Permissions {
@@ -444,6 +504,7 @@ mod tests {
             producers: [("replay".to_string(), vec!["marker-1".to_string()])].into(),
             ground_stations: vec!["ground".into()],
             routers: vec!["router".into()],
+            max_rate_hz: None,
         }
     }
 
@@ -556,6 +617,58 @@ mod tests {
             .unwrap();
         let text = format!("{config}");
         assert!(text.contains("publish-uav-1"), "{text}");
+    }
+
+    #[test]
+    fn the_rate_limit_covers_every_key_a_member_may_put_and_zenoh_accepts_it() {
+        let mut s = swarm();
+        assert_eq!(s.to_downsampling().unwrap(), None);
+        s.max_rate_hz = Some(0.0);
+        assert_eq!(s.to_downsampling().unwrap(), None, "0 is no limit");
+        s.max_rate_hz = Some(200.0);
+        let limits = s.to_downsampling().unwrap().unwrap();
+        let item = &limits[0];
+        assert_eq!(item["flows"], json!(["ingress"]));
+        let rules = item["rules"].as_array().unwrap();
+        assert!(rules.iter().all(|r| r["freq"] == 200.0));
+        let keys: BTreeSet<&str> = rules
+            .iter()
+            .map(|r| r["key_expr"].as_str().unwrap())
+            .collect();
+        // Exactly the keys some identity may put (the access table's), each once.
+        let acl = s.to_acl().unwrap();
+        let mut put: BTreeSet<String> = BTreeSet::new();
+        for who in ["uav-1", "uav-2", "host-a", "replay"] {
+            put.extend(allowed_keys(&acl, who, "put"));
+        }
+        for key in &keys {
+            assert!(
+                put.iter().any(|p| p == key
+                    || p.strip_suffix("/**")
+                        .is_some_and(|t| key.starts_with(&format!("{t}/")))),
+                "{key} is not a key anyone may put"
+            );
+        }
+        for key in [
+            "bs/t/uav-1/geo",
+            "bs/t/uav-1/calibration",
+            "bs/t/uav-1/status",
+            "bs/t/uav-1/target_fix",
+            "bs/t/uav-2/calibration",
+            "bs/t/marker-1/geo",
+        ] {
+            assert!(keys.contains(key), "{key} has no limit: {keys:?}");
+        }
+        assert_eq!(keys.len(), rules.len());
+        let mut config = zenoh::Config::default();
+        config
+            .insert_json5("downsampling", &limits.to_string())
+            .unwrap();
+        assert!(format!("{config}").contains("per-member-rate"));
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            s.max_rate_hz = Some(bad);
+            assert!(matches!(s.to_downsampling(), Err(AccessError::BadRate(_))));
+        }
     }
 
     #[test]

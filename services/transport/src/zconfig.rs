@@ -190,6 +190,9 @@ impl ZenohSettings {
         }
         if let Some(access) = &self.access {
             set("access_control", access.to_acl()?.to_string())?;
+            if let Some(limits) = access.to_downsampling()? {
+                set("downsampling", limits.to_string())?;
+            }
             // The table names certificates: a link without TLS has no name and is
             // refused everything. Said once here rather than discovered as silence.
             let plain: Vec<&String> = self
