@@ -331,7 +331,7 @@ impl AccessSettings {
         let rate = match self.max_rate_hz {
             None => return Ok(None),
             Some(r) if !r.is_finite() || r < 0.0 => return Err(AccessError::BadRate(r)),
-            Some(r) if r == 0.0 => return Ok(None),
+            Some(0.0) => return Ok(None),
             Some(r) => r,
         };
         let names = Names::new(self.root.as_deref().unwrap_or(DEFAULT_ROOT));
