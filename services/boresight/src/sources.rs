@@ -553,20 +553,7 @@ impl Inputs {
             let (batches, merged) = std::sync::mpsc::sync_channel::<Vec<(usize, Record)>>(4);
             let merging = scope.spawn(move || {
                 let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
-                let mut batch = Vec::with_capacity(BATCH);
-                for item in &mut merge {
-                    batch.push(item);
-                    if batch.len() == BATCH
-                        && batches
-                            .send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)))
-                            .is_err()
-                    {
-                        break;
-                    }
-                }
-                if !batch.is_empty() {
-                    let _ = batches.send(batch);
-                }
+                send_in_batches(&mut merge, &batches);
                 merge.late()
             });
             for (i, record) in merged.into_iter().flatten() {
@@ -633,6 +620,28 @@ impl Inputs {
 /// Records handed from one thread to the next at a time.
 const BATCH: usize = 1024;
 
+/// Sends `items` in batches of [`BATCH`], the last one short; stops early when the
+/// receiving end is gone.
+fn send_in_batches<T>(
+    items: impl Iterator<Item = T>,
+    batches: &std::sync::mpsc::SyncSender<Vec<T>>,
+) {
+    let mut batch = Vec::with_capacity(BATCH);
+    for item in items {
+        batch.push(item);
+        if batch.len() == BATCH
+            && batches
+                .send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)))
+                .is_err()
+        {
+            return;
+        }
+    }
+    if !batch.is_empty() {
+        let _ = batches.send(batch);
+    }
+}
+
 /// Runs `source` on a thread of `scope`, handing its records over in batches.
 /// With `many` sources, fewer batches wait per source: memory stays bounded by the number
 /// of sources times two batches.
@@ -646,22 +655,7 @@ where
 {
     let (batches, received) =
         std::sync::mpsc::sync_channel::<Vec<Record>>(if many { 1 } else { 8 });
-    scope.spawn(move || {
-        let mut batch = Vec::with_capacity(BATCH);
-        for record in source {
-            batch.push(record);
-            if batch.len() == BATCH
-                && batches
-                    .send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)))
-                    .is_err()
-            {
-                return;
-            }
-        }
-        if !batch.is_empty() {
-            let _ = batches.send(batch);
-        }
-    });
+    scope.spawn(move || send_in_batches(source, &batches));
     Box::new(received.into_iter().flatten())
 }
 
