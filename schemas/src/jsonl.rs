@@ -317,49 +317,67 @@ impl<R: BufRead> LogReader<R> {
     }
 }
 
+/// A line's message: `Ok(None)` for a blank line. The scanner first, on the bytes: a line
+/// it reads is ASCII, so the check for UTF-8 is needed only for the others.
+fn judge_line(line: &[u8], first: bool, ids: &mut scan::Ids) -> Result<Option<Message>, LineError> {
+    let bytes = if first {
+        line.strip_prefix(UTF8_BOM).unwrap_or(line)
+    } else {
+        line
+    };
+    match scan::scan_line(bytes, ids) {
+        Some(message) => validated(message).map(Some),
+        None => std::str::from_utf8(bytes)
+            .map_err(|e| LineError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))
+            .and_then(|text| {
+                if text.trim().is_empty() {
+                    Ok(None)
+                } else {
+                    parse_general(text).map(Some)
+                }
+            }),
+    }
+}
+
 impl<R: BufRead> Iterator for LogReader<R> {
     type Item = Result<(usize, Message), RejectedLine>;
 
     fn next(&mut self) -> Option<Self::Item> {
         while !self.done {
-            let result = match self.read_line() {
-                Ok(false) => {
-                    self.done = true;
-                    return None;
+            // A line whole in the reader's buffer is judged where it lies; one cut by the
+            // buffer's end (or over the limit) is gathered by `read_line`.
+            let whole = match self.reader.fill_buf() {
+                Ok(available) => memchr::memchr(b'\n', available)
+                    .filter(|&newline| newline <= self.limit)
+                    .map(|newline| {
+                        let first = self.line == 0;
+                        let judged = judge_line(&available[..=newline], first, &mut self.ids);
+                        (newline + 1, judged)
+                    }),
+                Err(_) => None,
+            };
+            let result = match whole {
+                Some((len, judged)) => {
+                    self.reader.consume(len);
+                    self.bytes_read += len as u64;
+                    self.line += 1;
+                    judged
                 }
-                Err(error) => {
-                    // A read error ends the log; a long line was skipped and reading goes on.
-                    if matches!(error, LineError::Io(_)) {
+                None => match self.read_line() {
+                    Ok(false) => {
                         self.done = true;
+                        return None;
                     }
-                    Err(error)
-                }
-                Ok(true) => {
-                    let bytes = if self.line == 1 {
-                        self.buf.strip_prefix(UTF8_BOM).unwrap_or(&self.buf)
-                    } else {
-                        &self.buf[..]
-                    };
-                    // The scanner first, on the bytes: a line it reads is ASCII, so the
-                    // check for UTF-8 is needed only for the others.
-                    match scan::scan_line(bytes, &mut self.ids) {
-                        Some(message) => validated(message).map(Some),
-                        None => std::str::from_utf8(bytes)
-                            .map_err(|e| {
-                                LineError::Io(std::io::Error::new(
-                                    std::io::ErrorKind::InvalidData,
-                                    e,
-                                ))
-                            })
-                            .and_then(|text| {
-                                if text.trim().is_empty() {
-                                    Ok(None)
-                                } else {
-                                    parse_general(text).map(Some)
-                                }
-                            }),
+                    Err(error) => {
+                        // A read error ends the log; a long line was skipped and reading
+                        // goes on.
+                        if matches!(error, LineError::Io(_)) {
+                            self.done = true;
+                        }
+                        Err(error)
                     }
-                }
+                    Ok(true) => judge_line(&self.buf, self.line == 1, &mut self.ids),
+                },
             };
             match result {
                 Ok(None) => continue,
@@ -466,6 +484,45 @@ mod tests {
         assert!(matches!(log.rejected[4].error, LineError::Invalid(_)));
         for r in &log.rejected[1..4] {
             assert!(matches!(r.error, LineError::Parse(_)), "{r}");
+        }
+    }
+
+    #[test]
+    fn lines_read_in_the_buffer_and_gathered_across_it_agree() {
+        // Every line either whole in the reader's buffer or cut by its end, as buffer
+        // sizes from 1 byte up make them: the same messages, rejections, line numbers and
+        // byte count as the whole text read at once.
+        let mut text = format!("\u{feff}{GOOD}\n\n{GOOD}\n").into_bytes();
+        text.extend_from_slice(b"not json\n");
+        text.extend_from_slice(format!("{}\n", "y".repeat(300)).as_bytes());
+        for k in 0..20u64 {
+            text.extend_from_slice(
+                format!(
+                    "{{\"type\":\"attitude\",\"vehicle\":\"a\",\"stamp_ns\":{k},\
+                     \"yaw_rad\":0.{k}1,\"pitch_rad\":0,\"roll_rad\":-1.5e-3}}\r\n"
+                )
+                .as_bytes(),
+            );
+        }
+        text.extend_from_slice(GOOD.as_bytes());
+        let outcome = |capacity: usize| {
+            let mut log =
+                LogReader::with_limit(std::io::BufReader::with_capacity(capacity, &text[..]), 200);
+            let items: Vec<String> = log
+                .by_ref()
+                .map(|item| match item {
+                    Ok((line, m)) => format!("{line} {m:?}"),
+                    Err(r) => format!("{} rejected: {}", r.line, r.error),
+                })
+                .collect();
+            (items, log.bytes_read(), log.lines_read())
+        };
+        let whole = outcome(1 << 16);
+        assert_eq!(whole.0.len(), 25, "{:?}", whole.0);
+        assert_eq!(whole.1, text.len() as u64);
+        assert_eq!(whole.2, 26, "the blank line counts");
+        for capacity in [1, 2, 7, 64, 150, 201, 333] {
+            assert_eq!(outcome(capacity), whole, "buffer of {capacity} bytes");
         }
     }
 

@@ -10,7 +10,7 @@
 //! vehicle; the exit status is non-zero when any selected vehicle failed.
 
 use std::cell::RefCell;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
@@ -383,13 +383,14 @@ fn prior_line(text: &str, vehicles: &[String]) -> anyhow::Result<Output> {
 }
 
 /// What the inputs held, as `calibrate` needs it to say what to do: which vehicles have
-/// tracks, and which of their targets have no position.
+/// tracks, and which of their targets have no position. Hashed, not ordered: it is asked
+/// for every message and sorted only for the messages it helps to write.
 #[derive(Default)]
 struct Seen {
-    /// Track messages per observer and target.
-    tracked: BTreeMap<VehicleId, BTreeMap<VehicleId, u64>>,
+    /// The targets of each observer's tracks.
+    tracked: HashMap<VehicleId, HashSet<VehicleId>>,
     /// Vehicles with a GNSS fix.
-    located: BTreeSet<VehicleId>,
+    located: HashSet<VehicleId>,
 }
 
 impl Seen {
@@ -400,11 +401,8 @@ impl Seen {
                     Some(targets) => targets,
                     None => self.tracked.entry(t.vehicle.clone()).or_default(),
                 };
-                match targets.get_mut(&t.target) {
-                    Some(n) => *n += 1,
-                    None => {
-                        targets.insert(t.target.clone(), 1);
-                    }
+                if !targets.contains(&t.target) {
+                    targets.insert(t.target.clone());
                 }
             }
             Message::Geo(g) if !self.located.contains(&g.vehicle) => {
@@ -414,15 +412,18 @@ impl Seen {
         }
     }
 
-    /// Targets `vehicle` tracked that no input locates.
+    /// Targets `vehicle` tracked that no input locates, in order.
     fn unknown_targets(&self, vehicle: &VehicleId) -> Vec<String> {
-        self.tracked
+        let mut unknown: Vec<String> = self
+            .tracked
             .get(vehicle)
             .into_iter()
-            .flat_map(BTreeMap::keys)
+            .flatten()
             .filter(|t| !self.located.contains(*t))
             .map(ToString::to_string)
-            .collect()
+            .collect();
+        unknown.sort();
+        unknown
     }
 
     /// A sentence to append to why `vehicle` could not be calibrated.
@@ -432,7 +433,8 @@ impl Seen {
                 "; no vehicle in the inputs has tracks".to_owned()
             }
             CalibrateError::NoTracks(_) => {
-                let with: Vec<String> = self.tracked.keys().map(ToString::to_string).collect();
+                let mut with: Vec<String> = self.tracked.keys().map(ToString::to_string).collect();
+                with.sort();
                 format!("; vehicles with tracks: {} (or --all)", with.join(", "))
             }
             _ => {

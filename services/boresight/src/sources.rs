@@ -256,6 +256,9 @@ pub struct Run {
     pub offset: u64,
     /// Line number (1-based) of its first line.
     pub first_line: u64,
+    /// Every stamp the scan read in it is at or after the one before: the merge holds
+    /// nothing back for it (a window of 0).
+    pub in_order: bool,
 }
 
 /// The `stamp_ns` of one log format v1 line, read without parsing the line: the digits
@@ -288,62 +291,223 @@ pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
 /// one stretch; `cat uav-*.jsonl` is one per file. A scan of the bytes for the stamps
 /// (no parsing), in the read buffer itself: only a line cut by the buffer's end is
 /// copied. A line longer than the reader's limit is skipped as the reader skips it.
+///
+/// A large file is scanned as two halves side by side: the second half from a fresh
+/// start, then its first lines again with the state the first half ended in, until the
+/// two agree (the same newest and last stamp: every later decision is then the same),
+/// which is within the first stamped lines for a file in stamp order or one cut at a
+/// stretch. The result is the one a single pass gives.
 pub fn jsonl_runs(path: &Path, window_ns: u64) -> anyhow::Result<Vec<Run>> {
-    use std::io::BufRead;
-    let file =
-        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
-    let mut runs = vec![Run {
-        offset: 0,
-        first_line: 1,
-    }];
-    let (mut number, mut newest) = (0u64, 0u64);
-    // One line (its newline included, if it has one) starting at byte `start`, or only
-    // counted when longer than the limit.
-    let mut on_line = |line: Option<&[u8]>, start: u64| {
-        number += 1;
-        let Some(stamp) = line.and_then(line_stamp_ns) else {
+    runs_of(path, window_ns, SPLIT_SCAN_BYTES)
+}
+
+/// [`jsonl_runs`], a file of `split_from` bytes or more scanned as two halves.
+fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<Run>> {
+    let len = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .len();
+    let Some(mid) = (len >= split_from)
+        .then(|| line_start_after(path, len / 2))
+        .transpose()?
+        .flatten()
+    else {
+        let mut scan = RunScan::new(0, window_ns);
+        scan_lines(path, 0, len, |line, at| {
+            scan.line(line.and_then(line_stamp_ns), at);
+            std::ops::ControlFlow::Continue(())
+        })?;
+        return Ok(scan.runs());
+    };
+    let (first, second) = std::thread::scope(|scope| {
+        let second = scope.spawn(|| {
+            let mut scan = RunScan::new(mid, window_ns);
+            scan_lines(path, mid, len, |line, at| {
+                scan.line(line.and_then(line_stamp_ns), at);
+                std::ops::ControlFlow::Continue(())
+            })
+            .map(|()| scan)
+        });
+        let mut scan = RunScan::new(0, window_ns);
+        let first = scan_lines(path, 0, mid, |line, at| {
+            scan.line(line.and_then(line_stamp_ns), at);
+            std::ops::ControlFlow::Continue(())
+        })
+        .map(|()| scan);
+        let second = second
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (first, second)
+    });
+    let (mut carried, second) = (first?, second?);
+    // The second half's first lines again, carried on from the first half and from a
+    // fresh start side by side, until their states agree.
+    let mut fresh = RunScan::new(mid, window_ns);
+    let lines_before = carried.lines;
+    let mut agreed = false;
+    scan_lines(path, mid, len, |line, at| {
+        let stamp = line.and_then(line_stamp_ns);
+        carried.line(stamp, at);
+        fresh.line(stamp, at);
+        agreed = stamp.is_some() && carried.newest == fresh.newest && carried.last == fresh.last;
+        match agreed {
+            true => std::ops::ControlFlow::Break(()),
+            false => std::ops::ControlFlow::Continue(()),
+        }
+    })?;
+    if agreed {
+        // From here on the second half's own scan decided as the carried one would: its
+        // current stretch's later disorder and its later stretches are the file's.
+        let k = fresh.stretches.len() - 1;
+        let later_disorder = second.stretches[k].disorder - fresh.stretches[k].disorder;
+        if let Some(current) = carried.stretches.last_mut() {
+            current.disorder += later_disorder;
+        }
+        carried
+            .stretches
+            .extend(second.stretches[k + 1..].iter().map(|s| Stretch {
+                first_line: s.first_line + lines_before,
+                ..*s
+            }));
+    }
+    Ok(carried.runs())
+}
+
+/// Files from this size are scanned as two halves side by side.
+const SPLIT_SCAN_BYTES: u64 = 8 << 20;
+
+/// A stretch as the scan counts it: its disorder is how many of its stamps came before
+/// the one before them.
+#[derive(Clone, Copy, Debug)]
+struct Stretch {
+    offset: u64,
+    first_line: u64,
+    disorder: u64,
+}
+
+/// The stretch rule's state over the lines scanned so far.
+struct RunScan {
+    window_ns: u64,
+    stretches: Vec<Stretch>,
+    lines: u64,
+    newest: u64,
+    last: u64,
+}
+
+impl RunScan {
+    /// A scan whose first line is at byte `offset`.
+    fn new(offset: u64, window_ns: u64) -> Self {
+        Self {
+            window_ns,
+            stretches: vec![Stretch {
+                offset,
+                first_line: 1,
+                disorder: 0,
+            }],
+            lines: 0,
+            newest: 0,
+            last: 0,
+        }
+    }
+
+    /// One line starting at byte `start`, with its stamp if the scan could read one.
+    fn line(&mut self, stamp: Option<u64>, start: u64) {
+        self.lines += 1;
+        let Some(stamp) = stamp else {
             return;
         };
-        if stamp.saturating_add(window_ns) < newest {
-            runs.push(Run {
+        if stamp.saturating_add(self.window_ns) < self.newest {
+            self.stretches.push(Stretch {
                 offset: start,
-                first_line: number,
+                first_line: self.lines,
+                disorder: 0,
             });
-            newest = stamp;
+            self.newest = stamp;
         } else {
-            newest = newest.max(stamp);
+            self.newest = self.newest.max(stamp);
+            if stamp < self.last
+                && let Some(current) = self.stretches.last_mut()
+            {
+                current.disorder += 1;
+            }
         }
-    };
+        self.last = stamp;
+    }
+
+    fn runs(&self) -> Vec<Run> {
+        self.stretches
+            .iter()
+            .map(|s| Run {
+                offset: s.offset,
+                first_line: s.first_line,
+                in_order: s.disorder == 0,
+            })
+            .collect()
+    }
+}
+
+/// The byte after the first newline at or after `from`, if there is one before the end.
+fn line_start_after(path: &Path, from: u64) -> anyhow::Result<Option<u64>> {
+    let mut found = None;
+    scan_lines(path, from, u64::MAX, |_, at| match at {
+        // The first "line" is the tail of the one `from` falls in.
+        _ if at == from => std::ops::ControlFlow::Continue(()),
+        at => {
+            found = Some(at);
+            std::ops::ControlFlow::Break(())
+        }
+    })?;
+    Ok(found)
+}
+
+/// Calls `on_line` with each line (its newline included, if it has one; `None` when
+/// longer than the reader's limit) of bytes `from..to` and the offset of its first byte,
+/// until it breaks.
+fn scan_lines(
+    path: &Path,
+    from: u64,
+    to: u64,
+    mut on_line: impl FnMut(Option<&[u8]>, u64) -> std::ops::ControlFlow<()>,
+) -> anyhow::Result<()> {
+    use std::io::{BufRead, Read, Seek};
+    use std::ops::ControlFlow;
+    let mut file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    file.seek(std::io::SeekFrom::Start(from))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut reader = std::io::BufReader::with_capacity(1 << 20, file.take(to - from));
     let fits = |content_len: usize| content_len <= MAX_LINE_BYTES;
     // A line cut by the end of the buffer: where it starts, how long it is so far, and
     // its bytes while it fits the limit.
     let mut cut: Vec<u8> = Vec::new();
     let (mut cut_start, mut cut_len) = (0u64, 0usize);
-    let mut offset = 0u64;
+    let mut offset = from;
     loop {
         let buf = reader
             .fill_buf()
             .with_context(|| format!("cannot read {}", path.display()))?;
         if buf.is_empty() {
             if cut_len > 0 {
-                on_line(fits(cut_len).then_some(&cut[..]), cut_start);
+                let _ = on_line(fits(cut_len).then_some(&cut[..]), cut_start);
             }
-            return Ok(runs);
+            return Ok(());
         }
         let mut from = 0;
         while let Some(nl) = memchr::memchr(b'\n', &buf[from..]) {
             let line = &buf[from..=from + nl];
-            if cut_len == 0 {
-                on_line(fits(nl).then_some(line), offset + from as u64);
+            let flow = if cut_len == 0 {
+                on_line(fits(nl).then_some(line), offset + from as u64)
             } else {
                 cut_len += line.len();
                 if fits(cut_len - 1) {
                     cut.extend_from_slice(line);
                 }
-                on_line(fits(cut_len - 1).then_some(&cut[..]), cut_start);
+                let flow = on_line(fits(cut_len - 1).then_some(&cut[..]), cut_start);
                 cut.clear();
                 cut_len = 0;
+                flow
+            };
+            if flow == ControlFlow::Break(()) {
+                return Ok(());
             }
             from += nl + 1;
         }
@@ -439,9 +603,9 @@ impl Inputs {
         index: usize,
         loaded_bad: &std::sync::atomic::AtomicUsize,
         known_runs: Option<Vec<Run>>,
-    ) -> anyhow::Result<Vec<Source<'a>>> {
+    ) -> anyhow::Result<Vec<(Source<'a>, u64)>> {
         let offset = input.clock_offset_ns;
-        let whole = |loaded: crate::input::Loaded| -> Vec<Source<'a>> {
+        let whole = |loaded: crate::input::Loaded| -> Vec<(Source<'a>, u64)> {
             // A file read whole has counted and described its bad records already.
             loaded_bad.fetch_add(loaded.bad, std::sync::atomic::Ordering::Relaxed);
             let notes = loaded.report;
@@ -455,11 +619,15 @@ impl Inputs {
                     .unwrap_or_else(|e| e.into_inner())
                     .push((index, summary));
             }
-            vec![Box::new(
-                loaded
-                    .messages
-                    .into_iter()
-                    .map(move |m| Record::Message(shifted(m, offset))),
+            // Sorted as it was loaded: nothing to hold back.
+            vec![(
+                Box::new(
+                    loaded
+                        .messages
+                        .into_iter()
+                        .map(move |m| Record::Message(shifted(m, offset))),
+                ),
+                0,
             )]
         };
         Ok(match input.kind {
@@ -482,6 +650,7 @@ impl Inputs {
                         },
                     ));
                     runs.truncate(1);
+                    runs[0].in_order = false;
                 }
                 let ends: Vec<Option<u64>> = runs
                     .iter()
@@ -491,7 +660,10 @@ impl Inputs {
                     .collect();
                 runs.iter()
                     .zip(ends)
-                    .map(|(run, end)| jsonl_run(&input.path, *run, end, offset))
+                    .map(|(run, end)| {
+                        let window_ns = if run.in_order { 0 } else { DEFAULT_WINDOW_NS };
+                        Ok((jsonl_run(&input.path, *run, end, offset)?, window_ns))
+                    })
                     .collect::<anyhow::Result<_>>()?
             }
             InputKind::Mcap => whole(crate::input::load_mcap(&input.path)?),
@@ -500,9 +672,10 @@ impl Inputs {
                 &input.path,
                 self.mavlink_config.as_deref(),
             )?),
-            other => vec![crate::formats::open(
-                other, input, config, summaries, index,
-            )?],
+            other => vec![(
+                crate::formats::open(other, input, config, summaries, index)?,
+                DEFAULT_WINDOW_NS,
+            )],
         })
     }
 
@@ -529,7 +702,9 @@ impl Inputs {
         let loaded_bad = std::sync::atomic::AtomicUsize::new(0);
         // Each source with the input it reads (none: the configured messages).
         let mut owners: Vec<Option<usize>> = vec![None];
-        let mut sources: Vec<Source<'_>> = vec![Box::new(Self::configured(config).into_iter())];
+        // The configured messages are valid from the start: in order, nothing held.
+        let mut sources: Vec<(Source<'_>, u64)> =
+            vec![(Box::new(Self::configured(config).into_iter()), 0)];
         for (i, input) in self.inputs.iter().enumerate() {
             let known_runs = if i == 0 { first_runs.take() } else { None };
             for source in
@@ -546,13 +721,13 @@ impl Inputs {
         let late = std::thread::scope(|scope| {
             // Each source is read on a thread of its own, in batches, and the merge runs
             // on another: the sink, here, is the calibration, the longest of the three.
-            let threaded: Vec<Source<'_>> = sources
+            let threaded: Vec<(Source<'_>, u64)> = sources
                 .into_iter()
-                .map(|source| threaded(scope, source, many))
+                .map(|(source, window_ns)| (threaded(scope, source, many), window_ns))
                 .collect();
             let (batches, merged) = std::sync::mpsc::sync_channel::<Vec<(usize, Record)>>(4);
             let merging = scope.spawn(move || {
-                let mut merge = Merge::new(threaded, DEFAULT_WINDOW_NS);
+                let mut merge = Merge::with_windows(threaded);
                 send_in_batches(&mut merge, &batches);
                 merge.late()
             });
@@ -729,11 +904,14 @@ mod tests {
             [
                 Run {
                     offset: 0,
-                    first_line: 1
+                    first_line: 1,
+                    in_order: true
                 },
+                // Its last line is 1 s older than the one before.
                 Run {
                     offset: second,
-                    first_line: 102
+                    first_line: 102,
+                    in_order: false
                 }
             ]
         );
@@ -780,8 +958,10 @@ mod tests {
         let mut expected = vec![Run {
             offset: 0,
             first_line: 1,
+            in_order: true,
         }];
         let (mut offset, mut newest) = (0u64, 0u64);
+        let mut stamps_of_runs = vec![Vec::new()];
         for (i, line) in text.split_inclusive(|&b| b == b'\n').enumerate() {
             let content = line.strip_suffix(b"\n").unwrap_or(line);
             if content.len() <= MAX_LINE_BYTES
@@ -791,13 +971,19 @@ mod tests {
                     expected.push(Run {
                         offset,
                         first_line: i as u64 + 1,
+                        in_order: true,
                     });
                     newest = stamp;
+                    stamps_of_runs.push(Vec::new());
                 } else {
                     newest = newest.max(stamp);
                 }
+                stamps_of_runs.last_mut().unwrap().push(stamp);
             }
             offset += line.len() as u64;
+        }
+        for (run, stamps) in expected.iter_mut().zip(&stamps_of_runs) {
+            run.in_order = stamps.is_sorted();
         }
         assert_eq!(expected.len(), 5, "four stretches and the last line's");
         let dir = tempfile::tempdir().unwrap();
@@ -805,6 +991,55 @@ mod tests {
         std::fs::write(&path, &text).unwrap();
         assert!(text.len() > 4 << 20);
         assert_eq!(jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap(), expected);
+    }
+
+    #[test]
+    fn a_scan_in_two_halves_finds_what_one_pass_finds() {
+        // Files of stretches of random lengths, with disorder within and beyond the
+        // window, lines without stamps, blank lines and overlong lines, cut in two at
+        // their middle wherever it falls: the same stretches, first lines and order flags
+        // as a single pass.
+        let s = 1_000_000_000u64;
+        let dir = tempfile::tempdir().unwrap();
+        let mut x = 11u64;
+        let mut next = |n: u64| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) % n
+        };
+        let mut splits_seen = 0;
+        for case in 0..120 {
+            let mut text = String::new();
+            for stretch in 0..1 + next(5) {
+                let mut stamp = 1_780_000_000 * s + next(3) * s;
+                for _ in 0..1 + next(60) {
+                    stamp += next(4) * s / 10;
+                    let t = match next(10) {
+                        0 => stamp.saturating_sub(next(30) * s / 10),
+                        _ => stamp,
+                    };
+                    match next(25) {
+                        0 => text.push('\n'),
+                        1 => text.push_str("not json\n"),
+                        2 => text.push_str(&format!("{{\"p\":\"{}\"}}\n", "y".repeat(MAX_LINE_BYTES + 1))),
+                        _ => text.push_str(&format!(
+                            "{{\"type\":\"attitude\",\"vehicle\":\"uav-{stretch}\",\"stamp_ns\":{t}}}\n"
+                        )),
+                    }
+                }
+            }
+            if case % 7 == 0 {
+                text.push_str("{\"stamp_ns\":3}");
+            }
+            let path = dir.path().join(format!("c{case}.jsonl"));
+            std::fs::write(&path, &text).unwrap();
+            let one_pass = runs_of(&path, DEFAULT_WINDOW_NS, u64::MAX).unwrap();
+            let halves = runs_of(&path, DEFAULT_WINDOW_NS, 0).unwrap();
+            assert_eq!(halves, one_pass, "case {case}");
+            splits_seen += usize::from(one_pass.len() > 1);
+        }
+        assert!(splits_seen > 50, "{splits_seen}");
     }
 
     #[test]

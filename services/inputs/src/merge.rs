@@ -145,6 +145,18 @@ impl<I: Iterator<Item = Record>> Iterator for Reorder<I> {
     type Item = Record;
 
     fn next(&mut self) -> Option<Record> {
+        if self.window_ns == 0 {
+            // Nothing is held: every message is handed on as it comes, a late one counted.
+            let record = self.inner.next()?;
+            if let Some(stamp_ns) = record.stamp_ns() {
+                if stamp_ns < self.released_ns {
+                    self.late += 1;
+                } else {
+                    self.released_ns = stamp_ns;
+                }
+            }
+            return Some(record);
+        }
         loop {
             if let Some(oldest_ns) = self.oldest_ns()
                 && (self.done
@@ -195,9 +207,15 @@ pub struct Merge<I> {
 impl<I: Iterator<Item = Record>> Merge<I> {
     /// Merges `inputs`, each reordered within `window_ns`.
     pub fn new(inputs: Vec<I>, window_ns: u64) -> Self {
+        Self::with_windows(inputs.into_iter().map(|i| (i, window_ns)).collect())
+    }
+
+    /// Merges `inputs`, each reordered within its own window (0: an input known to be in
+    /// stamp order, handed on as it comes).
+    pub fn with_windows(inputs: Vec<(I, u64)>) -> Self {
         let inputs: Vec<Reorder<I>> = inputs
             .into_iter()
-            .map(|i| Reorder::new(i, window_ns))
+            .map(|(i, window_ns)| Reorder::new(i, window_ns))
             .collect();
         let heads = (0..inputs.len()).map(|_| None).collect();
         Self {
@@ -308,6 +326,28 @@ mod tests {
         let got: Vec<u64> = stamps(&mut merge).into_iter().map(|(_, t)| t / s).collect();
         assert_eq!(got, [4, 5, 1, 8, 9]);
         assert_eq!(merge.late(), 1);
+    }
+
+    #[test]
+    fn an_input_with_no_window_is_merged_as_it_comes_and_its_disorder_counted() {
+        // b is said to be in order (window 0) and is, but for 3 after 4: handed on as it
+        // came, counted late; a, with its window, is still sorted.
+        let a = vec![at("a", 3), at("a", 1), at("a", 6)];
+        let b = vec![at("b", 2), at("b", 4), at("b", 3), at("b", 5)];
+        let mut merge = Merge::with_windows(vec![(a.into_iter(), 10), (b.into_iter(), 0)]);
+        let got = stamps(&mut merge);
+        assert_eq!(
+            got,
+            [(0, 1), (1, 2), (0, 3), (1, 4), (1, 3), (1, 5), (0, 6)]
+        );
+        assert_eq!(merge.late(), 1);
+        // In order, window 0 gives what a window gives.
+        let sorted = || vec![at("a", 1), at("a", 1), at("a", 5)].into_iter();
+        let other = || vec![at("b", 1), at("b", 2)].into_iter();
+        assert_eq!(
+            stamps(Merge::with_windows(vec![(sorted(), 0), (other(), 0)])),
+            stamps(Merge::new(vec![sorted(), other()], 10))
+        );
     }
 
     #[test]
