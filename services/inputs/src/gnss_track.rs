@@ -73,8 +73,8 @@ pub fn fix_stamp_ns(utc_ns: i128, clock_offset_ns: Option<i128>) -> Option<u64> 
 /// table is looked up once a day instead of once a fix.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct Stamper {
-    /// (UTC day since the epoch, GNSS − UTC on it, ns).
-    day: Option<(i128, i128)>,
+    /// The UTC day's first ns since the epoch, the next day's, and GNSS − UTC on it, ns.
+    day: Option<(i128, i128, i128)>,
 }
 
 impl Stamper {
@@ -82,16 +82,19 @@ impl Stamper {
         if clock_offset_ns.is_some() {
             return fix_stamp_ns(utc_ns, clock_offset_ns);
         }
-        let day = utc_ns.div_euclid(DAY_NS);
+        // The day's bounds are compared, not divided by: an i128 division per fix costs
+        // more than the rest of the stamp.
         let offset = match self.day {
-            Some((d, offset)) if d == day => offset,
+            Some((start, end, offset)) if (start..end).contains(&utc_ns) => offset,
             _ => {
-                let start = day.checked_mul(DAY_NS)?;
+                let start = utc_ns.div_euclid(DAY_NS).checked_mul(DAY_NS)?;
                 let Some(gnss) = utc_to_gnss_ns(start) else {
                     return fix_stamp_ns(utc_ns, None);
                 };
                 let offset = i128::from(gnss) - start;
-                self.day = Some((day, offset));
+                if let Some(end) = start.checked_add(DAY_NS) {
+                    self.day = Some((start, end, offset));
+                }
                 offset
             }
         };
@@ -187,11 +190,15 @@ pub(crate) fn geo_of(
 /// (Clinger's fast path), so it equals `str::parse`'s result; anything longer goes to
 /// `str::parse`.
 pub(crate) fn decimal(text: &str) -> Option<f64> {
+    decimal_bytes(text.as_bytes())
+}
+
+/// [`decimal`] of bytes as a file has them (`None` unless they are one).
+pub(crate) fn decimal_bytes(bytes: &[u8]) -> Option<f64> {
     const POW10: [f64; 23] = [
         1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
         1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
     ];
-    let bytes = text.as_bytes();
     let (negative, digits) = match bytes.first() {
         Some(b'-') => (true, &bytes[1..]),
         Some(b'+') => (false, &bytes[1..]),
@@ -200,34 +207,45 @@ pub(crate) fn decimal(text: &str) -> Option<f64> {
     if digits.len() > 40 {
         return None;
     }
-    let (mut mantissa, mut significant, mut fraction) = (0u64, 0usize, None::<usize>);
-    let mut any = false;
-    for &b in digits {
-        match b {
-            b'0'..=b'9' => {
-                any = true;
-                if significant > 0 || b != b'0' {
-                    significant += 1;
-                }
-                mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
-                if let Some(f) = &mut fraction {
-                    *f += 1;
-                }
-            }
-            b'.' if fraction.is_none() => fraction = Some(0),
-            _ => return None,
-        }
+    // The integer digits, an optional point, the fraction's digits, and nothing else.
+    let mut mantissa = 0u64;
+    let mut i = 0;
+    while let Some(&b @ b'0'..=b'9') = digits.get(i) {
+        mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
+        i += 1;
     }
-    if !any {
+    let integer = i;
+    let mut scale = 0;
+    if digits.get(i) == Some(&b'.') {
+        i += 1;
+        while let Some(&b @ b'0'..=b'9') = digits.get(i) {
+            mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
+            i += 1;
+        }
+        scale = i - integer - 1;
+    }
+    let count = integer + scale;
+    if i != digits.len() || count == 0 {
         return None;
     }
-    let scale = fraction.unwrap_or(0);
+    // Significant digits: from the first non-zero one (at most `count`).
+    let significant = if count <= 15 {
+        count
+    } else {
+        let zeros = digits
+            .iter()
+            .take_while(|&&b| b == b'0' || b == b'.')
+            .filter(|&&b| b == b'0')
+            .count();
+        count - zeros
+    };
     if significant <= 15 && scale < POW10.len() {
         // At most 15 significant digits: below 2⁵³, exact in an f64.
         let value = mantissa as f64 / POW10[scale];
         return Some(if negative { -value } else { value });
     }
-    text.parse().ok()
+    // Only sign, digits and a point are left: ASCII, so UTF-8.
+    std::str::from_utf8(bytes).ok()?.parse().ok()
 }
 
 /// Whole nanoseconds of a run of fractional-second digits (after the point): at most

@@ -26,8 +26,8 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 
 use super::xml::{Token, Tokenizer, XmlError, attributes, local_name, trim};
-use super::{Fix, NS, Stamper, count_ignored, decimal, fraction_ns, geo_of};
-use crate::clock::{days_from_civil, unix_s_of};
+use super::{Fix, NS, Stamper, count_ignored, decimal, decimal_bytes, fraction_ns, geo_of};
+use crate::clock::unix_s_of;
 use crate::source::{Bad, OpenError, Record, Summary};
 use crate::vehicle::ReadOptions;
 
@@ -109,7 +109,8 @@ struct State {
     point: Option<Point>,
     /// The field being read, and its depth.
     field: Option<(Field, u64)>,
-    values: [String; 4],
+    /// The fields' text as read (every piece UTF-8, so the whole is too).
+    values: [Vec<u8>; 4],
     present: [bool; 4],
     /// A field's text that could not be kept (not UTF-8, an entity, too long).
     field_bad: Option<&'static str>,
@@ -210,15 +211,15 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                 // costs nothing.
                 Ok(Some((_, Token::Text(text)))) if self.state.field.is_some() => {
                     let text = trim(text);
-                    if memchr::memchr(b'&', text).is_some() {
+                    if text.contains(&b'&') {
                         self.state.field_bad = Some("an entity reference");
                     } else if !text.is_empty() {
-                        self.state.text(std::str::from_utf8(text).ok());
+                        self.state.text(text);
                     }
                     None
                 }
                 Ok(Some((_, Token::CData(text)))) if self.state.field.is_some() => {
-                    self.state.text(std::str::from_utf8(trim(text)).ok());
+                    self.state.text(trim(text));
                     None
                 }
                 Ok(Some((_, Token::Text(_) | Token::CData(_) | Token::Skipped))) => None,
@@ -297,16 +298,19 @@ impl State {
         Some(self.finish(point))
     }
 
-    /// Text inside the current element (`None`: not UTF-8).
-    fn text(&mut self, text: Option<&str>) {
+    /// Text inside the current element, as the file has it.
+    fn text(&mut self, text: &[u8]) {
         let Some((field, _)) = self.field else {
             return;
         };
         let value = &mut self.values[field as usize];
-        match text {
-            Some(t) if value.len() + t.len() <= MAX_FIELD_BYTES => value.push_str(t),
-            Some(_) => self.field_bad = Some("text longer than 128 bytes"),
-            None => self.field_bad = Some("text that is not UTF-8"),
+        // ASCII (every number and time) needs no decoding to be UTF-8.
+        if !text.is_ascii() && std::str::from_utf8(text).is_err() {
+            self.field_bad = Some("text that is not UTF-8");
+        } else if value.len() + text.len() <= MAX_FIELD_BYTES {
+            value.extend_from_slice(text);
+        } else {
+            self.field_bad = Some("text longer than 128 bytes");
         }
     }
 
@@ -384,33 +388,37 @@ impl State {
             Some(Err((reason, detail))) => return bad(reason, detail),
             None => return bad("no_position", "no lat/lon".to_string()),
         };
-        let value = |f: Field| self.present[f as usize].then(|| self.values[f as usize].trim());
-        if value(Field::Fix) == Some("none") {
+        let value = |f: Field| self.present[f as usize].then(|| trim_str(&self.values[f as usize]));
+        let show = String::from_utf8_lossy;
+        if value(Field::Fix) == Some(&b"none"[..]) {
             return bad("no_fix", "<fix>none</fix>".to_string());
         }
         let Some(time) = value(Field::Time) else {
             return bad("no_time", "this <trkpt> has no <time>".to_string());
         };
-        let Some(utc_ns) = parse_date_time(time) else {
+        let Some(utc_ns) = date_time_of(time) else {
             return bad(
                 "bad_time",
-                format!("<time>{time}</time> is not an xsd:dateTime"),
+                format!("<time>{}</time> is not an xsd:dateTime", show(time)),
             );
         };
         let Some(ele) = value(Field::Ele) else {
             return bad("no_ele", "this <trkpt> has no <ele>".to_string());
         };
-        let Some(amsl_m) = decimal(ele) else {
-            return bad("bad_ele", format!("<ele>{ele}</ele> is not a number"));
+        let Some(amsl_m) = decimal_bytes(ele) else {
+            return bad(
+                "bad_ele",
+                format!("<ele>{}</ele> is not a number", show(ele)),
+            );
         };
         let geoid_m = match value(Field::GeoidHeight) {
             None => None,
-            Some(text) => match decimal(text) {
+            Some(text) => match decimal_bytes(text) {
                 Some(n) => Some(n),
                 None => {
                     return bad(
                         "bad_geoidheight",
-                        format!("<geoidheight>{text}</geoidheight> is not a number"),
+                        format!("<geoidheight>{}</geoidheight> is not a number", show(text)),
                     );
                 }
             },
@@ -450,8 +458,15 @@ fn coords(raw: &[u8]) -> Coords {
         if slot.is_some() {
             return Err(("bad_attribute", "a repeated lat or lon".to_string()));
         }
-        let text = std::str::from_utf8(value).unwrap_or("");
-        *slot = Some(decimal(text.trim()).ok_or_else(|| {
+        // A value that starts and ends with a visible ASCII character has nothing to
+        // trim, and one that is not UTF-8 is not a decimal either way.
+        let parsed = if starts_and_ends_visible(value) {
+            decimal_bytes(value)
+        } else {
+            decimal(std::str::from_utf8(value).unwrap_or("").trim())
+        };
+        *slot = Some(parsed.ok_or_else(|| {
+            let text = std::str::from_utf8(value).unwrap_or("");
             (
                 "bad_position",
                 format!(
@@ -467,11 +482,43 @@ fn coords(raw: &[u8]) -> Coords {
     }
 }
 
+/// Whether `b` is non-empty and its first and last bytes are visible ASCII characters:
+/// then neither end is white space of any kind (Unicode's white space outside ASCII is
+/// multi-byte, made of bytes ≥ 0x80).
+fn starts_and_ends_visible(b: &[u8]) -> bool {
+    matches!((b.first(), b.last()), (Some(f), Some(l)) if f.is_ascii_graphic() && l.is_ascii_graphic())
+}
+
+/// `b` (UTF-8) without leading and trailing white space as [`str::trim`] takes it off.
+fn trim_str(b: &[u8]) -> &[u8] {
+    if starts_and_ends_visible(b) {
+        return b;
+    }
+    match std::str::from_utf8(b) {
+        Ok(text) => text.trim().as_bytes(),
+        Err(_) => b,
+    }
+}
+
+/// Days in `month` (1–12) of `year` in the proleptic Gregorian calendar.
+fn days_in_month(year: i64, month: u32) -> u32 {
+    match month {
+        2 if year % 4 == 0 && (year % 100 != 0 || year % 400 == 0) => 29,
+        2 => 28,
+        4 | 6 | 9 | 11 => 30,
+        _ => 31,
+    }
+}
+
 /// UTC ns since the Unix epoch of an xsd:dateTime `YYYY-MM-DDThh:mm:ss[.s…][Z|±hh:mm]`
 /// (no zone: UTC, as GPX requires). Fractions are kept to the nanosecond; second 60 (a
 /// leap second) is taken as the next minute's 0.
 pub fn parse_date_time(text: &str) -> Option<i128> {
-    let b = text.as_bytes();
+    date_time_of(text.as_bytes())
+}
+
+/// [`parse_date_time`] of the bytes of a field (`None` unless they are one).
+fn date_time_of(b: &[u8]) -> Option<i128> {
     let num = |range: std::ops::Range<usize>| -> Option<u32> {
         let digits = b.get(range)?;
         if !digits.iter().all(u8::is_ascii_digit) {
@@ -493,13 +540,7 @@ pub fn parse_date_time(text: &str) -> Option<i128> {
         return None;
     }
     let year = i64::from(year);
-    let next = if month == 12 {
-        (year + 1, 1)
-    } else {
-        (year, month + 1)
-    };
-    let days_in_month = days_from_civil(next.0, next.1, 1) - days_from_civil(year, month, 1);
-    if day == 0 || i64::from(day) > days_in_month {
+    if day == 0 || day > days_in_month(year, month) {
         return None;
     }
     let mut rest = b.get(19..)?;

@@ -61,7 +61,8 @@ pub enum XmlError {
 
 /// The local part of a qualified name (`gpx:trkpt` → `trkpt`).
 pub fn local_name(name: &[u8]) -> &[u8] {
-    match memchr::memrchr(b':', name) {
+    // Names are short: a byte loop beats a vectorised search's set-up.
+    match name.iter().rposition(|&c| c == b':') {
         Some(at) => name.get(at + 1..).unwrap_or(&[]),
         None => name,
     }
@@ -118,6 +119,32 @@ fn trim_end(b: &[u8]) -> &[u8] {
 /// `b` without leading and trailing XML white space.
 pub fn trim(b: &[u8]) -> &[u8] {
     trim_end(trim_start(b))
+}
+
+/// [`token_end`] for the tokens of a track point, when they end within `b`: a text run, a
+/// start, end or empty-element tag. `None` leaves the token to [`token_end`] (markup
+/// starting `<!` or `<?`, a token cut by the buffer's end). Its searches run over the
+/// whole unread buffer and stop at the first match, so they are vectorised where the
+/// per-byte loops of [`token_end`] branch on every byte.
+fn fast_token_end(b: &[u8]) -> Option<usize> {
+    match b.first()? {
+        b'<' => {
+            if matches!(b.get(1)?, b'!' | b'?') {
+                return None;
+            }
+            // The first `>` outside quoted attribute values, as in [`tag_end`].
+            let mut from = 1;
+            loop {
+                let at = from + memchr::memchr3(b'>', b'"', b'\'', b.get(from..)?)?;
+                let c = *b.get(at)?;
+                if c == b'>' {
+                    return Some(at + 1);
+                }
+                from = at + 1 + memchr::memchr(c, b.get(at + 1..)?)? + 1;
+            }
+        }
+        _ => memchr::memchr(b'<', b),
+    }
 }
 
 /// Where a token that starts at the buffer's first byte ends (one past its last byte), if
@@ -195,12 +222,12 @@ fn token(b: &[u8]) -> Result<Token<'_>, XmlError> {
     if b.first() != Some(&b'<') {
         return Ok(Token::Text(b));
     }
-    if let Some(content) = b.strip_prefix(b"<![CDATA[") {
-        return Ok(Token::CData(
-            content.get(..content.len() - 3).unwrap_or(&[]),
-        ));
-    }
-    if b.starts_with(b"<!") || b.starts_with(b"<?") {
+    if matches!(b.get(1), Some(b'!' | b'?')) {
+        if let Some(content) = b.strip_prefix(b"<![CDATA[") {
+            return Ok(Token::CData(
+                content.get(..content.len() - 3).unwrap_or(&[]),
+            ));
+        }
         return Ok(Token::Skipped);
     }
     let inner = b.get(1..b.len() - 1).unwrap_or(&[]);
@@ -293,7 +320,11 @@ impl<R: Read> Tokenizer<R> {
     pub fn next_token(&mut self) -> Result<Option<(u64, Token<'_>)>, XmlError> {
         loop {
             let unread = &self.buf[self.start..self.end];
-            if let Some(len) = token_end(unread, self.eof)? {
+            let end = match fast_token_end(unread) {
+                Some(len) => Some(len),
+                None => token_end(unread, self.eof)?,
+            };
+            if let Some(len) = end {
                 if len > MAX_TOKEN_BYTES {
                     return Err(XmlError::TooLong);
                 }
