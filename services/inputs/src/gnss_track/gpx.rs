@@ -211,7 +211,7 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                 // costs nothing.
                 Ok(Some((_, Token::Text(text)))) if self.state.field.is_some() => {
                     let text = trim(text);
-                    if text.contains(&b'&') {
+                    if text.iter().any(|&c| c == b'&') {
                         self.state.field_bad = Some("an entity reference");
                     } else if !text.is_empty() {
                         self.state.text(text);
@@ -699,6 +699,53 @@ mod tests {
         assert_eq!(summary.ignored.get("wpt"), Some(&1));
     }
 
+    /// A field's text in pieces (text, CDATA, a comment between) is joined; its ends are
+    /// trimmed as `str::trim` does (Unicode white space, vertical tab); an attribute's
+    /// value alike; non-UTF-8 and over-long text is refused.
+    #[test]
+    fn field_text_in_pieces_and_white_space_of_any_kind() {
+        let points = "<trkpt lat=\" 1.5\t\" lon=\"\u{a0}2\u{2003}\"><ele> <![CDATA[52]]>0<!-- -->.5 </ele>\
+             <time>\u{a0}2026-01-01T00:00:00Z\u{2003}</time>\
+             <geoidheight>\u{b}<![CDATA[ -3 ]]></geoidheight></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time>\
+             <fix>\u{2003}none</fix></trkpt>\
+             <trkpt lat=\"1\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00ZZ</time></trkpt>";
+        let mut text = doc(points);
+        let not_utf8 =
+            b"<trkpt lat=\"1\" lon=\"2\"><ele>3\xff</ele><time>2026-01-01T00:00:00Z</time></trkpt>";
+        let long = format!(
+            "<trkpt lat=\"1\" lon=\"2\"><ele>{}</ele><time>2026-01-01T00:00:00Z</time></trkpt>",
+            "1".repeat(MAX_FIELD_BYTES + 1)
+        );
+        let bad_lat =
+            b"<trkpt lat=\"1\xff\" lon=\"2\"><ele>3</ele><time>2026-01-01T00:00:00Z</time></trkpt>";
+        let tail = text.split_off(text.len() - TAIL.len());
+        text.extend_from_slice(not_utf8);
+        text.extend_from_slice(long.as_bytes());
+        text.extend_from_slice(bad_lat);
+        text.extend_from_slice(&tail);
+        let (records, _) = read(&text);
+        assert_eq!(records.len(), 6, "{records:?}");
+        let a = geo(&records[0]);
+        assert_eq!((a.lat_deg, a.lon_deg, a.alt_m), (1.5, 2.0, 520.5 - 3.0));
+        let utc = i128::from(unix_s_of(2026, 1, 1, 0, 0, 0)) * NS;
+        assert_eq!(a.stamp_ns, (utc + 18 * NS) as u64);
+        assert_eq!(bad(&records[1]).reason, "no_fix");
+        let time = bad(&records[2]);
+        assert_eq!(time.reason, "bad_time");
+        assert!(
+            time.detail.contains("<time>2026-01-01T00:00:00ZZ</time>"),
+            "{time:?}"
+        );
+        for (r, why) in records[3..5].iter().zip(["not UTF-8", "longer than 128"]) {
+            assert_eq!(bad(r).reason, "bad_field");
+            assert!(bad(r).detail.contains(why), "{r:?}");
+        }
+        let lat = bad(&records[5]);
+        assert_eq!(lat.reason, "bad_position");
+        assert!(lat.detail.contains("lat/lon \"\""), "{lat:?}");
+    }
+
     #[test]
     fn a_truncated_file_keeps_what_came_before() {
         let full = doc(
@@ -769,6 +816,26 @@ mod tests {
         assert!(!is_gpx(b"$GPGGA,<gpx>"));
         assert!(!is_gpx(b"<gpxfoo>"));
         assert!(!is_gpx(b""));
+    }
+
+    #[test]
+    fn days_in_a_month_are_the_civil_calendars() {
+        for year in 0..=9999 {
+            for month in 1..=12 {
+                let next = if month == 12 {
+                    (year + 1, 1)
+                } else {
+                    (year, month + 1)
+                };
+                let civil = crate::clock::days_from_civil(next.0, next.1, 1)
+                    - crate::clock::days_from_civil(year, month, 1);
+                assert_eq!(
+                    i64::from(days_in_month(year, month)),
+                    civil,
+                    "{year}-{month}"
+                );
+            }
+        }
     }
 
     #[test]

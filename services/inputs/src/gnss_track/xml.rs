@@ -75,7 +75,7 @@ pub fn attributes(mut rest: &[u8]) -> impl Iterator<Item = Result<(&[u8], &[u8])
         if rest.is_empty() {
             return None;
         }
-        let Some(eq) = memchr::memchr(b'=', rest) else {
+        let Some(eq) = find(rest, 0, [b'='; 3]) else {
             rest = &[];
             return Some(Err("an attribute without a value"));
         };
@@ -89,7 +89,7 @@ pub fn attributes(mut rest: &[u8]) -> impl Iterator<Item = Result<(&[u8], &[u8])
             }
         };
         let body = after.get(1..).unwrap_or(&[]);
-        let Some(close) = memchr::memchr(quote, body) else {
+        let Some(close) = find(body, 0, [quote; 3]) else {
             rest = &[];
             return Some(Err("an attribute value that is not closed"));
         };
@@ -123,9 +123,9 @@ pub fn trim(b: &[u8]) -> &[u8] {
 
 /// [`token_end`] for the tokens of a track point, when they end within `b`: a text run, a
 /// start, end or empty-element tag. `None` leaves the token to [`token_end`] (markup
-/// starting `<!` or `<?`, a token cut by the buffer's end). Its searches run over the
-/// whole unread buffer and stop at the first match, so they are vectorised where the
-/// per-byte loops of [`token_end`] branch on every byte.
+/// starting `<!` or `<?`, a token cut by the buffer's end). It looks at eight bytes at a
+/// time ([`find`]) where [`token_end`]'s loops branch on every byte.
+#[inline(always)]
 fn fast_token_end(b: &[u8]) -> Option<usize> {
     match b.first()? {
         b'<' => {
@@ -135,16 +135,42 @@ fn fast_token_end(b: &[u8]) -> Option<usize> {
             // The first `>` outside quoted attribute values, as in [`tag_end`].
             let mut from = 1;
             loop {
-                let at = from + memchr::memchr3(b'>', b'"', b'\'', b.get(from..)?)?;
+                let at = find(b, from, [b'>', b'"', b'\''])?;
                 let c = *b.get(at)?;
                 if c == b'>' {
                     return Some(at + 1);
                 }
-                from = at + 1 + memchr::memchr(c, b.get(at + 1..)?)? + 1;
+                from = find(b, at + 1, [c; 3])? + 1;
             }
         }
-        _ => memchr::memchr(b'<', b),
+        _ => find(b, 0, [b'<'; 3]),
     }
+}
+
+/// The first index from `from` on of a byte of `set` in `b`, eight bytes a step: a byte
+/// equal to `c` is a zero byte of `word ^ c·0x0101…`, and `(v − 0x0101…) & !v & 0x8080…`
+/// marks a word's zero bytes with its lowest mark exact (a borrow moves up, never down),
+/// so the lowest mark of the three sets is the first byte of the set.
+#[inline(always)]
+fn find(b: &[u8], mut from: usize, set: [u8; 3]) -> Option<usize> {
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    const HIGHS: u64 = 0x8080_8080_8080_8080;
+    let zeros = |v: u64| v.wrapping_sub(ONES) & !v & HIGHS;
+    let [x, y, z] = set.map(|c| u64::from(c) * ONES);
+    while let Some(chunk) = b.get(from..from + 8) {
+        let mut word = [0; 8];
+        word.copy_from_slice(chunk);
+        let word = u64::from_le_bytes(word);
+        let marks = zeros(word ^ x) | zeros(word ^ y) | zeros(word ^ z);
+        if marks != 0 {
+            return Some(from + (marks.trailing_zeros() / 8) as usize);
+        }
+        from += 8;
+    }
+    let tail = b.get(from..)?;
+    tail.iter()
+        .position(|c| set.contains(c))
+        .map(|at| from + at)
 }
 
 /// Where a token that starts at the buffer's first byte ends (one past its last byte), if
@@ -218,6 +244,7 @@ fn tag_end(b: &[u8]) -> Option<usize> {
 }
 
 /// The token of `b` (a whole token, as [`token_end`] found it).
+#[inline(always)]
 fn token(b: &[u8]) -> Result<Token<'_>, XmlError> {
     if b.first() != Some(&b'<') {
         return Ok(Token::Text(b));
@@ -433,6 +460,67 @@ mod tests {
                 String::from_utf8_lossy(bad)
             );
         }
+    }
+
+    /// Tricky markup, whole and cut at every byte, from every byte on: wherever the fast
+    /// path finds a token's end, the general path finds the same; and `find` is a plain
+    /// search.
+    #[test]
+    fn the_fast_path_ends_every_token_where_the_general_path_does() {
+        let tricky: &[&[u8]] = &[
+            b"<trkpt lat=\"31.5\" lon=\"104.5\"><ele>1</ele></trkpt>\n",
+            b"<gpx:trkpt gpx:lon = '104.5'\tlat=\"3>1\"\r\n/><gpx:ele >  2.5 </gpx:ele\n>",
+            b"<a b='x\"y>' c=\"'>'\"/></a  ><![CDATA[ <b>]]> ]]><!-- <c> --><?pi > ?>",
+            b"<!DOCTYPE gpx [<!ENTITY e \"<x>\">]><e>&e;&amp;&#62;</e>< a><1a></>",
+            b"<time>2026-05-28T20:26:40.125Z</time><a b=\"unclosed><c d='x>\"'>",
+            b"text with > and ' and \" but no lt",
+            b"<<<>>>''\"\"<a/ b><a b=c><a =\"1\">",
+        ];
+        let mut state: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut inputs: Vec<Vec<u8>> = tricky.iter().map(|t| t.to_vec()).collect();
+        for _ in 0..200 {
+            let mut m = tricky[(next() % tricky.len() as u64) as usize].to_vec();
+            for _ in 0..(next() % 6) {
+                let at = (next() % m.len() as u64) as usize;
+                m[at] = b"<>/'\"=! ?[]-x1"[(next() % 14) as usize];
+            }
+            inputs.push(m);
+        }
+        let mut fast_found = 0;
+        for input in &inputs {
+            for from in 0..input.len() {
+                for to in from..=input.len() {
+                    let b = &input[from..to];
+                    if let Some(n) = fast_token_end(b) {
+                        fast_found += 1;
+                        for at_eof in [false, true] {
+                            assert_eq!(
+                                token_end(b, at_eof).ok().flatten(),
+                                Some(n),
+                                "{:?}",
+                                String::from_utf8_lossy(b)
+                            );
+                        }
+                    }
+                }
+            }
+            for set in [[b'<'; 3], [b'>', b'"', b'\''], [b'='; 3]] {
+                for start in 0..=input.len() + 1 {
+                    let plain = input
+                        .get(start..)
+                        .and_then(|rest| rest.iter().position(|c| set.contains(c)))
+                        .map(|at| start + at);
+                    assert_eq!(find(input, start, set), plain);
+                }
+            }
+        }
+        assert!(fast_found > 50_000, "{fast_found}");
     }
 
     #[test]
