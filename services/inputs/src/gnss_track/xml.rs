@@ -175,6 +175,7 @@ fn find(b: &[u8], mut from: usize, set: [u8; 3]) -> Option<usize> {
 
 /// Where a token that starts at the buffer's first byte ends (one past its last byte), if
 /// it ends within `b`; `at_eof`: nothing follows `b`.
+#[inline(never)]
 fn token_end(b: &[u8], at_eof: bool) -> Result<Option<usize>, XmlError> {
     let Some(&first) = b.first() else {
         return Ok(None);
@@ -319,6 +320,7 @@ impl<R: Read> Tokenizer<R> {
     }
 
     /// Moves the unread bytes to the buffer's start and reads more after them.
+    #[inline(never)]
     fn refill(&mut self) -> io::Result<()> {
         if self.start > 0 {
             self.buf.copy_within(self.start..self.end, 0);
@@ -344,6 +346,7 @@ impl<R: Read> Tokenizer<R> {
     }
 
     /// The next token and the input offset of its first byte; `None` at the end.
+    #[inline(always)]
     pub fn next_token(&mut self) -> Result<Option<(u64, Token<'_>)>, XmlError> {
         loop {
             let unread = &self.buf[self.start..self.end];
