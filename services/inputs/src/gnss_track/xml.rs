@@ -60,6 +60,7 @@ pub enum XmlError {
 }
 
 /// The local part of a qualified name (`gpx:trkpt` → `trkpt`).
+#[inline]
 pub fn local_name(name: &[u8]) -> &[u8] {
     // Names are short: a byte loop beats a vectorised search's set-up.
     match name.iter().rposition(|&c| c == b':') {
@@ -102,11 +103,13 @@ pub fn attributes(mut rest: &[u8]) -> impl Iterator<Item = Result<(&[u8], &[u8])
     })
 }
 
+#[inline]
 fn trim_start(b: &[u8]) -> &[u8] {
     let n = b.iter().take_while(|c| c.is_ascii_whitespace()).count();
     b.get(n..).unwrap_or(&[])
 }
 
+#[inline]
 fn trim_end(b: &[u8]) -> &[u8] {
     let n = b
         .iter()
@@ -117,6 +120,7 @@ fn trim_end(b: &[u8]) -> &[u8] {
 }
 
 /// `b` without leading and trailing XML white space.
+#[inline]
 pub fn trim(b: &[u8]) -> &[u8] {
     trim_end(trim_start(b))
 }
