@@ -25,7 +25,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 
-use super::xml::{Token, Tokenizer, XmlError, attributes, local_name, trim};
+use super::xml::{Token, Tokenizer, XmlError, attributes, find, local_name, trim};
 use super::{Fix, NS, Stamper, count_ignored, decimal, decimal_bytes, fraction_ns, geo_of};
 use crate::clock::unix_s_of;
 use crate::source::{Bad, OpenError, Record, Summary};
@@ -211,7 +211,7 @@ impl<R: BufRead> Iterator for GpxReader<R> {
                 // costs nothing.
                 Ok(Some((_, Token::Text(text)))) if self.state.field.is_some() => {
                     let text = trim(text);
-                    if text.iter().any(|&c| c == b'&') {
+                    if find(text, 0, [b'&'; 3]).is_some() {
                         self.state.field_bad = Some("an entity reference");
                     } else if !text.is_empty() {
                         self.state.text(text);

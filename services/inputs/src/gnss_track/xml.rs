@@ -156,7 +156,7 @@ fn fast_token_end(b: &[u8]) -> Option<usize> {
 /// marks a word's zero bytes with its lowest mark exact (a borrow moves up, never down),
 /// so the lowest mark of the three sets is the first byte of the set.
 #[inline(always)]
-fn find(b: &[u8], mut from: usize, set: [u8; 3]) -> Option<usize> {
+pub(crate) fn find(b: &[u8], mut from: usize, set: [u8; 3]) -> Option<usize> {
     const ONES: u64 = 0x0101_0101_0101_0101;
     const HIGHS: u64 = 0x8080_8080_8080_8080;
     let zeros = |v: u64| v.wrapping_sub(ONES) & !v & HIGHS;
