@@ -382,15 +382,19 @@ fn prior_line(text: &str, vehicles: &[String]) -> anyhow::Result<Output> {
     bail!("it has no line for {vehicle}")
 }
 
+/// A fast hash for the ids `Seen` is asked about with every message, seeded per process
+/// so that an input cannot choose ids that collide.
+type Fold = foldhash::fast::RandomState;
+
 /// What the inputs held, as `calibrate` needs it to say what to do: which vehicles have
 /// tracks, and which of their targets have no position. Hashed, not ordered: it is asked
 /// for every message and sorted only for the messages it helps to write.
 #[derive(Default)]
 struct Seen {
     /// The targets of each observer's tracks.
-    tracked: HashMap<VehicleId, HashSet<VehicleId>>,
+    tracked: HashMap<VehicleId, HashSet<VehicleId, Fold>, Fold>,
     /// Vehicles with a GNSS fix.
-    located: HashSet<VehicleId>,
+    located: HashSet<VehicleId, Fold>,
 }
 
 impl Seen {

@@ -830,7 +830,16 @@ where
 {
     let (batches, received) =
         std::sync::mpsc::sync_channel::<Vec<Record>>(if many { 1 } else { 8 });
-    scope.spawn(move || send_in_batches(source, &batches));
+    scope.spawn(move || {
+        if many {
+            // Many readers each wanting a core would take turns with the merge and the
+            // calibration, which every reader waits for in the end: the readers run
+            // below them and fill what CPU is left. Best effort: a refusal changes nothing
+            // but the speed.
+            let _ = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 10);
+        }
+        send_in_batches(source, &batches)
+    });
     Box::new(received.into_iter().flatten())
 }
 

@@ -255,7 +255,11 @@ impl<T: PartialEq> TimeSeries<T> {
     /// The last sample at or before `t` and the first at or after it.
     fn around(&self, t: u64) -> (Sample<'_, T>, Sample<'_, T>) {
         let after = self.samples.partition_point(|(s, _)| *s < t);
-        let before = self.samples.partition_point(|(s, _)| *s <= t);
+        // The samples stamped `t` follow `after`: what a second search for `<= t` finds.
+        let mut before = after;
+        while self.samples.get(before).is_some_and(|(s, _)| *s == t) {
+            before += 1;
+        }
         (
             before.checked_sub(1).and_then(|i| self.samples.get(i)),
             self.samples.get(after),
