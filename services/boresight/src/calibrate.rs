@@ -383,7 +383,7 @@ fn prior_line(text: &str, vehicles: &[String]) -> anyhow::Result<Output> {
 }
 
 /// A fast hash for the ids `Seen` is asked about with every message, seeded per process
-/// so that an input cannot choose ids that collide.
+/// (foldhash's minimal resistance to chosen collisions; ids are at most 32 bytes).
 type Fold = foldhash::fast::RandomState;
 
 /// What the inputs held, as `calibrate` needs it to say what to do: which vehicles have

@@ -268,21 +268,52 @@ pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
     const KEY: &[u8] = b"\"stamp_ns\"";
     static FINDER: std::sync::LazyLock<memchr::memmem::Finder<'static>> =
         std::sync::LazyLock::new(|| memchr::memmem::Finder::new(KEY));
-    let at = FINDER.find(line)? + KEY.len();
-    let mut rest = line[at..].iter().skip_while(|b| b.is_ascii_whitespace());
-    if rest.next() != Some(&b':') {
-        return None;
-    }
-    let mut value: u64 = 0;
-    let mut digits = 0;
-    for &b in rest.skip_while(|b| b.is_ascii_whitespace()) {
-        if !b.is_ascii_digit() {
-            break;
+    // The first occurrence followed by a colon is the key (`"stamp_ns"` is also a valid
+    // vehicle id, so it may come first as a value).
+    for found in FINDER.find_iter(line) {
+        let mut rest = line[found + KEY.len()..]
+            .iter()
+            .skip_while(|b| b.is_ascii_whitespace());
+        if rest.next() != Some(&b':') {
+            continue;
         }
-        value = value.checked_mul(10)?.checked_add(u64::from(b - b'0'))?;
-        digits += 1;
+        let mut value: u64 = 0;
+        let mut digits = 0;
+        for &b in rest.skip_while(|b| b.is_ascii_whitespace()) {
+            if !b.is_ascii_digit() {
+                break;
+            }
+            value = value.checked_mul(10)?.checked_add(u64::from(b - b'0'))?;
+            digits += 1;
+        }
+        return (digits > 0).then_some(value);
     }
-    (digits > 0).then_some(value)
+    None
+}
+
+/// What the stretch scan makes of one line.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Scanned {
+    /// Its stamp, as [`line_stamp_ns`] reads it.
+    Stamped(u64),
+    /// A line the parser may still read whose stamp the scan cannot: its stretch is not
+    /// known to be in order.
+    Unordered,
+    /// Blank, or longer than the reader reads (`None`): no message either way.
+    Ignored,
+}
+
+impl Scanned {
+    fn of(line: Option<&[u8]>) -> Self {
+        let Some(line) = line else {
+            return Self::Ignored;
+        };
+        match line_stamp_ns(line) {
+            Some(stamp) => Self::Stamped(stamp),
+            None if line.iter().all(u8::is_ascii_whitespace) => Self::Ignored,
+            None => Self::Unordered,
+        }
+    }
 }
 
 /// The stretches of a log format v1 file in stamp order: a new one starts at each line
@@ -313,7 +344,7 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
     else {
         let mut scan = RunScan::new(0, window_ns);
         scan_lines(path, 0, len, |line, at| {
-            scan.line(line.and_then(line_stamp_ns), at);
+            scan.line(Scanned::of(line), at);
             std::ops::ControlFlow::Continue(())
         })?;
         return Ok(scan.runs());
@@ -322,14 +353,14 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
         let second = scope.spawn(|| {
             let mut scan = RunScan::new(mid, window_ns);
             scan_lines(path, mid, len, |line, at| {
-                scan.line(line.and_then(line_stamp_ns), at);
+                scan.line(Scanned::of(line), at);
                 std::ops::ControlFlow::Continue(())
             })
             .map(|()| scan)
         });
         let mut scan = RunScan::new(0, window_ns);
         let first = scan_lines(path, 0, mid, |line, at| {
-            scan.line(line.and_then(line_stamp_ns), at);
+            scan.line(Scanned::of(line), at);
             std::ops::ControlFlow::Continue(())
         })
         .map(|()| scan);
@@ -345,30 +376,40 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
     let lines_before = carried.lines;
     let mut agreed = false;
     scan_lines(path, mid, len, |line, at| {
-        let stamp = line.and_then(line_stamp_ns);
-        carried.line(stamp, at);
-        fresh.line(stamp, at);
-        agreed = stamp.is_some() && carried.newest == fresh.newest && carried.last == fresh.last;
+        let scanned = Scanned::of(line);
+        carried.line(scanned, at);
+        fresh.line(scanned, at);
+        agreed = matches!(scanned, Scanned::Stamped(_))
+            && carried.newest == fresh.newest
+            && carried.last == fresh.last;
         match agreed {
             true => std::ops::ControlFlow::Break(()),
             false => std::ops::ControlFlow::Continue(()),
         }
     })?;
-    if agreed {
-        // From here on the second half's own scan decided as the carried one would: its
-        // current stretch's later disorder and its later stretches are the file's.
-        let k = fresh.stretches.len() - 1;
-        let later_disorder = second.stretches[k].disorder - fresh.stretches[k].disorder;
-        if let Some(current) = carried.stretches.last_mut() {
-            current.disorder += later_disorder;
-        }
-        carried
-            .stretches
-            .extend(second.stretches[k + 1..].iter().map(|s| Stretch {
-                first_line: s.first_line + lines_before,
-                ..*s
-            }));
+    if !agreed {
+        return Ok(carried.runs());
     }
+    // From here on the second half's own scan decided as the carried one would: its
+    // current stretch's later disorder and its later stretches are the file's. (A file
+    // changed between the readings may not agree with itself: then one pass decides.)
+    let k = fresh.stretches.len() - 1;
+    let later_disorder = second
+        .stretches
+        .get(k)
+        .zip(fresh.stretches.get(k))
+        .and_then(|(whole, begun)| whole.disorder.checked_sub(begun.disorder));
+    let (Some(later_disorder), Some(later)) = (later_disorder, second.stretches.get(k + 1..))
+    else {
+        return runs_of(path, window_ns, u64::MAX);
+    };
+    if let Some(current) = carried.stretches.last_mut() {
+        current.disorder += later_disorder;
+    }
+    carried.stretches.extend(later.iter().map(|s| Stretch {
+        first_line: s.first_line + lines_before,
+        ..*s
+    }));
     Ok(carried.runs())
 }
 
@@ -376,7 +417,7 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
 const SPLIT_SCAN_BYTES: u64 = 8 << 20;
 
 /// A stretch as the scan counts it: its disorder is how many of its stamps came before
-/// the one before them.
+/// the one before them, and of its lines the scan could not order.
 #[derive(Clone, Copy, Debug)]
 struct Stretch {
     offset: u64,
@@ -409,11 +450,18 @@ impl RunScan {
         }
     }
 
-    /// One line starting at byte `start`, with its stamp if the scan could read one.
-    fn line(&mut self, stamp: Option<u64>, start: u64) {
+    /// One line starting at byte `start`.
+    fn line(&mut self, scanned: Scanned, start: u64) {
         self.lines += 1;
-        let Some(stamp) = stamp else {
-            return;
+        let stamp = match scanned {
+            Scanned::Stamped(stamp) => stamp,
+            Scanned::Unordered => {
+                if let Some(current) = self.stretches.last_mut() {
+                    current.disorder += 1;
+                }
+                return;
+            }
+            Scanned::Ignored => return,
         };
         if stamp.saturating_add(self.window_ns) < self.newest {
             self.stretches.push(Stretch {
@@ -592,9 +640,10 @@ impl Inputs {
         out
     }
 
-    /// One input as records in its own order, one source per stretch of a log format v1
-    /// file in stamp order ([`jsonl_runs`]; a recording or a tlog is read whole and
-    /// sorted; the other formats stream).
+    /// One input as records in its own order, each source with its reorder window: one
+    /// source per stretch of a log format v1 file in stamp order ([`jsonl_runs`]; no
+    /// window for a stretch the scan found in order), a recording read whole and sorted
+    /// (no window), a tlog read whole in arrival order, and the other formats streamed.
     fn open_sources<'a>(
         &'a self,
         input: &'a Input,
@@ -605,7 +654,7 @@ impl Inputs {
         known_runs: Option<Vec<Run>>,
     ) -> anyhow::Result<Vec<(Source<'a>, u64)>> {
         let offset = input.clock_offset_ns;
-        let whole = |loaded: crate::input::Loaded| -> Vec<(Source<'a>, u64)> {
+        let whole = |loaded: crate::input::Loaded, window_ns: u64| -> Vec<(Source<'a>, u64)> {
             // A file read whole has counted and described its bad records already.
             loaded_bad.fetch_add(loaded.bad, std::sync::atomic::Ordering::Relaxed);
             let notes = loaded.report;
@@ -619,7 +668,6 @@ impl Inputs {
                     .unwrap_or_else(|e| e.into_inner())
                     .push((index, summary));
             }
-            // Sorted as it was loaded: nothing to hold back.
             vec![(
                 Box::new(
                     loaded
@@ -627,7 +675,7 @@ impl Inputs {
                         .into_iter()
                         .map(move |m| Record::Message(shifted(m, offset))),
                 ),
-                0,
+                window_ns,
             )]
         };
         Ok(match input.kind {
@@ -666,12 +714,17 @@ impl Inputs {
                     })
                     .collect::<anyhow::Result<_>>()?
             }
-            InputKind::Mcap => whole(crate::input::load_mcap(&input.path)?),
-            InputKind::Tlog => whole(crate::input::load_as(
-                InputKind::Tlog,
-                &input.path,
-                self.mavlink_config.as_deref(),
-            )?),
+            // A recording is sorted as it is loaded: nothing to hold back.
+            InputKind::Mcap => whole(crate::input::load_mcap(&input.path)?, 0),
+            // A tlog's messages come in arrival order, several systems' clocks interleaved.
+            InputKind::Tlog => whole(
+                crate::input::load_as(
+                    InputKind::Tlog,
+                    &input.path,
+                    self.mavlink_config.as_deref(),
+                )?,
+                DEFAULT_WINDOW_NS,
+            ),
             other => vec![(
                 crate::formats::open(other, input, config, summaries, index)?,
                 DEFAULT_WINDOW_NS,
@@ -771,8 +824,9 @@ impl Inputs {
         report.extend(references.report());
         if late > 0 {
             report.push(format!(
-                "{late} messages came more than {} s out of stamp order in their file and were \
-                 passed on as they came (the calibration sorts each stream)",
+                "{late} messages came out of stamp order beyond their input's reorder window \
+                 ({} s; none for a stretch the scan found in order) and were passed on as they \
+                 came (the calibration sorts each stream)",
                 DEFAULT_WINDOW_NS / 1_000_000_000
             ));
         }
@@ -834,9 +888,12 @@ where
         if many {
             // Many readers each wanting a core would take turns with the merge and the
             // calibration, which every reader waits for in the end: the readers run
-            // below them and fill what CPU is left. Best effort: a refusal changes nothing
-            // but the speed.
-            let _ = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 10);
+            // below them (10 nice levels, as far as 19 goes) and fill what CPU is left.
+            // Best effort: a refusal changes nothing but the speed.
+            let tid = Some(rustix::thread::gettid());
+            if let Ok(nice) = rustix::process::getpriority_process(tid) {
+                let _ = rustix::process::setpriority_process(tid, (nice + 10).min(19));
+            }
         }
         send_in_batches(source, &batches)
     });
@@ -876,6 +933,35 @@ mod tests {
         assert_eq!(line_stamp_ns(br#"{"stamp_ns":"7"}"#), None);
         assert_eq!(line_stamp_ns(br#"{"stamp_ns":99999999999999999999}"#), None);
         assert_eq!(line_stamp_ns(b"garbage"), None);
+        // The id "stamp_ns" before the key.
+        assert_eq!(
+            line_stamp_ns(br#"{"vehicle":"stamp_ns","stamp_ns":5}"#),
+            Some(5)
+        );
+    }
+
+    #[test]
+    fn a_line_whose_stamp_the_scan_cannot_read_leaves_its_stretch_a_window() {
+        // serde_json reads the escaped key as "stamp_ns"; the scan cannot: the stretch is
+        // not known to be in order. A blank line changes nothing.
+        let dir = tempfile::tempdir().unwrap();
+        let line = |key: &str, t: u64| {
+            format!(
+                "{{\"type\":\"attitude\",\"vehicle\":\"a\",\"{key}\":{t},\"yaw_rad\":0,\
+                 \"pitch_rad\":0,\"roll_rad\":0}}\n"
+            )
+        };
+        let in_order = |text: &str| {
+            let path = dir.path().join("t.jsonl");
+            std::fs::write(&path, text).unwrap();
+            let runs = jsonl_runs(&path, DEFAULT_WINDOW_NS).unwrap();
+            assert_eq!(runs.len(), 1);
+            runs[0].in_order
+        };
+        let plain = format!("{}\n{}", line("stamp_ns", 5), line("stamp_ns", 6));
+        assert!(in_order(&plain));
+        let escaped = format!("{}{}", line("stamp_ns", 5), line("\\u0073tamp_ns", 4));
+        assert!(!in_order(&escaped));
     }
 
     #[test]

@@ -255,7 +255,8 @@ impl<T: PartialEq> TimeSeries<T> {
     /// The last sample at or before `t` and the first at or after it.
     fn around(&self, t: u64) -> (Sample<'_, T>, Sample<'_, T>) {
         let after = self.samples.partition_point(|(s, _)| *s < t);
-        // The samples stamped `t` follow `after`: what a second search for `<= t` finds.
+        // The samples stamped `t` follow `after` (one at most: `sort` keeps one per
+        // stamp), which is what a second search for `<= t` finds.
         let mut before = after;
         while self.samples.get(before).is_some_and(|(s, _)| *s == t) {
             before += 1;
