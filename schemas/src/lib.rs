@@ -11,6 +11,7 @@
 //!   focal length, ...) and returns a typed [`ValidationError`].
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod ascii;
 mod calibration;
 mod gimbal;
 mod id;

@@ -192,6 +192,12 @@ impl<'a> Scanner<'a> {
     /// Returns the value and how many digits there were.
     fn digits(&mut self, mut value: u64) -> Option<(u64, usize)> {
         let start = self.at;
+        // Eight at a time first: a value overflows in eight-digit steps exactly when it
+        // does digit by digit (each step's value is one of the digit steps' values).
+        while let Some(eight) = crate::ascii::eight_digits(self.bytes.get(self.at..)) {
+            value = value.checked_mul(100_000_000)?.checked_add(eight)?;
+            self.at += 8;
+        }
         while let Some(c @ b'0'..=b'9') = self.peek() {
             value = value.checked_mul(10)?.checked_add(u64::from(c - b'0'))?;
             self.at += 1;

@@ -210,7 +210,7 @@ pub(crate) fn decimal_bytes(bytes: &[u8]) -> Option<f64> {
     // The integer digits, an optional point, the fraction's digits, and nothing else.
     let mut mantissa = 0u64;
     let mut i = 0;
-    while let Some(eight) = eight_digits(digits.get(i..)) {
+    while let Some(eight) = boresight_schemas::ascii::eight_digits(digits.get(i..)) {
         mantissa = mantissa.wrapping_mul(100_000_000).wrapping_add(eight);
         i += 8;
     }
@@ -222,7 +222,7 @@ pub(crate) fn decimal_bytes(bytes: &[u8]) -> Option<f64> {
     let mut scale = 0;
     if digits.get(i) == Some(&b'.') {
         i += 1;
-        while let Some(eight) = eight_digits(digits.get(i..)) {
+        while let Some(eight) = boresight_schemas::ascii::eight_digits(digits.get(i..)) {
             mantissa = mantissa.wrapping_mul(100_000_000).wrapping_add(eight);
             i += 8;
         }
@@ -254,31 +254,6 @@ pub(crate) fn decimal_bytes(bytes: &[u8]) -> Option<f64> {
     }
     // Only sign, digits and a point are left: ASCII, so UTF-8.
     std::str::from_utf8(bytes).ok()?.parse().ok()
-}
-
-/// The value of the first eight bytes of `b` when all are ASCII digits, in a few word
-/// operations (the SWAR conversion simdjson uses: pairs, then fours, then the eight),
-/// instead of eight dependent multiply-adds. Taking `m·10⁸ + this` modulo 2⁶⁴ equals
-/// eight steps of `m·10 + digit`, so the caller's wrapping mantissa is unchanged.
-#[inline]
-fn eight_digits(b: Option<&[u8]>) -> Option<u64> {
-    let mut word = [0; 8];
-    word.copy_from_slice(b?.get(..8)?);
-    let word = u64::from_le_bytes(word);
-    const HIGH_NIBBLES: u64 = 0xf0f0_f0f0_f0f0_f0f0;
-    // Every byte 0x30–0x39: its high nibble is 3, and adding 6 does not carry into it.
-    let digits =
-        (word & HIGH_NIBBLES) | ((word.wrapping_add(0x0606_0606_0606_0606) & HIGH_NIBBLES) >> 4);
-    if digits != 0x3333_3333_3333_3333 {
-        return None;
-    }
-    let v = word - 0x3030_3030_3030_3030;
-    let v = v.wrapping_mul(10).wrapping_add(v >> 8);
-    let v = ((v & 0x0000_00ff_0000_00ff)
-        .wrapping_mul(100 + (1_000_000 << 32))
-        .wrapping_add(((v >> 16) & 0x0000_00ff_0000_00ff).wrapping_mul(1 + (10_000 << 32))))
-        >> 32;
-    Some(v)
 }
 
 /// Whole nanoseconds of a run of fractional-second digits (after the point): at most
@@ -454,19 +429,6 @@ mod tests {
                 Some(want.to_bits()),
                 "{text}"
             );
-        }
-        for k in (0..=1_000).chain((0..100_000_000u64).step_by(9_973)) {
-            let text = format!("{k:08}");
-            assert_eq!(eight_digits(Some(text.as_bytes())), Some(k), "{text}");
-        }
-        for bad in [
-            &b"1234567"[..],
-            b"1234567/",
-            b"123:5678",
-            b"1234 678",
-            b"\xb1234567",
-        ] {
-            assert_eq!(eight_digits(Some(bad)), None, "{bad:?}");
         }
         assert_eq!(fraction_ns(b"25"), Some(250_000_000));
         assert_eq!(fraction_ns(b"1234567899"), Some(123_456_789));
