@@ -342,28 +342,11 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
         .transpose()?
         .flatten()
     else {
-        let mut scan = RunScan::new(0, window_ns);
-        scan_lines(path, 0, len, |line, at| {
-            scan.line(Scanned::of(line), at);
-            std::ops::ControlFlow::Continue(())
-        })?;
-        return Ok(scan.runs());
+        return Ok(RunScan::over(path, 0, len, window_ns)?.runs());
     };
     let (first, second) = std::thread::scope(|scope| {
-        let second = scope.spawn(|| {
-            let mut scan = RunScan::new(mid, window_ns);
-            scan_lines(path, mid, len, |line, at| {
-                scan.line(Scanned::of(line), at);
-                std::ops::ControlFlow::Continue(())
-            })
-            .map(|()| scan)
-        });
-        let mut scan = RunScan::new(0, window_ns);
-        let first = scan_lines(path, 0, mid, |line, at| {
-            scan.line(Scanned::of(line), at);
-            std::ops::ControlFlow::Continue(())
-        })
-        .map(|()| scan);
+        let second = scope.spawn(|| RunScan::over(path, mid, len, window_ns));
+        let first = RunScan::over(path, 0, mid, window_ns);
         let second = second
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
@@ -448,6 +431,16 @@ impl RunScan {
             newest: 0,
             last: 0,
         }
+    }
+
+    /// The scan of bytes `from..to` of `path`, from a fresh start.
+    fn over(path: &Path, from: u64, to: u64, window_ns: u64) -> anyhow::Result<Self> {
+        let mut scan = Self::new(from, window_ns);
+        scan_lines(path, from, to, |line, at| {
+            scan.line(Scanned::of(line), at);
+            std::ops::ControlFlow::Continue(())
+        })?;
+        Ok(scan)
     }
 
     /// One line starting at byte `start`.

@@ -210,26 +210,23 @@ pub(crate) fn decimal_bytes(bytes: &[u8]) -> Option<f64> {
     // The integer digits, an optional point, the fraction's digits, and nothing else.
     let mut mantissa = 0u64;
     let mut i = 0;
-    while let Some(eight) = boresight_schemas::ascii::eight_digits(digits.get(i..)) {
-        mantissa = mantissa.wrapping_mul(100_000_000).wrapping_add(eight);
-        i += 8;
-    }
-    while let Some(&b @ b'0'..=b'9') = digits.get(i) {
-        mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
-        i += 1;
-    }
+    // A run of digits from `i` onto the (wrapping) mantissa, eight at a time first.
+    let mut run = |i: &mut usize| {
+        while let Some(eight) = boresight_schemas::ascii::eight_digits(digits.get(*i..)) {
+            mantissa = mantissa.wrapping_mul(100_000_000).wrapping_add(eight);
+            *i += 8;
+        }
+        while let Some(&b @ b'0'..=b'9') = digits.get(*i) {
+            mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
+            *i += 1;
+        }
+    };
+    run(&mut i);
     let integer = i;
     let mut scale = 0;
     if digits.get(i) == Some(&b'.') {
         i += 1;
-        while let Some(eight) = boresight_schemas::ascii::eight_digits(digits.get(i..)) {
-            mantissa = mantissa.wrapping_mul(100_000_000).wrapping_add(eight);
-            i += 8;
-        }
-        while let Some(&b @ b'0'..=b'9') = digits.get(i) {
-            mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
-            i += 1;
-        }
+        run(&mut i);
         scale = i - integer - 1;
     }
     let count = integer + scale;
