@@ -164,6 +164,12 @@ impl<'a> Scanner<'a> {
     fn string(&mut self) -> Option<&'a [u8]> {
         self.expect(b'"')?;
         let start = self.at;
+        while let Some(plain) = crate::ascii::plain_string_bytes(self.bytes.get(self.at..)) {
+            self.at += plain;
+            if plain < 8 {
+                break;
+            }
+        }
         loop {
             match self.peek()? {
                 b'"' => break,

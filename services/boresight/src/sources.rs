@@ -271,22 +271,25 @@ pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
     // The first occurrence followed by a colon is the key (`"stamp_ns"` is also a valid
     // vehicle id, so it may come first as a value).
     for found in FINDER.find_iter(line) {
-        let mut rest = line[found + KEY.len()..]
-            .iter()
-            .skip_while(|b| b.is_ascii_whitespace());
-        if rest.next() != Some(&b':') {
+        let after_key = line[found + KEY.len()..].trim_ascii_start();
+        let Some(value_text) = after_key.strip_prefix(b":") else {
             continue;
-        }
+        };
+        let mut digits = value_text.trim_ascii_start();
+        let before = digits.len();
         let mut value: u64 = 0;
-        let mut digits = 0;
-        for &b in rest.skip_while(|b| b.is_ascii_whitespace()) {
-            if !b.is_ascii_digit() {
-                break;
-            }
-            value = value.checked_mul(10)?.checked_add(u64::from(b - b'0'))?;
-            digits += 1;
+        // A stamp has 19 digits: two steps of eight, then one by one.
+        while let Some(eight) = boresight_schemas::ascii::eight_digits(Some(digits)) {
+            value = value.checked_mul(100_000_000)?.checked_add(eight)?;
+            digits = &digits[8..];
         }
-        return (digits > 0).then_some(value);
+        while let [digit @ b'0'..=b'9', rest @ ..] = digits {
+            value = value
+                .checked_mul(10)?
+                .checked_add(u64::from(digit - b'0'))?;
+            digits = rest;
+        }
+        return (digits.len() < before).then_some(value);
     }
     None
 }
@@ -931,6 +934,23 @@ mod tests {
             line_stamp_ns(br#"{"vehicle":"stamp_ns","stamp_ns":5}"#),
             Some(5)
         );
+        // Every digit count, across the eight-digit steps, up to u64's edge and past it.
+        assert_eq!(
+            line_stamp_ns(br#"{"stamp_ns":18446744073709551615}"#),
+            Some(u64::MAX)
+        );
+        assert_eq!(line_stamp_ns(br#"{"stamp_ns":18446744073709551616}"#), None);
+        for count in 1..=19 {
+            let digits = &"9876543210123456789"[..count];
+            for after in ["", ",", "}", " ,", ".5", "e3"] {
+                let line = format!(r#"{{"stamp_ns":{digits}{after}"#);
+                assert_eq!(
+                    line_stamp_ns(line.as_bytes()),
+                    Some(digits.parse().unwrap()),
+                    "{line}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -652,6 +652,8 @@ pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
     };
     let mut acc = accumulate(&members).map_err(Failed::Read)?;
     let mut solution = acc.solve(&config.solve, prior)?;
+    // Each round's residuals, computed once for both the median and the gate.
+    let mut pool_z = vec![0.0; pool.len()];
     for _ in 0..MAX_ROUNDS {
         // Residuals against the data's best fit, not against a solution with an axis held
         // at the prior: the frames that make a weak axis observable (the first turn) would
@@ -665,8 +667,12 @@ pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
         let mut members_z: Vec<f64> = Vec::with_capacity(count(&members));
         frames
             .for_each(|i, o, _| {
-                if members[i] {
-                    members_z.push(normalised(o));
+                if pool[i] || members[i] {
+                    let z = normalised(o);
+                    pool_z[i] = z;
+                    if members[i] {
+                        members_z.push(z);
+                    }
                 }
             })
             .map_err(Failed::Read)?;
@@ -690,7 +696,7 @@ pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
         frames
             .for_each(|i, o, _| {
                 if pool[i] {
-                    let z = normalised(o);
+                    let z = pool_z[i];
                     if !(z > gate && z / o.weight.sqrt() > config.outlier_floor_rad) {
                         next[i] = true;
                         next_acc.add(o);
