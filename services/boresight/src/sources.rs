@@ -271,22 +271,25 @@ pub fn line_stamp_ns(line: &[u8]) -> Option<u64> {
     // The first occurrence followed by a colon is the key (`"stamp_ns"` is also a valid
     // vehicle id, so it may come first as a value).
     for found in FINDER.find_iter(line) {
-        let mut rest = line[found + KEY.len()..]
-            .iter()
-            .skip_while(|b| b.is_ascii_whitespace());
-        if rest.next() != Some(&b':') {
+        let after_key = line[found + KEY.len()..].trim_ascii_start();
+        let Some(value_text) = after_key.strip_prefix(b":") else {
             continue;
-        }
+        };
+        let mut digits = value_text.trim_ascii_start();
+        let before = digits.len();
         let mut value: u64 = 0;
-        let mut digits = 0;
-        for &b in rest.skip_while(|b| b.is_ascii_whitespace()) {
-            if !b.is_ascii_digit() {
-                break;
-            }
-            value = value.checked_mul(10)?.checked_add(u64::from(b - b'0'))?;
-            digits += 1;
+        // A stamp has 19 digits: two steps of eight, then one by one.
+        while let Some(eight) = boresight_schemas::ascii::eight_digits(Some(digits)) {
+            value = value.checked_mul(100_000_000)?.checked_add(eight)?;
+            digits = &digits[8..];
         }
-        return (digits > 0).then_some(value);
+        while let [digit @ b'0'..=b'9', rest @ ..] = digits {
+            value = value
+                .checked_mul(10)?
+                .checked_add(u64::from(digit - b'0'))?;
+            digits = rest;
+        }
+        return (digits.len() < before).then_some(value);
     }
     None
 }
@@ -342,28 +345,11 @@ fn runs_of(path: &Path, window_ns: u64, split_from: u64) -> anyhow::Result<Vec<R
         .transpose()?
         .flatten()
     else {
-        let mut scan = RunScan::new(0, window_ns);
-        scan_lines(path, 0, len, |line, at| {
-            scan.line(Scanned::of(line), at);
-            std::ops::ControlFlow::Continue(())
-        })?;
-        return Ok(scan.runs());
+        return Ok(RunScan::over(path, 0, len, window_ns)?.runs());
     };
     let (first, second) = std::thread::scope(|scope| {
-        let second = scope.spawn(|| {
-            let mut scan = RunScan::new(mid, window_ns);
-            scan_lines(path, mid, len, |line, at| {
-                scan.line(Scanned::of(line), at);
-                std::ops::ControlFlow::Continue(())
-            })
-            .map(|()| scan)
-        });
-        let mut scan = RunScan::new(0, window_ns);
-        let first = scan_lines(path, 0, mid, |line, at| {
-            scan.line(Scanned::of(line), at);
-            std::ops::ControlFlow::Continue(())
-        })
-        .map(|()| scan);
+        let second = scope.spawn(|| RunScan::over(path, mid, len, window_ns));
+        let first = RunScan::over(path, 0, mid, window_ns);
         let second = second
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
@@ -448,6 +434,16 @@ impl RunScan {
             newest: 0,
             last: 0,
         }
+    }
+
+    /// The scan of bytes `from..to` of `path`, from a fresh start.
+    fn over(path: &Path, from: u64, to: u64, window_ns: u64) -> anyhow::Result<Self> {
+        let mut scan = Self::new(from, window_ns);
+        scan_lines(path, from, to, |line, at| {
+            scan.line(Scanned::of(line), at);
+            std::ops::ControlFlow::Continue(())
+        })?;
+        Ok(scan)
     }
 
     /// One line starting at byte `start`.
@@ -938,6 +934,23 @@ mod tests {
             line_stamp_ns(br#"{"vehicle":"stamp_ns","stamp_ns":5}"#),
             Some(5)
         );
+        // Every digit count, across the eight-digit steps, up to u64's edge and past it.
+        assert_eq!(
+            line_stamp_ns(br#"{"stamp_ns":18446744073709551615}"#),
+            Some(u64::MAX)
+        );
+        assert_eq!(line_stamp_ns(br#"{"stamp_ns":18446744073709551616}"#), None);
+        for count in 1..=19 {
+            let digits = &"9876543210123456789"[..count];
+            for after in ["", ",", "}", " ,", ".5", "e3"] {
+                let line = format!(r#"{{"stamp_ns":{digits}{after}"#);
+                assert_eq!(
+                    line_stamp_ns(line.as_bytes()),
+                    Some(digits.parse().unwrap()),
+                    "{line}"
+                );
+            }
+        }
     }
 
     #[test]
