@@ -112,7 +112,7 @@ mod tests {
                 state ^= state << 13;
                 state ^= state >> 7;
                 state ^= state << 17;
-                *byte = if state % 3 == 0 {
+                *byte = if state.is_multiple_of(3) {
                     (state >> 8) as u8
                 } else {
                     specials[(state >> 8) as usize % specials.len()]
