@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Soak run (issue 12, item 7; outside CI): a generated swarm flies one simulated hour at
+# Soak run (outside CI): a generated swarm flies one simulated hour at
 # high speed through `boresight demo` (the simulator, a calibrator per UAV on the fleet
 # services, zenoh, and the web view, which a poller asks every 2 s), while this script
 # samples the process every 10 s: RSS, open file descriptors, threads, CPU. At the end it
