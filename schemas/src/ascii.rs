@@ -7,9 +7,7 @@
 /// `m·10 + digit`, wrapping or checked alike.
 #[inline]
 pub fn eight_digits(b: Option<&[u8]>) -> Option<u64> {
-    let mut word = [0; 8];
-    word.copy_from_slice(b?.get(..8)?);
-    let word = u64::from_le_bytes(word);
+    let word = first_word(b)?;
     const HIGH_NIBBLES: u64 = 0xf0f0_f0f0_f0f0_f0f0;
     // Every byte 0x30–0x39: its high nibble is 3, and adding 6 does not carry into it.
     let digits =
@@ -32,9 +30,7 @@ pub fn eight_digits(b: Option<&[u8]>) -> Option<u64> {
 /// (borrows and carries only run towards later bytes), so the first flag is exact.
 #[inline]
 pub fn plain_string_bytes(b: Option<&[u8]>) -> Option<usize> {
-    let mut word = [0; 8];
-    word.copy_from_slice(b?.get(..8)?);
-    let word = u64::from_le_bytes(word);
+    let word = first_word(b)?;
     const ONES: u64 = 0x0101_0101_0101_0101;
     const HIGH: u64 = 0x8080_8080_8080_8080;
     let zero = |x: u64| x.wrapping_sub(ONES) & !x;
@@ -46,6 +42,14 @@ pub fn plain_string_bytes(b: Option<&[u8]>) -> Option<usize> {
         | word
         | word.wrapping_add(ONES);
     Some(((flags & HIGH).trailing_zeros() / 8) as usize)
+}
+
+/// The first eight bytes of `b` as one little-endian word (the first byte lowest).
+#[inline]
+fn first_word(b: Option<&[u8]>) -> Option<u64> {
+    let mut word = [0; 8];
+    word.copy_from_slice(b?.get(..8)?);
+    Some(u64::from_le_bytes(word))
 }
 
 #[cfg(test)]
