@@ -63,7 +63,9 @@ if [ "$what" = smoke ] || [ "$what" = all ]; then
         "$root" "$work/state" "$port" >"$work/serve.toml"
     printf '[serve]\nroot = "%s"\n\n[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:0"]\nconnect = ["tcp/127.0.0.1:%s"]\nmulticast_scouting = false\n' \
         "$root" "$port" >"$work/replay.toml"
-    emulated serve --config "$work/serve.toml" >"$work/serve.log" 2>&1 &
+    # Started directly, not through `emulated`: a backgrounded function is a subshell, and
+    # its pid would take the SIGTERM below and leave qemu running.
+    qemu-aarch64-static -L "$sysroot" "$bin" serve --config "$work/serve.toml" >"$work/serve.log" 2>&1 &
     serve_pid=$!
     for _ in $(seq 600); do
         grep -q "calibrator host running" "$work/serve.log" && break
