@@ -26,8 +26,10 @@ pub fn eight_digits(b: Option<&[u8]>) -> Option<u64> {
 
 /// How many of the first eight bytes of `b` a JSON string holds as they are: printable
 /// ASCII (0x20–0x7e) other than `"` and `\`. 8 when all are; `None` when fewer than eight
-/// bytes remain. Each test below flags a byte exactly unless an earlier byte is flagged
-/// (borrows and carries only run towards later bytes), so the first flag is exact.
+/// bytes remain. Together the tests below flag exactly those bytes up to the first of them:
+/// a borrow or carry runs only towards later bytes, and only out of a byte the tests flag
+/// (0xff carries in the `+ 1` test, which `word`'s own high bit flags), so the first flag
+/// is exact.
 #[inline]
 pub fn plain_string_bytes(b: Option<&[u8]>) -> Option<usize> {
     let word = first_word(b)?;
