@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::fate::{Count, FrameReject, SampleReject};
 use crate::{MessageKind, ValidationError, VehicleId};
 
 /// The latest calibration of one vehicle's pod (zenoh `boresight/v1/<vehicle>/calibration`).
@@ -74,17 +75,18 @@ pub struct Status {
     pub peer_fixes: u64,
     /// Payloads that failed to decode or validate, dropped.
     pub bad_payloads: u64,
-    /// Frames rejected, by reason key, in key order.
-    pub rejected: Vec<(String, u64)>,
+    /// Frames rejected, by reason, in key order (frames the calibrator lost before reading
+    /// them, [`FrameReject::DroppedEvents`], last).
+    pub rejected: Vec<(FrameReject, Count)>,
     /// Targets whose broadcast positions disagree with what the pod sees, excluded from
     /// the estimate, in id order (as the calibration's `suspect_targets`).
     #[serde(default)]
     pub suspect_targets: Vec<VehicleId>,
     /// Stream samples left out before they could reach a frame (a fix stamped far from the
     /// frames or implausibly far from the previous one, same-stamp samples that disagree),
-    /// by reason key, in key order. Frames are in `rejected`.
+    /// by reason, in key order. Frames are in `rejected`.
     #[serde(default)]
-    pub rejected_samples: Vec<(String, u64)>,
+    pub rejected_samples: Vec<(SampleReject, Count)>,
     /// Own-stream samples lost before the calibrator read them: gaps in a producer's
     /// sample count (a calibrator that falls behind, e.g. stopped, loses the oldest
     /// samples). On the fleet services the count is the host's, of any hosted vehicle.

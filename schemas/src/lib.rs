@@ -13,6 +13,7 @@
 
 pub mod ascii;
 mod calibration;
+pub mod fate;
 mod gimbal;
 mod id;
 pub mod jsonl;

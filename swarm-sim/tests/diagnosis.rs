@@ -12,6 +12,7 @@
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::diagnose::{MISFIT_UNIT_WEIGHT_SIGMA, MisfitCause, OffsetStream};
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Message, VehicleId};
 use swarm_sim::experiments::coverage::truth_yaw_pitch;
 use swarm_sim::scenario::{Scenario, YawSource};
@@ -112,7 +113,7 @@ fn course_flight(yaw_source: YawSource) -> SimOutput {
 }
 
 fn outliers(r: &CalibrationReport) -> usize {
-    r.rejected.get("outlier").copied().unwrap_or(0)
+    r.rejected.get(&FrameReject::Outlier).copied().unwrap_or(0) as usize
 }
 
 #[test]

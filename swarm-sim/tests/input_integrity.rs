@@ -11,11 +11,10 @@
 //! Without the checks (the limits set to infinity, as the engine behaved before) the same
 //! injections block or poison frames, so the test can fail.
 
-use std::collections::BTreeMap;
-
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::{FrameCounts, FrameReject, SampleCounts, SampleReject, Stream};
 use boresight_schemas::{Calibration, Message, VehicleId};
 use swarm_sim::scenario::demo_scenario;
 use swarm_sim::simulate;
@@ -66,12 +65,12 @@ fn offline(messages: &[Message], config: &CalibrationConfig) -> CalibrationRepor
     calibrate_messages(messages, &id(VEHICLE), config, &Prior::default()).expect("calibrates")
 }
 
-fn count(map: &BTreeMap<String, u64>, key: &str) -> u64 {
-    map.get(key).copied().unwrap_or(0)
+fn count(map: &SampleCounts, key: SampleReject) -> u64 {
+    map.get(&key).copied().unwrap_or(0)
 }
 
-fn frames(map: &BTreeMap<String, u64>, key: &str) -> u64 {
-    count(map, key)
+fn frames(map: &FrameCounts, key: FrameReject) -> u64 {
+    map.get(&key).copied().unwrap_or(0)
 }
 
 /// Online and offline see the same frames and numbers as the clean flight.
@@ -130,20 +129,29 @@ fn a_target_fix_stamped_days_ahead_is_counted_and_blocks_nothing() {
     // It arrives at 10 s, stamped 11.6 days later.
     dirty.insert(at, Message::Geo(fix));
     let (cal, report) = same_as_clean(&dirty, &clean, "future fix");
-    assert_eq!(count(&cal.rejected_samples(), "geo_stamp_implausible"), 1);
-    assert_eq!(count(&report.rejected_samples, "geo_stamp_implausible"), 1);
+    assert_eq!(
+        count(&cal.rejected_samples(), SampleReject::GeoStampImplausible),
+        1
+    );
+    assert_eq!(
+        count(&report.rejected_samples, SampleReject::GeoStampImplausible),
+        1
+    );
     // Without the check the fix brackets every later frame of ugv-1 with a gap of days:
     // online, they are all `target_geo_gap` until a restart.
     let mut unchecked = OnlineConfig::default();
     unchecked.calibration.sync.max_geo_stamp_skew_s = f64::INFINITY;
     let (_, blind) = online(&dirty, unchecked);
-    let blocked = frames(blind.rejected(), "target_geo_gap");
+    let blocked = frames(blind.rejected(), FrameReject::GapTooLong(Stream::TargetGeo));
     eprintln!("unchecked: {:?}", blind.rejected());
     assert!(
         blocked > 1000,
         "only {blocked} frames blocked without the check"
     );
-    assert_eq!(frames(cal.rejected(), "target_geo_gap"), 0);
+    assert_eq!(
+        frames(cal.rejected(), FrameReject::GapTooLong(Stream::TargetGeo)),
+        0
+    );
 }
 
 #[test]
@@ -156,8 +164,14 @@ fn a_target_fix_a_kilometre_off_its_track_is_counted_and_left_out() {
     let mut dirty = clean.clone();
     dirty.insert(at + 1, Message::Geo(fix));
     let (cal, report) = same_as_clean(&dirty, &clean, "jump");
-    assert_eq!(count(&cal.rejected_samples(), "geo_jump_implausible"), 1);
-    assert_eq!(count(&report.rejected_samples, "geo_jump_implausible"), 1);
+    assert_eq!(
+        count(&cal.rejected_samples(), SampleReject::GeoJumpImplausible),
+        1
+    );
+    assert_eq!(
+        count(&report.rejected_samples, SampleReject::GeoJumpImplausible),
+        1
+    );
     // Without the check the frames of that second interpolate toward the false fix.
     let mut unchecked = CalibrationConfig::default();
     unchecked.sync.max_geo_speed_mps = f64::INFINITY;
@@ -214,11 +228,17 @@ fn same_stamp_attitude_samples_that_disagree_are_all_rejected() {
         r1.rejected_samples
     );
     assert_eq!(
-        count(&cal.rejected_samples(), "attitude_conflicting_stamp"),
+        count(
+            &cal.rejected_samples(),
+            SampleReject::ConflictingStamp(Stream::Attitude)
+        ),
         2 * twins
     );
     assert_eq!(
-        count(&r1.rejected_samples, "attitude_conflicting_stamp"),
+        count(
+            &r1.rejected_samples,
+            SampleReject::ConflictingStamp(Stream::Attitude)
+        ),
         2 * twins
     );
     for (a, b, s) in [
@@ -287,12 +307,18 @@ fn a_second_source_for_the_target_that_speaks_first_is_a_target_conflict() {
     );
     assert!(used_on(&c0) > 500, "the clean flight tracks ugv-1");
     // Neither source is believed: ugv-1's frames are target_conflict, online and offline.
-    assert!(frames(cal.rejected(), "target_conflict") > used_on(&c0) / 2);
+    assert!(frames(cal.rejected(), FrameReject::TargetConflict) > used_on(&c0) / 2);
     assert!(
         used_on(&c1) < used_on(&c0) / 10,
         "frames of a conflicted target were used"
     );
-    assert!(r1.rejected.get("target_conflict").copied().unwrap_or(0) as u64 > used_on(&c0) / 2);
+    assert!(
+        r1.rejected
+            .get(&FrameReject::TargetConflict)
+            .copied()
+            .unwrap_or(0)
+            > used_on(&c0) / 2
+    );
     assert!((r1.targets.get(&id(TARGET)).copied().unwrap_or(0) as u64) < used_on(&c0) / 10);
     // What remains (the other targets) still agrees with the clean calibration.
     for (a, b, s) in [
@@ -307,6 +333,6 @@ fn a_second_source_for_the_target_that_speaks_first_is_a_target_conflict() {
         assert!((a - b).abs() < 3.0 * s, "{a} against {b} (σ {s})");
     }
     // The clean flight has none.
-    assert_eq!(r0.rejected.get("target_conflict"), None);
-    assert_eq!(frames(cal0.rejected(), "target_conflict"), 0);
+    assert_eq!(r0.rejected.get(&FrameReject::TargetConflict), None);
+    assert_eq!(frames(cal0.rejected(), FrameReject::TargetConflict), 0);
 }

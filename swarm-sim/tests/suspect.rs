@@ -12,6 +12,7 @@
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Calibration, Message, VehicleId};
 use swarm_sim::experiments::coverage::{flight_scenario, truth_yaw_pitch};
 use swarm_sim::scenario::{Scenario, SpoofSpec, demo_scenario};
@@ -97,8 +98,8 @@ fn check_offline(out: &SimOutput, expect_suspect: bool, what: &str) {
         assert_eq!(names, ["car-2"], "{what}");
         assert!(!r.targets.contains_key(&id("car-2")), "{what}: car-2 used");
         assert_eq!(
-            r.rejected.get("suspect_target").copied(),
-            Some(r.suspect_targets[0].observations),
+            r.rejected.get(&FrameReject::SuspectTarget).copied(),
+            Some(r.suspect_targets[0].observations as u64),
             "{what}: every car-2 frame excluded"
         );
     } else {

@@ -21,6 +21,7 @@ use boresight_engine::streaming::{
     LogCalibration, LogError, Selection, StreamConfig, calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::{Count, FrameCounts, SampleCounts};
 use boresight_schemas::{Message, VehicleId};
 use serde::{Deserialize, Serialize};
 
@@ -146,16 +147,16 @@ pub struct Counts {
     /// Observations in the estimate.
     pub used: usize,
     /// Bad lines plus rejected frames.
-    pub rejected: usize,
+    pub rejected: Count,
     /// Records that did not parse or validate: JSONL lines, or MAVLink frames and
     /// refused fields of a tlog.
     pub bad_lines: usize,
     /// Rejected frames by reason.
-    pub rejected_frames: BTreeMap<String, usize>,
+    pub rejected_frames: FrameCounts,
     /// Stream samples left out before any frame used them (implausible fixes,
     /// conflicting stamps), by reason.
     #[serde(default)]
-    pub rejected_samples: BTreeMap<String, u64>,
+    pub rejected_samples: SampleCounts,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -563,7 +564,7 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
         vehicle: report.vehicle.to_string(),
         observations: Counts {
             used: report.used(),
-            rejected: bad_lines + report.rejected_total(),
+            rejected: bad_lines as Count + report.rejected_total(),
             bad_lines,
             rejected_frames: report.rejected.clone(),
             rejected_samples: report.rejected_samples.clone(),

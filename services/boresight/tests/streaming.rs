@@ -15,6 +15,7 @@ use boresight_engine::streaming::{
     calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::Stream;
 use boresight_schemas::{Message, VehicleId};
 
 fn flight(rel: &str, seed: u64) -> Vec<Message> {
@@ -116,7 +117,7 @@ fn a_disordered_log_is_read_again_and_still_gives_the_batch_answer() {
     assert!(
         results
             .iter()
-            .any(|r| r.full_pass == Some(FullPassReason::StreamOutOfOrder("attitude"))),
+            .any(|r| r.full_pass == Some(FullPassReason::StreamOutOfOrder(Stream::Attitude))),
         "{:?}",
         results.iter().map(|r| &r.full_pass).collect::<Vec<_>>()
     );
@@ -245,7 +246,7 @@ fn a_spilled_disordered_log_waits_for_its_second_reading_in_id_order() {
     let in_memory = assert_equals_batch(&messages);
     assert_eq!(
         in_memory[0].full_pass,
-        Some(FullPassReason::StreamOutOfOrder("attitude"))
+        Some(FullPassReason::StreamOutOfOrder(Stream::Attitude))
     );
     let file = boresight::spill::FileSpill::new().expect("temp file");
     let on_file = spilled(&messages, Box::new(file), 5, 3000).expect("spills");

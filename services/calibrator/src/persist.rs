@@ -390,7 +390,8 @@ mod tests {
             let old = OnlineCalibrator::new(v.clone(), OnlineConfig::default(), Prior::default())
                 .snapshot(None);
             let mut new = old.clone();
-            new.rejected.insert("outlier".into(), k);
+            new.rejected
+                .insert(boresight_schemas::fate::FrameReject::Outlier, k);
             persister.save(state_path(&dir, &v), old);
             persister.save(state_path(&dir, &v), new.clone());
             wanted.push((v, new));

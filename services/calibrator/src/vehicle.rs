@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use boresight_engine::clock_step::ClockStepWatch;
 use boresight_engine::online::{OnlineCalibrator, PersistedState};
+use boresight_schemas::fate::{Count, FrameReject};
 use boresight_schemas::{Calibration, Message, MessageKind, Status, VehicleId};
 
 use crate::persist;
@@ -311,14 +312,14 @@ impl VehicleCalibrator {
     }
 
     fn status(&self, dropped: u64) -> Status {
-        let mut rejected: Vec<(String, u64)> = self
+        let mut rejected: Vec<(FrameReject, Count)> = self
             .calibrator
             .rejected()
             .iter()
-            .map(|(k, v)| (k.clone(), *v))
+            .map(|(k, v)| (*k, *v))
             .collect();
         if dropped > 0 {
-            rejected.push(("dropped_events".into(), dropped));
+            rejected.push((FrameReject::DroppedEvents, dropped));
         }
         Status {
             vehicle: self.vehicle.clone(),

@@ -8,6 +8,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use boresight_schemas::fate::{FrameReject, SampleCounts, SampleReject};
 use boresight_schemas::{Geo, Message, Track, VehicleId};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
@@ -79,41 +80,16 @@ impl Default for SyncConfig {
     }
 }
 
-/// A stream a frame depends on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Stream {
-    /// Camera intrinsics.
-    Camera,
-    /// Vehicle attitude.
-    Attitude,
-    /// Gimbal encoders.
-    Gimbal,
-    /// The vehicle's own GNSS.
-    OwnGeo,
-    /// The target's GNSS.
-    TargetGeo,
-}
-
-impl Stream {
-    fn name(self) -> &'static str {
-        match self {
-            Self::Camera => "camera",
-            Self::Attitude => "attitude",
-            Self::Gimbal => "gimbal",
-            Self::OwnGeo => "own_geo",
-            Self::TargetGeo => "target_geo",
-        }
-    }
-}
+pub use boresight_schemas::fate::Stream;
 
 /// Why a frame gave no observation.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum RejectReason {
     /// The stream has no sample on one side of the frame.
-    #[error("{} does not bracket the frame", .0.name())]
+    #[error("{} does not bracket the frame", .0.key())]
     NotBracketed(Stream),
     /// The samples around the frame are further apart than the limit.
-    #[error("{} gap around the frame exceeds the limit", .0.name())]
+    #[error("{} gap around the frame exceeds the limit", .0.key())]
     GapTooLong(Stream),
     /// No `geo` message names the tracked target.
     #[error("the tracked target has never sent a fix")]
@@ -136,47 +112,19 @@ pub enum RejectReason {
 }
 
 impl RejectReason {
-    /// A stable snake_case key for counting, e.g. `"gimbal_gap"`.
-    pub fn key(&self) -> String {
+    /// The reason in the shared vocabulary ([`FrameReject`]), under which it is counted.
+    pub fn fate(&self) -> FrameReject {
         match self {
-            Self::NotBracketed(s) => format!("{}_not_bracketed", s.name()),
-            Self::GapTooLong(s) => format!("{}_gap", s.name()),
-            Self::UnknownTarget => "unknown_target".into(),
+            Self::NotBracketed(s) => FrameReject::NotBracketed(*s),
+            Self::GapTooLong(s) => FrameReject::GapTooLong(*s),
+            Self::UnknownTarget => FrameReject::UnknownTarget,
             Self::Observation(ObservationError::PixelOutsideImage(_)) => {
-                "pixel_outside_image".into()
+                FrameReject::PixelOutsideImage
             }
-            Self::Observation(ObservationError::TooClose(_)) => "too_close".into(),
-            Self::Outlier => "outlier".into(),
-            Self::SuspectTarget => "suspect_target".into(),
-            Self::TargetConflict => "target_conflict".into(),
-        }
-    }
-}
-
-/// Why a stream sample was left out (counted by [`Aligner::rejected_samples`]; frames are
-/// counted by [`RejectReason`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, thiserror::Error)]
-pub enum SampleRejectReason {
-    /// Two or more samples of one stream share a stamp with different values: none of them
-    /// is believed (a second producer, a replay).
-    #[error("{} samples with one stamp and different values", .0.name())]
-    ConflictingStamp(Stream),
-    /// A fix stamped far from the frames ([`SyncConfig::max_geo_stamp_skew_s`]).
-    #[error("a fix stamped far from the frames")]
-    GeoStampImplausible,
-    /// A fix too far from the stream's previous one for the time between them
-    /// ([`SyncConfig::max_geo_speed_mps`]).
-    #[error("a fix implausibly far from the previous one")]
-    GeoJumpImplausible,
-}
-
-impl SampleRejectReason {
-    /// A stable snake_case key for counting, e.g. `"attitude_conflicting_stamp"`.
-    pub fn key(&self) -> String {
-        match self {
-            Self::ConflictingStamp(s) => format!("{}_conflicting_stamp", s.name()),
-            Self::GeoStampImplausible => "geo_stamp_implausible".into(),
-            Self::GeoJumpImplausible => "geo_jump_implausible".into(),
+            Self::Observation(ObservationError::TooClose(_)) => FrameReject::TooClose,
+            Self::Outlier => FrameReject::Outlier,
+            Self::SuspectTarget => FrameReject::SuspectTarget,
+            Self::TargetConflict => FrameReject::TargetConflict,
         }
     }
 }
@@ -477,7 +425,7 @@ pub struct Aligner {
     /// (live: the newest attitude/gimbal sample).
     frames_span_ns: Option<(u64, u64)>,
     /// Fixes left out, by reason (same-stamp conflicts are counted by each series).
-    rejected_geo: BTreeMap<SampleRejectReason, u64>,
+    rejected_geo: SampleCounts,
 }
 
 impl Aligner {
@@ -504,16 +452,12 @@ impl Aligner {
         self.frames_span_ns = Some((first_ns.min(last_ns), first_ns.max(last_ns)));
     }
 
-    /// Stream samples left out so far, by [`SampleRejectReason::key`].
-    pub fn rejected_samples(&self) -> BTreeMap<String, u64> {
-        let mut out: BTreeMap<String, u64> = self
-            .rejected_geo
-            .iter()
-            .map(|(r, n)| (r.key(), *n))
-            .collect();
+    /// Stream samples left out so far, by reason.
+    pub fn rejected_samples(&self) -> SampleCounts {
+        let mut out = self.rejected_geo.clone();
         let mut add = |stream: Stream, n: u64| {
             if n > 0 {
-                *out.entry(SampleRejectReason::ConflictingStamp(stream).key())
+                *out.entry(SampleReject::ConflictingStamp(stream))
                     .or_default() += n;
             }
         };
@@ -568,7 +512,7 @@ impl Aligner {
             if self.stamp_implausible(g.stamp_ns) {
                 *self
                     .rejected_geo
-                    .entry(SampleRejectReason::GeoStampImplausible)
+                    .entry(SampleReject::GeoStampImplausible)
                     .or_default() += 1;
                 return false;
             }
@@ -584,7 +528,7 @@ impl Aligner {
             if stream.jumps(g.stamp_ns, &sample, self.config.max_geo_speed_mps) {
                 *self
                     .rejected_geo
-                    .entry(SampleRejectReason::GeoJumpImplausible)
+                    .entry(SampleReject::GeoJumpImplausible)
                     .or_default() += 1;
                 return false;
             }

@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use boresight_schemas::fate::{Count, FrameCounts, FrameReject, SampleCounts};
 use boresight_schemas::settings::{InvalidSetting, Table};
 use boresight_schemas::{Message, Track, VehicleId};
 
@@ -147,12 +148,11 @@ pub struct CalibrationReport {
     pub statistical: StatisticalSolution,
     /// The paper's accuracy figure for the optimal solution.
     pub residual_mae: ResidualMae,
-    /// Frames rejected, by reason key.
-    pub rejected: BTreeMap<String, usize>,
-    /// Stream samples left out, by [`crate::align::SampleRejectReason::key`] (a fix stamped
-    /// far from the frames or implausibly far from the previous one, same-stamp samples
-    /// that disagree).
-    pub rejected_samples: BTreeMap<String, u64>,
+    /// Frames rejected, by reason.
+    pub rejected: FrameCounts,
+    /// Stream samples left out, by reason (a fix stamped far from the frames or
+    /// implausibly far from the previous one, same-stamp samples that disagree).
+    pub rejected_samples: SampleCounts,
     /// Observations used, per target.
     pub targets: BTreeMap<VehicleId, usize>,
     /// Number of observations used.
@@ -177,7 +177,7 @@ impl CalibrationReport {
     }
 
     /// Number of frames rejected.
-    pub fn rejected_total(&self) -> usize {
+    pub fn rejected_total(&self) -> Count {
         self.rejected.values().sum()
     }
 }
@@ -196,7 +196,7 @@ pub enum CalibrateError {
         /// The configured minimum.
         needed: usize,
         /// Rejections by reason.
-        rejected: BTreeMap<String, usize>,
+        rejected: FrameCounts,
     },
     /// The solve of this vehicle panicked (a bug): reported for it, the other vehicles
     /// of the pass go on.
@@ -207,7 +207,7 @@ pub enum CalibrateError {
     Solve(#[from] SolveError),
 }
 
-fn summarise(rejected: &BTreeMap<String, usize>) -> String {
+fn summarise(rejected: &FrameCounts) -> String {
     if rejected.is_empty() {
         return "none".into();
     }
@@ -348,12 +348,12 @@ impl<'a> Prepared<'a> {
     ) -> Result<CalibrationReport, CalibrateError> {
         let vehicle = &self.vehicle.clone();
         let tracks = self.tracks.clone();
-        let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+        let mut rejected = FrameCounts::new();
         let mut candidates: Vec<(Observation, &VehicleId)> = Vec::with_capacity(tracks.len());
         for track in tracks {
             match self.observe(track, late, config) {
                 Ok(obs) => candidates.push((obs, &track.target)),
-                Err(reason) => *rejected.entry(reason.key()).or_default() += 1,
+                Err(reason) => *rejected.entry(reason.fate()).or_default() += 1,
             }
         }
         calibrate_candidates(vehicle, candidates, rejected, config, prior)
@@ -363,7 +363,7 @@ impl<'a> Prepared<'a> {
 pub(crate) fn calibrate_candidates(
     vehicle: &VehicleId,
     candidates: Tagged<'_>,
-    rejected: BTreeMap<String, usize>,
+    rejected: FrameCounts,
     config: &CalibrationConfig,
     prior: &Prior,
 ) -> Result<CalibrationReport, CalibrateError> {
@@ -390,7 +390,7 @@ pub(crate) fn calibrate_held(
     vehicle: &VehicleId,
     frames: &[(Observation, u32)],
     targets: &[VehicleId],
-    rejected: BTreeMap<String, usize>,
+    rejected: FrameCounts,
     config: &CalibrationConfig,
     prior: &Prior,
 ) -> Result<CalibrationReport, CalibrateError> {
@@ -409,17 +409,16 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
     vehicle: &VehicleId,
     frames: &F,
     targets: &[VehicleId],
-    mut rejected: BTreeMap<String, usize>,
+    mut rejected: FrameCounts,
     config: &CalibrationConfig,
     prior: &Prior,
     keep_observations: bool,
 ) -> Result<Result<CalibrationReport, CalibrateError>, F::Error> {
-    let too_few =
-        |used: usize, rejected: &BTreeMap<String, usize>| CalibrateError::TooFewObservations {
-            used,
-            needed: config.min_observations,
-            rejected: rejected.clone(),
-        };
+    let too_few = |used: usize, rejected: &FrameCounts| CalibrateError::TooFewObservations {
+        used,
+        needed: config.min_observations,
+        rejected: rejected.clone(),
+    };
     if frames.len() < config.min_observations.max(2) {
         return Ok(Err(too_few(frames.len(), &rejected)));
     }
@@ -431,16 +430,14 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
             .iter()
             .map(|t| suspect_targets.iter().any(|s| &s.target == t))
             .collect();
-        let mut dropped = 0usize;
+        let mut dropped: Count = 0;
         frames.for_each(|i, _, t| {
             if excluded.get(t as usize).copied().unwrap_or(false) {
                 pool[i] = false;
                 dropped += 1;
             }
         })?;
-        *rejected
-            .entry(RejectReason::SuspectTarget.key())
-            .or_default() += dropped;
+        *rejected.entry(FrameReject::SuspectTarget).or_default() += dropped;
     }
 
     let (solution, kept) = match all_frames {
@@ -589,7 +586,7 @@ pub(crate) fn solve_with_gating_held<'t>(
     candidates: &[(Observation, &'t VehicleId)],
     config: &CalibrationConfig,
     prior: &Prior,
-    rejected: &mut BTreeMap<String, usize>,
+    rejected: &mut FrameCounts,
 ) -> Result<(Solution, Tagged<'t>), CalibrateError> {
     let observations: Vec<Observation> = candidates.iter().map(|(o, _)| *o).collect();
     let pool = vec![true; candidates.len()];
@@ -623,7 +620,7 @@ pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
     pool: &[bool],
     config: &CalibrationConfig,
     prior: &Prior,
-    rejected: &mut BTreeMap<String, usize>,
+    rejected: &mut FrameCounts,
 ) -> Result<(Solution, Vec<bool>), Failed<F::Error>> {
     // Median of a 2-D Gaussian residual's magnitude is σ·√(2 ln 2).
     const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_6;
@@ -713,7 +710,7 @@ pub(crate) fn solve_with_gating<F: Frames + ?Sized>(
     }
     let dropped = candidates - count(&members);
     if dropped > 0 {
-        *rejected.entry(RejectReason::Outlier.key()).or_default() += dropped;
+        *rejected.entry(FrameReject::Outlier).or_default() += dropped as Count;
     }
     Ok((solution, members))
 }

@@ -32,12 +32,12 @@ use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3};
 
 use boresight_schemas::VehicleId;
 
-use crate::align::RejectReason;
 use crate::calibrate::{CalibrationConfig, CalibrationReport, Prepared};
 use crate::observation::Observation;
 use crate::residual::residual_angle_rad;
 use crate::rotation::wrap_pi;
 use crate::wahba::{Prior, WahbaAccumulator};
+use boresight_schemas::fate::{Count, FrameReject};
 
 /// …or when the outlier gate rejects more than this share of the frames. A model error
 /// that depends on the regime makes the gate keep one regime and reject the others: 46 %
@@ -330,10 +330,10 @@ pub(crate) fn diagnose(
 fn outlier_share(report: &CalibrationReport) -> f64 {
     let outliers = report
         .rejected
-        .get(&RejectReason::Outlier.key())
+        .get(&FrameReject::Outlier)
         .copied()
         .unwrap_or(0);
-    outliers as f64 / (outliers + report.used()).max(1) as f64
+    outliers as f64 / (outliers + report.used() as Count).max(1) as f64
 }
 
 /// Whether `report`'s residuals are far above the noise ([`MISFIT_UNIT_WEIGHT_SIGMA`],

@@ -10,6 +10,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use boresight_schemas::fate::{Count, FrameCounts, SampleCounts};
 use boresight_schemas::{Calibration, Message, TargetCount, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason};
@@ -287,7 +288,7 @@ impl Gated {
             warmup: self.warmup.clone(),
             ..Gated::default()
         };
-        let rejected: usize = trial.flush_warmup(config, prior).values().sum();
+        let rejected: Count = trial.flush_warmup(config, prior).values().sum();
         let solution = trial.segment.solve(&config.calibration, prior);
         // Many outliers mean wrong frames that agree with each other (a decoy followed for
         // seconds) may be competing with the right ones: keep gating them together until
@@ -386,9 +387,9 @@ impl Gated {
     }
 
     /// Gates the warm-up set together and accumulates it; returns rejections by reason.
-    fn flush_warmup(&mut self, config: &OnlineConfig, prior: &Prior) -> BTreeMap<String, usize> {
+    fn flush_warmup(&mut self, config: &OnlineConfig, prior: &Prior) -> FrameCounts {
         let warmup = std::mem::take(&mut self.warmup);
-        let mut rejected = BTreeMap::new();
+        let mut rejected = FrameCounts::new();
         let tagged: Vec<(Observation, &VehicleId)> = warmup.iter().map(|(o, t)| (*o, t)).collect();
         match crate::calibrate::solve_with_gating_held(
             &tagged,
@@ -440,7 +441,7 @@ pub struct PersistedState {
     /// The accumulated estimate.
     pub segment: Segment,
     /// Frames rejected, by reason.
-    pub rejected: BTreeMap<String, u64>,
+    pub rejected: FrameCounts,
     /// The last published calibration.
     pub calibration: Option<Calibration>,
 }
@@ -483,7 +484,7 @@ pub struct OnlineCalibrator {
     /// state: after a re-mount the old estimate would gate every new frame out.
     fresh: Option<Gated>,
     persisted: Option<Calibration>,
-    rejected: BTreeMap<String, u64>,
+    rejected: FrameCounts,
     change_detected: bool,
     /// Stream time of the next change check (on the gate's schedule, not the caller's).
     change_check_at_ns: u64,
@@ -513,7 +514,7 @@ impl OnlineCalibrator {
             rival: Gated::default(),
             fresh: None,
             persisted: None,
-            rejected: BTreeMap::new(),
+            rejected: FrameCounts::new(),
             change_detected: false,
             change_check_at_ns: 0,
             rival_check_at_ns: 0,
@@ -616,7 +617,7 @@ impl OnlineCalibrator {
     }
 
     fn reject(&mut self, reason: RejectReason) {
-        *self.rejected.entry(reason.key()).or_default() += 1;
+        *self.rejected.entry(reason.fate()).or_default() += 1;
     }
 
     fn accept(&mut self, obs: Observation, target: VehicleId) {
@@ -722,7 +723,7 @@ impl OnlineCalibrator {
 
     fn flush_total_warmup(&mut self) {
         for (reason, n) in self.total.flush_warmup(&self.config, &self.prior) {
-            *self.rejected.entry(reason).or_default() += u64::try_from(n).unwrap_or(u64::MAX);
+            *self.rejected.entry(reason).or_default() += n;
         }
     }
 
@@ -805,14 +806,14 @@ impl OnlineCalibrator {
     }
 
     /// Frames rejected so far, by reason.
-    pub fn rejected(&self) -> &BTreeMap<String, u64> {
+    pub fn rejected(&self) -> &FrameCounts {
         &self.rejected
     }
 
-    /// Stream samples left out so far, by [`crate::align::SampleRejectReason::key`] (a fix
-    /// stamped far from the frames or implausibly far from the previous one, same-stamp
-    /// samples that disagree): counted apart from frames, which they do not block.
-    pub fn rejected_samples(&self) -> BTreeMap<String, u64> {
+    /// Stream samples left out so far, by reason (a fix stamped far from the frames or
+    /// implausibly far from the previous one, same-stamp samples that disagree): counted
+    /// apart from frames, which they do not block.
+    pub fn rejected_samples(&self) -> SampleCounts {
         self.aligner.rejected_samples()
     }
 

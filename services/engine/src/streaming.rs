@@ -29,6 +29,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use boresight_schemas::fate::{FrameCounts, Stream};
 use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, OwnInputs};
@@ -93,8 +94,8 @@ pub enum FullPassReason {
     #[error("its residuals call for the misfit diagnosis")]
     Misfit,
     /// A bracketed stream went back in time.
-    #[error("its {0} stream is not in stamp order")]
-    StreamOutOfOrder(&'static str),
+    #[error("its {} stream is not in stamp order", .0.key())]
+    StreamOutOfOrder(Stream),
     /// Some vehicle's geo stream went back in time (every vehicle may track it).
     #[error("the geo stream of {0} is not in stamp order")]
     GeoOutOfOrder(VehicleId),
@@ -161,7 +162,7 @@ struct Streamer {
     spilled: Vec<(u64, usize)>,
     /// Frames in `spilled`.
     spilled_frames: usize,
-    rejected: BTreeMap<String, usize>,
+    rejected: FrameCounts,
     /// Latest stamp of a frame whose own streams were aligned.
     own_aligned_max_ns: Option<u64>,
     /// Frames before this are too late (their samples are dropped).
@@ -298,7 +299,7 @@ impl StreamingCalibration {
             },
             spilled: Vec::new(),
             spilled_frames: 0,
-            rejected: BTreeMap::new(),
+            rejected: FrameCounts::new(),
             own_aligned_max_ns: None,
             floor_ns: self.seed_floor_ns,
             tracks: 0,
@@ -620,14 +621,14 @@ impl Streamer {
             }
             Message::Attitude(a) => {
                 if !self.advance(0, a.stamp_ns) {
-                    return self.give_up(FullPassReason::StreamOutOfOrder("attitude"));
+                    return self.give_up(FullPassReason::StreamOutOfOrder(Stream::Attitude));
                 }
                 self.aligner.push(message);
                 self.resolve_own(config);
             }
             Message::Gimbal(g) => {
                 if !self.advance(1, g.stamp_ns) {
-                    return self.give_up(FullPassReason::StreamOutOfOrder("gimbal"));
+                    return self.give_up(FullPassReason::StreamOutOfOrder(Stream::Gimbal));
                 }
                 self.aligner.push(message);
                 self.resolve_own(config);
@@ -720,7 +721,7 @@ impl Streamer {
                 Some(k)
             }
             Err(reason) => {
-                *self.rejected.entry(reason.key()).or_default() += 1;
+                *self.rejected.entry(reason.fate()).or_default() += 1;
                 None
             }
         }
@@ -782,7 +783,7 @@ impl Streamer {
                         });
                     }
                 }
-                Err(reason) => *self.rejected.entry(reason.key()).or_default() += 1,
+                Err(reason) => *self.rejected.entry(reason.fate()).or_default() += 1,
             }
             false
         });

@@ -18,9 +18,8 @@
 //! jumped once is not trusted again) and named. A single target cannot be judged this way:
 //! nothing independent fixes the rotation, and its offset is partly absorbed by it.
 
-use std::collections::BTreeMap;
-
 use boresight_schemas::VehicleId;
+use boresight_schemas::fate::FrameCounts;
 
 use crate::calibrate::{CalibrationConfig, Failed, solve_with_gating, with_sigma_layers};
 use crate::frames::Frames;
@@ -198,7 +197,7 @@ pub(crate) fn find_suspects<F: Frames + ?Sized>(
         if present.iter().filter(|p| **p).count() < 2 || in_pool < config.min_observations.max(2) {
             break;
         }
-        let mut scratch = BTreeMap::new();
+        let mut scratch = FrameCounts::new();
         let (solution, kept) = match solve_with_gating(frames, &pool, config, prior, &mut scratch) {
             Ok(solved) => solved,
             Err(Failed::Read(e)) => return Err(e),
@@ -293,7 +292,7 @@ pub(crate) struct AllFrames {
     /// The frames kept (a mask).
     pub(crate) kept: Vec<bool>,
     /// The frames rejected, by reason (the outliers).
-    pub(crate) rejected: BTreeMap<String, usize>,
+    pub(crate) rejected: FrameCounts,
 }
 
 /// The online form of [`persistent_step`] for one target: a run of inconsistent frames,

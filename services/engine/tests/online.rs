@@ -6,6 +6,7 @@ use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages};
 use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::{FrameReject, Stream};
 use boresight_schemas::{Calibration, Message, VehicleId};
 use common::flight::Flight;
 
@@ -131,7 +132,7 @@ fn frames_without_their_streams_are_counted_not_kept_forever() {
     assert!(
         online
             .rejected()
-            .get("gimbal_not_bracketed")
+            .get(&FrameReject::NotBracketed(Stream::Gimbal))
             .copied()
             .unwrap_or(0)
             > 1000

@@ -5,6 +5,7 @@ mod common;
 use boresight_engine::calibrate::{CalibrateError, CalibrationConfig, calibrate_messages};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::{FrameReject, Stream};
 use boresight_schemas::{Message, Track, VehicleId};
 use common::angle_between;
 use common::flight::{Flight, T0_NS};
@@ -143,7 +144,11 @@ fn wrong_object_locks_are_gated_and_counted() {
     )
     .unwrap();
     assert_eq!(
-        report.rejected.get("outlier").copied().unwrap_or(0),
+        report
+            .rejected
+            .get(&FrameReject::Outlier)
+            .copied()
+            .unwrap_or(0),
         injected
     );
     let err = angle_between(
@@ -183,9 +188,19 @@ fn frames_outside_their_streams_are_rejected_by_reason() {
     .unwrap();
     // Frames strictly between 10 s and 11 s: 29 at 30 Hz (those at 10 s and 11 s sit on
     // a kept sample).
-    assert_eq!(report.rejected.get("gimbal_gap"), Some(&29));
-    assert_eq!(report.rejected.get("attitude_not_bracketed"), Some(&1));
-    assert_eq!(report.rejected.get("unknown_target"), Some(&1));
+    assert_eq!(
+        report
+            .rejected
+            .get(&FrameReject::GapTooLong(Stream::Gimbal)),
+        Some(&29)
+    );
+    assert_eq!(
+        report
+            .rejected
+            .get(&FrameReject::NotBracketed(Stream::Attitude)),
+        Some(&1)
+    );
+    assert_eq!(report.rejected.get(&FrameReject::UnknownTarget), Some(&1));
 }
 
 #[test]

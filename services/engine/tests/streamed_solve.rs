@@ -15,6 +15,7 @@ use boresight_engine::streaming::{
     LogCalibration, Selection, StreamConfig, calibrate_log, calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Message, VehicleId};
 use common::flight::Flight;
 
@@ -115,7 +116,11 @@ fn the_solve_streamed_over_spilled_frames_is_the_in_memory_solve_and_near_the_tr
         batch.suspect_targets
     );
     assert_eq!(batch.suspect_targets[0].target, id("ugv-2"));
-    let outliers = batch.rejected.get("outlier").copied().unwrap_or(0);
+    let outliers = batch
+        .rejected
+        .get(&FrameReject::Outlier)
+        .copied()
+        .unwrap_or(0);
     assert!(outliers >= 55, "wrong locks gated: {:?}", batch.rejected);
     assert!(batch.optimal.correlation_inflation >= 1.0);
     assert_eq!(in_memory, batch, "streamed in memory vs batch");

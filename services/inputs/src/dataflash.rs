@@ -1152,7 +1152,7 @@ impl<R: Read> DataFlashReader<R> {
                     if self.pending.len() == MAX_PENDING_GIMBALS
                         && let Some((o, tm, _)) = self.pending.pop_front()
                     {
-                        self.push_bad(o, "gimbal_not_bracketed", format!(
+                        self.push_bad(o, "mnt_not_bracketed_by_att", format!(
                             "no ATT within {MAX_PENDING_GIMBALS} gimbal records after MNT at TimeUS {tm}"));
                     }
                     self.pending.push_back((offset, t, angles));
@@ -1308,7 +1308,7 @@ impl<R: Read> DataFlashReader<R> {
         let Some(((t0, q0), (t1, q1))) = pair else {
             self.out.push_back(bad(
                 offset,
-                "gimbal_not_bracketed",
+                "mnt_not_bracketed_by_att",
                 format!("no ATT on both sides of MNT at TimeUS {t}"),
             ));
             return;
@@ -1316,7 +1316,7 @@ impl<R: Read> DataFlashReader<R> {
         if t1 - t0 > MAX_ATTITUDE_GAP_US {
             self.out.push_back(bad(
                 offset,
-                "attitude_gap",
+                "att_gap_around_mnt",
                 format!("the ATT around MNT at TimeUS {t} are {} µs apart", t1 - t0),
             ));
             return;
@@ -1350,7 +1350,7 @@ impl<R: Read> DataFlashReader<R> {
         while let Some((o, t, _)) = self.pending.pop_front() {
             self.out.push_back(bad(
                 o,
-                "gimbal_not_bracketed",
+                "mnt_not_bracketed_by_att",
                 format!("the log ends before an ATT after MNT at TimeUS {t}"),
             ));
         }

@@ -6,6 +6,7 @@
 use std::time::Duration;
 
 use boresight_record::live::{Options, record};
+use boresight_schemas::fate::{FrameReject, Stream};
 use boresight_schemas::{Calibration, Geo, Message, Status, VehicleId};
 use boresight_transport::bus::Bus;
 use boresight_transport::names::Names;
@@ -79,7 +80,7 @@ async fn what_a_peer_publishes_is_in_the_finished_file() {
             own_messages: 1,
             peer_fixes: 2,
             bad_payloads: 0,
-            rejected: vec![("not_bracketed".into(), 3)],
+            rejected: vec![(FrameReject::NotBracketed(Stream::Gimbal), 3)],
             suspect_targets: vec![],
             rejected_samples: vec![],
             lost_own_samples: 0,

@@ -9,12 +9,11 @@
 //! The tally must reproduce the report's counts exactly; if it does not (the engine's
 //! pipeline changed under this replay) it is an error, never a plot that lies.
 
-use std::collections::BTreeMap;
-
 use boresight_engine::align::{Aligner, RejectReason};
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport};
 use boresight_engine::diagnose::OffsetStream;
 use boresight_engine::observation::{Observation, build_observation};
+use boresight_schemas::fate::FrameCounts;
 use boresight_schemas::{Message, Track, VehicleId};
 
 /// One camera frame of the calibrated vehicle.
@@ -49,12 +48,12 @@ pub enum Outcome {
 pub struct AccountingError {
     /// Frames the replay found used.
     pub replayed_used: usize,
-    /// Rejections by reason key in the replay.
-    pub replayed_rejected: BTreeMap<String, usize>,
+    /// Rejections by reason in the replay.
+    pub replayed_rejected: FrameCounts,
     /// Frames the calibration used.
     pub report_used: usize,
-    /// Rejections by reason key in the calibration.
-    pub report_rejected: BTreeMap<String, usize>,
+    /// Rejections by reason in the calibration.
+    pub report_rejected: FrameCounts,
 }
 
 /// Every frame of `vehicle` in `messages`, in the engine's order, with its outcome in
@@ -127,10 +126,10 @@ pub fn account(
     }
 
     let replayed_used = frames.iter().filter(|f| f.outcome == Outcome::Used).count();
-    let mut replayed_rejected: BTreeMap<String, usize> = BTreeMap::new();
+    let mut replayed_rejected = FrameCounts::new();
     for f in &frames {
         if let Outcome::Rejected(reason) = f.outcome {
-            *replayed_rejected.entry(reason.key()).or_default() += 1;
+            *replayed_rejected.entry(reason.fate()).or_default() += 1;
         }
     }
     if replayed_used != report.used() || replayed_rejected != report.rejected {

@@ -6,6 +6,7 @@ use std::fmt::Write;
 
 use boresight_engine::diagnose::OffsetStream;
 use boresight_schemas::VehicleId;
+use boresight_schemas::fate::{Count, FrameReject};
 
 use crate::Inputs;
 use crate::convergence::PrefixSolution;
@@ -16,24 +17,6 @@ use crate::plot::{Component, residual_deg};
 /// A prefix estimate further than this many of its own σ from the final one means the
 /// answer was still moving.
 const SETTLED_SIGMAS: f64 = 3.0;
-
-fn reason_text(key: &str) -> &'static str {
-    match key {
-        "outlier" => {
-            "residual far beyond the rest of the data (the tracker held something other than \
-             the target)"
-        }
-        "suspect_target" => "the target's broadcast positions disagree with what the pod sees",
-        "unknown_target" => "the tracked target never sent a position",
-        "pixel_outside_image" => "tracked pixel outside the image",
-        "too_close" => "target closer than the minimum range",
-        k if k.ends_with("_not_bracketed") => {
-            "a stream has no sample on one side of the frame (start or end of a stream)"
-        }
-        k if k.ends_with("_gap") => "samples around the frame too far apart",
-        _ => "",
-    }
-}
 
 fn stream_text(stream: OffsetStream) -> &'static str {
     match stream {
@@ -153,7 +136,7 @@ pub(crate) fn render(
     line(format!("| observations used | {} |", r.used()));
     line(format!(
         "| rejected | {} |",
-        inputs.bad_records + rejected_frames
+        inputs.bad_records as u64 + rejected_frames
     ));
     line(format!("| bad records | {} |", inputs.bad_records));
     line(format!("| rejected frames | {rejected_frames} |"));
@@ -199,8 +182,8 @@ pub(crate) fn render(
     } else {
         line("| reason | frames | meaning |".into());
         line("|---|---:|---|".into());
-        for (key, n) in &r.rejected {
-            line(format!("| {key} | {n} | {} |", reason_text(key)));
+        for (reason, n) in &r.rejected {
+            line(format!("| {reason} | {n} | {} |", reason.sentence()));
         }
     }
     line(String::new());
@@ -347,7 +330,7 @@ fn reading(
         )
     });
 
-    let total = r.used() + r.rejected_total();
+    let total = r.used() as u64 + r.rejected_total();
     let mut fit = format!(
         "The {} used frames ({:.1} % of {total}) fit with a mean absolute residual of {:.4}° \
          in azimuth and {:.4}° in elevation, {:.2} × what the sensors' noise predicts (about 1 \
@@ -378,7 +361,7 @@ fn reading(
     out.push(fit);
 
     if r.rejected_total() > 0 {
-        let mut by: Vec<(&String, &usize)> = r.rejected.iter().collect();
+        let mut by: Vec<(&FrameReject, &Count)> = r.rejected.iter().collect();
         by.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
         let list: Vec<String> = by.iter().map(|(k, n)| format!("{n} {k}")).collect();
         let mut text = format!(

@@ -111,7 +111,7 @@ pub struct Run {
     /// Offline calibration of the whole flight (None: it failed).
     pub offline: Option<SolvePoint>,
     /// Offline: frames rejected as outliers.
-    pub offline_rejected: usize,
+    pub offline_rejected: u64,
     /// Online solves, once a second.
     pub online: Vec<SolvePoint>,
 }
@@ -170,7 +170,10 @@ pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
                             ],
                             sigma_rad: [s.sigma_rad[0], s.sigma_rad[1]],
                         }),
-                        r.rejected.get("outlier").copied().unwrap_or(0),
+                        r.rejected
+                            .get(&boresight_schemas::fate::FrameReject::Outlier)
+                            .copied()
+                            .unwrap_or(0),
                     )
                 }
                 Err(_) => (None, 0),
