@@ -172,6 +172,38 @@ impl FrameReject {
     }
 }
 
+/// What became of a frame: in the estimate, or left out and why.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum FrameFate {
+    /// In the estimate.
+    Used,
+    /// Left out, for this reason.
+    Rejected(FrameReject),
+}
+
+impl FrameFate {
+    /// The stable key: `used`, or the reason's key.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::Used => "used",
+            Self::Rejected(reason) => reason.key(),
+        }
+    }
+
+    /// The fate of a key, if it is one.
+    pub fn from_key(key: &str) -> Option<Self> {
+        match key {
+            "used" => Some(Self::Used),
+            other => FrameReject::from_key(other).map(Self::Rejected),
+        }
+    }
+
+    /// Whether the frame is in the estimate.
+    pub fn is_used(self) -> bool {
+        self == Self::Used
+    }
+}
+
 /// Why a stream sample was left out before it could reach a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum SampleReject {
@@ -282,6 +314,7 @@ keyed!(
     SampleReject,
     "a sample's reject reason, e.g. \"geo_jump_implausible\""
 );
+keyed!(FrameFate, "a frame's fate, \"used\" or a reject reason");
 
 #[cfg(test)]
 mod tests {
@@ -315,6 +348,22 @@ mod tests {
         assert_eq!(ordered, sorted, "the order is the keys' order");
         assert_eq!(FrameReject::from_key("gimbal"), None);
         assert!(serde_json::from_str::<FrameReject>("\"gimbal\"").is_err());
+    }
+
+    #[test]
+    fn a_fate_is_used_or_a_reason_under_its_key() {
+        assert_eq!(FrameFate::from_key("used"), Some(FrameFate::Used));
+        assert!(FrameFate::Used.is_used());
+        for r in FrameReject::ALL {
+            let fate = FrameFate::Rejected(r);
+            assert_eq!(fate.key(), r.key());
+            assert_eq!(FrameFate::from_key(r.key()), Some(fate));
+            assert!(!fate.is_used());
+            let json = serde_json::to_string(&fate).unwrap();
+            assert_eq!(serde_json::from_str::<FrameFate>(&json).unwrap(), fate);
+        }
+        assert!(FrameReject::ALL.iter().all(|r| r.key() != "used"));
+        assert_eq!(FrameFate::from_key("rejected"), None);
     }
 
     #[test]

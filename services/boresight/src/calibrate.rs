@@ -265,20 +265,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         if let Some(dir) = report_dir {
             // The plots replay every frame: the one vehicle's log is read whole for them.
             let (messages, _) = inputs.load(&config)?;
-            // They mark the frames used, which the streaming pass's report does not carry
-            // (its solve reads them back from the spill): the batch calibration of the
-            // same messages, the same answer, does.
-            let report = if report.observations.len() == report.used() {
-                report
-            } else {
-                boresight_engine::calibrate::calibrate_messages(
-                    &messages,
-                    &vehicle,
-                    &config.calibration,
-                    &prior,
-                )
-                .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?
-            };
+            // They mark each frame's fate, which the streaming pass does not keep (its
+            // solve reads the frames back from the spill): the batch calibration of the
+            // same messages, the same answer, with its ledger does.
+            let (report, ledger) = boresight_engine::calibrate::calibrate_messages_with_ledger(
+                &messages,
+                &vehicle,
+                &config.calibration,
+                &prior,
+            )
+            .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?;
             let written = dir.write(&boresight_report::Inputs {
                 log: inputs.first_path(),
                 messages: &messages,
@@ -286,6 +282,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 config: &config.calibration,
                 prior: &prior,
                 report: &report,
+                ledger: &ledger,
                 bad_records: bad,
             })?;
             eprintln!("report written to {}", written.display());

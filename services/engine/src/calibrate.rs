@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use boresight_schemas::fate::{Count, FrameCounts, FrameReject, SampleCounts};
+use boresight_schemas::fate::{Count, FrameCounts, FrameFate, FrameReject, SampleCounts};
 use boresight_schemas::settings::{InvalidSetting, Table};
 use boresight_schemas::{Message, Track, VehicleId};
 
@@ -228,10 +228,59 @@ pub fn calibrate_messages<'a>(
     prior: &Prior,
 ) -> Result<CalibrationReport, CalibrateError> {
     let mut prepared = Prepared::new(messages, vehicle, config)?;
-    let report = prepared.calibrate(config, prior, Lateness::default())?;
-    let mut report = crate::diagnose::diagnose(&mut prepared, report, config, prior);
+    let report = prepared.calibrate(config, prior, Lateness::default(), None)?;
+    let (mut report, _) = crate::diagnose::diagnose(&mut prepared, report, config, prior);
     report.rejected_samples = prepared.aligner.rejected_samples();
     Ok(report)
+}
+
+/// One camera frame of a calibration, in stamp order, and what became of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LedgerEntry {
+    /// The track's stamp as logged, ns since the epoch.
+    pub stamp_ns: u64,
+    /// The target it tracked.
+    pub target: VehicleId,
+    /// Its observation, when it made one (a frame its streams do not bracket makes none).
+    pub observation: Option<Observation>,
+    /// In the estimate, or left out and why.
+    pub fate: FrameFate,
+    /// The angle between its line of sight in the pod frame and the calibrated
+    /// prediction, rad, when it made an observation.
+    pub residual_rad: Option<f64>,
+}
+
+/// [`calibrate_messages`] with each frame's fate: the ledger, in stamp order, whose used
+/// frames are the report's observations and whose rejections are its counts.
+///
+/// # Examples
+///
+/// ```
+/// use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages_with_ledger};
+/// use boresight_engine::wahba::Prior;
+/// use boresight_schemas::VehicleId;
+///
+/// let uav = VehicleId::new("uav-1").unwrap();
+/// // No messages: no tracks, so no calibration and no ledger.
+/// let none = calibrate_messages_with_ledger([], &uav, &CalibrationConfig::default(), &Prior::default());
+/// assert!(none.is_err());
+/// ```
+pub fn calibrate_messages_with_ledger<'a>(
+    messages: impl IntoIterator<Item = &'a Message>,
+    vehicle: &VehicleId,
+    config: &CalibrationConfig,
+    prior: &Prior,
+) -> Result<(CalibrationReport, Vec<LedgerEntry>), CalibrateError> {
+    let mut prepared = Prepared::new(messages, vehicle, config)?;
+    let first = prepared.calibrate(config, prior, Lateness::default(), None)?;
+    let (diagnosed, late) = crate::diagnose::diagnose(&mut prepared, first, config, prior);
+    // The same steps once more with the lateness the diagnosis settled on, each frame's
+    // fate recorded: the same arithmetic on the same inputs, so the same report.
+    let mut ledger = Vec::new();
+    let mut report = prepared.calibrate(config, prior, late, Some(&mut ledger))?;
+    report.diagnosis = diagnosed.diagnosis;
+    report.rejected_samples = prepared.aligner.rejected_samples();
+    Ok((report, ledger))
 }
 
 /// One vehicle's messages, ready to calibrate (again, with another track time offset).
@@ -339,24 +388,66 @@ impl<'a> Prepared<'a> {
         self.aligner.align(track)
     }
 
-    /// The calibration with the streams' stamps read as `late` says.
+    /// The calibration with the streams' stamps read as `late` says; with `ledger`, each
+    /// track's fate, in track order.
     pub(crate) fn calibrate(
         &mut self,
         config: &CalibrationConfig,
         prior: &Prior,
         late: Lateness,
+        ledger: Option<&mut Vec<LedgerEntry>>,
     ) -> Result<CalibrationReport, CalibrateError> {
         let vehicle = &self.vehicle.clone();
         let tracks = self.tracks.clone();
         let mut rejected = FrameCounts::new();
         let mut candidates: Vec<(Observation, &VehicleId)> = Vec::with_capacity(tracks.len());
-        for track in tracks {
-            match self.observe(track, late, config) {
+        // Each track's observation or why it made none, kept only for a ledger.
+        let mut observed: Vec<Result<Observation, FrameReject>> = Vec::new();
+        for track in &tracks {
+            let result = self.observe(track, late, config).map_err(|r| r.fate());
+            match result {
                 Ok(obs) => candidates.push((obs, &track.target)),
-                Err(reason) => *rejected.entry(reason.fate()).or_default() += 1,
+                Err(reason) => *rejected.entry(reason).or_default() += 1,
+            }
+            if ledger.is_some() {
+                observed.push(result);
             }
         }
-        calibrate_candidates(vehicle, candidates, rejected, config, prior)
+        let Some(ledger) = ledger else {
+            return calibrate_candidates(vehicle, candidates, rejected, config, prior, None);
+        };
+        let mut fates = Vec::with_capacity(candidates.len());
+        let report = calibrate_candidates(
+            vehicle,
+            candidates,
+            rejected,
+            config,
+            prior,
+            Some(&mut fates),
+        )?;
+        let rotation = report.optimal.pod_from_body.to_rotation_matrix();
+        // The candidates' fates, in candidate order: one per observation made.
+        let mut fates = fates.into_iter();
+        ledger.clear();
+        for (track, result) in tracks.iter().zip(observed) {
+            let (observation, fate) = match result {
+                Ok(obs) => (
+                    Some(obs),
+                    fates
+                        .next()
+                        .unwrap_or(FrameFate::Rejected(FrameReject::Outlier)),
+                ),
+                Err(reason) => (None, FrameFate::Rejected(reason)),
+            };
+            ledger.push(LedgerEntry {
+                stamp_ns: track.stamp_ns,
+                target: track.target.clone(),
+                residual_rad: observation.map(|o| residual_angle_rad(&o, &rotation)),
+                observation,
+                fate,
+            });
+        }
+        Ok(report)
     }
 }
 
@@ -366,6 +457,7 @@ pub(crate) fn calibrate_candidates(
     rejected: FrameCounts,
     config: &CalibrationConfig,
     prior: &Prior,
+    fates: Option<&mut Vec<FrameFate>>,
 ) -> Result<CalibrationReport, CalibrateError> {
     // Targets by index, in the order they first appear.
     let mut targets: Vec<VehicleId> = Vec::new();
@@ -381,7 +473,7 @@ pub(crate) fn calibrate_candidates(
         })
         .collect();
     drop(candidates);
-    calibrate_held(vehicle, &frames, &targets, rejected, config, prior)
+    calibrate_held(vehicle, &frames, &targets, rejected, config, prior, fates)
 }
 
 /// [`calibrate_frames`] of frames held in memory (which cannot fail to be read), the
@@ -393,8 +485,11 @@ pub(crate) fn calibrate_held(
     rejected: FrameCounts,
     config: &CalibrationConfig,
     prior: &Prior,
+    fates: Option<&mut Vec<FrameFate>>,
 ) -> Result<CalibrationReport, CalibrateError> {
-    match calibrate_frames(vehicle, frames, targets, rejected, config, prior, true) {
+    match calibrate_frames(
+        vehicle, frames, targets, rejected, config, prior, true, fates,
+    ) {
         Ok(result) => result,
         Err(never) => match never {},
     }
@@ -404,7 +499,9 @@ pub(crate) fn calibrate_held(
 /// index): the suspect-target search, the gated robust solve and its σ layers, each a few
 /// passes over the frames. With `keep_observations` the report carries the observations
 /// used (what the plots of a report need); without, only their count, and the solve holds
-/// a few bytes per frame besides what `frames` does. Fails only if reading `frames` does.
+/// a few bytes per frame besides what `frames` does. With `fates`, each frame's fate, in
+/// frame order. Fails only if reading `frames` does.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
     vehicle: &VehicleId,
     frames: &F,
@@ -413,6 +510,7 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
     config: &CalibrationConfig,
     prior: &Prior,
     keep_observations: bool,
+    fates: Option<&mut Vec<FrameFate>>,
 ) -> Result<Result<CalibrationReport, CalibrateError>, F::Error> {
     let too_few = |used: usize, rejected: &FrameCounts| CalibrateError::TooFewObservations {
         used,
@@ -470,6 +568,20 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
             )
         }
     };
+    if let Some(fates) = fates {
+        // A frame out of the pool belongs to a suspect target; one in it but not kept is
+        // the outlier gate's (the counts above, frame by frame).
+        fates.clear();
+        fates.extend(kept.iter().zip(&pool).map(|(&kept, &pooled)| {
+            if kept {
+                FrameFate::Used
+            } else if pooled {
+                FrameFate::Rejected(FrameReject::Outlier)
+            } else {
+                FrameFate::Rejected(FrameReject::SuspectTarget)
+            }
+        }));
+    }
     drop(pool);
     let used = kept.iter().filter(|k| **k).count();
 

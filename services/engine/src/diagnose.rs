@@ -209,17 +209,18 @@ pub struct Diagnosis {
 }
 
 /// Diagnoses `report` (made by `prepared` as stamped) and returns it with the diagnosis,
-/// recalibrated with a time offset applied when the data determine one.
+/// recalibrated with a time offset applied when the data determine one, and the streams'
+/// lateness it was calibrated with.
 pub(crate) fn diagnose(
     prepared: &mut Prepared<'_>,
     report: CalibrationReport,
     config: &CalibrationConfig,
     prior: &Prior,
-) -> CalibrationReport {
+) -> (CalibrationReport, Lateness) {
     let unit_weight_sigma = report.optimal.unit_weight_sigma;
     let first_outlier_share = outlier_share(&report);
     if !misfit(&report) {
-        return report;
+        return (report, Lateness::default());
     }
     let mut causes = Vec::new();
     let excluded: BTreeSet<VehicleId> = report
@@ -264,7 +265,7 @@ pub(crate) fn diagnose(
         let mut applied = false;
         if t.late_s.abs() > OFFSET_SIGNIFICANCE * t.sigma_s {
             let with = late.with(t.stream, (t.late_s * 1e9).round() as i64);
-            if let Ok(shifted) = prepared.calibrate(config, prior, with)
+            if let Ok(shifted) = prepared.calibrate(config, prior, with, None)
                 && (!misfit(&shifted)
                     || outlier_share(&shifted) <= OFFSET_OUTLIER_RATIO * outlier_share(&report))
             {
@@ -323,7 +324,7 @@ pub(crate) fn diagnose(
         lever_arm_correction_body_m: lever_arm.map(|(v, _)| [v.x, v.y, v.z]),
         camera,
     });
-    report
+    (report, late)
 }
 
 /// Share of the frames that made observations that the outlier gate rejected.

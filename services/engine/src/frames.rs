@@ -19,10 +19,6 @@ pub trait Frames {
     type Error;
     /// Number of frames.
     fn len(&self) -> usize;
-    /// Whether there are none.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
     /// Calls `f` with each frame's position, observation and target index, in order.
     fn for_each(&self, f: impl FnMut(usize, &Observation, u32)) -> Result<(), Self::Error>;
 }

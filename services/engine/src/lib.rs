@@ -25,7 +25,7 @@ pub mod camera;
 pub mod clock_step;
 pub mod compensate;
 pub mod diagnose;
-pub mod frames;
+pub(crate) mod frames;
 pub mod geodesy;
 pub mod observation;
 pub mod online;

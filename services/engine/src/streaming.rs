@@ -844,7 +844,7 @@ impl Streamer {
             let frames =
                 crate::frames::Spilled::new(spill, std::mem::take(&mut self.spilled), held)?;
             return crate::calibrate::calibrate_frames(
-                vehicle, &frames, &targets, rejected, config, prior, false,
+                vehicle, &frames, &targets, rejected, config, prior, false, None,
             );
         }
         let mut candidates = held;
@@ -855,7 +855,7 @@ impl Streamer {
             .map(|c| (c.observation, c.target))
             .collect();
         Ok(crate::calibrate::calibrate_held(
-            vehicle, &frames, &targets, rejected, config, prior,
+            vehicle, &frames, &targets, rejected, config, prior, None,
         ))
     }
 }

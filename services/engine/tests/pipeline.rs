@@ -2,10 +2,12 @@
 
 mod common;
 
-use boresight_engine::calibrate::{CalibrateError, CalibrationConfig, calibrate_messages};
+use boresight_engine::calibrate::{
+    CalibrateError, CalibrationConfig, calibrate_messages, calibrate_messages_with_ledger,
+};
 use boresight_engine::rotation::from_euler_321;
 use boresight_engine::wahba::Prior;
-use boresight_schemas::fate::{FrameReject, Stream};
+use boresight_schemas::fate::{FrameCounts, FrameFate, FrameReject, Stream};
 use boresight_schemas::{Message, Track, VehicleId};
 use common::angle_between;
 use common::flight::{Flight, T0_NS};
@@ -236,4 +238,91 @@ fn too_few_observations_says_why() {
     )
     .unwrap_err();
     assert!(matches!(err, CalibrateError::NoTracks(_)));
+}
+
+/// The ledger names each frame's fate: the injected wrong locks and only they are outliers,
+/// the frames in a gimbal gap are `gimbal_gap`, the rest are used; its tally is the
+/// report's, its used observations the report's, and the report the one
+/// `calibrate_messages` gives.
+#[test]
+fn the_ledger_names_each_frames_fate() {
+    let flight = Flight {
+        pixel_sigma_px: 0.5,
+        ..Flight::default()
+    };
+    let mut messages = flight.messages();
+    let gap = (T0_NS + 10_000_000_000, T0_NS + 11_000_000_000);
+    messages
+        .retain(|m| !matches!(m, Message::Gimbal(g) if g.stamp_ns > gap.0 && g.stamp_ns < gap.1));
+    let mut wrong = std::collections::BTreeSet::new();
+    for m in messages.iter_mut() {
+        if let Message::Track(t) = m
+            && (t.stamp_ns / 33_333_333) % 40 == 0
+            && !(gap.0..=gap.1).contains(&t.stamp_ns)
+        {
+            t.pixel[0] += 60.0;
+            wrong.insert(t.stamp_ns);
+        }
+    }
+    let tracks: Vec<u64> = messages
+        .iter()
+        .filter_map(|m| match m {
+            Message::Track(t) => Some(t.stamp_ns),
+            _ => None,
+        })
+        .collect();
+    let config = CalibrationConfig::default();
+    let (report, ledger) =
+        calibrate_messages_with_ledger(&messages, &uav(), &config, &Prior::default()).unwrap();
+    assert_eq!(
+        report,
+        calibrate_messages(&messages, &uav(), &config, &Prior::default()).unwrap()
+    );
+    assert_eq!(ledger.len(), tracks.len());
+    assert!(ledger.windows(2).all(|w| w[0].stamp_ns <= w[1].stamp_ns));
+    for entry in &ledger {
+        let t = entry.stamp_ns;
+        let expected = if wrong.contains(&t) {
+            FrameFate::Rejected(FrameReject::Outlier)
+        } else if t > gap.0 && t < gap.1 {
+            FrameFate::Rejected(FrameReject::GapTooLong(Stream::Gimbal))
+        } else {
+            FrameFate::Used
+        };
+        assert_eq!(entry.fate, expected, "frame at {} ns", t - T0_NS);
+        assert_eq!(entry.observation.is_some(), entry.residual_rad.is_some());
+        assert_eq!(
+            entry.observation.is_none(),
+            matches!(entry.fate, FrameFate::Rejected(FrameReject::GapTooLong(_)))
+        );
+    }
+    let used: Vec<_> = ledger
+        .iter()
+        .filter(|e| e.fate.is_used())
+        .filter_map(|e| e.observation)
+        .collect();
+    assert_eq!(used, report.observations);
+    let mut tally = FrameCounts::new();
+    for e in &ledger {
+        if let FrameFate::Rejected(r) = e.fate {
+            *tally.entry(r).or_default() += 1;
+        }
+    }
+    assert_eq!(tally, report.rejected);
+    // 60 px off at ~0.5 mrad a pixel is ~30 mrad: every wrong lock's residual is beyond
+    // every used frame's (0.5 px noise).
+    let worst_used = ledger
+        .iter()
+        .filter(|e| e.fate.is_used())
+        .filter_map(|e| e.residual_rad)
+        .fold(0.0f64, f64::max);
+    let least_wrong = ledger
+        .iter()
+        .filter(|e| wrong.contains(&e.stamp_ns))
+        .filter_map(|e| e.residual_rad)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        least_wrong > 3.0 * worst_used,
+        "wrong locks from {least_wrong:e} rad, used up to {worst_used:e} rad"
+    );
 }

@@ -1,4 +1,4 @@
-//! The final solve streamed over spilled frames (`boresight_engine::frames`) against the
+//! The final solve streamed over spilled frames (the engine's `frames` module) against the
 //! solve of the same frames held in memory and the batch calibration of the messages: the
 //! same report, bit for bit (but for the observations, which a report solved from a spill
 //! does not carry, only their count), on a simulated flight that exercises every pass of

@@ -11,18 +11,19 @@
 //! * `los-body.svg`: the lines of sight in the body frame, whose spread decides which axes
 //!   the data determine, with the axis held at the prior if any.
 //!
-//! Which frame was used or rejected comes from [`frames`], a replay of the engine's steps
-//! checked against the report's own counts. Output is deterministic: the same log gives
-//! the same bytes.
+//! Which frame was used or rejected, and why, comes from the engine's ledger of the
+//! calibration ([`calibrate_messages_with_ledger`]). Output is deterministic: the same log
+//! gives the same bytes.
+//!
+//! [`calibrate_messages_with_ledger`]: boresight_engine::calibrate::calibrate_messages_with_ledger
 
 pub mod convergence;
-pub mod frames;
 mod markdown;
 pub mod plot;
 
 use std::path::{Path, PathBuf};
 
-use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport};
+use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, LedgerEntry};
 use boresight_engine::wahba::Prior;
 use boresight_schemas::{Message, VehicleId};
 
@@ -76,9 +77,6 @@ pub enum ReportError {
         #[source]
         source: plot::DrawError,
     },
-    /// The per-frame replay does not match the calibration.
-    #[error(transparent)]
-    Accounting(#[from] frames::AccountingError),
 }
 
 /// What a report is made from: the calibration and the messages it was made of.
@@ -95,6 +93,9 @@ pub struct Inputs<'a> {
     pub prior: &'a Prior,
     /// The calibration.
     pub report: &'a CalibrationReport,
+    /// Its frames and their fates, from the same calibration
+    /// ([`boresight_engine::calibrate::calibrate_messages_with_ledger`]).
+    pub ledger: &'a [LedgerEntry],
     /// Records of the log that did not parse or validate.
     pub bad_records: usize,
 }
@@ -131,7 +132,7 @@ impl ReportDir {
     /// Writes `report.md` and its plots; returns the path of `report.md`.
     pub fn write(&self, inputs: &Inputs<'_>) -> Result<PathBuf, ReportError> {
         let report = inputs.report;
-        let frames = frames::account(inputs.messages, inputs.vehicle, inputs.config, report)?;
+        let frames = inputs.ledger;
         let first_ns = frames.iter().map(|f| f.stamp_ns).min().unwrap_or(0);
         let last_ns = frames.iter().map(|f| f.stamp_ns).max().unwrap_or(first_ns);
         let mut targets: Vec<VehicleId> = frames.iter().map(|f| f.target.clone()).collect();
@@ -154,7 +155,7 @@ impl ReportDir {
         ] {
             let svg = plot::residuals(
                 inputs.vehicle,
-                &frames,
+                frames,
                 &targets,
                 &rotation,
                 first_ns,
@@ -168,7 +169,7 @@ impl ReportDir {
         self.put(files::CONVERGENCE, &svg)?;
         let svg = plot::lines_of_sight(
             inputs.vehicle,
-            &frames,
+            frames,
             &targets,
             report.optimal.held_axis_body.as_ref(),
             report.optimal.los_spread_rad.to_degrees(),
@@ -178,7 +179,7 @@ impl ReportDir {
         .map_err(plot_err(files::LOS_BODY))?;
         self.put(files::LOS_BODY, &svg)?;
 
-        let text = markdown::render(inputs, &frames, &targets, &points);
+        let text = markdown::render(inputs, frames, &targets, &points);
         self.put(files::REPORT, &text)
     }
 

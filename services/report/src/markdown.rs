@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
+use boresight_engine::calibrate::LedgerEntry;
 use boresight_engine::diagnose::OffsetStream;
 use boresight_schemas::VehicleId;
 use boresight_schemas::fate::{Count, FrameReject};
@@ -11,7 +12,6 @@ use boresight_schemas::fate::{Count, FrameReject};
 use crate::Inputs;
 use crate::convergence::PrefixSolution;
 use crate::files;
-use crate::frames::{Frame, Outcome};
 use crate::plot::{Component, residual_deg};
 
 /// A prefix estimate further than this many of its own σ from the final one means the
@@ -34,7 +34,7 @@ struct TargetRow {
 
 fn target_rows(
     inputs: &Inputs<'_>,
-    frames: &[Frame],
+    frames: &[LedgerEntry],
     targets: &[VehicleId],
 ) -> BTreeMap<VehicleId, TargetRow> {
     let rotation = inputs.report.optimal.pod_from_body.to_rotation_matrix();
@@ -43,7 +43,7 @@ fn target_rows(
         .map(|t| {
             let mine = || frames.iter().filter(move |f| &f.target == t);
             let used: Vec<_> = mine()
-                .filter(|f| f.outcome == Outcome::Used)
+                .filter(|f| f.fate.is_used())
                 .filter_map(|f| f.observation)
                 .collect();
             let mean = |c| {
@@ -54,7 +54,7 @@ fn target_rows(
             };
             let row = TargetRow {
                 used: used.len(),
-                rejected: mine().filter(|f| f.outcome != Outcome::Used).count(),
+                rejected: mine().filter(|f| !f.fate.is_used()).count(),
                 mean_deg: [mean(Component::Azimuth), mean(Component::Elevation)],
             };
             (t.clone(), row)
@@ -70,7 +70,7 @@ fn since_s(stamp_ns: u64, first_ns: u64) -> f64 {
 
 pub(crate) fn render(
     inputs: &Inputs<'_>,
-    frames: &[Frame],
+    frames: &[LedgerEntry],
     targets: &[VehicleId],
     points: &[PrefixSolution],
 ) -> String {

@@ -6,16 +6,16 @@
 //! point per frame; rejected frames are filled red `<polygon>` triangles, one per frame;
 //! legends use rectangles only. Values beyond a panel's range are drawn at its edge.
 
-use boresight_engine::align::RejectReason;
+use boresight_engine::calibrate::LedgerEntry;
 use boresight_engine::rotation::{azimuth_elevation, wrap_pi};
 use boresight_schemas::VehicleId;
+use boresight_schemas::fate::{FrameFate, FrameReject};
 use nalgebra::{Rotation3, Vector3};
 use plotters::coord::Shift;
 use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;
 
 use crate::convergence::PrefixSolution;
-use crate::frames::{Frame, Outcome};
 
 /// A drawing error of the SVG backend.
 pub type DrawError = DrawingAreaErrorKind<std::io::Error>;
@@ -155,21 +155,21 @@ fn clamp(v: f64, range: (f64, f64)) -> f64 {
 /// The residual plot of one component: per target over time, rejected frames marked.
 pub fn residuals(
     vehicle: &VehicleId,
-    frames: &[Frame],
+    frames: &[LedgerEntry],
     targets: &[VehicleId],
     pod_from_body: &Rotation3<f64>,
     first_ns: u64,
     component: Component,
 ) -> Result<String, DrawError> {
-    let t_s = |f: &Frame| f.stamp_ns.saturating_sub(first_ns) as f64 * 1e-9;
-    let res = |f: &Frame| {
+    let t_s = |f: &LedgerEntry| f.stamp_ns.saturating_sub(first_ns) as f64 * 1e-9;
+    let res = |f: &LedgerEntry| {
         f.observation
             .as_ref()
             .map(|o| residual_deg(o, pod_from_body, component))
     };
     let used_max = frames
         .iter()
-        .filter(|f| f.outcome == Outcome::Used)
+        .filter(|f| f.fate.is_used())
         .filter_map(res)
         .fold(0.0f64, |m, r| m.max(r.abs()));
     // Headroom above the data for the legend.
@@ -201,7 +201,7 @@ pub fn residuals(
             // Each axis of this plot is one coordinate: the time is the run key.
             let points: Vec<(f64, f64, f64)> = frames
                 .iter()
-                .filter(|f| &f.target == target && f.outcome == Outcome::Used)
+                .filter(|f| &f.target == target && f.fate.is_used())
                 .filter_map(|f| res(f).map(|r| (t_s(f), t_s(f), r)))
                 .collect();
             // A suspect target's frames are all left out: its own thin line shows how far
@@ -209,8 +209,7 @@ pub fn residuals(
             let suspect: Vec<(f64, f64, f64)> = frames
                 .iter()
                 .filter(|f| {
-                    &f.target == target
-                        && f.outcome == Outcome::Rejected(RejectReason::SuspectTarget)
+                    &f.target == target && f.fate == FrameFate::Rejected(FrameReject::SuspectTarget)
                 })
                 .filter_map(|f| res(f).map(|r| (t_s(f), t_s(f), clamp(r, inside))))
                 .collect();
@@ -240,7 +239,7 @@ pub fn residuals(
         }
         let rejected: Vec<(f64, f64)> = frames
             .iter()
-            .filter(|f| matches!(f.outcome, Outcome::Rejected(_)))
+            .filter(|f| !f.fate.is_used())
             .map(|f| (t_s(f), res(f).map_or(inside.0, |r| clamp(r, inside))))
             .collect();
         if !rejected.is_empty() {
@@ -382,15 +381,15 @@ pub fn convergence(vehicle: &VehicleId, points: &[PrefixSolution]) -> Result<Str
 /// and the axis held at the prior, if any.
 pub fn lines_of_sight(
     vehicle: &VehicleId,
-    frames: &[Frame],
+    frames: &[LedgerEntry],
     targets: &[VehicleId],
     held_axis_body: Option<&Vector3<f64>>,
     spread_deg: f64,
     min_spread_deg: f64,
     first_ns: u64,
 ) -> Result<String, DrawError> {
-    let t_s = |f: &Frame| f.stamp_ns.saturating_sub(first_ns) as f64 * 1e-9;
-    let seen: Vec<(&Frame, (f64, f64))> = frames
+    let t_s = |f: &LedgerEntry| f.stamp_ns.saturating_sub(first_ns) as f64 * 1e-9;
+    let seen: Vec<(&LedgerEntry, (f64, f64))> = frames
         .iter()
         .filter_map(|f| f.observation.map(|o| (f, body_az_el_deg(&o.l_body))))
         .collect();
@@ -440,7 +439,7 @@ pub fn lines_of_sight(
             let colour = target_colour(i);
             let points: Vec<(f64, f64, f64)> = seen
                 .iter()
-                .filter(|(f, _)| &f.target == target && f.outcome == Outcome::Used)
+                .filter(|(f, _)| &f.target == target && f.fate.is_used())
                 .map(|(f, (az, el))| (t_s(f), *az, *el))
                 .collect();
             let n = points.len();
@@ -457,7 +456,7 @@ pub fn lines_of_sight(
         }
         let rejected: Vec<(f64, f64)> = seen
             .iter()
-            .filter(|(f, _)| matches!(f.outcome, Outcome::Rejected(_)))
+            .filter(|(f, _)| !f.fate.is_used())
             .map(|(_, p)| *p)
             .collect();
         if !rejected.is_empty() {

@@ -1,15 +1,14 @@
 //! The report of a simulated flight with a spoofed target and wrong locks, in process:
-//! the per-frame account reproduces the calibration and agrees with the simulator's truth
-//! of which frames were wrong locks; the files are written, deterministic.
+//! the engine's ledger agrees with the simulator's truth of which frames were wrong locks;
+//! the files are written, deterministic.
 
 use std::collections::BTreeMap;
 
-use boresight_engine::align::RejectReason;
-use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages};
+use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages_with_ledger};
 use boresight_engine::wahba::Prior;
-use boresight_report::frames::{Outcome, account};
 use boresight_report::{Inputs, ReportDir, files};
 use boresight_schemas::VehicleId;
+use boresight_schemas::fate::{FrameFate, FrameReject};
 
 fn flight() -> swarm_sim::SimOutput {
     let path = concat!(
@@ -21,19 +20,19 @@ fn flight() -> swarm_sim::SimOutput {
 }
 
 #[test]
-fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_locks() {
+fn the_ledger_marks_wrong_locks_as_outliers_and_the_spoofed_target_as_suspect() {
     let sim = flight();
     let vehicle = VehicleId::new("uav-1".to_string()).unwrap();
     let config = CalibrationConfig::default();
     let prior = Prior::default();
-    let report = calibrate_messages(&sim.messages, &vehicle, &config, &prior).unwrap();
-    let frames = account(&sim.messages, &vehicle, &config, &report).unwrap();
+    let (report, frames) =
+        calibrate_messages_with_ledger(&sim.messages, &vehicle, &config, &prior).unwrap();
 
     // Every frame of the vehicle is accounted for exactly once.
     let tracks = sim.frames.iter().filter(|f| f.vehicle == "uav-1").count();
     assert_eq!(frames.len(), tracks);
     let mut per_target: BTreeMap<VehicleId, usize> = BTreeMap::new();
-    for f in frames.iter().filter(|f| f.outcome == Outcome::Used) {
+    for f in frames.iter().filter(|f| f.fate.is_used()) {
         *per_target.entry(f.target.clone()).or_default() += 1;
     }
     assert_eq!(per_target, report.targets);
@@ -47,7 +46,7 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
         .collect();
     let outliers: Vec<u64> = frames
         .iter()
-        .filter(|f| f.outcome == Outcome::Rejected(RejectReason::Outlier))
+        .filter(|f| f.fate == FrameFate::Rejected(FrameReject::Outlier))
         .map(|f| f.stamp_ns)
         .collect();
     assert!(!outliers.is_empty(), "this flight has wrong locks");
@@ -60,7 +59,7 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
     );
     let used_wrong = frames
         .iter()
-        .filter(|f| f.outcome == Outcome::Used && wrong[&f.stamp_ns])
+        .filter(|f| f.fate.is_used() && wrong[&f.stamp_ns])
         .count();
     assert!(
         used_wrong * 100 <= report.used(),
@@ -71,7 +70,7 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
         frames
             .iter()
             .filter(|f| f.target.as_str() == "car-2")
-            .all(|f| f.outcome != Outcome::Used)
+            .all(|f| !f.fate.is_used())
     );
 
     let dir = tempfile::tempdir().unwrap();
@@ -82,6 +81,7 @@ fn frames_are_accounted_as_the_calibration_counts_them_and_outliers_are_wrong_lo
         config: &config,
         prior: &prior,
         report: &report,
+        ledger: &frames,
         bad_records: 0,
     };
     let start = std::time::Instant::now();
