@@ -10,9 +10,8 @@
 //! memory bounded by the number of vehicles (live flights; `simulate` collects it), and
 //! [`generate`] makes swarm scenarios of any size.
 //!
-//! Features: `experiments` (default) adds the paper's experiments (the `experiments` module, with
-//! plotters and the engine); without it the crate is scenario, simulate, stream and
-//! generate only.
+//! The experiments that judge the engine with these flights are a crate of their own,
+//! `boresight-eval` (`swarm-sim/eval`): the simulator does not depend on the engine.
 //!
 //! The forward model (target → pixel through `R_cam_pod · R_pod_body · R_body_ned`, lever
 //! arm, pinhole camera) is written here from MODEL.md, independently of the engine it is
@@ -20,8 +19,6 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod camera;
-#[cfg(feature = "experiments")]
-pub mod experiments;
 pub mod generate;
 pub mod geodesy;
 pub mod gimbal;

@@ -1,5 +1,5 @@
-//! `swarm-sim`: run a scenario to a log, stream it, generate a swarm, or run the paper's
-//! experiments (with the default `experiments` feature).
+//! `swarm-sim`: run a scenario to a log, stream it, or generate a swarm (the experiments
+//! that judge the engine with it are `boresight-eval`'s, in `swarm-sim/eval`).
 
 use std::path::PathBuf;
 
@@ -64,85 +64,6 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Output file (default: stdout).
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
-    /// Reproduce the paper's experiments or run the emergency protocols.
-    #[cfg(feature = "experiments")]
-    Experiment {
-        #[command(subcommand)]
-        which: Experiment,
-    },
-}
-
-#[cfg(feature = "experiments")]
-#[derive(Subcommand)]
-enum Experiment {
-    /// The paper's Section 5: Tables 1-3, Fig 9, Figs 10-13 (tables on stdout, SVGs in OUT).
-    Paper {
-        /// Directory for paper.md and the SVG plots.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Monte Carlo runs per experiment (CI uses the default; 20+ for stable numbers).
-        #[arg(long, default_value_t = 3)]
-        runs: u64,
-    },
-    /// Monte Carlo coverage of σ at every solve: varied flights, online and
-    /// offline, judged against the truth whenever they say converged.
-    Coverage {
-        /// Number of simulated flights (cycling through the seven geometries).
-        #[arg(long, default_value_t = 210)]
-        flights: u64,
-        /// Campaign seed (every flight's draws and noise follow from it).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Worker threads.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// Offline calibrations on growing prefixes, every this many seconds of tracking
-        /// (0: online only).
-        #[arg(long = "offline-step-s", default_value_t = 10.0)]
-        offline_step_s: f64,
-        /// Directory for coverage.md and coverage.svg.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Ablation: the online jackknife's initial block, s (engine default 0.25).
-        #[arg(long = "block-s")]
-        block_s: Option<f64>,
-        /// Ablation: GNSS consider term assuming a constant bias only.
-        #[arg(long = "constant-gnss-bias")]
-        constant_gnss_bias: bool,
-        /// Also judge the demo's live table (every UAV, solved once a second) for seeds
-        /// 1..=N.
-        #[arg(long = "demo-seeds", default_value_t = 0)]
-        demo_seeds: u64,
-    },
-    /// True error against the share of frames locked on a decoy 47 m from the target
-    /// (0-70 %), offline and online.
-    Breakdown {
-        /// Runs per share (seeds 1..=N).
-        #[arg(long, default_value_t = 5)]
-        seeds: u64,
-        /// Directory for breakdown.md and breakdown.svg.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
-    /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°
-    /// online, with standard and with RTK positioning.
-    Protocols {
-        /// Seeds per protocol and positioning (1..=N).
-        #[arg(long, default_value_t = 5)]
-        seeds: u64,
-        /// Also the RTK ablations: tracker, attitude, gimbal noise halved, then all three.
-        #[arg(long)]
-        ablation: bool,
-        /// Worker threads.
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
-        /// Instead: the offline table (growing prefixes, standard positioning), N runs.
-        #[arg(long)]
-        offline_runs: Option<u64>,
-        /// Directory for protocols.md.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -274,100 +195,6 @@ fn main() -> anyhow::Result<()> {
                         .write_all(text.as_bytes())
                         .context("cannot write to stdout")?;
                 }
-            }
-        }
-        #[cfg(feature = "experiments")]
-        Command::Experiment {
-            which: Experiment::Paper { out, runs },
-        } => {
-            let (_, report) = swarm_sim::experiments::paper::run(runs.max(1), out.as_deref())?;
-            println!("{report}");
-            if let Some(dir) = out {
-                tracing::info!(out = %dir.display(), "wrote paper.md and SVG plots");
-            }
-        }
-        #[cfg(feature = "experiments")]
-        Command::Experiment {
-            which:
-                Experiment::Coverage {
-                    flights,
-                    seed,
-                    threads,
-                    offline_step_s,
-                    out,
-                    block_s,
-                    constant_gnss_bias,
-                    demo_seeds,
-                },
-        } => {
-            use swarm_sim::experiments::coverage;
-            let started = std::time::Instant::now();
-            let mut config = boresight_engine::online::OnlineConfig::default();
-            if let Some(b) = block_s {
-                config.block_s = b;
-            }
-            if constant_gnss_bias {
-                config.calibration.gnss_error_persistence =
-                    boresight_engine::calibrate::GnssErrorPersistence::Constant;
-            }
-            let results = coverage::campaign(seed, flights, threads, offline_step_s, &config)?;
-            let mut report = coverage::report(&results, out.as_deref())?;
-            if demo_seeds > 0 {
-                let demo = coverage::demo_campaign(1..=demo_seeds, &config)?;
-                report.push_str(&coverage::demo_report(&demo));
-            }
-            println!("{report}");
-            if let Some(dir) = out {
-                std::fs::write(dir.join("coverage.md"), &report)
-                    .with_context(|| format!("cannot write {}", dir.display()))?;
-                tracing::info!(out = %dir.display(), "wrote coverage.md and coverage.svg");
-            }
-            tracing::info!(
-                seconds = format!("{:.1}", started.elapsed().as_secs_f64()),
-                "campaign done"
-            );
-        }
-        #[cfg(feature = "experiments")]
-        Command::Experiment {
-            which: Experiment::Breakdown { seeds, out },
-        } => {
-            use swarm_sim::experiments::breakdown;
-            let runs = breakdown::run(&breakdown::SHARES, seeds.max(1))?;
-            let report = breakdown::report(&runs, out.as_deref())?;
-            println!("{report}");
-            if let Some(dir) = out {
-                std::fs::write(dir.join("breakdown.md"), &report)
-                    .with_context(|| format!("cannot write {}", dir.display()))?;
-            }
-        }
-        #[cfg(feature = "experiments")]
-        Command::Experiment {
-            which:
-                Experiment::Protocols {
-                    seeds,
-                    ablation,
-                    threads,
-                    offline_runs,
-                    out,
-                },
-        } => {
-            use swarm_sim::experiments::protocols;
-            let report = if let Some(runs) = offline_runs {
-                protocols::run(runs.max(1))?.1
-            } else {
-                let mut variants = vec![protocols::Variant::STANDARD, protocols::Variant::RTK];
-                if ablation {
-                    variants.extend(protocols::Variant::rtk_ablations());
-                }
-                let results = protocols::run_online(seeds.max(1), &variants, threads)?;
-                protocols::render_online(&results)
-            };
-            println!("{report}");
-            if let Some(dir) = out {
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("cannot create {}", dir.display()))?;
-                std::fs::write(dir.join("protocols.md"), &report)
-                    .with_context(|| format!("cannot write {}", dir.display()))?;
             }
         }
     }

@@ -1,6 +1,6 @@
 //! The rotary take-off protocol (`scenarios/rotary-takeoff.toml`) flown
 //! through the engine's online calibrator with standard and with RTK positioning
-//! (`swarm_sim::experiments::protocols`; the full table is `swarm-sim experiment
+//! (`boresight_eval::protocols`; the full table is `swarm-sim experiment
 //! protocols`, docs/EXPERIMENTS.md).
 //!
 //! Measured (release, seeds 1–10): RTK converges at 21–26 s of tracking with truth yaw and
@@ -9,7 +9,7 @@
 //! 3 s, RTK with half the tracker pixel noise at the same 21–26 s: σ is positioning-bound.
 //! The bars below leave room (30 s, 3σ, 10 s) but fail if any of these turns.
 
-use swarm_sim::experiments::protocols::{Positioning, Variant, run_online_one};
+use boresight_eval::protocols::{Positioning, Variant, run_online_one};
 use swarm_sim::scenario::{GnssMode, GnssSpec, Scenario};
 
 /// Index of the rotary take-off in `PROTOCOLS`.
@@ -90,7 +90,7 @@ fn rtk_rotary_takeoff_sigma_is_positioning_bound_not_pixel_bound() {
 
 #[test]
 fn rtk_preset_reports_centimetre_accuracy_honestly() {
-    let text = include_str!("../scenarios/rotary-takeoff.toml");
+    let text = include_str!("../../scenarios/rotary-takeoff.toml");
     let scenario = Scenario::from_toml(text).expect("builds");
     let rtk = Variant::RTK.apply(&scenario, "uav-1");
     assert_eq!(Variant::RTK.positioning, Positioning::Rtk);

@@ -1,16 +1,16 @@
 //! A tracker that follows a decoy 47 m from the cooperative target for
-//! contiguous stretches of seconds (`swarm_sim::experiments::breakdown`; the full curve is
-//! `swarm-sim experiment breakdown`, docs/ESTIMATOR.md).
+//! contiguous stretches of seconds (`boresight_eval::breakdown`; the full curve is
+//! `boresight-eval breakdown`, docs/ESTIMATOR.md).
 //!
 //! Tolerances: the clean flight's error is ~0.015° (GNSS-limited); a calibration pulled by
 //! the decoy is off by a good part of the decoy's 1.2–2.2° (47 m at 1.2–2.2 km), so a bar
 //! of 0.1° separates the two by a factor of 10 either way.
 
-use swarm_sim::experiments::breakdown::{self, Run};
+use boresight_eval::breakdown::{self, Run};
 
 const BAR_DEG: f64 = 0.1;
 
-fn worst_deg(p: &swarm_sim::experiments::coverage::SolvePoint) -> f64 {
+fn worst_deg(p: &boresight_eval::coverage::SolvePoint) -> f64 {
     p.error_rad[0].abs().max(p.error_rad[1].abs()).to_degrees()
 }
 

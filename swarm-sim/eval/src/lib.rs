@@ -1,5 +1,9 @@
-//! Experiments: the paper's Section 5 ([`paper`]) and the emergency calibration
-//! protocols ([`protocols`]), run on the simulator and judged with the engine.
+//! boresight-eval: the experiments that judge the engine on the simulator's flights, beside
+//! the simulator as OpenVINS keeps `ov_eval` beside `ov_core`: the paper's Section 5
+//! ([`paper`]), the σ coverage campaign ([`coverage`]), the wrong-lock breakdown
+//! ([`breakdown`]) and the emergency calibration protocols ([`protocols`]). The binary
+//! `boresight-eval` runs each (docs/EXPERIMENTS.md); the simulator itself does not depend
+//! on the engine.
 
 pub mod breakdown;
 pub mod common;

@@ -15,11 +15,11 @@ use boresight_engine::rotation::{Euler321, wrap_pi};
 
 use boresight_engine::online::OnlineConfig;
 
-use crate::experiments::ExperimentError;
-use crate::experiments::common::{angle_between_deg, calibrate_window, true_mount};
-use crate::experiments::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
-use crate::scenario::Scenario;
-use crate::simulate;
+use crate::ExperimentError;
+use crate::common::{angle_between_deg, calibrate_window, true_mount};
+use crate::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
+use swarm_sim::scenario::Scenario;
+use swarm_sim::simulate;
 
 /// σ threshold on yaw and pitch, degrees.
 pub const SIGMA_THRESHOLD_DEG: f64 = 0.05;
@@ -236,7 +236,7 @@ fn render(results: &[ProtocolResult], runs: u64) -> String {
 pub enum Positioning {
     /// The scenario's own GNSS (metre-level on UAVs and ground units, 2 cm markers).
     Standard,
-    /// Every `gnss` replaced by [`GnssSpec::rtk`](crate::scenario::GnssSpec::rtk).
+    /// Every `gnss` replaced by [`GnssSpec::rtk`](swarm_sim::scenario::GnssSpec::rtk).
     Rtk,
 }
 
@@ -327,7 +327,7 @@ impl Variant {
         let mut s = scenario.clone();
         for v in &mut s.vehicles {
             if self.positioning == Positioning::Rtk {
-                v.gnss = v.gnss.as_ref().map(crate::scenario::GnssSpec::rtk);
+                v.gnss = v.gnss.as_ref().map(swarm_sim::scenario::GnssSpec::rtk);
             }
             if let Some(g) = &mut v.gnss {
                 g.sigma_m *= self.gnss_scale;

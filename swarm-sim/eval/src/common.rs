@@ -9,8 +9,8 @@ use boresight_engine::wahba::Prior;
 use boresight_schemas::{Message, VehicleId};
 use nalgebra::{Matrix3, Rotation3};
 
-use crate::experiments::ExperimentError;
-use crate::sim::SimOutput;
+use crate::ExperimentError;
+use swarm_sim::sim::SimOutput;
 
 /// The paper's platform (Section 5.1): fixed-wing at 25 m/s and 200 m, PLD80A 25 mm
 /// camera at 60 Hz, 5 Hz single GNSS, 50 Hz attitude. `trajectory` is a TOML inline table.

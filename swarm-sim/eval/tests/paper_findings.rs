@@ -1,7 +1,7 @@
 //! The paper's qualitative findings hold in simulation (one Monte Carlo run each, to keep
-//! CI fast; `swarm-sim experiment paper --runs 20` gives stable numbers).
+//! CI fast; `boresight-eval paper --runs 20` gives stable numbers).
 
-use swarm_sim::experiments::paper;
+use boresight_eval::paper;
 
 #[test]
 fn long_band_beats_short_band_and_optimal_at_least_matches_statistical() {

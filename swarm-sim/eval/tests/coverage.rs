@@ -1,6 +1,6 @@
 //! Whenever a calibration says `converged`, its σ can be believed. A
-//! Monte Carlo campaign over varied flights (`swarm_sim::experiments::coverage`; the full
-//! 210-flight version is `swarm-sim experiment coverage`, docs/ESTIMATOR.md) judges every
+//! Monte Carlo campaign over varied flights (`boresight_eval::coverage`; the full
+//! 210-flight version is `boresight-eval coverage`, docs/ESTIMATOR.md) judges every
 //! solve, online and offline, against the simulation's truth.
 //!
 //! Tolerances: an honest Gaussian σ puts 95.4 % of errors within 2σ and 99.73 % within 3σ
@@ -11,7 +11,7 @@
 
 use boresight_engine::calibrate::GnssErrorPersistence;
 use boresight_engine::online::OnlineConfig;
-use swarm_sim::experiments::coverage::{Coverage, FlightResult, campaign, coverage, demo_campaign};
+use boresight_eval::coverage::{Coverage, FlightResult, campaign, coverage, demo_campaign};
 
 /// Flights in the CI campaign: four of each of the seven geometries (debug build: ~1 min
 /// on 2 cores).
@@ -69,7 +69,7 @@ fn the_campaign_catches_the_overconfident_sigma_of_before() {
 }
 
 /// The README's demo (`boresight demo` flies `scenarios/swarm-demo.toml`): every UAV's
-/// live calibration, solved once a second, over seeds 1–2 (`swarm-sim experiment coverage`
+/// live calibration, solved once a second, over seeds 1–2 (`boresight-eval coverage`
 /// does seeds 1–6 in the docs; docs/ESTIMATOR.md has what a naive σ scores there).
 #[test]
 fn the_demos_live_rows_that_say_converged_are_within_3_sigma() {

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::experiments::ExperimentError;
+use crate::ExperimentError;
 
 /// How a series is drawn.
 #[derive(Clone, Copy, Debug)]

@@ -25,10 +25,10 @@ use boresight_schemas::{Message, VehicleId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
-use crate::experiments::ExperimentError;
-use crate::experiments::plot::{Series, Style, chart};
-use crate::scenario::Scenario;
-use crate::simulate;
+use crate::ExperimentError;
+use crate::plot::{Series, Style, chart};
+use swarm_sim::scenario::Scenario;
+use swarm_sim::simulate;
 
 /// The converged criterion (OnlineConfig's default), degrees.
 pub const CONVERGE_SIGMA_DEG: f64 = 0.05;
@@ -539,7 +539,10 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
 }
 
 /// Truth of a vehicle's mount, yaw and pitch, radians.
-pub fn truth_yaw_pitch(out: &crate::SimOutput, vehicle: &str) -> Result<[f64; 2], ExperimentError> {
+pub fn truth_yaw_pitch(
+    out: &swarm_sim::SimOutput,
+    vehicle: &str,
+) -> Result<[f64; 2], ExperimentError> {
     let t = out
         .truth
         .vehicles
@@ -887,7 +890,7 @@ pub fn demo_campaign(
     config: &OnlineConfig,
 ) -> Result<Vec<(u64, String, FlightResult)>, ExperimentError> {
     let scenario =
-        crate::scenario::demo_scenario().map_err(|e| ExperimentError::Setup(e.to_string()))?;
+        swarm_sim::scenario::demo_scenario().map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let mut results = Vec::new();
     for seed in seeds {
         let out = simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;

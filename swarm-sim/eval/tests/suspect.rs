@@ -12,13 +12,13 @@
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::wahba::Prior;
+use boresight_eval::coverage::{flight_scenario, truth_yaw_pitch};
 use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Calibration, Message, VehicleId};
-use swarm_sim::experiments::coverage::{flight_scenario, truth_yaw_pitch};
 use swarm_sim::scenario::{Scenario, SpoofSpec, demo_scenario};
 use swarm_sim::{SimOutput, simulate};
 
-const SCENARIO: &str = include_str!("../scenarios/spoofed-target.toml");
+const SCENARIO: &str = include_str!("../../scenarios/spoofed-target.toml");
 
 fn id(s: &str) -> VehicleId {
     VehicleId::new(s).expect("id")

@@ -12,9 +12,9 @@
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::diagnose::{MISFIT_UNIT_WEIGHT_SIGMA, MisfitCause, OffsetStream};
 use boresight_engine::wahba::Prior;
+use boresight_eval::coverage::truth_yaw_pitch;
 use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Message, VehicleId};
-use swarm_sim::experiments::coverage::truth_yaw_pitch;
 use swarm_sim::scenario::{Scenario, YawSource};
 use swarm_sim::{SimOutput, simulate};
 
@@ -102,8 +102,9 @@ tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0
 }
 
 fn course_flight(yaw_source: YawSource) -> SimOutput {
-    let mut scenario = Scenario::from_toml(include_str!("../scenarios/approach-orbit-course.toml"))
-        .expect("scenario");
+    let mut scenario =
+        Scenario::from_toml(include_str!("../../scenarios/approach-orbit-course.toml"))
+            .expect("scenario");
     for v in &mut scenario.vehicles {
         if let Some(a) = &mut v.attitude {
             a.yaw_source = yaw_source;
@@ -228,7 +229,7 @@ fn a_clean_flight_gets_no_diagnosis() {
 #[ignore = "slow in debug; run with --release -- --ignored"]
 fn decoy_flights_are_unexplained_and_nothing_is_applied() {
     for share in [0.3, 0.5, 0.7] {
-        let text = swarm_sim::experiments::breakdown::scenario(share, 1);
+        let text = boresight_eval::breakdown::scenario(share, 1);
         let out = simulate(&Scenario::from_toml(&text).expect("scenario"), 1).expect("sim");
         let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
         let r = offline(&out.messages, "uav-1");

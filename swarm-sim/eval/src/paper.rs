@@ -16,15 +16,15 @@ use boresight_engine::observation::Observation;
 use boresight_schemas::{Message, VehicleId};
 use nalgebra::Rotation3;
 
-use crate::experiments::ExperimentError;
-use crate::experiments::common::{
+use crate::ExperimentError;
+use crate::common::{
     Correction, angle_between_deg, calibrate_window, corrections, crb_deg, mean, paper_scenario,
     true_mount,
 };
-use crate::experiments::plot::{Series, Style, chart};
-use crate::scenario::DEFAULT_START_UNIX_NS;
-use crate::sim::SimOutput;
-use crate::{Scenario, simulate};
+use crate::plot::{Series, Style, chart};
+use swarm_sim::scenario::DEFAULT_START_UNIX_NS;
+use swarm_sim::sim::SimOutput;
+use swarm_sim::{Scenario, simulate};
 
 /// The paper's small installation error (Table 3's magnitude), degrees.
 pub const SMALL_MOUNT_DEG: [f64; 3] = [-0.73, 0.5, 0.25];

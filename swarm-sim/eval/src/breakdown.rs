@@ -21,11 +21,11 @@ use boresight_schemas::VehicleId;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
-use crate::experiments::ExperimentError;
-use crate::experiments::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
-use crate::experiments::plot::{Series, Style, chart};
-use crate::scenario::Scenario;
-use crate::simulate;
+use crate::ExperimentError;
+use crate::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
+use crate::plot::{Series, Style, chart};
+use swarm_sim::scenario::Scenario;
+use swarm_sim::simulate;
 
 /// Distance of the decoy from the target, m.
 pub const DECOY_DISTANCE_M: f64 = 47.0;
@@ -158,7 +158,7 @@ pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
             let (offline, offline_rejected) = match report {
                 Ok(r) => {
                     let s = &r.optimal;
-                    let limit = crate::experiments::coverage::CONVERGE_SIGMA_DEG.to_radians();
+                    let limit = crate::coverage::CONVERGE_SIGMA_DEG.to_radians();
                     (
                         Some(SolvePoint {
                             t_s: DURATION_S,

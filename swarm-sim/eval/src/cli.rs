@@ -1,0 +1,6 @@
+//! One module per subcommand, each with its clap `Args` and its `execute`.
+
+pub mod breakdown;
+pub mod coverage;
+pub mod paper;
+pub mod protocols;
