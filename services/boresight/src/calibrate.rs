@@ -21,6 +21,7 @@ use boresight_engine::streaming::{
     LogCalibration, LogError, Selection, StreamConfig, calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::{Count, FrameCounts, SampleCounts};
 use boresight_schemas::{Message, VehicleId};
 use serde::{Deserialize, Serialize};
 
@@ -146,16 +147,16 @@ pub struct Counts {
     /// Observations in the estimate.
     pub used: usize,
     /// Bad lines plus rejected frames.
-    pub rejected: usize,
+    pub rejected: Count,
     /// Records that did not parse or validate: JSONL lines, or MAVLink frames and
     /// refused fields of a tlog.
     pub bad_lines: usize,
     /// Rejected frames by reason.
-    pub rejected_frames: BTreeMap<String, usize>,
+    pub rejected_frames: FrameCounts,
     /// Stream samples left out before any frame used them (implausible fixes,
     /// conflicting stamps), by reason.
     #[serde(default)]
-    pub rejected_samples: BTreeMap<String, u64>,
+    pub rejected_samples: SampleCounts,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -264,20 +265,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         if let Some(dir) = report_dir {
             // The plots replay every frame: the one vehicle's log is read whole for them.
             let (messages, _) = inputs.load(&config)?;
-            // They mark the frames used, which the streaming pass's report does not carry
-            // (its solve reads them back from the spill): the batch calibration of the
-            // same messages, the same answer, does.
-            let report = if report.observations.len() == report.used() {
-                report
-            } else {
-                boresight_engine::calibrate::calibrate_messages(
-                    &messages,
-                    &vehicle,
-                    &config.calibration,
-                    &prior,
-                )
-                .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?
-            };
+            // They mark each frame's fate, which the streaming pass does not keep (its
+            // solve reads the frames back from the spill): the batch calibration of the
+            // same messages, the same answer, with its ledger does.
+            let (report, ledger) = boresight_engine::calibrate::calibrate_messages_with_ledger(
+                &messages,
+                &vehicle,
+                &config.calibration,
+                &prior,
+            )
+            .with_context(|| format!("cannot calibrate {vehicle} again for the report"))?;
             let written = dir.write(&boresight_report::Inputs {
                 log: inputs.first_path(),
                 messages: &messages,
@@ -285,6 +282,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 config: &config.calibration,
                 prior: &prior,
                 report: &report,
+                ledger: &ledger,
                 bad_records: bad,
             })?;
             eprintln!("report written to {}", written.display());
@@ -563,7 +561,7 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
         vehicle: report.vehicle.to_string(),
         observations: Counts {
             used: report.used(),
-            rejected: bad_lines + report.rejected_total(),
+            rejected: bad_lines as Count + report.rejected_total(),
             bad_lines,
             rejected_frames: report.rejected.clone(),
             rejected_samples: report.rejected_samples.clone(),

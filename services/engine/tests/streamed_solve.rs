@@ -1,4 +1,4 @@
-//! The final solve streamed over spilled frames (`boresight_engine::frames`) against the
+//! The final solve streamed over spilled frames (the engine's `frames` module) against the
 //! solve of the same frames held in memory and the batch calibration of the messages: the
 //! same report, bit for bit (but for the observations, which a report solved from a spill
 //! does not carry, only their count), on a simulated flight that exercises every pass of
@@ -15,6 +15,7 @@ use boresight_engine::streaming::{
     LogCalibration, Selection, StreamConfig, calibrate_log, calibrate_log_each,
 };
 use boresight_engine::wahba::Prior;
+use boresight_schemas::fate::FrameReject;
 use boresight_schemas::{Message, VehicleId};
 use common::flight::Flight;
 
@@ -115,7 +116,11 @@ fn the_solve_streamed_over_spilled_frames_is_the_in_memory_solve_and_near_the_tr
         batch.suspect_targets
     );
     assert_eq!(batch.suspect_targets[0].target, id("ugv-2"));
-    let outliers = batch.rejected.get("outlier").copied().unwrap_or(0);
+    let outliers = batch
+        .rejected
+        .get(&FrameReject::Outlier)
+        .copied()
+        .unwrap_or(0);
     assert!(outliers >= 55, "wrong locks gated: {:?}", batch.rejected);
     assert!(batch.optimal.correlation_inflation >= 1.0);
     assert_eq!(in_memory, batch, "streamed in memory vs batch");

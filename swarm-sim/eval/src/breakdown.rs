@@ -21,11 +21,11 @@ use boresight_schemas::VehicleId;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
-use crate::experiments::ExperimentError;
-use crate::experiments::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
-use crate::experiments::plot::{Series, Style, chart};
-use crate::scenario::Scenario;
-use crate::simulate;
+use crate::ExperimentError;
+use crate::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
+use crate::plot::{Series, Style, chart};
+use swarm_sim::scenario::Scenario;
+use swarm_sim::simulate;
 
 /// Distance of the decoy from the target, m.
 pub const DECOY_DISTANCE_M: f64 = 47.0;
@@ -111,7 +111,7 @@ pub struct Run {
     /// Offline calibration of the whole flight (None: it failed).
     pub offline: Option<SolvePoint>,
     /// Offline: frames rejected as outliers.
-    pub offline_rejected: usize,
+    pub offline_rejected: u64,
     /// Online solves, once a second.
     pub online: Vec<SolvePoint>,
 }
@@ -158,7 +158,7 @@ pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
             let (offline, offline_rejected) = match report {
                 Ok(r) => {
                     let s = &r.optimal;
-                    let limit = crate::experiments::coverage::CONVERGE_SIGMA_DEG.to_radians();
+                    let limit = crate::coverage::CONVERGE_SIGMA_DEG.to_radians();
                     (
                         Some(SolvePoint {
                             t_s: DURATION_S,
@@ -170,7 +170,10 @@ pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
                             ],
                             sigma_rad: [s.sigma_rad[0], s.sigma_rad[1]],
                         }),
-                        r.rejected.get("outlier").copied().unwrap_or(0),
+                        r.rejected
+                            .get(&boresight_schemas::fate::FrameReject::Outlier)
+                            .copied()
+                            .unwrap_or(0),
                     )
                 }
                 Err(_) => (None, 0),
