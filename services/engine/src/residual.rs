@@ -26,7 +26,7 @@ pub fn residual_mae(observations: &[Observation], pod_from_body: &Rotation3<f64>
 /// [`residual_mae`] one observation at a time (the same sums in the same order, so the
 /// same bits).
 #[derive(Clone, Copy, Debug, Default)]
-pub struct MaeAccumulator {
+pub(crate) struct MaeAccumulator {
     azimuth_rad: f64,
     elevation_rad: f64,
     count: usize,

@@ -298,7 +298,7 @@ pub(crate) struct AllFrames {
 /// The online form of [`persistent_step`] for one target: a run of inconsistent frames,
 /// broken when its share falls below [`SUSPECT_SHARE`].
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct SuspectWatch {
+pub(crate) struct SuspectWatch {
     run_start_ns: Option<u64>,
     frames: u64,
     inconsistent: u64,

@@ -488,7 +488,7 @@ pub fn kabsch(b: &Matrix3<f64>) -> Rotation3<f64> {
 /// closest to the prior. All rotations `R̂·exp(s·[a]×)` fit lines of sight parallel to
 /// `a` equally well; among them pick the one maximising `tr(R₀ᵀ·R̂·exp(s·[a]×))`, which
 /// has the closed form `s = atan2(tr(M·K), −tr(M·K²))`, `M = R₀ᵀR̂`, `K = [a]×`.
-pub fn hold_axis_at_prior(
+pub(crate) fn hold_axis_at_prior(
     estimate: &Rotation3<f64>,
     axis_body: &Vector3<f64>,
     prior: Rotation3<f64>,
