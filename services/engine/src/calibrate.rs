@@ -272,13 +272,17 @@ pub fn calibrate_messages_with_ledger<'a>(
     prior: &Prior,
 ) -> Result<(CalibrationReport, Vec<LedgerEntry>), CalibrateError> {
     let mut prepared = Prepared::new(messages, vehicle, config)?;
-    let first = prepared.calibrate(config, prior, Lateness::default(), None)?;
-    let (diagnosed, late) = crate::diagnose::diagnose(&mut prepared, first, config, prior);
-    // The same steps once more with the lateness the diagnosis settled on, each frame's
-    // fate recorded: the same arithmetic on the same inputs, so the same report.
     let mut ledger = Vec::new();
-    let mut report = prepared.calibrate(config, prior, late, Some(&mut ledger))?;
-    report.diagnosis = diagnosed.diagnosis;
+    let first = prepared.calibrate(config, prior, Lateness::default(), Some(&mut ledger))?;
+    let (mut report, late) = crate::diagnose::diagnose(&mut prepared, first, config, prior);
+    if late != Lateness::default() {
+        // The diagnosis recalibrated with a time offset applied: the same steps once more
+        // with that lateness record its frames' fates (the same arithmetic on the same
+        // inputs, so the same report).
+        let diagnosis = report.diagnosis.take();
+        report = prepared.calibrate(config, prior, late, Some(&mut ledger))?;
+        report.diagnosis = diagnosis;
+    }
     report.rejected_samples = prepared.aligner.rejected_samples();
     Ok((report, ledger))
 }

@@ -9,11 +9,13 @@
 //! without it rejects the turns (so the test can fail); clean flights: no diagnosis at all
 //! (also the demo and coverage flights, in `tests/suspect.rs`).
 
-use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
+use boresight_engine::calibrate::{
+    CalibrationConfig, CalibrationReport, calibrate_messages, calibrate_messages_with_ledger,
+};
 use boresight_engine::diagnose::{MISFIT_UNIT_WEIGHT_SIGMA, MisfitCause, OffsetStream};
 use boresight_engine::wahba::Prior;
 use boresight_eval::coverage::truth_yaw_pitch;
-use boresight_schemas::fate::FrameReject;
+use boresight_schemas::fate::{FrameCounts, FrameFate, FrameReject};
 use boresight_schemas::{Message, VehicleId};
 use swarm_sim::scenario::{Scenario, YawSource};
 use swarm_sim::{SimOutput, simulate};
@@ -172,6 +174,28 @@ fn check_offset(out: &SimOutput, stream: OffsetStream, truth_s: f64, what: &str)
         d.outlier_share,
         outliers(&r)
     );
+    // The ledger is the calibration with the offset applied, frame by frame.
+    let (ledgered, ledger) = calibrate_messages_with_ledger(
+        &out.messages,
+        &id("uav-1"),
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    )
+    .expect("calibrates");
+    assert_eq!(ledgered, r, "{what}");
+    let mut tally = FrameCounts::new();
+    for e in &ledger {
+        if let FrameFate::Rejected(reason) = e.fate {
+            *tally.entry(reason).or_default() += 1;
+        }
+    }
+    assert_eq!(tally, r.rejected, "{what}");
+    let used: Vec<_> = ledger
+        .iter()
+        .filter(|e| e.fate.is_used())
+        .filter_map(|e| e.observation)
+        .collect();
+    assert_eq!(used, r.observations, "{what}");
 }
 
 #[test]
