@@ -1,10 +1,12 @@
 //! swarm-sim: a deterministic simulator of UAVs, pods, trackers and cooperative targets.
 //!
-//! A [`scenario::Scenario`] (TOML, see `docs/SIMULATOR.md`) and a seed give a time-ordered
-//! list of log-format-v1 [`boresight_schemas::Message`]s and the truth they were made from
-//! ([`sim::simulate`]); [`output`] writes them as `log.jsonl` and `truth.json`. The same
-//! scenario and seed always give the same bytes: all randomness comes from ChaCha streams
-//! keyed by (seed, vehicle, purpose), and nothing is iterated in hash order.
+//! A [`scenario::Scenario`] (TOML, see `docs/SIMULATOR.md`, or built in code from the
+//! spec types' constructors, such as [`scenario::Scenario::new`]) and a seed give a
+//! time-ordered list of log-format-v1 [`boresight_schemas::Message`]s and the truth they
+//! were made from ([`sim::simulate`]); [`output`] writes them as `log.jsonl` and
+//! `truth.json`. The same scenario and seed always give the same bytes: all randomness
+//! comes from ChaCha streams keyed by (seed, vehicle, purpose), and nothing is iterated in
+//! hash order.
 //!
 //! [`stream::FlightStream`] is the same flight yielded incrementally in stamp order, with
 //! memory bounded by the number of vehicles (live flights; `simulate` collects it), and
@@ -27,6 +29,7 @@ pub mod output;
 mod pod;
 pub mod rotation;
 pub mod scenario;
+mod scenario_build;
 mod scenario_toml;
 mod sensors;
 pub mod sim;
