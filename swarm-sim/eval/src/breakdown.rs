@@ -22,9 +22,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
 use crate::ExperimentError;
+use crate::common::{rounded, site_origin, surveyed_marker, validated};
 use crate::coverage::{SolvePoint, judge_messages, truth_yaw_pitch};
 use crate::plot::{Series, Style, chart};
-use swarm_sim::scenario::Scenario;
+use swarm_sim::scenario::{
+    AttitudeSpec, CameraSpec, GimbalSpec, GnssSpec, PodSpec, Scenario, TrackerSpec, TrajectorySpec,
+    VehicleKind, VehicleSpec,
+};
 use swarm_sim::simulate;
 
 /// Distance of the decoy from the target, m.
@@ -37,7 +41,7 @@ pub const DURATION_S: f64 = 90.0;
 pub const SHARES: [f64; 8] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
 
 /// The scenario for one run: decoy `share` of each period, direction from `seed`.
-pub fn scenario(share: f64, seed: u64) -> String {
+pub fn scenario(share: f64, seed: u64) -> Result<Scenario, ExperimentError> {
     let mut windows = Vec::new();
     let mut k = 0.0;
     while share > 0.0 && k * PERIOD_S < DURATION_S {
@@ -48,55 +52,75 @@ pub fn scenario(share: f64, seed: u64) -> String {
 }
 
 /// The same flight with the decoy followed during `windows` (`[start, end]`, s).
-pub fn scenario_with_windows(windows: &[[f64; 2]], seed: u64) -> String {
+pub fn scenario_with_windows(windows: &[[f64; 2]], seed: u64) -> Result<Scenario, ExperimentError> {
     let mut rng = ChaCha20Rng::seed_from_u64(seed.wrapping_mul(7919));
     let bearing = rng.random::<f64>() * std::f64::consts::TAU;
-    let mount = [
+    let mount: [f64; 3] = [
         rng.random_range(-3.0..3.0),
         rng.random_range(-3.0..3.0),
         rng.random_range(-1.5..1.5),
     ];
-    let windows: Vec<String> = windows
-        .iter()
-        .map(|w| format!("[{:.2}, {:.2}]", w[0], w[1]))
-        .collect();
-    format!(
-        r#"
-name = "decoy"
-duration_s = {DURATION_S}
-wind_ned_mps = [1.0, -1.5, 0.0]
-[origin]
-lat_deg = 31.46
-lon_deg = 104.68
-alt_m = 520.0
-
-[[vehicle]]
-id = "car-1"
-kind = "marker"
-trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
-gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.05 }}
-
-[[vehicle]]
-id = "uav-1"
-kind = "fixed_wing"
-angle_of_attack_deg = 2.0
-trajectory = {{ type = "waypoints", points_m = [[-1500.0, -1200.0, 400.0], [-1500.0, 1200.0, 400.0], [0.0, 1800.0, 400.0], [1500.0, 1200.0, 400.0]], speed_mps = 25.0, turn_radius_m = 150.0 }}
-attitude = {{ rate_hz = 50.0, noise_deg = 0.02 }}
-gnss = {{ rate_hz = 5.0, sigma_m = 0.3, tau_s = 60.0, white_sigma_m = 0.1 }}
-[vehicle.pod]
-mount_deg = [{:.3}, {:.3}, {:.3}]
-lever_arm_m = [0.8, 0.0, 0.2]
-camera = {{ focal_length_m = 0.025 }}
-gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}
-tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = 0.04, dropout_rate_hz = 0.02, decoy_offset_m = [{:.2}, {:.2}, 0.0], wrong_lock_windows_s = [{}] }}
-"#,
-        mount[0],
-        mount[1],
-        mount[2],
-        DECOY_DISTANCE_M * bearing.cos(),
-        DECOY_DISTANCE_M * bearing.sin(),
-        windows.join(", ")
-    )
+    let route_m = vec![
+        [-1500.0, -1200.0, 400.0],
+        [-1500.0, 1200.0, 400.0],
+        [0.0, 1800.0, 400.0],
+        [1500.0, 1200.0, 400.0],
+    ];
+    let uav = VehicleSpec {
+        angle_of_attack_deg: 2.0,
+        attitude: Some(AttitudeSpec {
+            noise_deg: 0.02,
+            ..AttitudeSpec::new(50.0)
+        }),
+        gnss: Some(GnssSpec {
+            sigma_m: 0.3,
+            tau_s: 60.0,
+            white_sigma_m: 0.1,
+            ..GnssSpec::moving(5.0)
+        }),
+        pod: Some(PodSpec {
+            lever_arm_m: [0.8, 0.0, 0.2],
+            ..PodSpec::new(
+                mount.map(|m| rounded(m, 3)),
+                CameraSpec::new(0.025),
+                GimbalSpec {
+                    noise_deg: 0.01,
+                    yaw_limits_deg: [-180.0, 180.0],
+                    ..GimbalSpec::default()
+                },
+                TrackerSpec {
+                    windows_s: vec![[1.0, 1000.0]],
+                    pixel_noise_px: 1.0,
+                    latency_s: 0.04,
+                    dropout_rate_hz: 0.02,
+                    decoy_offset_m: Some([
+                        rounded(DECOY_DISTANCE_M * bearing.cos(), 2),
+                        rounded(DECOY_DISTANCE_M * bearing.sin(), 2),
+                        0.0,
+                    ]),
+                    wrong_lock_windows_s: windows
+                        .iter()
+                        .map(|w| w.map(|t| rounded(t, 2)))
+                        .collect(),
+                    ..TrackerSpec::tracking("car-1")
+                },
+            )
+        }),
+        ..VehicleSpec::new(
+            "uav-1",
+            VehicleKind::FixedWing,
+            TrajectorySpec::Waypoints {
+                points_m: route_m,
+                speed_mps: 25.0,
+                turn_radius_m: 150.0,
+            },
+        )
+    };
+    validated(Scenario {
+        wind_ned_mps: [1.0, -1.5, 0.0],
+        vehicles: vec![surveyed_marker("car-1", [0.0; 3], 0.05), uav],
+        ..Scenario::new("decoy", DURATION_S, site_origin())
+    })
 }
 
 /// One run's outcome.
@@ -133,10 +157,9 @@ pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
     let mut runs = Vec::new();
     for &share in shares {
         for seed in 1..=seeds {
-            let text = scenario(share, seed);
-            let parsed =
-                Scenario::from_toml(&text).map_err(|e| ExperimentError::Setup(e.to_string()))?;
-            let out = simulate(&parsed, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
+            let scenario = scenario(share, seed)?;
+            let out =
+                simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
             let truth = truth_yaw_pitch(&out, "uav-1")?;
             let stats = out.stats.get("uav-1").cloned().unwrap_or_default();
             let measured_share = stats.wrong_lock as f64 / stats.tracked.max(1) as f64;

@@ -1,6 +1,6 @@
-//! Shared pieces of the experiments: scenario text, calibration of a time window, and
-//! the metrics the paper reports (residual MAE) next to the ones it could not (true
-//! error, reported σ, Cramér–Rao bound).
+//! Shared pieces of the experiments: the scenarios' common parts, calibration of a time
+//! window, and the metrics the paper reports (residual MAE) next to the ones it could not
+//! (true error, reported σ, Cramér–Rao bound).
 
 use boresight_engine::calibrate::{CalibrationConfig, CalibrationReport, calibrate_messages};
 use boresight_engine::observation::Observation;
@@ -10,51 +10,106 @@ use boresight_schemas::{Message, VehicleId};
 use nalgebra::{Matrix3, Rotation3};
 
 use crate::ExperimentError;
+use swarm_sim::scenario::{
+    AttitudeSpec, CameraSpec, GimbalSpec, GnssSpec, Origin, PodSpec, Scenario, TrackerSpec,
+    TrajectorySpec, VehicleKind, VehicleSpec, YawSource,
+};
 use swarm_sim::sim::SimOutput;
 
+/// `x` with `decimals` decimals, the value a scenario file that writes it so reads back:
+/// the experiments' flights (and the results documented for them) have their drawn
+/// parameters at a fixed precision, a GNSS σ to the millimetre, a course to a hundredth
+/// of a degree.
+///
+/// The parameters are finite (bounded draws and the arithmetic on them). Any `f64`'s
+/// fixed-point text parses back (`inf` and `NaN` included), so the fallback to `x` is
+/// never taken.
+pub fn rounded(x: f64, decimals: usize) -> f64 {
+    format!("{x:.decimals$}").parse().unwrap_or(x)
+}
+
+/// The experiments' site: the origin of every built-in scenario.
+pub fn site_origin() -> Origin {
+    Origin::new(31.46, 104.68, 520.0)
+}
+
+/// A surveyed marker at `position_m` (local north/east/up, m), announced at 1 Hz with a
+/// survey error of `sigma_m` per axis.
+pub fn surveyed_marker(id: &str, position_m: [f64; 3], sigma_m: f64) -> VehicleSpec {
+    VehicleSpec {
+        gnss: Some(GnssSpec::surveyed(1.0, sigma_m)),
+        ..VehicleSpec::new(
+            id,
+            VehicleKind::Marker,
+            TrajectorySpec::Static { position_m },
+        )
+    }
+}
+
+/// `scenario` once [`Scenario::validate`] passes it (the check a scenario file gets from
+/// [`Scenario::from_toml`]).
+pub fn validated(scenario: Scenario) -> Result<Scenario, ExperimentError> {
+    scenario
+        .validate()
+        .map_err(|e| ExperimentError::Setup(format!("scenario {:?}: {e}", scenario.name)))?;
+    Ok(scenario)
+}
+
 /// The paper's platform (Section 5.1): fixed-wing at 25 m/s and 200 m, PLD80A 25 mm
-/// camera at 60 Hz, 5 Hz single GNSS, 50 Hz attitude. `trajectory` is a TOML inline table.
+/// camera at 60 Hz, 5 Hz single GNSS, 50 Hz attitude whose yaw is `yaw_source`, tracking a
+/// surveyed marker `car-1` at the origin.
 pub fn paper_scenario(
     duration_s: f64,
-    trajectory: &str,
+    trajectory: TrajectorySpec,
     mount_deg: [f64; 3],
-    yaw_source: &str,
+    yaw_source: YawSource,
     wind_ned_mps: [f64; 3],
     sideslip_per_bank: f64,
-) -> String {
-    format!(
-        r#"
-name = "paper"
-duration_s = {duration_s}
-wind_ned_mps = [{}, {}, {}]
-[origin]
-lat_deg = 31.46
-lon_deg = 104.68
-alt_m = 520.0
-
-[[vehicle]]
-id = "car-1"
-kind = "marker"
-trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
-gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.05 }}
-
-[[vehicle]]
-id = "uav-1"
-kind = "fixed_wing"
-angle_of_attack_deg = 2.0
-sideslip_per_bank = {sideslip_per_bank}
-trajectory = {trajectory}
-attitude = {{ rate_hz = 50.0, noise_deg = 0.02, yaw_source = "{yaw_source}" }}
-gnss = {{ rate_hz = 5.0, sigma_m = 1.0, tau_s = 60.0, white_sigma_m = 0.3 }}
-[vehicle.pod]
-mount_deg = [{}, {}, {}]
-lever_arm_m = [0.8, 0.0, 0.2]
-camera = {{ focal_length_m = 0.025, frame_rate_hz = 60.0 }}
-gimbal = {{ rate_hz = 100.0, noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}
-tracker = {{ target = "car-1", pixel_noise_px = 1.0, latency_s = 0.04, dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01 }}
-"#,
-        wind_ned_mps[0], wind_ned_mps[1], wind_ned_mps[2], mount_deg[0], mount_deg[1], mount_deg[2]
-    )
+) -> Result<Scenario, ExperimentError> {
+    let uav = VehicleSpec {
+        angle_of_attack_deg: 2.0,
+        sideslip_per_bank,
+        attitude: Some(AttitudeSpec {
+            noise_deg: 0.02,
+            yaw_source,
+            ..AttitudeSpec::new(50.0)
+        }),
+        gnss: Some(GnssSpec {
+            sigma_m: 1.0,
+            tau_s: 60.0,
+            white_sigma_m: 0.3,
+            ..GnssSpec::moving(5.0)
+        }),
+        pod: Some(PodSpec {
+            lever_arm_m: [0.8, 0.0, 0.2],
+            ..PodSpec::new(
+                mount_deg,
+                CameraSpec {
+                    frame_rate_hz: 60.0,
+                    ..CameraSpec::new(0.025)
+                },
+                GimbalSpec {
+                    rate_hz: 100.0,
+                    noise_deg: 0.01,
+                    yaw_limits_deg: [-180.0, 180.0],
+                    ..GimbalSpec::default()
+                },
+                TrackerSpec {
+                    pixel_noise_px: 1.0,
+                    latency_s: 0.04,
+                    dropout_rate_hz: 0.02,
+                    wrong_lock_rate_hz: 0.01,
+                    ..TrackerSpec::tracking("car-1")
+                },
+            )
+        }),
+        ..VehicleSpec::new("uav-1", VehicleKind::FixedWing, trajectory)
+    };
+    validated(Scenario {
+        wind_ned_mps,
+        vehicles: vec![surveyed_marker("car-1", [0.0; 3], 0.05), uav],
+        ..Scenario::new("paper", duration_s, site_origin())
+    })
 }
 
 /// Calibrates `vehicle` from the tracks exposed in `[from_s, to_s]` after the start

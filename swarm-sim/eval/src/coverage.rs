@@ -26,8 +26,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
 use crate::ExperimentError;
+use crate::common::{rounded, site_origin, surveyed_marker};
 use crate::plot::{Series, Style, chart};
-use swarm_sim::scenario::Scenario;
+use swarm_sim::scenario::{
+    AttitudeSpec, CameraSpec, GimbalSpec, GnssSpec, PodSpec, Scenario, ScheduleEntry, TrackerSpec,
+    TrajectorySpec, TurnDirection, VehicleKind, VehicleSpec,
+};
 use swarm_sim::simulate;
 
 /// The converged criterion (OnlineConfig's default), degrees.
@@ -214,10 +218,11 @@ fn log_uniform(rng: &mut ChaCha20Rng, lo: f64, hi: f64) -> f64 {
 
 /// The random parts every flight shares: GNSS, noise, mount.
 struct Common {
-    gnss: String,
-    attitude: String,
-    mount: String,
-    tracker_noise: String,
+    gnss: GnssSpec,
+    attitude: AttitudeSpec,
+    mount_deg: [f64; 3],
+    /// Noise, latency and faults; no target.
+    tracker: TrackerSpec,
 }
 
 fn common(rng: &mut ChaCha20Rng, rotary: bool) -> Common {
@@ -233,39 +238,43 @@ fn common(rng: &mut ChaCha20Rng, rotary: bool) -> Common {
     let px = uniform(rng, 0.5, 1.5);
     let latency = uniform(rng, 0.02, 0.06);
     Common {
-        gnss: format!(
-            "gnss = {{ rate_hz = 5.0, phase_s = 0.03, sigma_m = {sigma:.3}, tau_s = {tau:.1}, white_sigma_m = {white:.3} }}"
-        ),
-        attitude: format!(
-            "attitude = {{ rate_hz = {}, phase_s = 0.004, noise_deg = {att_noise:.4} }}",
-            if rotary { 100.0 } else { 50.0 }
-        ),
-        mount: format!(
-            "mount_deg = [{:.3}, {:.3}, {:.3}]",
-            mount[0], mount[1], mount[2]
-        ),
-        tracker_noise: format!(
-            "pixel_noise_px = {px:.2}, latency_s = {latency:.3}, dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01"
-        ),
+        gnss: GnssSpec {
+            phase_s: 0.03,
+            sigma_m: rounded(sigma, 3),
+            tau_s: rounded(tau, 1),
+            white_sigma_m: rounded(white, 3),
+            ..GnssSpec::moving(5.0)
+        },
+        attitude: AttitudeSpec {
+            phase_s: 0.004,
+            noise_deg: rounded(att_noise, 4),
+            ..AttitudeSpec::new(if rotary { 100.0 } else { 50.0 })
+        },
+        mount_deg: mount.map(|m| rounded(m, 3)),
+        tracker: TrackerSpec {
+            pixel_noise_px: rounded(px, 2),
+            latency_s: rounded(latency, 3),
+            dropout_rate_hz: 0.02,
+            wrong_lock_rate_hz: 0.01,
+            ..TrackerSpec::default()
+        },
     }
 }
 
-fn header(name: &str, duration_s: f64, wind: [f64; 2]) -> String {
-    format!(
-        "name = \"{name}\"\nduration_s = {duration_s:.1}\nwind_ned_mps = [{:.2}, {:.2}, 0.0]\n[origin]\nlat_deg = 31.46\nlon_deg = 104.68\nalt_m = 520.0\n",
-        wind[0], wind[1]
-    )
+/// A flight's scenario before its vehicles: `wind` is north, east, m/s.
+fn header(name: &str, duration_s: f64, wind: [f64; 2]) -> Scenario {
+    Scenario {
+        wind_ned_mps: [rounded(wind[0], 2), rounded(wind[1], 2), 0.0],
+        ..Scenario::new(name, rounded(duration_s, 1), site_origin())
+    }
 }
 
-fn marker(rng: &mut ChaCha20Rng, id: &str, position_m: [f64; 3]) -> String {
+fn marker(rng: &mut ChaCha20Rng, id: &str, position_m: [f64; 3]) -> VehicleSpec {
     let survey = log_uniform(rng, 0.02, 0.5);
-    format!(
-        "[[vehicle]]\nid = \"{id}\"\nkind = \"marker\"\ntrajectory = {{ type = \"static\", position_m = [{:.1}, {:.1}, {:.1}] }}\ngnss = {{ mode = \"surveyed\", rate_hz = 1.0, sigma_m = {survey:.3} }}\n",
-        position_m[0], position_m[1], position_m[2]
-    )
+    surveyed_marker(id, position_m.map(|x| rounded(x, 1)), rounded(survey, 3))
 }
 
-fn ground_unit(rng: &mut ChaCha20Rng, id: &str, around_m: [f64; 2]) -> String {
+fn ground_unit(rng: &mut ChaCha20Rng, id: &str, around_m: [f64; 2]) -> VehicleSpec {
     let heading = uniform(rng, 0.0, std::f64::consts::TAU);
     let leg = uniform(rng, 200.0, 500.0);
     let (n, e) = (around_m[0], around_m[1]);
@@ -275,42 +284,94 @@ fn ground_unit(rng: &mut ChaCha20Rng, id: &str, around_m: [f64; 2]) -> String {
     let sigma = log_uniform(rng, 0.1, 1.0);
     let tau = uniform(rng, 20.0, 120.0);
     let speed = uniform(rng, 3.0, 10.0);
-    format!(
-        "[[vehicle]]\nid = \"{id}\"\nkind = \"ground\"\ntrajectory = {{ type = \"waypoints\", points_m = [[{n:.1}, {e:.1}, 0.0], [{:.1}, {:.1}, 0.0], [{:.1}, {:.1}, 0.0]], speed_mps = {speed:.1}, turn_radius_m = 15.0 }}\ngnss = {{ rate_hz = 2.0, sigma_m = {sigma:.3}, tau_s = {tau:.1}, white_sigma_m = 0.1 }}\n",
-        p1[0], p1[1], p2[0], p2[1]
-    )
+    let on_ground = |p: [f64; 2]| [rounded(p[0], 1), rounded(p[1], 1), 0.0];
+    VehicleSpec {
+        gnss: Some(GnssSpec {
+            sigma_m: rounded(sigma, 3),
+            tau_s: rounded(tau, 1),
+            white_sigma_m: 0.1,
+            ..GnssSpec::moving(2.0)
+        }),
+        ..VehicleSpec::new(
+            id,
+            VehicleKind::Ground,
+            TrajectorySpec::Waypoints {
+                points_m: vec![on_ground([n, e]), on_ground(p1), on_ground(p2)],
+                speed_mps: rounded(speed, 1),
+                turn_radius_m: 15.0,
+            },
+        )
+    }
 }
 
+/// The calibrated UAV: `targets` gives whom its tracker follows when (`target`,
+/// `windows_s`, `schedule`), `c` the rest.
 fn uav(
     c: &Common,
-    kind: &str,
-    trajectory: &str,
-    focal_m: f64,
-    lever: &str,
-    tracker_target: &str,
-) -> String {
-    format!(
-        "[[vehicle]]\nid = \"{VEHICLE}\"\nkind = \"{kind}\"\n{}trajectory = {trajectory}\n{}\n{}\n[vehicle.pod]\n{}\nlever_arm_m = {lever}\ncamera = {{ focal_length_m = {focal_m}, phase_s = 0.002 }}\ngimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}\ntracker = {{ {tracker_target}, {} }}\n",
-        if kind == "fixed_wing" {
-            "angle_of_attack_deg = 2.0\n"
+    kind: VehicleKind,
+    trajectory: TrajectorySpec,
+    focal_length_m: f64,
+    lever_arm_m: [f64; 3],
+    targets: TrackerSpec,
+) -> VehicleSpec {
+    let tracker = TrackerSpec {
+        target: targets.target,
+        windows_s: targets.windows_s,
+        schedule: targets.schedule,
+        ..c.tracker.clone()
+    };
+    VehicleSpec {
+        angle_of_attack_deg: if kind == VehicleKind::FixedWing {
+            2.0
         } else {
-            ""
+            0.0
         },
-        c.attitude,
-        c.gnss,
-        c.mount,
-        c.tracker_noise
-    )
+        attitude: Some(c.attitude.clone()),
+        gnss: Some(c.gnss.clone()),
+        pod: Some(PodSpec {
+            lever_arm_m,
+            ..PodSpec::new(
+                c.mount_deg,
+                CameraSpec {
+                    phase_s: 0.002,
+                    ..CameraSpec::new(focal_length_m)
+                },
+                GimbalSpec {
+                    noise_deg: 0.01,
+                    yaw_limits_deg: [-180.0, 180.0],
+                    ..GimbalSpec::default()
+                },
+                tracker,
+            )
+        }),
+        ..VehicleSpec::new(VEHICLE, kind, trajectory)
+    }
 }
 
-/// The scenario of flight `index` of a campaign seeded `seed` (TOML).
-pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
+/// A tracker on `target` from 1 s on (a take-off's first second has no lock yet).
+fn tracking_from_1_s(target: &str) -> TrackerSpec {
+    TrackerSpec {
+        windows_s: vec![[1.0, 1000.0]],
+        ..TrackerSpec::tracking(target)
+    }
+}
+
+fn turn(clockwise: bool) -> TurnDirection {
+    if clockwise {
+        TurnDirection::Cw
+    } else {
+        TurnDirection::Ccw
+    }
+}
+
+/// The scenario of flight `index` of a campaign seeded `seed`, validated.
+pub fn flight_scenario(seed: u64, index: u64) -> Result<(FlightKind, Scenario), ExperimentError> {
     let kind = FlightKind::ALL[(index % FlightKind::ALL.len() as u64) as usize];
     let mut rng = ChaCha20Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(index));
     let wind = [uniform(&mut rng, -3.0, 3.0), uniform(&mut rng, -3.0, 3.0)];
-    let fw_lever = "[0.8, 0.0, 0.2]";
-    let rot_lever = "[0.1, 0.0, 0.15]";
-    let text = match kind {
+    let fw_lever_m = [0.8, 0.0, 0.2];
+    let rot_lever_m = [0.1, 0.0, 0.15];
+    let scenario = match kind {
         FlightKind::StraightApproach => {
             let c = common(&mut rng, false);
             let d = uniform(&mut rng, 1500.0, 3500.0);
@@ -323,24 +384,23 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
                 -d * course.sin() + lateral * course.cos(),
             ];
             let duration = ((d - 300.0) / speed).min(100.0);
-            format!(
-                "{}{}{}",
-                header("straight-approach", duration, wind),
-                marker(&mut rng, "car-1", [0.0, 0.0, 0.0]),
-                uav(
-                    &c,
-                    "fixed_wing",
-                    &format!(
-                        "{{ type = \"level_pass\", start_m = [{:.1}, {:.1}, {height:.1}], course_deg = {:.2}, speed_mps = {speed:.1} }}",
-                        start[0],
-                        start[1],
-                        course.to_degrees()
-                    ),
-                    0.025,
-                    fw_lever,
-                    "target = \"car-1\""
-                )
-            )
+            let marker = marker(&mut rng, "car-1", [0.0, 0.0, 0.0]);
+            let uav = uav(
+                &c,
+                VehicleKind::FixedWing,
+                TrajectorySpec::LevelPass {
+                    start_m: [start[0], start[1], height].map(|x| rounded(x, 1)),
+                    course_deg: rounded(course.to_degrees(), 2),
+                    speed_mps: rounded(speed, 1),
+                },
+                0.025,
+                fw_lever_m,
+                TrackerSpec::tracking("car-1"),
+            );
+            Scenario {
+                vehicles: vec![marker, uav],
+                ..header("straight-approach", duration, wind)
+            }
         }
         FlightKind::PartialOrbit => {
             let c = common(&mut rng, false);
@@ -352,22 +412,27 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
             let duration =
                 (approach / speed + fraction * std::f64::consts::TAU * radius / speed).min(150.0);
             let course = uniform(&mut rng, 0.0, 360.0);
-            let dir = if rng.random::<bool>() { "cw" } else { "ccw" };
-            format!(
-                "{}{}{}",
-                header("partial-orbit", duration, wind),
-                marker(&mut rng, "car-1", [0.0, 0.0, 0.0]),
-                uav(
-                    &c,
-                    "fixed_wing",
-                    &format!(
-                        "{{ type = \"approach_orbit\", centre_m = [0.0, 0.0, {height:.1}], radius_m = {radius:.1}, speed_mps = {speed:.1}, direction = \"{dir}\", approach_course_deg = {course:.1}, approach_length_m = {approach:.1} }}"
-                    ),
-                    0.025,
-                    fw_lever,
-                    "target = \"car-1\""
-                )
-            )
+            let direction = turn(rng.random::<bool>());
+            let marker = marker(&mut rng, "car-1", [0.0, 0.0, 0.0]);
+            let uav = uav(
+                &c,
+                VehicleKind::FixedWing,
+                TrajectorySpec::ApproachOrbit {
+                    centre_m: [0.0, 0.0, rounded(height, 1)],
+                    radius_m: rounded(radius, 1),
+                    speed_mps: rounded(speed, 1),
+                    direction,
+                    approach_course_deg: rounded(course, 1),
+                    approach_length_m: rounded(approach, 1),
+                },
+                0.025,
+                fw_lever_m,
+                TrackerSpec::tracking("car-1"),
+            );
+            Scenario {
+                vehicles: vec![marker, uav],
+                ..header("partial-orbit", duration, wind)
+            }
         }
         FlightKind::FullOrbit => {
             let rotary = rng.random::<bool>();
@@ -387,22 +452,30 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
             };
             let duration = (1.05 * std::f64::consts::TAU * radius / speed).min(160.0);
             let bearing = uniform(&mut rng, 0.0, 360.0);
-            let dir = if rng.random::<bool>() { "cw" } else { "ccw" };
-            format!(
-                "{}{}{}",
-                header("full-orbit", duration, wind),
-                marker(&mut rng, "car-1", [0.0, 0.0, 0.0]),
-                uav(
-                    &c,
-                    if rotary { "rotary" } else { "fixed_wing" },
-                    &format!(
-                        "{{ type = \"orbit\", centre_m = [0.0, 0.0, {height:.1}], radius_m = {radius:.1}, speed_mps = {speed:.1}, direction = \"{dir}\", start_bearing_deg = {bearing:.1} }}"
-                    ),
-                    0.025,
-                    if rotary { rot_lever } else { fw_lever },
-                    "target = \"car-1\""
-                )
-            )
+            let direction = turn(rng.random::<bool>());
+            let marker = marker(&mut rng, "car-1", [0.0, 0.0, 0.0]);
+            let uav = uav(
+                &c,
+                if rotary {
+                    VehicleKind::Rotary
+                } else {
+                    VehicleKind::FixedWing
+                },
+                TrajectorySpec::Orbit {
+                    centre_m: [0.0, 0.0, rounded(height, 1)],
+                    radius_m: rounded(radius, 1),
+                    speed_mps: rounded(speed, 1),
+                    direction,
+                    start_bearing_deg: rounded(bearing, 1),
+                },
+                0.025,
+                if rotary { rot_lever_m } else { fw_lever_m },
+                TrackerSpec::tracking("car-1"),
+            );
+            Scenario {
+                vehicles: vec![marker, uav],
+                ..header("full-orbit", duration, wind)
+            }
         }
         FlightKind::RotaryTakeoff => {
             let c = common(&mut rng, true);
@@ -412,54 +485,64 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
             let egress = uniform(&mut rng, 0.0, 360.0);
             let yaw = uniform(&mut rng, 0.0, 360.0);
             let duration = uniform(&mut rng, 40.0, 60.0);
-            format!(
-                "{}{}{}",
-                header("rotary-takeoff", duration, wind),
-                marker(
-                    &mut rng,
-                    "marker-1",
-                    [dist * bearing.cos(), dist * bearing.sin(), 0.0]
-                ),
-                uav(
-                    &c,
-                    "rotary",
-                    &format!(
-                        "{{ type = \"vertical_takeoff\", start_m = [0.0, 0.0, 0.5], climb_rate_mps = 3.0, climb_height_m = {climb:.1}, egress_course_deg = {egress:.1}, egress_accel_mps2 = 2.0, egress_speed_mps = 12.0, yaw_deg = {yaw:.1} }}"
-                    ),
-                    0.0072,
-                    rot_lever,
-                    "target = \"marker-1\", windows_s = [[1.0, 1000.0]]"
-                )
-            )
+            let marker = marker(
+                &mut rng,
+                "marker-1",
+                [dist * bearing.cos(), dist * bearing.sin(), 0.0],
+            );
+            let uav = uav(
+                &c,
+                VehicleKind::Rotary,
+                TrajectorySpec::VerticalTakeoff {
+                    start_m: [0.0, 0.0, 0.5],
+                    climb_rate_mps: 3.0,
+                    climb_height_m: rounded(climb, 1),
+                    egress_course_deg: rounded(egress, 1),
+                    egress_accel_mps2: 2.0,
+                    egress_speed_mps: 12.0,
+                    yaw_deg: Some(rounded(yaw, 1)),
+                },
+                0.0072,
+                rot_lever_m,
+                tracking_from_1_s("marker-1"),
+            );
+            Scenario {
+                vehicles: vec![marker, uav],
+                ..header("rotary-takeoff", duration, wind)
+            }
         }
         FlightKind::TakeoffRoll => {
             let c = common(&mut rng, false);
             let ahead = uniform(&mut rng, 300.0, 1500.0);
             let side = uniform(&mut rng, -150.0, 150.0);
             let duration = uniform(&mut rng, 30.0, 50.0);
-            format!(
-                "{}{}{}",
-                header("takeoff-roll", duration, wind),
-                marker(&mut rng, "marker-1", [ahead, side, 0.0]),
-                uav(
-                    &c,
-                    "fixed_wing",
-                    "{ type = \"takeoff_roll\", start_m = [0.0, 0.0, 0.0], course_deg = 0.0, accel_mps2 = 2.5, rotate_speed_mps = 20.0, climb_deg = 8.0, level_off_m = 120.0 }",
-                    0.025,
-                    fw_lever,
-                    "target = \"marker-1\", windows_s = [[1.0, 1000.0]]"
-                )
-            )
+            let marker = marker(&mut rng, "marker-1", [ahead, side, 0.0]);
+            let uav = uav(
+                &c,
+                VehicleKind::FixedWing,
+                TrajectorySpec::TakeoffRoll {
+                    start_m: [0.0, 0.0, 0.0],
+                    course_deg: 0.0,
+                    accel_mps2: 2.5,
+                    rotate_speed_mps: 20.0,
+                    climb_deg: 8.0,
+                    level_off_m: 120.0,
+                },
+                0.025,
+                fw_lever_m,
+                tracking_from_1_s("marker-1"),
+            );
+            Scenario {
+                vehicles: vec![marker, uav],
+                ..header("takeoff-roll", duration, wind)
+            }
         }
         FlightKind::MovingPeer => {
             let peer_uav = rng.random::<bool>();
             if peer_uav {
                 let c = common(&mut rng, false);
-                let leader_gnss = format!(
-                    "gnss = {{ rate_hz = 5.0, sigma_m = {:.3}, tau_s = {:.1}, white_sigma_m = 0.2 }}",
-                    log_uniform(&mut rng, 0.1, 1.5),
-                    uniform(&mut rng, 20.0, 120.0)
-                );
+                let leader_sigma = log_uniform(&mut rng, 0.1, 1.5);
+                let leader_tau = uniform(&mut rng, 20.0, 120.0);
                 let radius = uniform(&mut rng, 300.0, 600.0);
                 let offset = [
                     uniform(&mut rng, -400.0, -150.0),
@@ -467,75 +550,123 @@ pub fn flight_scenario(seed: u64, index: u64) -> (FlightKind, String) {
                     uniform(&mut rng, -40.0, 40.0),
                 ];
                 let duration = uniform(&mut rng, 80.0, 120.0);
-                format!(
-                    "{}[[vehicle]]\nid = \"uav-0\"\nkind = \"fixed_wing\"\nangle_of_attack_deg = 2.0\ntrajectory = {{ type = \"figure_eight\", centre_m = [0.0, 0.0, 300.0], radius_m = {radius:.1}, speed_mps = 22.0 }}\nattitude = {{ rate_hz = 50.0, noise_deg = 0.02 }}\n{leader_gnss}\n{}",
-                    header("moving-peer-uav", duration, wind),
-                    uav(
-                        &c,
-                        "fixed_wing",
-                        &format!(
-                            "{{ type = \"follow\", leader = \"uav-0\", offset_m = [{:.1}, {:.1}, {:.1}] }}",
-                            offset[0], offset[1], offset[2]
-                        ),
-                        0.0072,
-                        fw_lever,
-                        "target = \"uav-0\""
+                let leader = VehicleSpec {
+                    angle_of_attack_deg: 2.0,
+                    attitude: Some(AttitudeSpec {
+                        noise_deg: 0.02,
+                        ..AttitudeSpec::new(50.0)
+                    }),
+                    gnss: Some(GnssSpec {
+                        sigma_m: rounded(leader_sigma, 3),
+                        tau_s: rounded(leader_tau, 1),
+                        white_sigma_m: 0.2,
+                        ..GnssSpec::moving(5.0)
+                    }),
+                    ..VehicleSpec::new(
+                        "uav-0",
+                        VehicleKind::FixedWing,
+                        TrajectorySpec::FigureEight {
+                            centre_m: [0.0, 0.0, 300.0],
+                            radius_m: rounded(radius, 1),
+                            speed_mps: 22.0,
+                            course_deg: 0.0,
+                        },
                     )
-                )
+                };
+                let uav = uav(
+                    &c,
+                    VehicleKind::FixedWing,
+                    TrajectorySpec::Follow {
+                        leader: "uav-0".into(),
+                        offset_m: offset.map(|x| rounded(x, 1)),
+                    },
+                    0.0072,
+                    fw_lever_m,
+                    TrackerSpec::tracking("uav-0"),
+                );
+                Scenario {
+                    vehicles: vec![leader, uav],
+                    ..header("moving-peer-uav", duration, wind)
+                }
             } else {
                 let c = common(&mut rng, true);
                 let radius = uniform(&mut rng, 200.0, 500.0);
                 let height = uniform(&mut rng, 100.0, 250.0);
                 let duration = uniform(&mut rng, 80.0, 120.0);
-                format!(
-                    "{}{}{}",
-                    header("moving-peer-ground", duration, wind),
-                    ground_unit(&mut rng, "ugv-1", [0.0, 0.0]),
-                    uav(
-                        &c,
-                        "rotary",
-                        &format!(
-                            "{{ type = \"orbit\", centre_m = [0.0, 0.0, {height:.1}], radius_m = {radius:.1}, speed_mps = 12.0, direction = \"ccw\" }}"
-                        ),
-                        0.025,
-                        rot_lever,
-                        "target = \"ugv-1\""
-                    )
-                )
+                let ground = ground_unit(&mut rng, "ugv-1", [0.0, 0.0]);
+                let uav = uav(
+                    &c,
+                    VehicleKind::Rotary,
+                    TrajectorySpec::Orbit {
+                        centre_m: [0.0, 0.0, rounded(height, 1)],
+                        radius_m: rounded(radius, 1),
+                        speed_mps: 12.0,
+                        direction: TurnDirection::Ccw,
+                        start_bearing_deg: 0.0,
+                    },
+                    0.025,
+                    rot_lever_m,
+                    TrackerSpec::tracking("ugv-1"),
+                );
+                Scenario {
+                    vehicles: vec![ground, uav],
+                    ..header("moving-peer-ground", duration, wind)
+                }
             }
         }
         FlightKind::TargetSwitch => {
             let c = common(&mut rng, false);
             let duration = uniform(&mut rng, 70.0, 110.0);
             let switch = uniform(&mut rng, 0.3, 0.6) * duration;
-            let height = uniform(&mut rng, 250.0, 500.0);
-            let east = uniform(&mut rng, 800.0, 1500.0);
+            let height = rounded(uniform(&mut rng, 250.0, 500.0), 1);
+            let east = rounded(uniform(&mut rng, 800.0, 1500.0), 1);
             let ground_at = [
                 uniform(&mut rng, 1000.0, 2500.0),
                 uniform(&mut rng, -500.0, 500.0),
             ];
-            format!(
-                "{}{}{}{}",
-                header("target-switch", duration, wind),
-                marker(&mut rng, "car-1", [0.0, 0.0, 0.0]),
-                ground_unit(&mut rng, "ugv-1", ground_at),
-                uav(
-                    &c,
-                    "fixed_wing",
-                    &format!(
-                        "{{ type = \"waypoints\", points_m = [[-1500.0, -{east:.1}, {height:.1}], [-1500.0, {east:.1}, {height:.1}], [1000.0, {east:.1}, {height:.1}]], speed_mps = 25.0, turn_radius_m = 150.0 }}"
-                    ),
-                    0.025,
-                    fw_lever,
-                    &format!(
-                        "schedule = [{{ target = \"car-1\", from_s = 1.0, to_s = {switch:.1} }}, {{ target = \"ugv-1\", from_s = {:.1}, to_s = {duration:.1} }}]",
-                        switch + 2.0
-                    )
-                )
-            )
+            let marker = marker(&mut rng, "car-1", [0.0, 0.0, 0.0]);
+            let ground = ground_unit(&mut rng, "ugv-1", ground_at);
+            let uav = uav(
+                &c,
+                VehicleKind::FixedWing,
+                TrajectorySpec::Waypoints {
+                    points_m: vec![
+                        [-1500.0, -east, height],
+                        [-1500.0, east, height],
+                        [1000.0, east, height],
+                    ],
+                    speed_mps: 25.0,
+                    turn_radius_m: 150.0,
+                },
+                0.025,
+                fw_lever_m,
+                TrackerSpec {
+                    schedule: vec![
+                        ScheduleEntry {
+                            target: "car-1".into(),
+                            from_s: 1.0,
+                            to_s: rounded(switch, 1),
+                        },
+                        ScheduleEntry {
+                            target: "ugv-1".into(),
+                            from_s: rounded(switch + 2.0, 1),
+                            to_s: rounded(duration, 1),
+                        },
+                    ],
+                    ..TrackerSpec::default()
+                },
+            );
+            Scenario {
+                vehicles: vec![marker, ground, uav],
+                ..header("target-switch", duration, wind)
+            }
         }
     };
-    (kind, text)
+    // The check a scenario file gets from `Scenario::from_toml`.
+    scenario
+        .validate()
+        .map_err(|e| ExperimentError::Setup(format!("flight {index} ({}): {e}", kind.name())))?;
+    Ok((kind, scenario))
 }
 
 /// Truth of a vehicle's mount, yaw and pitch, radians.
@@ -670,9 +801,7 @@ pub fn run_flight(
     offline_config: &CalibrationConfig,
     offline_step_s: f64,
 ) -> Result<FlightResult, ExperimentError> {
-    let (kind, text) = flight_scenario(seed, index);
-    let scenario = Scenario::from_toml(&text)
-        .map_err(|e| ExperimentError::Setup(format!("flight {index} ({}): {e}", kind.name())))?;
+    let (kind, scenario) = flight_scenario(seed, index)?;
     let out = simulate(&scenario, seed.wrapping_add(index))
         .map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let truth = truth_yaw_pitch(&out, VEHICLE)?;

@@ -11,6 +11,8 @@ pub mod coverage;
 pub mod paper;
 pub mod plot;
 pub mod protocols;
+#[cfg(test)]
+mod scenario_fixtures;
 
 /// Why an experiment could not be run.
 #[derive(Debug, thiserror::Error)]

@@ -22,7 +22,7 @@ use crate::common::{
     true_mount,
 };
 use crate::plot::{Series, Style, chart};
-use swarm_sim::scenario::DEFAULT_START_UNIX_NS;
+use swarm_sim::scenario::{DEFAULT_START_UNIX_NS, TrajectorySpec, TurnDirection, YawSource};
 use swarm_sim::sim::SimOutput;
 use swarm_sim::{Scenario, simulate};
 
@@ -88,9 +88,8 @@ fn accuracy(runs: &[Run]) -> Accuracy {
     a
 }
 
-fn sim(text: &str, seed: u64) -> Result<SimOutput, ExperimentError> {
-    let scenario = Scenario::from_toml(text).map_err(|e| ExperimentError::Setup(e.to_string()))?;
-    simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))
+fn sim(scenario: &Scenario, seed: u64) -> Result<SimOutput, ExperimentError> {
+    simulate(scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))
 }
 
 /// First and last exposure (s after start) of `vehicle`'s frames whose range is within `band_m`.
@@ -173,40 +172,55 @@ pub struct PaperResults {
     pub localization: Localization,
 }
 
-/// Table 1: the two distance bands, `runs` Monte Carlo runs each.
-pub fn table1(runs: u64) -> Result<(Vec<BandResult>, Vec<SimOutput>), ExperimentError> {
-    let flights = [
+/// A level pass of the paper's platform from `start_m`, due north at 25 m/s.
+fn level_pass_north(start_m: [f64; 3]) -> TrajectorySpec {
+    TrajectorySpec::LevelPass {
+        start_m,
+        course_deg: 0.0,
+        speed_mps: 25.0,
+    }
+}
+
+/// One flight of Table 1: the band of slant range it is judged in, m, its scenario, and
+/// the paper's figures for the band.
+type BandFlight = ((f64, f64), Scenario, [f64; 4]);
+
+/// Table 1's flights.
+pub(crate) fn table1_flights() -> Result<Vec<BandFlight>, ExperimentError> {
+    let flight = |duration_s: f64, start_m: [f64; 3]| {
+        paper_scenario(
+            duration_s,
+            level_pass_north(start_m),
+            SMALL_MOUNT_DEG,
+            YawSource::Heading,
+            [0.0; 3],
+            0.0,
+        )
+    };
+    Ok(vec![
         // Abeam pass 300 m to the side of the target: 200–500 m of slant range.
         (
             (200.0, 500.0),
-            50.0,
-            r#"{ type = "level_pass", start_m = [-700.0, 300.0, 200.0], course_deg = 0.0, speed_mps = 25.0 }"#,
+            flight(50.0, [-700.0, 300.0, 200.0])?,
             [0.054, 0.1014, 0.0539, 0.0889],
         ),
         // Inbound 400 m to the side: 2450–2800 m.
         (
             (2450.0, 2800.0),
-            22.0,
-            r#"{ type = "level_pass", start_m = [-2850.0, 400.0, 200.0], course_deg = 0.0, speed_mps = 25.0 }"#,
+            flight(22.0, [-2850.0, 400.0, 200.0])?,
             [0.0087, 0.0126, 0.0087, 0.0124],
         ),
-    ];
+    ])
+}
+
+/// Table 1: the two distance bands, `runs` Monte Carlo runs each.
+pub fn table1(runs: u64) -> Result<(Vec<BandResult>, Vec<SimOutput>), ExperimentError> {
     let mut results = Vec::new();
     let mut first_outputs = Vec::new();
-    for (band, duration, trajectory, paper) in flights {
+    for (band, scenario, paper) in table1_flights()? {
         let mut reports = Vec::new();
         for seed in 1..=runs {
-            let out = sim(
-                &paper_scenario(
-                    duration,
-                    trajectory,
-                    SMALL_MOUNT_DEG,
-                    "heading",
-                    [0.0; 3],
-                    0.0,
-                ),
-                seed,
-            )?;
+            let out = sim(&scenario, seed)?;
             let window = window_for_range(&out, "uav-1", band)
                 .ok_or_else(|| ExperimentError::Setup(format!("no frames in band {band:?}")))?;
             let report = calibrate_window(
@@ -237,12 +251,21 @@ pub const CIRCLING_SIDESLIP_PER_BANK: f64 = 0.09;
 const LEVEL_WINDOW_S: (f64, f64) = (10.0, 78.0);
 const CIRCLE_WINDOW_S: (f64, f64) = (86.0, 200.0);
 
-fn cross_flight() -> String {
+/// The cross-verification flight of Tables 2 and 3: 2 km inbound, then a 450 m orbit
+/// about the target, with a course-as-yaw autopilot.
+pub(crate) fn cross_flight() -> Result<Scenario, ExperimentError> {
     paper_scenario(
         200.0,
-        r#"{ type = "approach_orbit", centre_m = [0.0, 0.0, 200.0], radius_m = 450.0, speed_mps = 25.0, direction = "cw", approach_course_deg = 0.0, approach_length_m = 2000.0 }"#,
+        TrajectorySpec::ApproachOrbit {
+            centre_m: [0.0, 0.0, 200.0],
+            radius_m: 450.0,
+            speed_mps: 25.0,
+            direction: TurnDirection::Cw,
+            approach_course_deg: 0.0,
+            approach_length_m: 2000.0,
+        },
         SMALL_MOUNT_DEG,
-        "course",
+        YawSource::Course,
         [0.0; 3],
         CIRCLING_SIDESLIP_PER_BANK,
     )
@@ -261,8 +284,9 @@ pub fn table2_3(
 ) -> Result<(Vec<GroupResult>, Vec<AnglesRow>, SimOutput, CrossRun2), ExperimentError> {
     let mut per_run = Vec::new();
     let mut first = None;
+    let scenario = cross_flight()?;
     for seed in 1..=runs {
-        let out = sim(&cross_flight(), seed)?;
+        let out = sim(&scenario, seed)?;
         let config = CalibrationConfig::default();
         let level = calibrate_window(
             &out,
@@ -385,23 +409,26 @@ pub struct CrossRun2 {
     pub both: CalibrationReport,
 }
 
+/// Fig 9's flight: the large installation error on a level pass 150 m abeam.
+pub(crate) fn fig9_flight() -> Result<Scenario, ExperimentError> {
+    paper_scenario(
+        70.0,
+        level_pass_north([-2200.0, 150.0, 200.0]),
+        LARGE_MOUNT_DEG,
+        YawSource::Heading,
+        [0.0; 3],
+        0.0,
+    )
+}
+
 /// Fig 9: large installation error, level flight.
 pub fn fig9(runs: u64) -> Result<Fig9, ExperimentError> {
     let mut maes = [[vec![], vec![]], [vec![], vec![]], [vec![], vec![]]];
     let (mut t_stat, mut t_opt) = (vec![], vec![]);
     let mut first = None;
+    let scenario = fig9_flight()?;
     for seed in 1..=runs {
-        let out = sim(
-            &paper_scenario(
-                70.0,
-                r#"{ type = "level_pass", start_m = [-2200.0, 150.0, 200.0], course_deg = 0.0, speed_mps = 25.0 }"#,
-                LARGE_MOUNT_DEG,
-                "heading",
-                [0.0; 3],
-                0.0,
-            ),
-            seed,
-        )?;
+        let out = sim(&scenario, seed)?;
         let report = calibrate_window(
             &out,
             DEFAULT_START_UNIX_NS,

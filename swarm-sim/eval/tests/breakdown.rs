@@ -79,9 +79,9 @@ fn online_calibration_recovers_from_a_decoy_that_dominates_the_start() {
     use boresight_engine::wahba::Prior;
     use boresight_schemas::VehicleId;
     for seed in [1, 3] {
-        let text =
-            breakdown::scenario_with_windows(&[[0.0, 8.0], [10.0, 18.0], [20.0, 26.0]], seed);
-        let scenario = swarm_sim::Scenario::from_toml(&text).expect("valid");
+        let scenario =
+            breakdown::scenario_with_windows(&[[0.0, 8.0], [10.0, 18.0], [20.0, 26.0]], seed)
+                .expect("valid");
         let out = swarm_sim::simulate(&scenario, seed).expect("simulates");
         let truth = &out.truth.vehicles["uav-1"].mount_deg;
         let uav = VehicleId::new("uav-1").expect("id");

@@ -253,8 +253,8 @@ fn a_clean_flight_gets_no_diagnosis() {
 #[ignore = "slow in debug; run with --release -- --ignored"]
 fn decoy_flights_are_unexplained_and_nothing_is_applied() {
     for share in [0.3, 0.5, 0.7] {
-        let text = boresight_eval::breakdown::scenario(share, 1);
-        let out = simulate(&Scenario::from_toml(&text).expect("scenario"), 1).expect("sim");
+        let scenario = boresight_eval::breakdown::scenario(share, 1).expect("scenario");
+        let out = simulate(&scenario, 1).expect("sim");
         let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
         let r = offline(&out.messages, "uav-1");
         eprintln!(

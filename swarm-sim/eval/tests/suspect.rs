@@ -217,8 +217,7 @@ fn honest_flights_have_no_suspect_and_no_diagnosis() {
     }
     // Two flights of each coverage geometry (campaign seed 1), offline on the whole flight.
     for index in 0..14 {
-        let (kind, text) = flight_scenario(1, index);
-        let scenario = Scenario::from_toml(&text).expect("scenario");
+        let (kind, scenario) = flight_scenario(1, index).expect("scenario");
         let out = simulate(&scenario, 1 + index).expect("simulates");
         if let Ok(r) = calibrate_messages(
             &out.messages,
