@@ -1,8 +1,7 @@
-//! The experiments' built-in scenarios are the ones their TOML text gave: every builder,
-//! with the parameters the experiments call it with, equals the scenario read from its
-//! fixture (`tests/fixtures/scenarios`, the text the builders wrote when they formatted
-//! TOML). Equal scenarios fly the same bytes, so the experiments' documented results
-//! stand.
+//! The experiments' built-in scenarios are their fixtures: every builder, with the
+//! parameters the experiments call it with, equals the scenario read from its fixture
+//! (`tests/fixtures/scenarios`, the flights the documented results are measured on, as
+//! scenario files). Equal scenarios fly the same bytes.
 
 use std::collections::BTreeSet;
 use std::path::Path;
