@@ -475,6 +475,7 @@ fn uav(opts: &GenerateOptions, cell: &Cell, i: usize, slot: usize) -> VehicleSpe
                 servo_bandwidth_hz: 2.0,
                 servo_damping: 0.8,
                 max_rate_dps: 90.0,
+                delay_s: 0.0,
             },
             tracker: TrackerSpec {
                 target: None,

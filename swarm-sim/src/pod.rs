@@ -42,6 +42,8 @@ struct History {
     /// Tick number of `angles[0]`.
     base: usize,
     angles: VecDeque<[f64; 2]>,
+    /// Ticks kept: [`HISTORY_KEPT`] plus the encoders' delay.
+    kept: usize,
 }
 
 impl History {
@@ -52,7 +54,7 @@ impl History {
 
     fn push(&mut self, angle: [f64; 2]) {
         self.angles.push_back(angle);
-        while self.angles.len() > HISTORY_KEPT {
+        while self.angles.len() > self.kept {
             self.angles.pop_front();
             self.base += 1;
         }
@@ -117,6 +119,8 @@ pub(crate) struct PodRun {
     encoder: Sampler,
     encoder_rng: ChaCha20Rng,
     encoder_noise_rad: f64,
+    /// How long before its stamp an encoder sample's angles are, s.
+    encoder_delay_s: f64,
     start_ns: u64,
     latency_ns: u64,
     /// Produced but not yet yielded, each in stamp order.
@@ -181,6 +185,7 @@ impl PodRun {
             pitch_limits_rad: g.pitch_limits_deg.map(f64::to_radians),
         };
         let frame_dt = 1.0 / pod.camera.frame_rate_hz;
+        let history_kept = HISTORY_KEPT + (g.delay_s / tick).ceil() as usize;
         let mut run = Self {
             vehicle,
             id: id.clone(),
@@ -195,7 +200,8 @@ impl PodRun {
             gimbal: Gimbal::new(params, [0.0, 0.0]),
             history: History {
                 base: 0,
-                angles: VecDeque::with_capacity(HISTORY_KEPT + 1),
+                angles: VecDeque::with_capacity(history_kept + 1),
+                kept: history_kept,
             },
             frames: Sampler::new(pod.camera.frame_rate_hz, pod.camera.phase_s, flight.end_ns),
             p_drop: 1.0 - (-tracker.dropout_rate_hz * frame_dt).exp(),
@@ -212,6 +218,7 @@ impl PodRun {
             encoder: Sampler::new(pod.gimbal.rate_hz, pod.gimbal.phase_s, flight.end_ns),
             encoder_rng: rng_for(flight.seed, id.as_str(), "encoder"),
             encoder_noise_rad: pod.gimbal.noise_deg.to_radians(),
+            encoder_delay_s: pod.gimbal.delay_s,
             start_ns: flight.start_ns,
             latency_ns: (tracker.latency_s * NS_PER_S).round() as u64,
             tracker,
@@ -468,7 +475,8 @@ impl PodRun {
     /// Encoder samples whose two surrounding ticks exist (all of them once finished).
     fn sample_encoders(&mut self) {
         while let Some(offset) = self.encoder.peek() {
-            let t = secs(offset);
+            // A delayed encoder shows, under its stamp, the angles of `delay_s` before.
+            let t = (secs(offset) - self.encoder_delay_s).max(0.0);
             if !self.finished && History::floor_index(self.tick_s, t) + 2 > self.history.len() {
                 break;
             }

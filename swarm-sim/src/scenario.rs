@@ -464,6 +464,11 @@ pub struct GimbalSpec {
     /// Slew-rate limit, degrees per second.
     #[serde(default = "default_max_rate")]
     pub max_rate_dps: f64,
+    /// Each encoder sample shows the angles this long before its stamp, s: encoders that
+    /// reach the companion computer over another bus and are stamped on arrival (a time
+    /// offset between the gimbal stream and the others). Default 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay_s: f64,
 }
 
 fn default_gimbal_rate() -> f64 {
@@ -750,6 +755,10 @@ impl Scenario {
                 positive(&format!("{q}.gimbal.rate_hz"), g.rate_hz)?;
                 non_negative(&format!("{q}.gimbal.phase_s"), g.phase_s)?;
                 non_negative(&format!("{q}.gimbal.noise_deg"), g.noise_deg)?;
+                non_negative(&format!("{q}.gimbal.delay_s"), g.delay_s)?;
+                if g.delay_s > 1.0 {
+                    return Err(bad(&format!("{q}.gimbal.delay_s"), "must be <= 1 s"));
+                }
                 limits(
                     &format!("{q}.gimbal.yaw_limits_deg"),
                     g.yaw_limits_deg,

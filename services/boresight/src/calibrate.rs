@@ -94,6 +94,22 @@ pub struct Output {
     /// Absent when the model fits.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub diagnosis: Option<DiagnosisOut>,
+    /// How late the tracker's and the gimbal's stamps are against the flight controller's
+    /// clock, `[value, σ]` in s (positive: stamped late). Absent with too few frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_offsets_s: Option<StreamOffsetsOut>,
+    /// Whether the calibration above was aligned with the significant ones of them.
+    #[serde(default)]
+    pub time_offsets_applied: bool,
+}
+
+#[derive(Serialize, Deserialize)]
+/// The stream offsets, `[value, σ]` in s.
+pub struct StreamOffsetsOut {
+    /// The tracker's.
+    pub track: [f64; 2],
+    /// The gimbal encoders'.
+    pub gimbal: [f64; 2],
 }
 
 #[derive(Serialize, Deserialize)]
@@ -507,8 +523,13 @@ fn calibrate_file(
             anyhow::Ok(())
         },
         |r| {
+            // A misfit and a time offset are the data's, not the log's order: not news.
             if let Some(reason) = &r.full_pass
-                && *reason != boresight_engine::streaming::FullPassReason::Misfit
+                && !matches!(
+                    reason,
+                    boresight_engine::streaming::FullPassReason::Misfit
+                        | boresight_engine::streaming::FullPassReason::TimeOffset
+                )
             {
                 eprintln!(
                     "{}: {} calibrated from a second reading of its whole streams: {reason}",
@@ -624,6 +645,11 @@ fn to_output(report: &CalibrationReport, bad_lines: usize) -> Output {
             yaw_minus_course_deg: d.yaw_minus_course_rad.map(deg),
             lever_arm_correction_body_m: d.lever_arm_correction_body_m,
         }),
+        time_offsets_s: report.time_offsets.map(|t| StreamOffsetsOut {
+            track: [t.track.late_s, t.track.sigma_s],
+            gimbal: [t.gimbal.late_s, t.gimbal.sigma_s],
+        }),
+        time_offsets_applied: report.time_offsets.is_some_and(|t| t.applied),
     }
 }
 
@@ -727,6 +753,20 @@ fn print_table(o: &Output, table: Table) {
         "  residual MAE: azimuth {:.4}°, elevation {:.4}°",
         o.residual_mae_deg.azimuth, o.residual_mae_deg.elevation
     );
+    if let Some(t) = &o.time_offsets_s {
+        println!(
+            "  stamps late: tracker {:.1} ± {:.1} ms, gimbal {:.1} ± {:.1} ms ({})",
+            1e3 * t.track[0],
+            1e3 * t.track[1],
+            1e3 * t.gimbal[0],
+            1e3 * t.gimbal[1],
+            if o.time_offsets_applied {
+                "applied to the calibration above"
+            } else {
+                "not applied"
+            }
+        );
+    }
     if let Some(d) = &o.diagnosis {
         println!(
             "  MODEL DOES NOT FIT: residual scale {:.2} × the predicted noise, {:.1} % of frames \

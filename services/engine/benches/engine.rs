@@ -31,6 +31,7 @@ fn inputs() -> FrameInputs {
         lever_arm_body_m: Vector3::new(0.8, 0.0, 0.2),
         own_position_sigma_m: 1.0,
         target_position_sigma_m: 0.05,
+        motion: Default::default(),
     }
 }
 

@@ -14,7 +14,7 @@ use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
 use crate::camera::CameraModel;
 use crate::geodesy::Geodetic;
-use crate::observation::{FrameInputs, ObservationError};
+use crate::observation::{FrameInputs, FrameMotion, ObservationError};
 use crate::rotation::{from_euler_321, wrap_pi};
 
 /// Limits of the alignment, with documented defaults.
@@ -48,6 +48,15 @@ pub struct SyncConfig {
     /// new anchor (the old one was the wrong one, or the target did move).
     pub max_geo_speed_mps: f64,
 }
+
+/// Half the baseline over which the attitude's and the gimbal's rates are taken
+/// ([`OwnMotion`]), ns: 50 ms. One pair of samples 10–20 ms apart differences their noise
+/// into a rate as large as a straight leg's (0.02° of attitude noise over 20 ms is 1.4°/s),
+/// and shares it with the frame's own angles, which biases a fit of the rates toward zero;
+/// over 100 ms the noise is a fifth of that and mostly other samples', and a 2 Hz gimbal
+/// motion keeps 94 % of its rate. Where the baseline is not bracketed (a gap, the ends of
+/// the log), the rate is zero: the frame then carries no time-offset information.
+pub const RATE_HALF_BASELINE_NS: u64 = 50_000_000;
 
 /// Position noise allowed on top of [`SyncConfig::max_geo_speed_mps`] times the time
 /// between two fixes, m.
@@ -220,13 +229,14 @@ impl<T: PartialEq> TimeSeries<T> {
         self.around(t).0
     }
 
-    /// Bracketing pair and interpolation fraction, within `max_gap_ns`.
+    /// Bracketing pair, interpolation fraction and the pair's gap in seconds, within
+    /// `max_gap_ns`.
     fn bracket(
         &self,
         t: u64,
         max_gap_ns: u64,
         stream: Stream,
-    ) -> Result<(&T, &T, f64), RejectReason> {
+    ) -> Result<(&T, &T, f64, f64), RejectReason> {
         match self.around(t) {
             (Some((t0, a)), Some((t1, b))) => {
                 let gap = t1 - t0;
@@ -238,7 +248,7 @@ impl<T: PartialEq> TimeSeries<T> {
                 } else {
                     (t - t0) as f64 / gap as f64
                 };
-                Ok((a, b, alpha))
+                Ok((a, b, alpha, gap as f64 * 1e-9))
             }
             _ => Err(RejectReason::NotBracketed(stream)),
         }
@@ -383,6 +393,26 @@ fn lerp_geodetic(a: &Geodetic, b: &Geodetic, alpha: f64) -> Geodetic {
     }
 }
 
+/// The mean NED velocity from fix `a` to fix `b`, `gap_s` apart, m/s (zero for no gap).
+/// Local metres per radian on the WGS-84 ellipsoid at `a`: a rate only, for the
+/// time-offset linearisation, where a part in 10⁴ does not matter.
+fn ned_velocity_mps(a: &Geodetic, b: &Geodetic, gap_s: f64) -> Vector3<f64> {
+    if gap_s <= 0.0 {
+        return Vector3::zeros();
+    }
+    const A_M: f64 = 6_378_137.0;
+    const E2: f64 = 6.694_379_990_14e-3;
+    let s = a.lat_rad.sin();
+    let w2 = 1.0 - E2 * s * s;
+    let prime_vertical_m = A_M / w2.sqrt() + a.alt_m;
+    let meridian_m = A_M * (1.0 - E2) / (w2 * w2.sqrt()) + a.alt_m;
+    Vector3::new(
+        (b.lat_rad - a.lat_rad) * meridian_m,
+        wrap_pi(b.lon_rad - a.lon_rad) * prime_vertical_m * a.lat_rad.cos(),
+        -(b.alt_m - a.alt_m),
+    ) / gap_s
+}
+
 fn seconds_to_ns(s: f64) -> u64 {
     // Saturating float-to-int cast: negative or NaN limits become 0 (reject everything).
     (s * 1e9) as u64
@@ -405,6 +435,29 @@ pub struct OwnInputs {
     pub lever_arm_body_m: Vector3<f64>,
     /// 1σ position error per axis of the vehicle's fix, metres.
     pub own_position_sigma_m: f64,
+    /// How the vehicle's streams change at the instant (the slopes of the interpolation).
+    pub motion: OwnMotion,
+}
+
+/// The rates of a vehicle's own streams at an instant: the slopes of the pieces the
+/// alignment interpolates on, which is what moving the instant a little changes. What
+/// the time-offset estimate ([`crate::time_offset`]) linearises with.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OwnMotion {
+    /// Rotation rate of the gimbal's `R_cam_pod`, as a rotation vector per second applied
+    /// on the right (`R(t + h) ≈ R(t)·exp([ω h]×)`, ω in pod axes).
+    pub cam_from_pod_rate_rad_s: Vector3<f64>,
+    /// Rotation rate of `R_body_ned`, as a rotation vector per second applied on the left
+    /// (`R(t + h) ≈ exp([ω h]×)·R(t)`): the body's angular velocity against NED, in body
+    /// axes, with the opposite sign.
+    pub body_from_ned_rate_rad_s: Vector3<f64>,
+    /// Velocity of the vehicle's antenna, NED, m/s.
+    pub own_velocity_ned_mps: Vector3<f64>,
+    /// The gimbal rate over the baseline's second half minus over its first, rad/s: noise,
+    /// mostly (see [`crate::observation::FrameMotion`]).
+    pub cam_from_pod_rate_split_rad_s: Vector3<f64>,
+    /// The same of the attitude rate, rad/s.
+    pub body_from_ned_rate_split_rad_s: Vector3<f64>,
 }
 
 /// The streams one vehicle's calibration needs: its own attitude, gimbal, camera, mount
@@ -421,6 +474,9 @@ pub struct Aligner {
     /// How much later the attitude stream's stamps are than the attitude they show, ns
     /// (0: on time; set by the time-offset diagnosis, [`crate::diagnose`]).
     attitude_late_ns: i64,
+    /// How much later the gimbal stream's stamps are than the angles they show, ns (0: on
+    /// time; set by the time-offset estimate, [`crate::time_offset`]).
+    gimbal_late_ns: i64,
     /// Offline: the span of the vehicle's frames, against which fix stamps are judged
     /// (live: the newest attitude/gimbal sample).
     frames_span_ns: Option<(u64, u64)>,
@@ -440,6 +496,7 @@ impl Aligner {
             gimbal: TimeSeries::default(),
             geo: BTreeMap::new(),
             attitude_late_ns: 0,
+            gimbal_late_ns: 0,
             frames_span_ns: None,
             rejected_geo: BTreeMap::new(),
         }
@@ -498,6 +555,13 @@ impl Aligner {
     /// frame at `t` is the stream's at `t + late_ns`.
     pub fn set_attitude_late_ns(&mut self, late_ns: i64) {
         self.attitude_late_ns = late_ns;
+    }
+
+    /// Reads the gimbal stream as if its stamps were `late_ns` later than the angles they
+    /// show (encoders that reach the companion computer over another bus): the gimbal
+    /// angles of a frame at `t` are the stream's at `t + late_ns`.
+    pub fn set_gimbal_late_ns(&mut self, late_ns: i64) {
+        self.gimbal_late_ns = late_ns;
     }
 
     /// The vehicle being calibrated.
@@ -606,7 +670,7 @@ impl Aligner {
         if target_stream.in_conflict(own.stamp_ns, seconds_to_ns(TARGET_CONFLICT_WINDOW_S)) {
             return Err(RejectReason::TargetConflict);
         }
-        let (target, target_sigma) = target_at(target_stream, own.stamp_ns, cfg)?;
+        let (target, target_sigma, target_velocity) = target_at(target_stream, own.stamp_ns, cfg)?;
         Ok(FrameInputs {
             stamp_ns: own.stamp_ns,
             body_from_ned: own.body_from_ned,
@@ -618,6 +682,13 @@ impl Aligner {
             lever_arm_body_m: own.lever_arm_body_m,
             own_position_sigma_m: own.own_position_sigma_m,
             target_position_sigma_m: target_sigma.unwrap_or(cfg.default_position_sigma_m),
+            motion: FrameMotion {
+                cam_from_pod_rate_rad_s: own.motion.cam_from_pod_rate_rad_s,
+                body_from_ned_rate_rad_s: own.motion.body_from_ned_rate_rad_s,
+                cam_from_pod_rate_split_rad_s: own.motion.cam_from_pod_rate_split_rad_s,
+                body_from_ned_rate_split_rad_s: own.motion.body_from_ned_rate_split_rad_s,
+                relative_velocity_ned_mps: target_velocity - own.motion.own_velocity_ned_mps,
+            },
         })
     }
 
@@ -633,24 +704,60 @@ impl Aligner {
             .ok_or(RejectReason::NotBracketed(Stream::Camera))?;
         let lever_arm_body_m = self.mount.latest_at(t).map(|(_, m)| *m).unwrap_or_default();
 
-        let (q0, q1, a) = self.attitude.bracket(
-            t.saturating_add_signed(self.attitude_late_ns),
-            seconds_to_ns(cfg.max_attitude_gap_s),
-            Stream::Attitude,
-        )?;
-        let body_from_ned = q0.slerp(q1, a);
+        let attitude_t = t.saturating_add_signed(self.attitude_late_ns);
+        let attitude_gap_ns = seconds_to_ns(cfg.max_attitude_gap_s);
+        let attitude_at = |at: u64| {
+            self.attitude
+                .bracket(at, attitude_gap_ns, Stream::Attitude)
+                .map(|(q0, q1, a, _)| q0.slerp(q1, a))
+        };
+        let body_from_ned = attitude_at(attitude_t)?;
+        let h = RATE_HALF_BASELINE_NS;
+        let h_s = h as f64 * 1e-9;
+        // R(t + h)·R(t)⁻¹ = exp([h·ω_after]×), R(t)·R(t − h)⁻¹ = exp([h·ω_before]×): the
+        // rate on the left is their mean (R(t)'s own noise cancels from it to first
+        // order); their difference measures the rates' noise.
+        let (body_from_ned_rate_rad_s, body_from_ned_rate_split_rad_s) = match (
+            attitude_at(attitude_t.saturating_sub(h)),
+            attitude_at(attitude_t.saturating_add(h)),
+        ) {
+            (Ok(before), Ok(after)) => {
+                let b = (body_from_ned * before.inverse()).scaled_axis() / h_s;
+                let a = (after * body_from_ned.inverse()).scaled_axis() / h_s;
+                ((a + b) / 2.0, a - b)
+            }
+            _ => (Vector3::zeros(), Vector3::zeros()),
+        };
 
-        let (g0, g1, a) =
+        let gimbal_t = t.saturating_add_signed(self.gimbal_late_ns);
+        let gimbal_gap_ns = seconds_to_ns(cfg.max_gimbal_gap_s);
+        let gimbal_at = |at: u64| {
             self.gimbal
-                .bracket(t, seconds_to_ns(cfg.max_gimbal_gap_s), Stream::Gimbal)?;
-        let angle = |i: usize| g0[i] + a * wrap_pi(g1[i] - g0[i]);
-        let cam_from_pod = from_euler_321(angle(0), angle(1), angle(2));
+                .bracket(at, gimbal_gap_ns, Stream::Gimbal)
+                .map(|(g0, g1, a, _)| {
+                    let angle = |i: usize| g0[i] + a * wrap_pi(g1[i] - g0[i]);
+                    from_euler_321(angle(0), angle(1), angle(2))
+                })
+        };
+        let cam_from_pod = gimbal_at(gimbal_t)?;
+        // The same on the right: R(t)ᵀ·R(t + h) and R(t − h)ᵀ·R(t).
+        let (cam_from_pod_rate_rad_s, cam_from_pod_rate_split_rad_s) = match (
+            gimbal_at(gimbal_t.saturating_sub(h)),
+            gimbal_at(gimbal_t.saturating_add(h)),
+        ) {
+            (Ok(before), Ok(after)) => {
+                let b = (before.transpose() * cam_from_pod).scaled_axis() / h_s;
+                let a = (cam_from_pod.transpose() * after).scaled_axis() / h_s;
+                ((a + b) / 2.0, a - b)
+            }
+            _ => (Vector3::zeros(), Vector3::zeros()),
+        };
 
         let own_stream = self
             .geo
             .get(&self.vehicle)
             .ok_or(RejectReason::NotBracketed(Stream::OwnGeo))?;
-        let (w0, w1, a) =
+        let (w0, w1, a, own_gap_s) =
             own_stream
                 .series
                 .bracket(t, seconds_to_ns(cfg.max_own_geo_gap_s), Stream::OwnGeo)?;
@@ -664,16 +771,29 @@ impl Aligner {
             camera,
             lever_arm_body_m,
             own_position_sigma_m: own_sigma,
+            motion: OwnMotion {
+                cam_from_pod_rate_rad_s,
+                body_from_ned_rate_rad_s,
+                cam_from_pod_rate_split_rad_s,
+                body_from_ned_rate_split_rad_s,
+                own_velocity_ned_mps: ned_velocity_mps(&w0.position, &w1.position, own_gap_s),
+            },
         })
     }
 
     /// Whether the vehicle's attitude, gimbal and geo each have a sample at or after `t`,
     /// so that [`Aligner::own_at`] interpolates rather than fails.
     pub fn own_ready(&self, t: u64) -> bool {
-        let passed = |newest: Option<u64>| newest.is_some_and(|s| s >= t);
-        passed(self.attitude.newest())
-            && passed(self.gimbal.newest())
-            && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()))
+        let passed = |newest: Option<u64>, at: u64| newest.is_some_and(|s| s >= at);
+        // The rates' baseline reaches past the frame ([`RATE_HALF_BASELINE_NS`]).
+        let h = RATE_HALF_BASELINE_NS;
+        passed(
+            self.attitude.newest(),
+            t.saturating_add_signed(self.attitude_late_ns).saturating_add(h),
+        ) && passed(
+            self.gimbal.newest(),
+            t.saturating_add_signed(self.gimbal_late_ns).saturating_add(h),
+        ) && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()), t)
     }
 
     /// Whether every stream the frame needs has a sample at or after its stamp (or, for a
@@ -761,13 +881,14 @@ impl Aligner {
     }
 }
 
+/// A target's position at `t`, its 1σ if the fix gave one, and its velocity (NED, m/s).
 fn target_at(
     stream: &GeoStream,
     t: u64,
     cfg: &SyncConfig,
-) -> Result<(Geodetic, Option<f64>), RejectReason> {
+) -> Result<(Geodetic, Option<f64>, Vector3<f64>), RejectReason> {
     if let (true, Some((_, s))) = (stream.is_static, stream.series.samples.front()) {
-        return Ok((s.position, s.sigma_m));
+        return Ok((s.position, s.sigma_m, Vector3::zeros()));
     }
     let interpolated = stream.series.bracket(
         t,
@@ -775,7 +896,11 @@ fn target_at(
         Stream::TargetGeo,
     );
     match interpolated {
-        Ok((q0, q1, a)) => Ok((lerp_geodetic(&q0.position, &q1.position, a), q0.sigma_m)),
+        Ok((q0, q1, a, gap_s)) => Ok((
+            lerp_geodetic(&q0.position, &q1.position, a),
+            q0.sigma_m,
+            ned_velocity_mps(&q0.position, &q1.position, gap_s),
+        )),
         Err(reason) => {
             // A fix with a velocity may be carried forward a little.
             let Some((t0, last)) = stream.series.latest_at(t) else {
@@ -785,7 +910,7 @@ fn target_at(
             match last.vel_ned_mps {
                 Some(v) if dt_ns <= seconds_to_ns(cfg.max_target_extrapolation_s) => {
                     let dt_s = dt_ns as f64 * 1e-9;
-                    Ok((last.position.offset_ned(&(v * dt_s)), last.sigma_m))
+                    Ok((last.position.offset_ned(&(v * dt_s)), last.sigma_m, v))
                 }
                 _ => Err(reason),
             }

@@ -9,6 +9,13 @@ use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason, SyncConfig};
 use crate::diagnose::{Diagnosis, Lateness};
+use crate::time_offset::{MAX_OFFSET_STEP_S, OffsetEstimate, OffsetFit, StreamOffsets};
+
+/// Most re-alignments of the time-offset estimate ([`Prepared::with_time_offsets`]).
+pub const MAX_OFFSET_ITERATIONS: usize = 6;
+/// The offsets have settled when a step moves neither by more than this, ns (a tenth of
+/// a millisecond: a tenth of the smallest offset the targets ask to resolve).
+pub const OFFSET_SETTLED_NS: i64 = 100_000;
 use crate::frames::Frames;
 use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
@@ -45,6 +52,10 @@ pub struct CalibrationConfig {
     /// How the GNSS consider term models the error's persistence (default: the worst of a
     /// constant bias and Gauss–Markov drifts, see [`BiasSensitivity`]).
     pub gnss_error_persistence: GnssErrorPersistence,
+    /// Re-align every frame with the tracker's and the gimbal's offsets when the frames
+    /// put them beyond 3σ ([`crate::time_offset`]; default true). Off, they are estimated
+    /// and reported, not applied.
+    pub apply_time_offsets: bool,
 }
 
 /// What the GNSS consider covariance assumes about how long a position error persists.
@@ -88,6 +99,7 @@ impl Default for CalibrationConfig {
             jackknife_blocks: 10,
             consider_gnss_bias: true,
             gnss_error_persistence: GnssErrorPersistence::default(),
+            apply_time_offsets: true,
         }
     }
 }
@@ -168,6 +180,10 @@ pub struct CalibrationReport {
     /// When the residuals are far above the noise: by how much and the likely causes the
     /// data show. `None`: the model fits.
     pub diagnosis: Option<Diagnosis>,
+    /// How late the tracker's and the gimbal's stamps are, as the kept frames determine it
+    /// ([`crate::time_offset`]), with whether the calibration was aligned with them.
+    /// `None` with too few frames.
+    pub time_offsets: Option<StreamOffsets>,
 }
 
 impl CalibrationReport {
@@ -229,7 +245,8 @@ pub fn calibrate_messages<'a>(
 ) -> Result<CalibrationReport, CalibrateError> {
     let mut prepared = Prepared::new(messages, vehicle, config)?;
     let report = prepared.calibrate(config, prior, Lateness::default(), None)?;
-    let (mut report, _) = crate::diagnose::diagnose(&mut prepared, report, config, prior);
+    let (report, late) = prepared.with_time_offsets(report, config, prior);
+    let (mut report, _) = crate::diagnose::diagnose(&mut prepared, report, late, config, prior);
     report.rejected_samples = prepared.aligner.rejected_samples();
     Ok(report)
 }
@@ -274,14 +291,18 @@ pub fn calibrate_messages_with_ledger<'a>(
     let mut prepared = Prepared::new(messages, vehicle, config)?;
     let mut ledger = Vec::new();
     let first = prepared.calibrate(config, prior, Lateness::default(), Some(&mut ledger))?;
-    let (mut report, late) = crate::diagnose::diagnose(&mut prepared, first, config, prior);
-    if late != Lateness::default() {
-        // The diagnosis recalibrated with a time offset applied: the same steps once more
+    let (offset, late) = prepared.with_time_offsets(first, config, prior);
+    let (mut report, diagnosed) =
+        crate::diagnose::diagnose(&mut prepared, offset, late, config, prior);
+    if diagnosed != Lateness::default() {
+        // The report was recalibrated with time offsets applied: the same steps once more
         // with that lateness record its frames' fates (the same arithmetic on the same
         // inputs, so the same report).
         let diagnosis = report.diagnosis.take();
-        report = prepared.calibrate(config, prior, late, Some(&mut ledger))?;
+        let time_offsets = report.time_offsets;
+        report = prepared.calibrate(config, prior, diagnosed, Some(&mut ledger))?;
         report.diagnosis = diagnosis;
+        report.time_offsets = time_offsets;
     }
     report.rejected_samples = prepared.aligner.rejected_samples();
     Ok((report, ledger))
@@ -389,7 +410,71 @@ impl<'a> Prepared<'a> {
             &shifted
         };
         self.aligner.set_attitude_late_ns(late.attitude_ns);
+        self.aligner.set_gimbal_late_ns(late.gimbal_ns);
         self.aligner.align(track)
+    }
+
+    /// `report` (calibrated as stamped) with the tracker's and the gimbal's offsets: when
+    /// the kept frames put one beyond [`OFFSET_SIGNIFICANCE`] σ, every frame is re-aligned
+    /// with the significant ones and calibrated again, until they settle (Gauss–Newton,
+    /// the linearisation renewed by an exact re-alignment each step), and the report so
+    /// made is returned with the lateness it was aligned with. A re-aligned calibration
+    /// whose unit-weight σ is larger than as stamped is not taken: the offsets are then
+    /// reported, not applied.
+    pub(crate) fn with_time_offsets(
+        &mut self,
+        report: CalibrationReport,
+        config: &CalibrationConfig,
+        prior: &Prior,
+    ) -> (CalibrationReport, Lateness) {
+        let as_stamped = Lateness::default();
+        let Some(first) = report.time_offsets.filter(|_| config.apply_time_offsets) else {
+            return (report, as_stamped);
+        };
+        // Once applied, a stream's offset is kept (re-estimated each step) even if a step
+        // finds it less significant: the steps are relative to it.
+        if !first.track.significant() && !first.gimbal.significant() {
+            return (report, as_stamped);
+        }
+        let to_ns = |s: f64| (s * 1e9).round() as i64;
+        let mut late = as_stamped;
+        let mut current = report.clone();
+        for _ in 0..MAX_OFFSET_ITERATIONS {
+            let Some(found) = current.time_offsets else {
+                break;
+            };
+            // The next lateness: each significant stream moved by its step from the
+            // lateness in force (clamped to what the linearisation is trusted for).
+            let step = |e: &OffsetEstimate, now_ns: i64| {
+                let step_s = e.late_s - now_ns as f64 * 1e-9;
+                if e.significant() || now_ns != 0 {
+                    now_ns + to_ns(step_s.clamp(-MAX_OFFSET_STEP_S, MAX_OFFSET_STEP_S))
+                } else {
+                    0
+                }
+            };
+            let next = Lateness {
+                tracker_ns: step(&found.track, late.tracker_ns),
+                gimbal_ns: step(&found.gimbal, late.gimbal_ns),
+                ..late
+            };
+            if (next.tracker_ns - late.tracker_ns).abs() < OFFSET_SETTLED_NS
+                && (next.gimbal_ns - late.gimbal_ns).abs() < OFFSET_SETTLED_NS
+            {
+                break;
+            }
+            let Ok(shifted) = self.calibrate(config, prior, next, None) else {
+                break;
+            };
+            late = next;
+            current = shifted;
+        }
+        if late == as_stamped
+            || current.optimal.unit_weight_sigma > report.optimal.unit_weight_sigma
+        {
+            return (report, as_stamped);
+        }
+        (current, late)
     }
 
     /// The calibration with the streams' stamps read as `late` says; with `ledger`, each
@@ -417,18 +502,27 @@ impl<'a> Prepared<'a> {
                 observed.push(result);
             }
         }
+        // The fit estimates the step from the lateness in force: reported from zero.
+        let absolute = |mut report: CalibrationReport| {
+            report.time_offsets = report.time_offsets.map(|o| StreamOffsets {
+                applied: late.tracker_ns != 0 || late.gimbal_ns != 0,
+                ..o.plus(late.tracker_ns as f64 * 1e-9, late.gimbal_ns as f64 * 1e-9)
+            });
+            report
+        };
         let Some(ledger) = ledger else {
-            return calibrate_candidates(vehicle, candidates, rejected, config, prior, None);
+            return calibrate_candidates(vehicle, candidates, rejected, config, prior, None)
+                .map(absolute);
         };
         let mut fates = Vec::with_capacity(candidates.len());
-        let report = calibrate_candidates(
+        let report = absolute(calibrate_candidates(
             vehicle,
             candidates,
             rejected,
             config,
             prior,
             Some(&mut fates),
-        )?;
+        )?);
         let rotation = report.optimal.pod_from_body.to_rotation_matrix();
         // The candidates' fates, in candidate order: one per observation made.
         let mut fates = fates.into_iter();
@@ -594,8 +688,10 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
     let mut per_target = vec![0usize; targets.len()];
     let mut mae = MaeAccumulator::default();
     let mut observations = Vec::with_capacity(if keep_observations { used } else { 0 });
+    let mut offsets = OffsetFit::new(rotation, used);
     frames.for_each(|i, o, t| {
         if kept[i] {
+            offsets.add(o);
             statistical.add(o);
             if let Some(c) = per_target.get_mut(t as usize) {
                 *c += 1;
@@ -628,6 +724,7 @@ pub(crate) fn calibrate_frames<F: Frames + ?Sized>(
         observations,
         suspect_targets,
         diagnosis: None,
+        time_offsets: offsets.estimate(),
     }))
 }
 

@@ -152,11 +152,13 @@ pub enum OffsetStream {
     Attitude,
 }
 
-/// How late the tracker's and the attitude's stamps are read, ns (0: as stamped).
+/// How late the tracker's, the attitude's and the gimbal's stamps are read, ns (0: as
+/// stamped).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub(crate) struct Lateness {
     pub(crate) tracker_ns: i64,
     pub(crate) attitude_ns: i64,
+    pub(crate) gimbal_ns: i64,
 }
 
 impl Lateness {
@@ -214,13 +216,14 @@ pub struct Diagnosis {
 pub(crate) fn diagnose(
     prepared: &mut Prepared<'_>,
     report: CalibrationReport,
+    late: Lateness,
     config: &CalibrationConfig,
     prior: &Prior,
 ) -> (CalibrationReport, Lateness) {
     let unit_weight_sigma = report.optimal.unit_weight_sigma;
     let first_outlier_share = outlier_share(&report);
     if !misfit(&report) {
-        return (report, Lateness::default());
+        return (report, late);
     }
     let mut causes = Vec::new();
     let excluded: BTreeSet<VehicleId> = report
@@ -233,7 +236,7 @@ pub(crate) fn diagnose(
     // many frames); then, if the misfit remains, the other stream's, the first held.
     let mut report = report;
     let mut time_offsets: Vec<TimeOffset> = Vec::new();
-    let mut late = Lateness::default();
+    let mut late = late;
     for _ in 0..2 {
         if !misfit(&report) {
             break;
@@ -428,6 +431,7 @@ fn estimate_time_offset(
     let fine = grid(coarse[i_min], OFFSET_COARSE_STEP_S, OFFSET_STEP_S);
     let (full, leave_out, n) = search.objectives(prepared, &fine, true, config)?;
     prepared.aligner.set_attitude_late_ns(late.attitude_ns);
+    prepared.aligner.set_gimbal_late_ns(late.gimbal_ns);
     let (estimate_s, curvature, rss_min) = parabola_min(&fine, &full)?;
     if estimate_s.abs() > OFFSET_SEARCH_S {
         return None;

@@ -12,7 +12,8 @@
 //! * [`observation`]: inputs → one weighted pair of unit vectors.
 //! * [`wahba`], [`statistical`]: the two estimators; [`residual`]: the paper's MAE;
 //!   [`robust`]: the consensus that outlier gating starts from; [`suspect`]: targets whose
-//!   broadcast positions disagree with the pod.
+//!   broadcast positions disagree with the pod; [`time_offset`]: how late the tracker's
+//!   and the gimbal's stamps are.
 //! * [`clock_step`]: a step of a vehicle's own clock, seen against its GNSS.
 //! * [`calibrate`]: the offline pipeline ([`diagnose`]: why, when the model does not
 //!   fit); [`online`]: the same, one message at a time;
@@ -37,4 +38,5 @@ pub mod spill;
 pub mod statistical;
 pub mod streaming;
 pub mod suspect;
+pub mod time_offset;
 pub mod wahba;

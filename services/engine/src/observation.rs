@@ -28,6 +28,29 @@ pub struct FrameInputs {
     pub own_position_sigma_m: f64,
     /// 1σ position error per axis of the target's fix, metres.
     pub target_position_sigma_m: f64,
+    /// How the inputs change at the instant.
+    pub motion: FrameMotion,
+}
+
+/// The rates of a frame's inputs at its instant (the slopes of the interpolated streams):
+/// what moving the instant, or one stream against the others, does to the observation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameMotion {
+    /// Rotation rate of `R_cam_pod` as a rotation vector per second on the right
+    /// (`R(t + h) ≈ R(t)·exp([ω h]×)`, ω in pod axes).
+    pub cam_from_pod_rate_rad_s: Vector3<f64>,
+    /// Rotation rate of `R_body_ned` as a rotation vector per second on the left
+    /// (`R(t + h) ≈ exp([ω h]×)·R(t)`).
+    pub body_from_ned_rate_rad_s: Vector3<f64>,
+    /// Target velocity minus own velocity, NED, m/s.
+    pub relative_velocity_ned_mps: Vector3<f64>,
+    /// The gimbal rate over the rate baseline's second half minus over its first, rad/s.
+    /// For motion smooth over the baseline it is noise, 12 times the variance of the rate's
+    /// own (three samples, `x₊ − 2x₀ + x₋` over `h`, against `x₊ − x₋` over `2h`): how
+    /// much of the rates' apparent information is their noise's.
+    pub cam_from_pod_rate_split_rad_s: Vector3<f64>,
+    /// The same of the attitude rate, rad/s.
+    pub body_from_ned_rate_split_rad_s: Vector3<f64>,
 }
 
 /// One pair of unit vectors and its weight.
@@ -47,6 +70,19 @@ pub struct Observation {
     pub body_from_ned: UnitQuaternion<f64>,
     /// Per-axis 1σ of the target-minus-vehicle GNSS position error, metres.
     pub relative_position_sigma_m: f64,
+    /// `dp_pod/dt` from the gimbal's motion (the pixel held), 1/s.
+    #[serde(default)]
+    pub p_pod_rate: Vector3<f64>,
+    /// `dl_body/dt` from the vehicle's rotation and the relative motion, 1/s.
+    #[serde(default)]
+    pub l_body_rate: Vector3<f64>,
+    /// `p_pod_rate` from the gimbal's split rate ([`FrameMotion`]): its noise, 1/s.
+    #[serde(default)]
+    pub p_pod_rate_split: Vector3<f64>,
+    /// `l_body_rate` from the attitude's split rate (the relative motion held): its
+    /// noise, 1/s.
+    #[serde(default)]
+    pub l_body_rate_split: Vector3<f64>,
 }
 
 impl Observation {
@@ -60,6 +96,10 @@ impl Observation {
             weight,
             body_from_ned: UnitQuaternion::identity(),
             relative_position_sigma_m: 0.0,
+            p_pod_rate: Vector3::zeros(),
+            l_body_rate: Vector3::zeros(),
+            p_pod_rate_split: Vector3::zeros(),
+            l_body_rate_split: Vector3::zeros(),
         }
     }
 }
@@ -107,11 +147,24 @@ pub fn build_observation(
     let p_cam = inputs.camera.ray_cam(inputs.pixel);
     let p_pod = inputs.cam_from_pod.transpose() * p_cam.into_inner();
     let l_ned = inputs.own.ned_to(&inputs.target, geodesy);
-    let l_body_m = inputs.body_from_ned * l_ned - inputs.lever_arm_body_m;
+    let l_ned_body = inputs.body_from_ned * l_ned;
+    let l_body_m = l_ned_body - inputs.lever_arm_body_m;
     let range_m = l_body_m.norm();
     if range_m.is_nan() || range_m < weights.min_range_m {
         return Err(ObservationError::TooClose(range_m));
     }
+    let l_body = l_body_m / range_m;
+    let motion = &inputs.motion;
+    // d/dt (R·l_ned − lever) = ω × (R·l_ned) + R·v_rel; of the unit vector, the part
+    // across it over the range.
+    let l_body_m_rate = motion.body_from_ned_rate_rad_s.cross(&l_ned_body)
+        + inputs.body_from_ned * motion.relative_velocity_ned_mps;
+    let l_body_rate = (l_body_m_rate - l_body * l_body.dot(&l_body_m_rate)) / range_m;
+    // p_pod = R_cam_podᵀ·p_cam, and R(t + h)ᵀ = exp(−[ω h]×)·R(t)ᵀ.
+    let p_pod_rate = -motion.cam_from_pod_rate_rad_s.cross(&p_pod);
+    let p_pod_rate_split = -motion.cam_from_pod_rate_split_rad_s.cross(&p_pod);
+    let across = |v: Vector3<f64>| (v - l_body * l_body.dot(&v)) / range_m;
+    let l_body_rate_split = across(motion.body_from_ned_rate_split_rad_s.cross(&l_ned_body));
     // Tracker error is an angle; GNSS error is a distance seen from the range.
     let tracker_rad = weights.tracker_sigma_px * inputs.camera.pixel_angle_rad();
     let position_var_m2 =
@@ -120,10 +173,14 @@ pub fn build_observation(
     Ok(Observation {
         stamp_ns: inputs.stamp_ns,
         p_pod,
-        l_body: l_body_m / range_m,
+        l_body,
         range_m,
         weight: 1.0 / variance.max(1e-18),
         body_from_ned: inputs.body_from_ned,
         relative_position_sigma_m: position_var_m2.sqrt(),
+        p_pod_rate,
+        l_body_rate,
+        p_pod_rate_split,
+        l_body_rate_split,
     })
 }

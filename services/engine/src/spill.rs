@@ -44,8 +44,8 @@ pub(crate) struct FrameRecord {
     pub target: u32,
 }
 
-/// Bytes of one encoded [`FrameRecord`]: a stamp, 13 numbers, two indices.
-pub const RECORD_BYTES: usize = 8 + 13 * 8 + 4 + 4;
+/// Bytes of one encoded [`FrameRecord`]: a stamp, 25 numbers, two indices.
+pub const RECORD_BYTES: usize = 8 + 25 * 8 + 4 + 4;
 
 impl FrameRecord {
     /// Appends the record's [`RECORD_BYTES`] bytes to `out`.
@@ -67,6 +67,18 @@ impl FrameRecord {
             q.z,
             q.w,
             o.relative_position_sigma_m,
+            o.p_pod_rate.x,
+            o.p_pod_rate.y,
+            o.p_pod_rate.z,
+            o.l_body_rate.x,
+            o.l_body_rate.y,
+            o.l_body_rate.z,
+            o.p_pod_rate_split.x,
+            o.p_pod_rate_split.y,
+            o.p_pod_rate_split.z,
+            o.l_body_rate_split.x,
+            o.l_body_rate_split.y,
+            o.l_body_rate_split.z,
         ];
         for x in numbers {
             out.extend_from_slice(&x.to_le_bytes());
@@ -104,9 +116,13 @@ impl FrameRecord {
                     x(11),
                 )),
                 relative_position_sigma_m: x(13),
+                p_pod_rate: Vector3::new(x(14), x(15), x(16)),
+                l_body_rate: Vector3::new(x(17), x(18), x(19)),
+                p_pod_rate_split: Vector3::new(x(20), x(21), x(22)),
+                l_body_rate_split: Vector3::new(x(23), x(24), x(25)),
             },
-            seq: index(112),
-            target: index(116),
+            seq: index(208),
+            target: index(212),
         }
     }
 }
@@ -157,6 +173,10 @@ mod tests {
                 weight: 1.0 / 3.3e-7,
                 body_from_ned: q,
                 relative_position_sigma_m: f64::MIN_POSITIVE,
+                p_pod_rate: Vector3::new(1e-3, -2.5e-2, 7.0e-4),
+                l_body_rate: Vector3::new(-3.1e-3, 0.0, 1.9e-2),
+                p_pod_rate_split: Vector3::new(4e-4, 5e-5, -6e-3),
+                l_body_rate_split: Vector3::new(0.0, -8.8e-4, 2e-5),
             },
             seq: 4_000_000_001,
             target: 17,

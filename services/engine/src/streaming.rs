@@ -15,8 +15,9 @@
 //!
 //! The answer is the batch one, exactly: a frame is aligned only when its result is final
 //! under an order the log is checked to have, and a vehicle whose log breaks that order,
-//! or whose residuals call for the [`crate::diagnose`] re-alignment at other time offsets
-//! (which needs the whole streams), is handed back as [`Streamed::NeedsFullPass`] for the
+//! or whose residuals call for the [`crate::diagnose`] re-alignment at other time offsets,
+//! or whose frames show a tracker or gimbal offset to apply ([`crate::time_offset`]; both
+//! need the whole streams), is handed back as [`Streamed::NeedsFullPass`] for the
 //! caller to calibrate from its messages with `calibrate_messages`. The order checked:
 //!
 //! * each bracketed stream (a vehicle's attitude, gimbal, every vehicle's geo) is in stamp
@@ -93,6 +94,10 @@ pub enum FullPassReason {
     /// time offsets.
     #[error("its residuals call for the misfit diagnosis")]
     Misfit,
+    /// The frames show the tracker's or the gimbal's stamps late: every frame is
+    /// re-aligned with the offsets ([`crate::time_offset`]).
+    #[error("its frames show a time offset to apply")]
+    TimeOffset,
     /// A bracketed stream went back in time.
     #[error("its {} stream is not in stamp order", .0.key())]
     StreamOutOfOrder(Stream),
@@ -558,6 +563,13 @@ fn solve(
             Ok(report) if crate::diagnose::misfit(&report) => {
                 Streamed::NeedsFullPass(FullPassReason::Misfit)
             }
+            Ok(report)
+                if report
+                    .time_offsets
+                    .is_some_and(|o| o.track.significant() || o.gimbal.significant()) =>
+            {
+                Streamed::NeedsFullPass(FullPassReason::TimeOffset)
+            }
             other => Streamed::Done(other),
         },
     })
@@ -696,7 +708,9 @@ impl Streamer {
         let [Some(a), Some(b), Some(c)] = self.newest else {
             return;
         };
-        let final_before = a.min(b).min(c);
+        // The attitude's and the gimbal's rates are taken over a baseline past the frame.
+        let h = crate::align::RATE_HALF_BASELINE_NS;
+        let final_before = a.saturating_sub(h).min(b.saturating_sub(h)).min(c);
         let mut i = 0;
         while i < self.own_pending.len() {
             if self.own_pending[i].track.stamp_ns < final_before {
@@ -804,7 +818,9 @@ impl Streamer {
             .fold(horizon, u64::min)
             .max(self.floor_ns);
         self.floor_ns = own_floor;
-        self.aligner.prune_own_before(own_floor);
+        // The rates' baseline reaches before the frame too.
+        self.aligner
+            .prune_own_before(own_floor.saturating_sub(crate::align::RATE_HALF_BASELINE_NS));
         let vehicle = self.aligner.vehicle().clone();
         self.aligner.prune_geo_before(&vehicle, own_floor);
         for target in &self.targets {

@@ -206,12 +206,29 @@ fn a_late_tracker_is_estimated_and_applied() {
         0.1,
         "tracker 0.1 s",
     );
-    check_offset(
-        &late_streams(0.04, 0.0, 2),
-        OffsetStream::Tracker,
-        0.04,
-        "tracker 0.04 s",
+    // The diagnosis' search found it from the misfit; the stream-offset estimate, made
+    // with it applied, agrees (2σ).
+    let out = late_streams(0.1, 0.0, 1);
+    let o = offline(&out.messages, "uav-1").time_offsets.expect("offsets");
+    assert!(o.applied && (o.track.late_s - 0.1).abs() <= 2.0 * o.track.sigma_s, "{o:?}");
+    // 0.04 s: the turns kept as stamped already show it to the stream-offset estimate,
+    // which applies it; with it the model fits, so there is nothing to diagnose.
+    let out = late_streams(0.04, 0.0, 2);
+    let truth = truth_yaw_pitch(&out, "uav-1").expect("truth");
+    let r = offline(&out.messages, "uav-1");
+    let o = r.time_offsets.expect("offsets");
+    eprintln!(
+        "tracker 0.04 s: z {:?} outliers {} offsets {o:?} diagnosis {:?}",
+        z(&r, truth),
+        outliers(&r),
+        r.diagnosis
     );
+    assert_eq!(r.diagnosis, None);
+    assert!(o.applied, "{o:?}");
+    assert!((o.track.late_s - 0.04).abs() <= 2.0 * o.track.sigma_s, "{o:?}");
+    assert!(o.gimbal.late_s.abs() <= 3.0 * o.gimbal.sigma_s, "{o:?}");
+    let zs = z(&r, truth);
+    assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{zs:?}");
 }
 
 #[test]
@@ -351,4 +368,132 @@ fn a_matching_camera_or_a_centred_target_gets_no_camera_diagnosis() {
     assert_eq!(r.diagnosis, None);
     let zs = z(&r, truth);
     assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{zs:?}");
+}
+
+/// A fixed-wing flying a racetrack whose long legs pass 150 m abeam a marker at 120 m, so
+/// that the line of sight sweeps the pod at up to 7°/s and the 2 Hz gimbal loop lags it,
+/// the gimbal loop holding the target up to 150 × 100 px off the centre; its tracker
+/// stamped `tracker_late_s` late (output stamps at that latency; 0: exposure stamps) and
+/// its gimbal encoders `gimbal_late_s` late. `stare`: a straight leg 1.5 km abeam with the
+/// target centred instead, where neither offset shows.
+fn sweep(tracker_late_s: f64, gimbal_late_s: f64, stare: bool, seed: u64) -> SimOutput {
+    let (latency_s, stamp) = if tracker_late_s > 0.0 {
+        (tracker_late_s, "output")
+    } else {
+        (0.04, "exposure")
+    };
+    let (trajectory, wander) = if stare {
+        (
+            "{ type = \"level_pass\", start_m = [-1500.0, 1500.0, 300.0], course_deg = 0.0, speed_mps = 25.0 }",
+            [0.0, 0.0],
+        )
+    } else {
+        (
+            "{ type = \"waypoints\", points_m = [[-800.0, -150.0, 120.0], [800.0, -150.0, 120.0], [800.0, 250.0, 120.0], [-800.0, 250.0, 120.0], [-800.0, -150.0, 120.0], [800.0, -150.0, 120.0]], speed_mps = 25.0, turn_radius_m = 150.0 }",
+            [150.0, 100.0],
+        )
+    };
+    let text = format!(
+        r#"
+name = "sweep"
+duration_s = 150.0
+wind_ned_mps = [1.0, -1.5, 0.0]
+[origin]
+lat_deg = 31.46
+lon_deg = 104.68
+alt_m = 520.0
+
+[[vehicle]]
+id = "car-1"
+kind = "marker"
+trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
+gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.03 }}
+
+[[vehicle]]
+id = "uav-1"
+kind = "fixed_wing"
+angle_of_attack_deg = 2.0
+trajectory = {trajectory}
+attitude = {{ rate_hz = 50.0, noise_deg = 0.02 }}
+gnss = {{ rate_hz = 5.0, sigma_m = 0.03, tau_s = 60.0, white_sigma_m = 0.02 }}
+[vehicle.pod]
+mount_deg = [1.7, -0.9, 0.4]
+lever_arm_m = [0.8, 0.0, 0.2]
+camera = {{ focal_length_m = 0.025 }}
+gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0], delay_s = {gimbal_late_s} }}
+tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01, aim_wander_px = [{}, {}] }}
+"#,
+        wander[0], wander[1]
+    );
+    simulate(&Scenario::from_toml(&text).expect("scenario"), seed).expect("simulates")
+}
+
+/// The rotation error of a report against the simulation's truth, degrees.
+fn error_deg(out: &SimOutput, r: &CalibrationReport) -> f64 {
+    let t = &out.truth.vehicles["uav-1"];
+    let [y, p, ro] = t.mount_deg.map(f64::to_radians);
+    let truth = boresight_engine::rotation::from_euler_321(y, p, ro);
+    let got = r.optimal.pod_from_body.to_rotation_matrix();
+    (got * truth.inverse()).angle().to_degrees()
+}
+
+#[test]
+fn tracker_and_gimbal_offsets_are_estimated_and_applied_on_a_sweeping_flight() {
+    let clean = sweep(0.0, 0.0, false, 1);
+    let r0 = offline(&clean.messages, "uav-1");
+    let o0 = r0.time_offsets.expect("offsets");
+    let e0 = error_deg(&clean, &r0);
+    eprintln!("clean: error {e0:.4}° offsets {o0:?} diagnosis {:?}", r0.diagnosis);
+
+    let late = sweep(0.08, 0.04, false, 1);
+    let r = offline(&late.messages, "uav-1");
+    let o = r.time_offsets.expect("offsets");
+    let e = error_deg(&late, &r);
+    eprintln!(
+        "tracker 80 ms, gimbal 40 ms: error {e:.4}° outliers {} offsets {o:?} diagnosis {:?}",
+        outliers(&r),
+        r.diagnosis
+    );
+    // No offset: zero within 2σ, nothing applied.
+    assert!(o0.track.late_s.abs() <= 2.0 * o0.track.sigma_s, "{o0:?}");
+    assert!(o0.gimbal.late_s.abs() <= 2.0 * o0.gimbal.sigma_s, "{o0:?}");
+    assert!(!o0.applied);
+    assert!(o.applied, "{o:?}");
+    for (what, got, truth) in [("track", o.track, 0.08), ("gimbal", o.gimbal, 0.04)] {
+        assert!((got.late_s - truth).abs() <= 0.003, "{what}: {got:?}");
+        assert!(got.sigma_s <= 0.003, "{what}: {got:?}");
+        assert!((got.late_s - truth).abs() <= 3.0 * got.sigma_s, "{what}: {got:?}");
+    }
+    // Compensated, the calibration is as good as the clean flight's (1.2×, and 0.002° for
+    // two errors that are each a few thousandths of a degree).
+    assert!(e <= 1.2 * e0 + 0.002, "error {e:.4}° against {e0:.4}° clean");
+    // Left in, the offsets cost accuracy: the same flight without the stream-offset
+    // estimate applied (the misfit diagnosis then finds the tracker's part of it alone).
+    let as_stamped = calibrate_messages(
+        &late.messages,
+        &id("uav-1"),
+        &CalibrationConfig {
+            apply_time_offsets: false,
+            ..CalibrationConfig::default()
+        },
+        &Prior::default(),
+    )
+    .expect("calibrates");
+    let e_stamped = error_deg(&late, &as_stamped);
+    eprintln!(
+        "as stamped: error {e_stamped:.4}° outliers {} offsets {:?}",
+        outliers(&as_stamped),
+        as_stamped.time_offsets
+    );
+    assert!(e_stamped > 2.0 * e, "{e_stamped:.4}° as stamped, {e:.4}° compensated");
+}
+
+#[test]
+fn an_offset_a_steady_stare_cannot_show_has_a_large_sigma() {
+    let out = sweep(0.08, 0.0, true, 1);
+    let r = offline(&out.messages, "uav-1");
+    let o = r.time_offsets.expect("offsets");
+    eprintln!("stare, tracker 80 ms late: offsets {o:?} diagnosis {:?}", r.diagnosis);
+    assert!(!o.track.significant(), "{o:?}");
+    assert!(o.track.sigma_s >= 0.03, "{o:?}");
 }
