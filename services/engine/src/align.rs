@@ -789,11 +789,16 @@ impl Aligner {
         let h = RATE_HALF_BASELINE_NS;
         passed(
             self.attitude.newest(),
-            t.saturating_add_signed(self.attitude_late_ns).saturating_add(h),
+            t.saturating_add_signed(self.attitude_late_ns)
+                .saturating_add(h),
         ) && passed(
             self.gimbal.newest(),
-            t.saturating_add_signed(self.gimbal_late_ns).saturating_add(h),
-        ) && passed(self.geo.get(&self.vehicle).and_then(|g| g.series.newest()), t)
+            t.saturating_add_signed(self.gimbal_late_ns)
+                .saturating_add(h),
+        ) && passed(
+            self.geo.get(&self.vehicle).and_then(|g| g.series.newest()),
+            t,
+        )
     }
 
     /// Whether every stream the frame needs has a sample at or after its stamp (or, for a

@@ -53,7 +53,7 @@ pub struct CalibrationConfig {
     /// constant bias and Gauss–Markov drifts, see [`BiasSensitivity`]).
     pub gnss_error_persistence: GnssErrorPersistence,
     /// Re-align every frame with the tracker's and the gimbal's offsets when the frames
-    /// put them beyond 3σ ([`crate::time_offset`]; default true). Off, they are estimated
+    /// put them beyond 5σ ([`crate::time_offset`]; default true). Off, they are estimated
     /// and reported, not applied.
     pub apply_time_offsets: bool,
 }
@@ -415,7 +415,7 @@ impl<'a> Prepared<'a> {
     }
 
     /// `report` (calibrated as stamped) with the tracker's and the gimbal's offsets: when
-    /// the kept frames put one beyond [`OFFSET_SIGNIFICANCE`] σ, every frame is re-aligned
+    /// the kept frames put one beyond [`crate::time_offset::OFFSET_SIGNIFICANCE`] σ, every frame is re-aligned
     /// with the significant ones and calibrated again, until they settle (Gauss–Newton,
     /// the linearisation renewed by an exact re-alignment each step), and the report so
     /// made is returned with the lateness it was aligned with. A re-aligned calibration

@@ -32,8 +32,11 @@ use crate::observation::Observation;
 type Matrix5 = SMatrix<f64, 5, 5>;
 type Vector5 = SVector<f64, 5>;
 
-/// An estimate is significant, and applied, beyond this many σ from zero.
-pub const OFFSET_SIGNIFICANCE: f64 = 3.0;
+/// An estimate is significant, and applied, beyond this many σ from zero. Not 3: on the
+/// swarm demo's clean flights (seed 3) one gimbal estimate came out at 3.6σ (−23 ± 6.5 ms,
+/// uav-2, tracking another UAV), so σ is not yet to be trusted at 3 on every geometry; an
+/// offset that matters on a sweeping flight is at 100σ and more.
+pub const OFFSET_SIGNIFICANCE: f64 = 5.0;
 /// The weak prior on each offset about the lateness in force, s: it keeps an offset the
 /// geometry does not show finite (its σ then about this) without pulling one it shows.
 pub const OFFSET_PRIOR_SIGMA_S: f64 = 1.0;
@@ -181,7 +184,8 @@ impl OffsetFit {
     /// Adds the next kept frame (in time order: the jackknife's blocks are stretches of
     /// the flight).
     pub fn add(&mut self, obs: &Observation) {
-        let block = (self.added * OFFSET_JACKKNIFE_BLOCKS / self.frames).min(OFFSET_JACKKNIFE_BLOCKS - 1);
+        let block =
+            (self.added * OFFSET_JACKKNIFE_BLOCKS / self.frames).min(OFFSET_JACKKNIFE_BLOCKS - 1);
         if let Some(b) = self.blocks.get_mut(block) {
             b.add(obs, &self.rotation);
         }
@@ -235,11 +239,10 @@ impl OffsetFit {
 /// Unit-weight variance of the residuals after the linear fit.
 fn all_unit_variance(n: &Normal) -> f64 {
     // rss after the fit = rss₀ − gᵀ H⁻¹ g (the part the five parameters explain).
-    let explained = n
-        .h
-        .try_inverse()
-        .map(|inv| (n.g.transpose() * inv * n.g)[(0, 0)])
-        .unwrap_or(0.0);
+    let explained =
+        n.h.try_inverse()
+            .map(|inv| (n.g.transpose() * inv * n.g)[(0, 0)])
+            .unwrap_or(0.0);
     ((n.rss - explained).max(0.0) / (2.0 * n.n - 5.0).max(1.0)).max(f64::MIN_POSITIVE)
 }
 
@@ -257,7 +260,8 @@ mod tests {
         let mut out = Vec::new();
         for i in 0..2000 {
             let t = i as f64 * 0.02;
-            let l = Vector3::new(1.0, 0.3 * (0.4 * t).sin(), 0.2 + 0.2 * (0.3 * t).cos()).normalize();
+            let l =
+                Vector3::new(1.0, 0.3 * (0.4 * t).sin(), 0.2 + 0.2 * (0.3 * t).cos()).normalize();
             let l_rate = if sweep {
                 let w = Vector3::new(0.1 * (0.7 * t).cos(), 0.2, 0.15 * (0.5 * t).sin());
                 w.cross_matrix() * l
@@ -309,7 +313,10 @@ mod tests {
         let zero = fit(0.0, 0.0, true);
         assert!(zero.track.late_s.abs() < 1e-3 && zero.gimbal.late_s.abs() < 1e-3);
         let still = fit(0.0, 0.0, false);
-        assert!(still.track.sigma_s > 0.5 && still.gimbal.sigma_s > 0.5, "{still:?}");
+        assert!(
+            still.track.sigma_s > 0.5 && still.gimbal.sigma_s > 0.5,
+            "{still:?}"
+        );
         assert!(!still.track.significant() && !still.gimbal.significant());
     }
 }

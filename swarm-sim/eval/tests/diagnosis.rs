@@ -209,8 +209,13 @@ fn a_late_tracker_is_estimated_and_applied() {
     // The diagnosis' search found it from the misfit; the stream-offset estimate, made
     // with it applied, agrees (2σ).
     let out = late_streams(0.1, 0.0, 1);
-    let o = offline(&out.messages, "uav-1").time_offsets.expect("offsets");
-    assert!(o.applied && (o.track.late_s - 0.1).abs() <= 2.0 * o.track.sigma_s, "{o:?}");
+    let o = offline(&out.messages, "uav-1")
+        .time_offsets
+        .expect("offsets");
+    assert!(
+        o.applied && (o.track.late_s - 0.1).abs() <= 2.0 * o.track.sigma_s,
+        "{o:?}"
+    );
     // 0.04 s: the turns kept as stamped already show it to the stream-offset estimate,
     // which applies it; with it the model fits, so there is nothing to diagnose.
     let out = late_streams(0.04, 0.0, 2);
@@ -225,7 +230,10 @@ fn a_late_tracker_is_estimated_and_applied() {
     );
     assert_eq!(r.diagnosis, None);
     assert!(o.applied, "{o:?}");
-    assert!((o.track.late_s - 0.04).abs() <= 2.0 * o.track.sigma_s, "{o:?}");
+    assert!(
+        (o.track.late_s - 0.04).abs() <= 2.0 * o.track.sigma_s,
+        "{o:?}"
+    );
     assert!(o.gimbal.late_s.abs() <= 3.0 * o.gimbal.sigma_s, "{o:?}");
     let zs = z(&r, truth);
     assert!(zs[0] <= 3.0 && zs[1] <= 3.0, "{zs:?}");
@@ -443,7 +451,10 @@ fn tracker_and_gimbal_offsets_are_estimated_and_applied_on_a_sweeping_flight() {
     let r0 = offline(&clean.messages, "uav-1");
     let o0 = r0.time_offsets.expect("offsets");
     let e0 = error_deg(&clean, &r0);
-    eprintln!("clean: error {e0:.4}° offsets {o0:?} diagnosis {:?}", r0.diagnosis);
+    eprintln!(
+        "clean: error {e0:.4}° offsets {o0:?} diagnosis {:?}",
+        r0.diagnosis
+    );
 
     let late = sweep(0.08, 0.04, false, 1);
     let r = offline(&late.messages, "uav-1");
@@ -462,11 +473,17 @@ fn tracker_and_gimbal_offsets_are_estimated_and_applied_on_a_sweeping_flight() {
     for (what, got, truth) in [("track", o.track, 0.08), ("gimbal", o.gimbal, 0.04)] {
         assert!((got.late_s - truth).abs() <= 0.003, "{what}: {got:?}");
         assert!(got.sigma_s <= 0.003, "{what}: {got:?}");
-        assert!((got.late_s - truth).abs() <= 3.0 * got.sigma_s, "{what}: {got:?}");
+        assert!(
+            (got.late_s - truth).abs() <= 3.0 * got.sigma_s,
+            "{what}: {got:?}"
+        );
     }
     // Compensated, the calibration is as good as the clean flight's (1.2×, and 0.002° for
     // two errors that are each a few thousandths of a degree).
-    assert!(e <= 1.2 * e0 + 0.002, "error {e:.4}° against {e0:.4}° clean");
+    assert!(
+        e <= 1.2 * e0 + 0.002,
+        "error {e:.4}° against {e0:.4}° clean"
+    );
     // Left in, the offsets cost accuracy: the same flight without the stream-offset
     // estimate applied (the misfit diagnosis then finds the tracker's part of it alone).
     let as_stamped = calibrate_messages(
@@ -485,7 +502,10 @@ fn tracker_and_gimbal_offsets_are_estimated_and_applied_on_a_sweeping_flight() {
         outliers(&as_stamped),
         as_stamped.time_offsets
     );
-    assert!(e_stamped > 2.0 * e, "{e_stamped:.4}° as stamped, {e:.4}° compensated");
+    assert!(
+        e_stamped > 2.0 * e,
+        "{e_stamped:.4}° as stamped, {e:.4}° compensated"
+    );
 }
 
 #[test]
@@ -493,7 +513,10 @@ fn an_offset_a_steady_stare_cannot_show_has_a_large_sigma() {
     let out = sweep(0.08, 0.0, true, 1);
     let r = offline(&out.messages, "uav-1");
     let o = r.time_offsets.expect("offsets");
-    eprintln!("stare, tracker 80 ms late: offsets {o:?} diagnosis {:?}", r.diagnosis);
+    eprintln!(
+        "stare, tracker 80 ms late: offsets {o:?} diagnosis {:?}",
+        r.diagnosis
+    );
     assert!(!o.track.significant(), "{o:?}");
     assert!(o.track.sigma_s >= 0.03, "{o:?}");
 }
