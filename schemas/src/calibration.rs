@@ -45,6 +45,21 @@ pub struct Calibration {
     /// wrongly-datumed fix, a receiver jump), excluded from the estimate, in id order.
     #[serde(default)]
     pub suspect_targets: Vec<VehicleId>,
+    /// How late the tracker's and the gimbal's stamps are against the flight controller's
+    /// clock, as the frames so far show it (`None` until enough frames); applied to the
+    /// calibration when beyond 5σ.
+    #[serde(default)]
+    pub time_offsets_s: Option<TimeOffsets>,
+}
+
+/// Stream time offsets, each `[value, 1σ]` in seconds; positive: that stream's stamps are
+/// late against the instant they describe (attitude and GNSS are the reference).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimeOffsets {
+    /// The tracker's (CAMERA_TRACKING_IMAGE_STATUS carries no stamp of its own).
+    pub track: [f64; 2],
+    /// The gimbal encoders'.
+    pub gimbal: [f64; 2],
 }
 
 /// How many observations a target contributed.

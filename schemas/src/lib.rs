@@ -26,7 +26,9 @@ mod state;
 pub mod validate;
 pub mod wire;
 
-pub use calibration::{Calibration, StateWriteError, StateWriteErrorKind, Status, TargetCount};
+pub use calibration::{
+    Calibration, StateWriteError, StateWriteErrorKind, Status, TargetCount, TimeOffsets,
+};
 pub use gimbal::{GimbalKind, GimbalYaw, YawFrame, device_flags};
 pub use id::{VehicleId, VehicleIdError};
 pub use messages::{Attitude, Camera, Geo, Gimbal, Message, MessageKind, Mount, Track};

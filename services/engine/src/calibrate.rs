@@ -388,8 +388,11 @@ impl<'a> Prepared<'a> {
         late: Lateness,
         config: &CalibrationConfig,
     ) -> Result<Observation, RejectReason> {
-        self.inputs(track, late)
-            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?))
+        let mut obs = self
+            .inputs(track, late)
+            .and_then(|inputs| Ok(build_observation(&inputs, config.geodesy, &config.weights)?))?;
+        obs.aligned_late_s = [late.tracker_ns as f64 * 1e-9, late.gimbal_ns as f64 * 1e-9];
+        Ok(obs)
     }
 
     /// The aligned inputs of `track` (its pixel, the camera model and gimbal angles in
@@ -502,11 +505,10 @@ impl<'a> Prepared<'a> {
                 observed.push(result);
             }
         }
-        // The fit estimates the step from the lateness in force: reported from zero.
         let absolute = |mut report: CalibrationReport| {
             report.time_offsets = report.time_offsets.map(|o| StreamOffsets {
                 applied: late.tracker_ns != 0 || late.gimbal_ns != 0,
-                ..o.plus(late.tracker_ns as f64 * 1e-9, late.gimbal_ns as f64 * 1e-9)
+                ..o
             });
             report
         };

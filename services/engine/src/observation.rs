@@ -83,6 +83,10 @@ pub struct Observation {
     /// noise, 1/s.
     #[serde(default)]
     pub l_body_rate_split: Vector3<f64>,
+    /// The tracker's and the gimbal's lateness the frame was aligned with, s
+    /// ([`crate::time_offset`]; zero: as stamped).
+    #[serde(default)]
+    pub aligned_late_s: [f64; 2],
 }
 
 impl Observation {
@@ -100,6 +104,7 @@ impl Observation {
             l_body_rate: Vector3::zeros(),
             p_pod_rate_split: Vector3::zeros(),
             l_body_rate_split: Vector3::zeros(),
+            aligned_late_s: [0.0; 2],
         }
     }
 }
@@ -182,5 +187,6 @@ pub fn build_observation(
         l_body_rate,
         p_pod_rate_split,
         l_body_rate_split,
+        aligned_late_s: [0.0; 2],
     })
 }

@@ -11,7 +11,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use boresight_schemas::fate::{Count, FrameCounts, SampleCounts};
-use boresight_schemas::{Calibration, Message, TargetCount, Track, VehicleId};
+use boresight_schemas::{Calibration, Message, TargetCount, TimeOffsets, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason};
 use crate::calibrate::CalibrationConfig;
@@ -19,6 +19,10 @@ use crate::observation::{Observation, build_observation};
 use crate::residual::prediction_sigma_rad;
 use crate::statistical::StatisticalAccumulator;
 use crate::suspect::{SuspectWatch, inconsistent};
+use crate::time_offset::{OnlineOffsetFit, StreamOffsets};
+
+/// Largest offset the online calibrator applies, s (the frames' wait covers it).
+pub const MAX_ONLINE_OFFSET_S: f64 = 0.5;
 use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 
 /// Online settings, with documented defaults.
@@ -140,11 +144,19 @@ pub struct Segment {
     used: u64,
     targets: BTreeMap<VehicleId, u64>,
     newest_ns: u64,
+    /// The tracker's and the gimbal's offsets, fitted from these frames.
+    #[serde(default)]
+    offsets: OnlineOffsetFit,
+    /// The lateness `[track, gimbal]`, s, the estimate counts every frame as aligned with
+    /// (the calibrator's, [`OnlineCalibrator`]).
+    #[serde(default)]
+    late_s: [f64; 2],
 }
 
 impl Segment {
     fn add(&mut self, obs: &Observation, target: &VehicleId, block_ns: u64) {
         self.acc.add(obs);
+        self.offsets.add(obs, &self.acc, block_ns);
         self.sensitivity.add(obs);
         self.statistical.add(obs);
         if self.block_span_ns == 0 {
@@ -191,7 +203,10 @@ impl Segment {
         prior: &Prior,
         jackknife: bool,
     ) -> Option<Solution> {
-        let mut solution = self.acc.solve(&config.solve, prior).ok()?;
+        // Every frame counted as aligned with the offsets in force (the frames taken in
+        // before they were known, moved to first order).
+        let acc = self.acc.with_b_added(&self.offsets.b_shift(self.late_s));
+        let mut solution = acc.solve(&config.solve, prior).ok()?;
         if jackknife {
             let kappa = crate::calibrate::jackknife_kappa(&self.blocks, &solution, config, prior);
             solution.inflate(kappa, prior);
@@ -499,6 +514,14 @@ pub struct OnlineCalibrator {
     suspects: std::collections::BTreeSet<VehicleId>,
     /// Targets found suspect since the last [`OnlineCalibrator::take_new_suspects`].
     new_suspects: Vec<VehicleId>,
+    /// The lateness frames are aligned with, `[track, gimbal]`, ns: each stream's offset
+    /// once the estimate's frames put it beyond [`crate::time_offset::OFFSET_SIGNIFICANCE`]
+    /// σ, following the estimate from then on.
+    late_ns: [i64; 2],
+    /// The offsets as last estimated (on the gate's stream-time schedule).
+    offsets: Option<StreamOffsets>,
+    /// Stream time of the next offset estimate.
+    offsets_at_ns: u64,
 }
 
 impl OnlineCalibrator {
@@ -523,6 +546,9 @@ impl OnlineCalibrator {
             watches: BTreeMap::new(),
             suspects: std::collections::BTreeSet::new(),
             new_suspects: Vec::new(),
+            late_ns: [0; 2],
+            offsets: None,
+            offsets_at_ns: 0,
         }
     }
 
@@ -535,6 +561,9 @@ impl OnlineCalibrator {
                 nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
         }
         let mut me = Self::new(state.vehicle, config, prior);
+        me.late_ns = state.segment.late_s.map(|s| (s * 1e9).round() as i64);
+        me.aligner.set_gimbal_late_ns(me.late_ns[1]);
+        me.offsets = state.segment.offsets.estimate();
         me.total = Gated::from_segment(state.segment, &config, &prior);
         me.rejected = state.rejected;
         me.persisted = state.calibration;
@@ -583,15 +612,23 @@ impl OnlineCalibrator {
         let wait_ns = (self.config.frame_wait_s * 1e9) as u64;
         let newest_own = self.aligner.newest_own_ns().unwrap_or(0);
         let mut consumed = 0;
-        while let Some(track) = self.pending.front() {
-            let waited_out = newest_own.saturating_sub(track.stamp_ns) > wait_ns;
-            if !(self.aligner.is_ready(track) || waited_out) {
+        while let Some(front) = self.pending.front() {
+            // A tracker stamped late describes an earlier instant.
+            let instant_ns = front.stamp_ns.saturating_add_signed(-self.late_ns[0]);
+            let waited_out = newest_own.saturating_sub(instant_ns) > wait_ns;
+            let ready = self.aligner.is_ready(&Track {
+                stamp_ns: instant_ns,
+                ..front.clone()
+            });
+            if !(ready || waited_out) {
                 break;
             }
-            let Some(track) = self.pending.pop_front() else {
+            let Some(mut track) = self.pending.pop_front() else {
                 break;
             };
+            track.stamp_ns = instant_ns;
             consumed += 1;
+            let late_s = self.late_ns.map(|ns| ns as f64 * 1e-9);
             let built = self.aligner.align(&track).and_then(|inputs| {
                 Ok(build_observation(
                     &inputs,
@@ -600,7 +637,12 @@ impl OnlineCalibrator {
                 )?)
             });
             match built {
-                Ok(obs) => self.accept(obs, track.target),
+                Ok(mut obs) => {
+                    obs.aligned_late_s = late_s;
+                    let stamp_ns = obs.stamp_ns;
+                    self.accept(obs, track.target);
+                    self.update_offsets(stamp_ns);
+                }
                 Err(reason) => self.reject(reason),
             }
         }
@@ -614,6 +656,50 @@ impl OnlineCalibrator {
                 .prune_before(keep_from.saturating_sub(history_ns));
         }
         consumed
+    }
+
+    /// On the gate's stream-time schedule: the offsets from the estimate's frames; a
+    /// stream's is applied (frames from now on aligned with it, the estimate counting its
+    /// earlier frames as aligned with it too) once beyond
+    /// [`crate::time_offset::OFFSET_SIGNIFICANCE`] σ, and
+    /// follows the estimate from then on.
+    fn update_offsets(&mut self, stamp_ns: u64) {
+        if stamp_ns < self.offsets_at_ns {
+            return;
+        }
+        self.offsets_at_ns = stamp_ns + (self.config.gate_refresh_s.max(0.0) * 1e9) as u64;
+        let Some(found) = self.total.segment.offsets.estimate() else {
+            return;
+        };
+        let mut late_ns = self.late_ns;
+        if self.config.calibration.apply_time_offsets {
+            for (late, e) in late_ns.iter_mut().zip([found.track, found.gimbal]) {
+                if *late != 0 || e.significant() {
+                    *late = (e.late_s.clamp(-MAX_ONLINE_OFFSET_S, MAX_ONLINE_OFFSET_S) * 1e9)
+                        .round() as i64;
+                }
+            }
+        }
+        self.offsets = Some(StreamOffsets {
+            applied: late_ns != [0; 2],
+            ..found
+        });
+        if late_ns != self.late_ns {
+            self.late_ns = late_ns;
+            self.aligner.set_gimbal_late_ns(late_ns[1]);
+            let late_s = late_ns.map(|ns| ns as f64 * 1e-9);
+            for gated in [&mut self.total, &mut self.rival]
+                .into_iter()
+                .chain(self.fresh.as_mut())
+            {
+                gated.segment.late_s = late_s;
+            }
+        }
+    }
+
+    /// The stream offsets as last estimated, with whether frames are aligned with them.
+    pub fn time_offsets(&self) -> Option<StreamOffsets> {
+        self.offsets
     }
 
     fn reject(&mut self, reason: RejectReason) {
@@ -796,6 +882,10 @@ impl OnlineCalibrator {
                 })
                 .collect(),
             suspect_targets: self.suspects.iter().cloned().collect(),
+            time_offsets_s: self.offsets.map(|o| TimeOffsets {
+                track: [o.track.late_s, o.track.sigma_s],
+                gimbal: [o.gimbal.late_s, o.gimbal.sigma_s],
+            }),
         }
     }
 

@@ -44,8 +44,8 @@ pub(crate) struct FrameRecord {
     pub target: u32,
 }
 
-/// Bytes of one encoded [`FrameRecord`]: a stamp, 25 numbers, two indices.
-pub const RECORD_BYTES: usize = 8 + 25 * 8 + 4 + 4;
+/// Bytes of one encoded [`FrameRecord`]: a stamp, 27 numbers, two indices.
+pub const RECORD_BYTES: usize = 8 + 27 * 8 + 4 + 4;
 
 impl FrameRecord {
     /// Appends the record's [`RECORD_BYTES`] bytes to `out`.
@@ -79,6 +79,8 @@ impl FrameRecord {
             o.l_body_rate_split.x,
             o.l_body_rate_split.y,
             o.l_body_rate_split.z,
+            o.aligned_late_s[0],
+            o.aligned_late_s[1],
         ];
         for x in numbers {
             out.extend_from_slice(&x.to_le_bytes());
@@ -120,9 +122,10 @@ impl FrameRecord {
                 l_body_rate: Vector3::new(x(17), x(18), x(19)),
                 p_pod_rate_split: Vector3::new(x(20), x(21), x(22)),
                 l_body_rate_split: Vector3::new(x(23), x(24), x(25)),
+                aligned_late_s: [x(26), x(27)],
             },
-            seq: index(208),
-            target: index(212),
+            seq: index(224),
+            target: index(228),
         }
     }
 }
@@ -177,6 +180,7 @@ mod tests {
                 l_body_rate: Vector3::new(-3.1e-3, 0.0, 1.9e-2),
                 p_pod_rate_split: Vector3::new(4e-4, 5e-5, -6e-3),
                 l_body_rate_split: Vector3::new(0.0, -8.8e-4, 2e-5),
+                aligned_late_s: [0.081, -0.0035],
             },
             seq: 4_000_000_001,
             target: 17,

@@ -24,7 +24,9 @@
 //! ([`crate::calibrate`]) re-aligns every frame with the offsets found and solves again
 //! until they settle (Gauss–Newton with exact re-alignment).
 
-use nalgebra::{Rotation3, SMatrix, SVector};
+use nalgebra::{Matrix3, Quaternion, Rotation3, SMatrix, SVector, UnitQuaternion};
+
+use crate::wahba::WahbaAccumulator;
 
 use crate::observation::Observation;
 
@@ -82,21 +84,18 @@ pub struct StreamOffsets {
     pub applied: bool,
 }
 
-impl StreamOffsets {
-    /// These estimates, shifted by the lateness in force when they were made (the fit
-    /// estimates the step from it), in s.
-    pub fn plus(mut self, track_s: f64, gimbal_s: f64) -> Self {
-        self.track.late_s += track_s;
-        self.gimbal.late_s += gimbal_s;
-        self
-    }
-}
-
-/// Normal equations of one set of frames.
-#[derive(Clone, Copy, Debug)]
-struct Normal {
+/// Normal equations of one set of frames, in the offsets themselves (not in the step from
+/// the lateness each frame was aligned with), so that frames aligned with different
+/// offsets (online, as the estimate moves) add to one system.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub(crate) struct Normal {
+    /// `Σ w·AᵀA`, less the rates' noise.
     h: Matrix5,
+    /// `−Σ w·Aᵀ·(e₀ − A·d)`, with the same `AᵀA` less noise in the `A·d` part.
     g: Vector5,
+    /// `−Σ w·Aᵀ·e₀`: about each frame's own lateness, for the unit-weight variance.
+    g_step: Vector5,
+    /// `Σ w·|e₀|²`.
     rss: f64,
     n: f64,
 }
@@ -106,6 +105,7 @@ impl Default for Normal {
         Self {
             h: Matrix5::zeros(),
             g: Vector5::zeros(),
+            g_step: Vector5::zeros(),
             rss: 0.0,
             n: 0.0,
         }
@@ -113,7 +113,7 @@ impl Default for Normal {
 }
 
 impl Normal {
-    fn add(&mut self, obs: &Observation, rotation: &Rotation3<f64>) {
+    pub(crate) fn add(&mut self, obs: &Observation, rotation: &Rotation3<f64>) {
         let q = rotation * obs.l_body;
         let e0 = obs.p_pod - q;
         let track = rotation * obs.l_body_rate - obs.p_pod_rate;
@@ -123,7 +123,7 @@ impl Normal {
         a.set_column(3, &track);
         a.set_column(4, &gimbal);
         let at = a.transpose() * obs.weight;
-        self.h += at * a;
+        let mut h = at * a;
         // The rates' noise adds to the offsets' block of `AᵀA` what the data do not know:
         // its part, estimated from the split rates (12 times the rates' noise variance),
         // is taken out, so that an offset only noise would show gets no information from
@@ -131,19 +131,26 @@ impl Normal {
         let track_noise = rotation * obs.l_body_rate_split - obs.p_pod_rate_split;
         let gimbal_noise = obs.p_pod_rate_split;
         let w = obs.weight / SPLIT_NOISE_RATIO;
-        self.h[(3, 3)] -= w * track_noise.norm_squared();
-        self.h[(4, 4)] -= w * gimbal_noise.norm_squared();
+        h[(3, 3)] -= w * track_noise.norm_squared();
+        h[(4, 4)] -= w * gimbal_noise.norm_squared();
         let cross = w * track_noise.dot(&gimbal_noise);
-        self.h[(3, 4)] -= cross;
-        self.h[(4, 3)] -= cross;
-        self.g -= at * e0;
+        h[(3, 4)] -= cross;
+        h[(4, 3)] -= cross;
+        // e₀ + A·(x − d): the lateness `d` the frame was aligned with moves to the
+        // right-hand side through the same (noise-corrected) information.
+        let d = Vector5::new(0.0, 0.0, 0.0, obs.aligned_late_s[0], obs.aligned_late_s[1]);
+        let g_step = -(at * e0);
+        self.h += h;
+        self.g += g_step + h * d;
+        self.g_step += g_step;
         self.rss += obs.weight * e0.norm_squared();
         self.n += 1.0;
     }
 
-    fn merge(&mut self, other: &Normal) {
+    pub(crate) fn merge(&mut self, other: &Normal) {
         self.h += other.h;
         self.g += other.g;
+        self.g_step += other.g_step;
         self.rss += other.rss;
         self.n += other.n;
     }
@@ -192,47 +199,157 @@ impl OffsetFit {
         self.added += 1;
     }
 
-    /// The steps from the lateness the frames were aligned with, with σ; `None` with too
-    /// few frames for the jackknife or a singular system.
+    /// The offsets with σ; `None` with too few frames for the jackknife or a singular
+    /// system.
     pub fn estimate(&self) -> Option<StreamOffsets> {
         if self.added < 10 * OFFSET_JACKKNIFE_BLOCKS {
             return None;
         }
-        let mut all = Normal::default();
-        for b in &self.blocks {
-            all.merge(b);
-        }
-        // Two residual components per frame, five parameters.
-        let s2 = all_unit_variance(&all);
-        let (step, covariance) = all.solve(s2)?;
-        let mut partial: Vec<Vector5> = Vec::with_capacity(self.blocks.len());
-        for leave in 0..self.blocks.len() {
-            let mut rest = Normal::default();
-            for (j, b) in self.blocks.iter().enumerate() {
-                if j != leave {
-                    rest.merge(b);
-                }
+        estimate_from_blocks(&self.blocks)
+    }
+}
+
+/// The offsets and their σ from time blocks of normal equations: the least-squares σ or
+/// the delete-a-block jackknife's, the larger, with [`OFFSET_SIGMA_FLOOR_S`].
+fn estimate_from_blocks(blocks: &[Normal]) -> Option<StreamOffsets> {
+    let mut all = Normal::default();
+    for b in blocks {
+        all.merge(b);
+    }
+    let (x, covariance) = all.solve(all_unit_variance(&all))?;
+    let mut partial: Vec<Vector5> = Vec::with_capacity(blocks.len());
+    for leave in 0..blocks.len() {
+        let mut rest = Normal::default();
+        for (j, b) in blocks.iter().enumerate() {
+            if j != leave {
+                rest.merge(b);
             }
-            partial.push(rest.solve(all_unit_variance(&rest))?.0);
         }
-        let k = partial.len() as f64;
-        let jackknife_sigma = |i: usize| {
-            let mean = partial.iter().map(|p| p[i]).sum::<f64>() / k;
-            ((k - 1.0) / k * partial.iter().map(|p| (p[i] - mean).powi(2)).sum::<f64>()).sqrt()
+        partial.push(rest.solve(all_unit_variance(&rest))?.0);
+    }
+    let k = partial.len() as f64;
+    let jackknife_sigma = |i: usize| {
+        let mean = partial.iter().map(|p| p[i]).sum::<f64>() / k;
+        ((k - 1.0) / k * partial.iter().map(|p| (p[i] - mean).powi(2)).sum::<f64>()).sqrt()
+    };
+    let estimate = |i: usize| OffsetEstimate {
+        late_s: x[i],
+        sigma_s: covariance[(i, i)]
+            .max(0.0)
+            .sqrt()
+            .max(jackknife_sigma(i))
+            .hypot(OFFSET_SIGMA_FLOOR_S),
+    };
+    Some(StreamOffsets {
+        track: estimate(3),
+        gimbal: estimate(4),
+        applied: false,
+    })
+}
+
+/// Frames an online estimate takes before its linearisation rotation is fixed (the best
+/// fit of those frames): about 3 s at 60 Hz.
+pub const ONLINE_REFERENCE_FRAMES: f64 = 200.0;
+/// Most time blocks of the online fit; beyond, neighbours merge pairwise.
+const ONLINE_MAX_BLOCKS: usize = 20;
+/// Fewest time blocks, and frames, for an online estimate.
+const ONLINE_MIN_BLOCKS: usize = 5;
+
+/// The online offset fit of one estimate's frames, constant size: the normal equations in
+/// time blocks that merge pairwise as the mission grows, about a rotation fixed after the
+/// first [`ONLINE_REFERENCE_FRAMES`] (any later change of the estimate is within the
+/// linearisation's small rotation), and the sums that move the Wahba `B` to other offsets
+/// than the frames were aligned with ([`OnlineOffsetFit::b_shift`]): the frames taken in
+/// before the offsets were known count as if aligned with them.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OnlineOffsetFit {
+    reference_wxyz: Option<[f64; 4]>,
+    blocks: Vec<Normal>,
+    block_start_ns: u64,
+    block_span_ns: u64,
+    frames: u64,
+    /// `Σ w·ṗ·lᵀ`, `Σ w·p·l̇ᵀ`, and the same weighted by each frame's `d_G − d_T` and `d_T`.
+    b_rate_pod: [f64; 9],
+    b_rate_body: [f64; 9],
+    b_rate_pod_aligned: [f64; 9],
+    b_rate_body_aligned: [f64; 9],
+}
+
+fn add9(sum: &mut [f64; 9], m: &Matrix3<f64>) {
+    for (a, b) in sum.iter_mut().zip(m.iter()) {
+        *a += b;
+    }
+}
+
+fn matrix9(sum: &[f64; 9]) -> Matrix3<f64> {
+    Matrix3::from_column_slice(sum)
+}
+
+impl OnlineOffsetFit {
+    /// Adds a frame taken into the estimate `acc` (already holding it); `block_ns`: the
+    /// first blocks' length.
+    pub fn add(&mut self, obs: &Observation, acc: &WahbaAccumulator, block_ns: u64) {
+        let w = obs.weight;
+        let pod = obs.p_pod_rate * obs.l_body.transpose() * w;
+        let body = obs.p_pod * obs.l_body_rate.transpose() * w;
+        let [d_track, d_gimbal] = obs.aligned_late_s;
+        add9(&mut self.b_rate_pod, &pod);
+        add9(&mut self.b_rate_body, &body);
+        add9(&mut self.b_rate_pod_aligned, &(pod * (d_gimbal - d_track)));
+        add9(&mut self.b_rate_body_aligned, &(body * d_track));
+        if self.reference_wxyz.is_none() && acc.n_eff() >= ONLINE_REFERENCE_FRAMES {
+            let q = UnitQuaternion::from_rotation_matrix(&acc.best_fit());
+            self.reference_wxyz = Some([q.w, q.i, q.j, q.k]);
+        }
+        let Some([qw, qx, qy, qz]) = self.reference_wxyz else {
+            return;
         };
-        let estimate = |i: usize| OffsetEstimate {
-            late_s: step[i],
-            sigma_s: covariance[(i, i)]
-                .max(0.0)
-                .sqrt()
-                .max(jackknife_sigma(i))
-                .hypot(OFFSET_SIGMA_FLOOR_S),
-        };
-        Some(StreamOffsets {
-            track: estimate(3),
-            gimbal: estimate(4),
-            applied: false,
-        })
+        let rotation =
+            UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)).to_rotation_matrix();
+        if self.block_span_ns == 0 {
+            self.block_span_ns = block_ns.max(1);
+        }
+        if self.blocks.is_empty() || obs.stamp_ns >= self.block_start_ns + self.block_span_ns {
+            self.blocks.push(Normal::default());
+            self.block_start_ns = obs.stamp_ns;
+            if self.blocks.len() > ONLINE_MAX_BLOCKS {
+                self.blocks = self
+                    .blocks
+                    .chunks(2)
+                    .map(|pair| {
+                        let mut a = pair[0];
+                        if let Some(b) = pair.get(1) {
+                            a.merge(b);
+                        }
+                        a
+                    })
+                    .collect();
+                self.block_span_ns *= 2;
+            }
+        }
+        if let Some(last) = self.blocks.last_mut() {
+            last.add(obs, &rotation);
+        }
+        self.frames += 1;
+    }
+
+    /// The offsets so far with σ (`None`: too few frames or blocks yet).
+    pub fn estimate(&self) -> Option<StreamOffsets> {
+        if self.blocks.len() < ONLINE_MIN_BLOCKS || self.frames < (10 * ONLINE_MIN_BLOCKS) as u64 {
+            return None;
+        }
+        estimate_from_blocks(&self.blocks)
+    }
+
+    /// What to add to the estimate's `B = Σ w·p·lᵀ` to have every frame aligned with the
+    /// lateness `late_s` (`[track, gimbal]`, s), to first order: a frame aligned with `d`
+    /// has `p + ṗ·((x_G − d_G) − (x_T − d_T))` and `l − l̇·(x_T − d_T)` at `x`.
+    pub fn b_shift(&self, late_s: [f64; 2]) -> Matrix3<f64> {
+        let [x_track, x_gimbal] = late_s;
+        matrix9(&self.b_rate_pod) * (x_gimbal - x_track)
+            - matrix9(&self.b_rate_body) * x_track
+            - matrix9(&self.b_rate_pod_aligned)
+            + matrix9(&self.b_rate_body_aligned)
     }
 }
 
@@ -256,6 +373,16 @@ mod tests {
     /// with a body rotating at 0.2 rad/s, built with known offsets: the linear model's
     /// own inverse problem.
     fn frames(track_s: f64, gimbal_s: f64, sweep: bool) -> (Rotation3<f64>, Vec<Observation>) {
+        frames_aligned(track_s, gimbal_s, sweep, |_| [0.0; 2])
+    }
+
+    /// [`frames`] with frame `i` aligned with the lateness `aligned(i)` (`[track, gimbal]`).
+    fn frames_aligned(
+        track_s: f64,
+        gimbal_s: f64,
+        sweep: bool,
+        aligned: impl Fn(usize) -> [f64; 2],
+    ) -> (Rotation3<f64>, Vec<Observation>) {
         let truth = from_euler_321(0.02, -0.015, 0.01);
         let mut out = Vec::new();
         for i in 0..2000 {
@@ -280,11 +407,13 @@ mod tests {
             // What the misaligned streams give: tracker late by δ_T (frame read δ_T
             // later: both lines of sight advanced), gimbal late by δ_G (its angles read
             // δ_G early against the rest).
-            let p = (p_true + p_rate * (track_s - gimbal_s)).normalize();
-            let l_meas = (l + l_rate * track_s).normalize();
+            let [dt, dg] = aligned(i);
+            let p = (p_true + p_rate * ((track_s - dt) - (gimbal_s - dg))).normalize();
+            let l_meas = (l + l_rate * (track_s - dt)).normalize();
             let mut o = Observation::pair(p, l_meas, 1e8);
             o.p_pod_rate = p_rate;
             o.l_body_rate = l_rate;
+            o.aligned_late_s = [dt, dg];
             out.push(o);
         }
         (truth, out)
@@ -306,6 +435,21 @@ mod tests {
         assert!((got.track.late_s - 0.08).abs() < 2e-3, "{got:?}");
         assert!((got.gimbal.late_s - 0.04).abs() < 2e-3, "{got:?}");
         assert!(got.track.significant() && got.gimbal.significant());
+    }
+
+    #[test]
+    fn frames_aligned_with_different_offsets_add_to_one_estimate() {
+        // The first half as stamped, the second with an estimate part of the way there.
+        let (truth, obs) = frames_aligned(0.08, 0.04, true, |i| {
+            if i < 1000 { [0.0, 0.0] } else { [0.06, 0.03] }
+        });
+        let mut fit = OffsetFit::new(truth, obs.len());
+        for o in &obs {
+            fit.add(o);
+        }
+        let got = fit.estimate().expect("enough frames");
+        assert!((got.track.late_s - 0.08).abs() < 2e-3, "{got:?}");
+        assert!((got.gimbal.late_s - 0.04).abs() < 2e-3, "{got:?}");
     }
 
     #[test]

@@ -361,6 +361,13 @@ impl WahbaAccumulator {
         self.n_eff *= factor;
     }
 
+    /// This accumulator with `delta` added to `B` (the frames moved to other stream time
+    /// offsets, [`crate::time_offset::OnlineOffsetFit::b_shift`]).
+    pub(crate) fn with_b_added(mut self, delta: &Matrix3<f64>) -> Self {
+        self.b += delta;
+        self
+    }
+
     /// Effective number of observations.
     pub fn n_eff(&self) -> f64 {
         self.n_eff

@@ -206,6 +206,7 @@ mod tests {
             statistical_yaw_rad: 0.0,
             statistical_pitch_rad: 0.0,
             suspect_targets: vec![],
+            time_offsets_s: None,
             targets: vec![TargetCount {
                 target: VehicleId::new("uav-2").unwrap(),
                 observations: 42,

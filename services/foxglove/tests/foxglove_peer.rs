@@ -55,6 +55,7 @@ fn calibration(vehicle: &VehicleId, stamp_ns: u64) -> Calibration {
             observations: 321,
         }],
         suspect_targets: vec![],
+        time_offsets_s: None,
     }
 }
 

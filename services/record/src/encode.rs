@@ -251,6 +251,7 @@ mod tests {
             statistical_yaw_rad: 0.1,
             statistical_pitch_rad: -0.2,
             suspect_targets: Vec::new(),
+            time_offsets_s: None,
             targets: vec![],
         }
     }

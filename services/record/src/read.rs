@@ -501,6 +501,7 @@ mod tests {
             statistical_yaw_rad: 0.0,
             statistical_pitch_rad: 0.0,
             suspect_targets: Vec::new(),
+            time_offsets_s: None,
             targets: vec![],
         }
     }

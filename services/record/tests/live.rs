@@ -31,6 +31,7 @@ fn calibration(k: u64) -> Calibration {
         statistical_yaw_rad: 0.0,
         statistical_pitch_rad: 0.0,
         suspect_targets: Vec::new(),
+        time_offsets_s: None,
         targets: vec![],
     }
 }

@@ -127,6 +127,7 @@ pub(crate) mod tests {
                 },
             ],
             suspect_targets: vec![],
+            time_offsets_s: None,
         }
     }
 

@@ -49,6 +49,7 @@ fn calibration(vehicle: &str, q: &UnitQuaternion<f64>, stamp_ns: u64) -> Calibra
             observations: 321,
         }],
         suspect_targets: vec![],
+        time_offsets_s: None,
     }
 }
 

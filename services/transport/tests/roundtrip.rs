@@ -293,6 +293,7 @@ fn calibration(yaw_rad: f64) -> boresight_schemas::Calibration {
         statistical_pitch_rad: 0.0,
         targets: vec![],
         suspect_targets: vec![],
+        time_offsets_s: None,
     }
 }
 

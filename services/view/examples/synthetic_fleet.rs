@@ -92,6 +92,7 @@ fn feed(fleet: &SharedFleet, uavs: usize, t_s: f64) {
                 statistical_yaw_rad: 0.0,
                 statistical_pitch_rad: 0.0,
                 suspect_targets: Vec::new(),
+                time_offsets_s: None,
                 targets: vec![TargetCount {
                     target: target.clone(),
                     observations: (t_s * 30.0) as u64,

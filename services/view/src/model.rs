@@ -819,6 +819,7 @@ mod tests {
             statistical_yaw_rad: 0.0,
             statistical_pitch_rad: 0.0,
             suspect_targets: Vec::new(),
+            time_offsets_s: None,
             targets: vec![TargetCount {
                 target: id("ugv-1"),
                 observations: stamp_s * 10,

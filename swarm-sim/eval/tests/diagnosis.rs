@@ -13,10 +13,11 @@ use boresight_engine::calibrate::{
     CalibrationConfig, CalibrationReport, calibrate_messages, calibrate_messages_with_ledger,
 };
 use boresight_engine::diagnose::{MISFIT_UNIT_WEIGHT_SIGMA, MisfitCause, OffsetStream};
+use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::wahba::Prior;
 use boresight_eval::coverage::truth_yaw_pitch;
 use boresight_schemas::fate::{FrameCounts, FrameFate, FrameReject};
-use boresight_schemas::{Message, VehicleId};
+use boresight_schemas::{Calibration, Message, VehicleId};
 use swarm_sim::scenario::{Scenario, YawSource};
 use swarm_sim::{SimOutput, simulate};
 
@@ -397,7 +398,7 @@ fn sweep(tracker_late_s: f64, gimbal_late_s: f64, stare: bool, seed: u64) -> Sim
         )
     } else {
         (
-            "{ type = \"waypoints\", points_m = [[-800.0, -150.0, 120.0], [800.0, -150.0, 120.0], [800.0, 250.0, 120.0], [-800.0, 250.0, 120.0], [-800.0, -150.0, 120.0], [800.0, -150.0, 120.0]], speed_mps = 25.0, turn_radius_m = 150.0 }",
+            "{ type = \"waypoints\", points_m = [[-500.0, -150.0, 120.0], [500.0, -150.0, 120.0], [500.0, 250.0, 120.0], [-500.0, 250.0, 120.0], [-500.0, -150.0, 120.0], [500.0, -150.0, 120.0]], speed_mps = 25.0, turn_radius_m = 150.0 }",
             [150.0, 100.0],
         )
     };
@@ -519,4 +520,70 @@ fn an_offset_a_steady_stare_cannot_show_has_a_large_sigma() {
     );
     assert!(!o.track.significant(), "{o:?}");
     assert!(o.track.sigma_s >= 0.03, "{o:?}");
+}
+
+/// The sweeping flight through the online calibrator, message by message in stamp order:
+/// its calibration and stream offsets at `at_s` after the start and at the end.
+fn online(out: &SimOutput, at_s: f64) -> (Option<Calibration>, Calibration) {
+    let mut c = OnlineCalibrator::new(id("uav-1"), OnlineConfig::default(), Prior::default());
+    let start_ns = out
+        .messages
+        .iter()
+        .map(Message::stamp_ns)
+        .min()
+        .unwrap_or(0);
+    let at_ns = start_ns + (at_s * 1e9) as u64;
+    let mut at = None;
+    for m in &out.messages {
+        if at.is_none() && m.stamp_ns() >= at_ns {
+            at = c.solve();
+        }
+        c.push(m);
+        c.process();
+    }
+    c.flush();
+    (at, c.solve().expect("solves"))
+}
+
+fn calibration_error_deg(out: &SimOutput, c: &Calibration) -> f64 {
+    let t = &out.truth.vehicles["uav-1"];
+    let [y, p, ro] = t.mount_deg.map(f64::to_radians);
+    let truth = boresight_engine::rotation::from_euler_321(y, p, ro);
+    let [w, x, yy, z] = c.pod_from_body_wxyz;
+    let got = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, yy, z))
+        .to_rotation_matrix();
+    (got * truth.inverse()).angle().to_degrees()
+}
+
+#[test]
+fn online_the_offsets_are_estimated_within_the_first_minute_and_applied() {
+    let clean = sweep(0.0, 0.0, false, 1);
+    let (_, c0) = online(&clean, 60.0);
+    let e0 = calibration_error_deg(&clean, &c0);
+    let o0 = c0.time_offsets_s.expect("offsets");
+    eprintln!("online clean: error {e0:.4}° offsets {o0:?}");
+    for [v, s] in [o0.track, o0.gimbal] {
+        assert!(v.abs() <= 2.0 * s, "{o0:?}");
+    }
+
+    let late = sweep(0.08, 0.04, false, 1);
+    let (minute, end) = online(&late, 60.0);
+    let minute = minute.expect("a calibration after a minute");
+    for (what, c) in [("after 60 s", &minute), ("at the end", &end)] {
+        let o = c.time_offsets_s.expect("offsets");
+        let e = calibration_error_deg(&late, c);
+        eprintln!("online {what}: error {e:.4}° offsets {o:?}");
+    }
+    for (what, c) in [("after 60 s", &minute), ("at the end", &end)] {
+        let o = c.time_offsets_s.expect("offsets");
+        for (stream, [v, s], truth) in [("track", o.track, 0.08), ("gimbal", o.gimbal, 0.04)] {
+            assert!((v - truth).abs() <= 0.003, "{what} {stream}: {o:?}");
+            assert!(s <= 0.003, "{what} {stream}: {o:?}");
+        }
+    }
+    let e = calibration_error_deg(&late, &end);
+    assert!(
+        e <= 1.2 * e0 + 0.002,
+        "error {e:.4}° against {e0:.4}° clean"
+    );
 }
