@@ -20,6 +20,7 @@ use boresight_engine::rotation::from_euler_321;
 use boresight_engine::streaming::{
     LogCalibration, LogError, Selection, StreamConfig, calibrate_log_each,
 };
+use boresight_engine::time_offset::OFFSET_SIGNIFICANCE;
 use boresight_engine::wahba::Prior;
 use boresight_schemas::fate::{Count, FrameCounts, SampleCounts};
 use boresight_schemas::{Message, VehicleId};
@@ -762,8 +763,13 @@ fn print_table(o: &Output, table: Table) {
             1e3 * t.gimbal[1],
             if o.time_offsets_applied {
                 "applied to the calibration above"
+            } else if [t.track, t.gimbal]
+                .iter()
+                .all(|[v, s]| v.abs() <= OFFSET_SIGNIFICANCE * s)
+            {
+                "within the noise: not applied"
             } else {
-                "not applied"
+                "not applied: the fit with them was no better"
             }
         );
     }

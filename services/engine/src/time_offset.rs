@@ -98,6 +98,19 @@ pub(crate) struct Normal {
     /// `Σ w·|e₀|²`.
     rss: f64,
     n: f64,
+    /// `Σ w·Aᵀ·J_b`: how the right-hand side moves with a relative GNSS position error `b`
+    /// (target minus vehicle, NED, m) constant over the frames.
+    #[serde(default = "zero53")]
+    bias: SMatrix<f64, 5, 3>,
+    /// `Σ w·σ_b²` and `Σ w`: the frames' relative position variance, weighted.
+    #[serde(default)]
+    bias_var_w: f64,
+    #[serde(default)]
+    sum_w: f64,
+}
+
+fn zero53() -> SMatrix<f64, 5, 3> {
+    SMatrix::zeros()
 }
 
 impl Default for Normal {
@@ -108,6 +121,9 @@ impl Default for Normal {
             g_step: Vector5::zeros(),
             rss: 0.0,
             n: 0.0,
+            bias: SMatrix::zeros(),
+            bias_var_w: 0.0,
+            sum_w: 0.0,
         }
     }
 }
@@ -145,6 +161,17 @@ impl Normal {
         self.g_step += g_step;
         self.rss += obs.weight * e0.norm_squared();
         self.n += 1.0;
+        // A relative position error b moves l by (I − l·lᵀ)·R_body_ned·b / range, and e by
+        // −R times that.
+        if obs.range_m.is_finite() && obs.range_m > 0.0 {
+            let across = nalgebra::Matrix3::identity() - obs.l_body * obs.l_body.transpose();
+            let j_b =
+                -(rotation.matrix() * across * obs.body_from_ned.to_rotation_matrix().matrix())
+                    / obs.range_m;
+            self.bias += at * j_b;
+            self.bias_var_w += obs.weight * obs.relative_position_sigma_m.powi(2);
+            self.sum_w += obs.weight;
+        }
     }
 
     pub(crate) fn merge(&mut self, other: &Normal) {
@@ -153,6 +180,9 @@ impl Normal {
         self.g_step += other.g_step;
         self.rss += other.rss;
         self.n += other.n;
+        self.bias += other.bias;
+        self.bias_var_w += other.bias_var_w;
+        self.sum_w += other.sum_w;
     }
 
     /// The step and its covariance, the data's part scaled by the unit-weight variance
@@ -162,8 +192,19 @@ impl Normal {
         let prior = 1.0 / (OFFSET_PRIOR_SIGMA_S * OFFSET_PRIOR_SIGMA_S);
         information[(3, 3)] += prior;
         information[(4, 4)] += prior;
-        let covariance = information.try_inverse()?;
-        let step = covariance * (self.g / s2.max(1.0));
+        let information_inverse = information.try_inverse()?;
+        let step = information_inverse * (self.g / s2.max(1.0));
+        // The GNSS consider covariance: a relative position error constant over the frames,
+        // of the frames' mean variance per axis, moves the estimate by
+        // −(H/s²)⁻¹·(Σ w·Aᵀ·J_b)/s²·b. Its signature (1/range, like a pass's line-of-sight
+        // rate) is what an offset absorbs on a single pass with metre-grade GNSS.
+        let bias_var = if self.sum_w > 0.0 {
+            self.bias_var_w / self.sum_w
+        } else {
+            0.0
+        };
+        let sensitivity = information_inverse * self.bias / s2.max(1.0);
+        let covariance = information_inverse + sensitivity * sensitivity.transpose() * bias_var;
         (step.iter().chain(covariance.iter()).all(|v| v.is_finite())).then_some((step, covariance))
     }
 }
@@ -252,8 +293,12 @@ fn estimate_from_blocks(blocks: &[Normal]) -> Option<StreamOffsets> {
 pub const ONLINE_REFERENCE_FRAMES: f64 = 200.0;
 /// Most time blocks of the online fit; beyond, neighbours merge pairwise.
 const ONLINE_MAX_BLOCKS: usize = 20;
-/// Fewest time blocks, and frames, for an online estimate.
-const ONLINE_MIN_BLOCKS: usize = 5;
+/// Fewest time blocks of an online estimate.
+const ONLINE_MIN_BLOCKS: usize = 10;
+/// Fewest frames of an online estimate: 30 s at 60 Hz. Sooner, a jackknife of blocks a
+/// fraction of a second long sees no time-correlated error, and the swarm demo's uav-2
+/// (seed 1) had a gimbal offset applied 30 s in that put its yaw 7σ off.
+pub const ONLINE_MIN_FRAMES: u64 = 1800;
 
 /// The online offset fit of one estimate's frames, constant size: the normal equations in
 /// time blocks that merge pairwise as the mission grows, about a rotation fixed after the
