@@ -118,6 +118,43 @@ impl Default for OnlineConfig {
 
 const MAX_BLOCKS: usize = 20;
 
+/// The block a frame stamped `stamp_ns` goes into, of a mission's time blocks: a new one
+/// every `span_ns` of stream time (`first_span_ns` at first), and beyond `max` blocks
+/// neighbours merge pairwise, each twice as long, so that a mission of any length has
+/// between `max / 2` and `max` of them (the online jackknives').
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn time_block<'b, T: Copy + Default>(
+    blocks: &'b mut Vec<T>,
+    start_ns: &mut u64,
+    span_ns: &mut u64,
+    stamp_ns: u64,
+    first_span_ns: u64,
+    max: usize,
+    merge: fn(&mut T, &T),
+) -> Option<&'b mut T> {
+    if *span_ns == 0 {
+        *span_ns = first_span_ns.max(1);
+    }
+    if blocks.is_empty() || stamp_ns >= *start_ns + *span_ns {
+        blocks.push(T::default());
+        *start_ns = stamp_ns;
+        if blocks.len() > max {
+            *blocks = blocks
+                .chunks(2)
+                .map(|pair| {
+                    let mut a = pair[0];
+                    if let Some(b) = pair.get(1) {
+                        merge(&mut a, b);
+                    }
+                    a
+                })
+                .collect();
+            *span_ns *= 2;
+        }
+    }
+    blocks.last_mut()
+}
+
 /// The warm-up set is settled when the estimate's σ along the newest ray is at most this
 /// many times that frame's own σ (see [`OnlineConfig::warmup_observations`]).
 pub const WARMUP_SETTLED_RATIO: f64 = 3.0;
@@ -159,31 +196,16 @@ impl Segment {
         self.offsets.add(obs, &self.acc, block_ns);
         self.sensitivity.add(obs);
         self.statistical.add(obs);
-        if self.block_span_ns == 0 {
-            self.block_span_ns = block_ns.max(1);
-        }
-        if self.blocks.is_empty() || obs.stamp_ns >= self.block_start_ns + self.block_span_ns {
-            self.blocks.push(WahbaAccumulator::default());
-            self.block_start_ns = obs.stamp_ns;
-            if self.blocks.len() > MAX_BLOCKS {
-                // Merge neighbours: half as many blocks, each twice as long.
-                let merged: Vec<WahbaAccumulator> = self
-                    .blocks
-                    .chunks(2)
-                    .map(|pair| {
-                        let mut a = pair[0];
-                        if let Some(b) = pair.get(1) {
-                            a.merge(b);
-                        }
-                        a
-                    })
-                    .collect();
-                self.blocks = merged;
-                self.block_span_ns *= 2;
-            }
-        }
-        if let Some(last) = self.blocks.last_mut() {
-            last.add(obs);
+        if let Some(block) = time_block(
+            &mut self.blocks,
+            &mut self.block_start_ns,
+            &mut self.block_span_ns,
+            obs.stamp_ns,
+            block_ns,
+            MAX_BLOCKS,
+            WahbaAccumulator::merge,
+        ) {
+            block.add(obs);
         }
         self.used += 1;
         *self.targets.entry(target.clone()).or_default() += 1;

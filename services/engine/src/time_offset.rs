@@ -351,29 +351,16 @@ impl OnlineOffsetFit {
         };
         let rotation =
             UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)).to_rotation_matrix();
-        if self.block_span_ns == 0 {
-            self.block_span_ns = block_ns.max(1);
-        }
-        if self.blocks.is_empty() || obs.stamp_ns >= self.block_start_ns + self.block_span_ns {
-            self.blocks.push(Normal::default());
-            self.block_start_ns = obs.stamp_ns;
-            if self.blocks.len() > ONLINE_MAX_BLOCKS {
-                self.blocks = self
-                    .blocks
-                    .chunks(2)
-                    .map(|pair| {
-                        let mut a = pair[0];
-                        if let Some(b) = pair.get(1) {
-                            a.merge(b);
-                        }
-                        a
-                    })
-                    .collect();
-                self.block_span_ns *= 2;
-            }
-        }
-        if let Some(last) = self.blocks.last_mut() {
-            last.add(obs, &rotation);
+        if let Some(block) = crate::online::time_block(
+            &mut self.blocks,
+            &mut self.block_start_ns,
+            &mut self.block_span_ns,
+            obs.stamp_ns,
+            block_ns,
+            ONLINE_MAX_BLOCKS,
+            Normal::merge,
+        ) {
+            block.add(obs, &rotation);
         }
         self.frames += 1;
     }

@@ -18,7 +18,10 @@ use boresight_engine::wahba::Prior;
 use boresight_eval::coverage::truth_yaw_pitch;
 use boresight_schemas::fate::{FrameCounts, FrameFate, FrameReject};
 use boresight_schemas::{Calibration, Message, VehicleId};
-use swarm_sim::scenario::{Scenario, YawSource};
+use swarm_sim::scenario::{
+    AttitudeSpec, CameraSpec, GimbalSpec, GnssSpec, Origin, PodSpec, Scenario, TrackStamp,
+    TrackerSpec, TrajectorySpec, VehicleKind, VehicleSpec, YawSource,
+};
 use swarm_sim::{SimOutput, simulate};
 
 fn id(s: &str) -> VehicleId {
@@ -48,60 +51,137 @@ fn late_streams(tracker_late_s: f64, attitude_late_s: f64, seed: u64) -> SimOutp
     five_leg(
         tracker_late_s,
         attitude_late_s,
-        "focal_length_m = 0.025",
+        camera(0.025, 0.025),
         [0.0, 0.0],
         seed,
     )
 }
 
-/// The five-leg flight of [`late_streams`] with the camera line `camera` (the true
-/// intrinsics and what the log reports) and the gimbal loop holding the target up to
-/// `wander_px` off the image centre.
+/// The five-leg flight of [`late_streams`] with `camera` (the true intrinsics and what the
+/// log reports) and the gimbal loop holding the target up to `wander_px` off the image
+/// centre.
 fn five_leg(
     tracker_late_s: f64,
     attitude_late_s: f64,
-    camera: &str,
+    camera: CameraSpec,
     wander_px: [f64; 2],
     seed: u64,
 ) -> SimOutput {
-    let (latency_s, stamp) = if tracker_late_s > 0.0 {
-        (tracker_late_s, "output")
-    } else {
-        (0.04, "exposure")
+    let route = TrajectorySpec::Waypoints {
+        points_m: vec![
+            [-1300.0, -800.0, 400.0],
+            [-1300.0, 200.0, 400.0],
+            [-600.0, 1100.0, 400.0],
+            [300.0, 1300.0, 400.0],
+            [1100.0, 700.0, 400.0],
+        ],
+        speed_mps: 25.0,
+        turn_radius_m: 150.0,
     };
-    let text = format!(
-        r#"
-name = "late-streams"
-duration_s = 120.0
-wind_ned_mps = [1.0, -1.5, 0.0]
-[origin]
-lat_deg = 31.46
-lon_deg = 104.68
-alt_m = 520.0
+    let flight = Flight {
+        name: "late-streams",
+        duration_s: 120.0,
+        marker_sigma_m: 0.05,
+        trajectory: route,
+        attitude_late_s,
+        gnss_sigma_m: [0.3, 0.1],
+        camera,
+        gimbal_late_s: 0.0,
+        tracker_late_s,
+        wander_px,
+    };
+    simulate(&flight.scenario(), seed).expect("simulates")
+}
 
-[[vehicle]]
-id = "car-1"
-kind = "marker"
-trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
-gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.05 }}
+/// One UAV tracking a surveyed marker `car-1` at the origin: what the flights of this file
+/// vary.
+struct Flight {
+    name: &'static str,
+    duration_s: f64,
+    marker_sigma_m: f64,
+    trajectory: TrajectorySpec,
+    attitude_late_s: f64,
+    /// The UAV's GNSS: Gauss–Markov σ and white σ, m.
+    gnss_sigma_m: [f64; 2],
+    camera: CameraSpec,
+    gimbal_late_s: f64,
+    /// The tracker stamps its output this late (0: exposure stamps, 40 ms latency).
+    tracker_late_s: f64,
+    wander_px: [f64; 2],
+}
 
-[[vehicle]]
-id = "uav-1"
-kind = "fixed_wing"
-angle_of_attack_deg = 2.0
-trajectory = {{ type = "waypoints", points_m = [[-1300.0, -800.0, 400.0], [-1300.0, 200.0, 400.0], [-600.0, 1100.0, 400.0], [300.0, 1300.0, 400.0], [1100.0, 700.0, 400.0]], speed_mps = 25.0, turn_radius_m = 150.0 }}
-attitude = {{ rate_hz = 50.0, noise_deg = 0.02, delay_s = {attitude_late_s} }}
-gnss = {{ rate_hz = 5.0, sigma_m = 0.3, tau_s = 60.0, white_sigma_m = 0.1 }}
-[vehicle.pod]
-mount_deg = [1.7, -0.9, 0.4]
-lever_arm_m = [0.8, 0.0, 0.2]
-camera = {{ {camera} }}
-gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0] }}
-tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01, aim_wander_px = [{}, {}] }}
-"#,
-        wander_px[0], wander_px[1]
-    );
-    simulate(&Scenario::from_toml(&text).expect("scenario"), seed).expect("simulates")
+impl Flight {
+    fn scenario(self) -> Scenario {
+        let (latency_s, stamp) = if self.tracker_late_s > 0.0 {
+            (self.tracker_late_s, TrackStamp::Output)
+        } else {
+            (0.04, TrackStamp::Exposure)
+        };
+        let marker = VehicleSpec {
+            gnss: Some(GnssSpec::surveyed(1.0, self.marker_sigma_m)),
+            ..VehicleSpec::new(
+                "car-1",
+                VehicleKind::Marker,
+                TrajectorySpec::Static {
+                    position_m: [0.0, 0.0, 0.0],
+                },
+            )
+        };
+        let tracker = TrackerSpec {
+            windows_s: vec![[1.0, 1000.0]],
+            pixel_noise_px: 1.0,
+            latency_s,
+            stamp,
+            dropout_rate_hz: 0.02,
+            wrong_lock_rate_hz: 0.01,
+            aim_wander_px: self.wander_px,
+            ..TrackerSpec::tracking("car-1")
+        };
+        let gimbal = GimbalSpec {
+            noise_deg: 0.01,
+            yaw_limits_deg: [-180.0, 180.0],
+            delay_s: self.gimbal_late_s,
+            ..GimbalSpec::default()
+        };
+        let uav = VehicleSpec {
+            angle_of_attack_deg: 2.0,
+            attitude: Some(AttitudeSpec {
+                noise_deg: 0.02,
+                delay_s: self.attitude_late_s,
+                ..AttitudeSpec::new(50.0)
+            }),
+            gnss: Some(GnssSpec {
+                sigma_m: self.gnss_sigma_m[0],
+                tau_s: 60.0,
+                white_sigma_m: self.gnss_sigma_m[1],
+                ..GnssSpec::moving(5.0)
+            }),
+            pod: Some(PodSpec {
+                lever_arm_m: [0.8, 0.0, 0.2],
+                ..PodSpec::new([1.7, -0.9, 0.4], self.camera, gimbal, tracker)
+            }),
+            ..VehicleSpec::new("uav-1", VehicleKind::FixedWing, self.trajectory)
+        };
+        let scenario = Scenario {
+            wind_ned_mps: [1.0, -1.5, 0.0],
+            vehicles: vec![marker, uav],
+            ..Scenario::new(
+                self.name,
+                self.duration_s,
+                Origin::new(31.46, 104.68, 520.0),
+            )
+        };
+        scenario.validate().expect("a valid scenario");
+        scenario
+    }
+}
+
+/// A camera whose true focal length is `true_focal_m`, logged as `logged_focal_m`.
+fn camera(true_focal_m: f64, logged_focal_m: f64) -> CameraSpec {
+    CameraSpec {
+        reported_focal_length_m: (true_focal_m != logged_focal_m).then_some(logged_focal_m),
+        ..CameraSpec::new(true_focal_m)
+    }
 }
 
 fn course_flight(yaw_source: YawSource) -> SimOutput {
@@ -302,13 +382,7 @@ const WANDER_PX: [f64; 2] = [400.0, 250.0];
 
 /// A camera whose focal length is `true_focal_m` while the log says 25 mm.
 fn wrong_focal(true_focal_m: f64, wander_px: [f64; 2], seed: u64) -> SimOutput {
-    five_leg(
-        0.0,
-        0.0,
-        &format!("focal_length_m = {true_focal_m}, reported_focal_length_m = 0.025"),
-        wander_px,
-        seed,
-    )
+    five_leg(0.0, 0.0, camera(true_focal_m, 0.025), wander_px, seed)
 }
 
 /// A focal length 3 % long and 5 % short of the logged one, the tracked pixel wandering
@@ -357,7 +431,7 @@ fn a_focal_length_that_does_not_match_is_diagnosed_and_estimated() {
 #[test]
 fn a_matching_camera_or_a_centred_target_gets_no_camera_diagnosis() {
     for seed in [1, 2] {
-        let out = five_leg(0.0, 0.0, "focal_length_m = 0.025", WANDER_PX, seed);
+        let out = five_leg(0.0, 0.0, camera(0.025, 0.025), WANDER_PX, seed);
         let r = offline(&out.messages, "uav-1");
         eprintln!(
             "matching camera, seed {seed}: uw {:.3} diagnosis {:?}",
@@ -386,55 +460,45 @@ fn a_matching_camera_or_a_centred_target_gets_no_camera_diagnosis() {
 /// its gimbal encoders `gimbal_late_s` late. `stare`: a straight leg 1.5 km abeam with the
 /// target centred instead, where neither offset shows.
 fn sweep(tracker_late_s: f64, gimbal_late_s: f64, stare: bool, seed: u64) -> SimOutput {
-    let (latency_s, stamp) = if tracker_late_s > 0.0 {
-        (tracker_late_s, "output")
-    } else {
-        (0.04, "exposure")
-    };
-    let (trajectory, wander) = if stare {
+    let (trajectory, wander_px) = if stare {
         (
-            "{ type = \"level_pass\", start_m = [-1500.0, 1500.0, 300.0], course_deg = 0.0, speed_mps = 25.0 }",
+            TrajectorySpec::LevelPass {
+                start_m: [-1500.0, 1500.0, 300.0],
+                course_deg: 0.0,
+                speed_mps: 25.0,
+            },
             [0.0, 0.0],
         )
     } else {
         (
-            "{ type = \"waypoints\", points_m = [[-500.0, -150.0, 120.0], [500.0, -150.0, 120.0], [500.0, 250.0, 120.0], [-500.0, 250.0, 120.0], [-500.0, -150.0, 120.0], [500.0, -150.0, 120.0]], speed_mps = 25.0, turn_radius_m = 150.0 }",
+            TrajectorySpec::Waypoints {
+                points_m: vec![
+                    [-500.0, -150.0, 120.0],
+                    [500.0, -150.0, 120.0],
+                    [500.0, 250.0, 120.0],
+                    [-500.0, 250.0, 120.0],
+                    [-500.0, -150.0, 120.0],
+                    [500.0, -150.0, 120.0],
+                ],
+                speed_mps: 25.0,
+                turn_radius_m: 150.0,
+            },
             [150.0, 100.0],
         )
     };
-    let text = format!(
-        r#"
-name = "sweep"
-duration_s = 150.0
-wind_ned_mps = [1.0, -1.5, 0.0]
-[origin]
-lat_deg = 31.46
-lon_deg = 104.68
-alt_m = 520.0
-
-[[vehicle]]
-id = "car-1"
-kind = "marker"
-trajectory = {{ type = "static", position_m = [0.0, 0.0, 0.0] }}
-gnss = {{ mode = "surveyed", rate_hz = 1.0, sigma_m = 0.03 }}
-
-[[vehicle]]
-id = "uav-1"
-kind = "fixed_wing"
-angle_of_attack_deg = 2.0
-trajectory = {trajectory}
-attitude = {{ rate_hz = 50.0, noise_deg = 0.02 }}
-gnss = {{ rate_hz = 5.0, sigma_m = 0.03, tau_s = 60.0, white_sigma_m = 0.02 }}
-[vehicle.pod]
-mount_deg = [1.7, -0.9, 0.4]
-lever_arm_m = [0.8, 0.0, 0.2]
-camera = {{ focal_length_m = 0.025 }}
-gimbal = {{ noise_deg = 0.01, yaw_limits_deg = [-180.0, 180.0], delay_s = {gimbal_late_s} }}
-tracker = {{ target = "car-1", windows_s = [[1.0, 1000.0]], pixel_noise_px = 1.0, latency_s = {latency_s}, stamp = "{stamp}", dropout_rate_hz = 0.02, wrong_lock_rate_hz = 0.01, aim_wander_px = [{}, {}] }}
-"#,
-        wander[0], wander[1]
-    );
-    simulate(&Scenario::from_toml(&text).expect("scenario"), seed).expect("simulates")
+    let flight = Flight {
+        name: "sweep",
+        duration_s: 150.0,
+        marker_sigma_m: 0.03,
+        trajectory,
+        attitude_late_s: 0.0,
+        gnss_sigma_m: [0.03, 0.02],
+        camera: camera(0.025, 0.025),
+        gimbal_late_s,
+        tracker_late_s,
+        wander_px,
+    };
+    simulate(&flight.scenario(), seed).expect("simulates")
 }
 
 /// The rotation error of a report against the simulation's truth, degrees.
