@@ -205,6 +205,14 @@ impl Calibration {
         for v in self.sigma_rad {
             finite("sigma_rad", v)?;
         }
+        if let Some(t) = &self.time_offsets_s {
+            for v in t.track {
+                finite("time_offsets_s.track", v)?;
+            }
+            for v in t.gimbal {
+                finite("time_offsets_s.gimbal", v)?;
+            }
+        }
         Ok(())
     }
 }

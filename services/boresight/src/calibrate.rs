@@ -769,7 +769,7 @@ fn print_table(o: &Output, table: Table) {
             {
                 "within the noise: not applied"
             } else {
-                "not applied: the fit with them was no better"
+                "not applied: apply_time_offsets is off, or the fit with them was no better"
             }
         );
     }

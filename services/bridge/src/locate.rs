@@ -5,6 +5,7 @@ use std::time::{Duration, Instant};
 
 use boresight_engine::align::Aligner;
 use boresight_engine::compensate::{VehiclePose, geolocate};
+use boresight_engine::time_offset::applied_lateness_ns;
 use boresight_schemas::{Calibration, Geo, Message, VehicleId};
 use nalgebra::Rotation3;
 
@@ -56,8 +57,16 @@ impl Locator {
     ) -> (Vec<Geo>, u64) {
         let (mut fixes, mut failed) = (Vec::new(), 0);
         let rotation = calibration.map(rotation_of);
+        // The stream offsets the calibration found, as its calibrator aligns with them: a
+        // track describes its stamp less the tracker's, the gimbal is read at the gimbal's.
+        let [track_late_ns, gimbal_late_ns] = calibration
+            .and_then(|c| c.time_offsets_s.as_ref())
+            .map_or([0; 2], applied_lateness_ns);
+        self.aligner.set_gimbal_late_ns(gimbal_late_ns);
         while let Some(&(stamp_ns, pixel)) = self.pending.front() {
-            if !self.aligner.own_ready(stamp_ns) && now_ns.saturating_sub(stamp_ns) < LOCATE_WAIT_NS
+            let instant_ns = stamp_ns.saturating_add_signed(-track_late_ns);
+            if !self.aligner.own_ready(instant_ns)
+                && now_ns.saturating_sub(instant_ns) < LOCATE_WAIT_NS
             {
                 break;
             }
@@ -65,7 +74,7 @@ impl Locator {
             let Some(rotation) = rotation.as_ref() else {
                 continue;
             };
-            match self.locate_one(rotation, stamp_ns, pixel) {
+            match self.locate_one(rotation, instant_ns, pixel) {
                 Some(geo) if Message::Geo(geo.clone()).validate().is_ok() => fixes.push(geo),
                 Some(_) => {}
                 None => failed += 1,

@@ -224,6 +224,12 @@ impl<T: PartialEq> TimeSeries<T> {
         )
     }
 
+    /// The last sample strictly before `t`.
+    fn before(&self, t: u64) -> Option<&(u64, T)> {
+        let at = self.samples.partition_point(|(s, _)| *s < t);
+        at.checked_sub(1).and_then(|i| self.samples.get(i))
+    }
+
     /// The last sample at or before `t`.
     fn latest_at(&self, t: u64) -> Option<&(u64, T)> {
         self.around(t).0
@@ -390,6 +396,29 @@ fn lerp_geodetic(a: &Geodetic, b: &Geodetic, alpha: f64) -> Geodetic {
         lat_rad: a.lat_rad + alpha * (b.lat_rad - a.lat_rad),
         lon_rad: wrap_pi(a.lon_rad + alpha * wrap_pi(b.lon_rad - a.lon_rad)),
         alt_m: a.alt_m + alpha * (b.alt_m - a.alt_m),
+    }
+}
+
+/// The velocity of a geo stream at `t` from the pair `w0`, `w1` that brackets it, `gap_s`
+/// apart: on a frame stamped exactly at a fix (`w0` = `w1`), the piece that ends there,
+/// which both the batch and the streaming pass have by then.
+fn geo_velocity_mps(
+    series: &TimeSeries<GeoSample>,
+    w0: &GeoSample,
+    w1: &GeoSample,
+    gap_s: f64,
+    t: u64,
+) -> Vector3<f64> {
+    if gap_s > 0.0 {
+        return ned_velocity_mps(&w0.position, &w1.position, gap_s);
+    }
+    match series.before(t) {
+        Some((t_prev, prev)) => ned_velocity_mps(
+            &prev.position,
+            &w0.position,
+            t.saturating_sub(*t_prev) as f64 * 1e-9,
+        ),
+        None => Vector3::zeros(),
     }
 }
 
@@ -776,7 +805,7 @@ impl Aligner {
                 body_from_ned_rate_rad_s,
                 cam_from_pod_rate_split_rad_s,
                 body_from_ned_rate_split_rad_s,
-                own_velocity_ned_mps: ned_velocity_mps(&w0.position, &w1.position, own_gap_s),
+                own_velocity_ned_mps: geo_velocity_mps(&own_stream.series, w0, w1, own_gap_s, t),
             },
         })
     }
@@ -904,7 +933,7 @@ fn target_at(
         Ok((q0, q1, a, gap_s)) => Ok((
             lerp_geodetic(&q0.position, &q1.position, a),
             q0.sigma_m,
-            ned_velocity_mps(&q0.position, &q1.position, gap_s),
+            geo_velocity_mps(&stream.series, q0, q1, gap_s, t),
         )),
         Err(reason) => {
             // A fix with a velocity may be carried forward a little.

@@ -175,6 +175,15 @@ pub fn build_observation(
     let position_var_m2 =
         inputs.own_position_sigma_m.powi(2) + inputs.target_position_sigma_m.powi(2);
     let variance = tracker_rad * tracker_rad + position_var_m2 / (range_m * range_m);
+    // A rate that is not a number (a fix claiming an absurd velocity) carries no offset
+    // information; it must not reach the sums the offsets are fitted from.
+    let rates = [p_pod_rate, l_body_rate, p_pod_rate_split, l_body_rate_split];
+    let [p_pod_rate, l_body_rate, p_pod_rate_split, l_body_rate_split] =
+        if rates.iter().all(|r| r.iter().all(|v| v.is_finite())) {
+            rates
+        } else {
+            [Vector3::zeros(); 4]
+        };
     Ok(Observation {
         stamp_ns: inputs.stamp_ns,
         p_pod,

@@ -583,13 +583,23 @@ impl OnlineCalibrator {
                 nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
         }
         let mut me = Self::new(state.vehicle, config, prior);
-        me.late_ns = state.segment.late_s.map(|s| (s * 1e9).round() as i64);
+        // A lateness from the file is used only within the range this build applies.
+        let mut segment = state.segment;
+        segment.late_s = segment.late_s.map(|s| {
+            if s.is_finite() {
+                s.clamp(-MAX_ONLINE_OFFSET_S, MAX_ONLINE_OFFSET_S)
+            } else {
+                0.0
+            }
+        });
+        me.late_ns = segment.late_s.map(|s| (s * 1e9).round() as i64);
         me.aligner.set_gimbal_late_ns(me.late_ns[1]);
-        me.offsets = state.segment.offsets.estimate();
-        me.total = Gated::from_segment(state.segment, &config, &prior);
+        me.offsets = segment.offsets.estimate();
+        me.total = Gated::from_segment(segment, &config, &prior);
+        me.rival = me.new_gated();
         me.rejected = state.rejected;
         me.persisted = state.calibration;
-        me.fresh = Some(Gated::default());
+        me.fresh = Some(me.new_gated());
         me
     }
 
@@ -670,12 +680,19 @@ impl OnlineCalibrator {
         }
         let history_ns = (self.config.history_s * 1e9) as u64;
         if consumed > 0 {
+            // What the waiting frames need: their instants (a late tracker's are earlier
+            // than its stamps) less the rates' baseline and a late gimbal's reach.
+            let reach_ns = self.late_ns.map(i64::unsigned_abs).into_iter().sum::<u64>()
+                + crate::align::RATE_HALF_BASELINE_NS;
             let keep_from = self
                 .pending
                 .front()
                 .map_or(newest_own, |t| t.stamp_ns.min(newest_own));
-            self.aligner
-                .prune_before(keep_from.saturating_sub(history_ns));
+            self.aligner.prune_before(
+                keep_from
+                    .saturating_sub(reach_ns)
+                    .saturating_sub(history_ns),
+            );
         }
         consumed
     }
@@ -717,6 +734,13 @@ impl OnlineCalibrator {
                 gated.segment.late_s = late_s;
             }
         }
+    }
+
+    /// An empty estimate that counts its frames as aligned with the lateness in force.
+    fn new_gated(&self) -> Gated {
+        let mut gated = Gated::default();
+        gated.segment.late_s = self.late_ns.map(|ns| ns as f64 * 1e-9);
+        gated
     }
 
     /// The stream offsets as last estimated, with whether frames are aligned with them.
@@ -813,7 +837,7 @@ impl OnlineCalibrator {
         // gate rejected, most of them probably the suspect's.
         self.suspects.insert(target.clone());
         self.new_suspects.push(target.clone());
-        self.rival = Gated::default();
+        self.rival = self.new_gated();
         self.reject(RejectReason::SuspectTarget);
         true
     }

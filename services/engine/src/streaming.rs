@@ -51,7 +51,7 @@ pub struct StreamConfig {
     /// milliseconds; a tracker's latency is well under a second.
     pub window_ns: u64,
     /// With a [`Spill`]: aligned frames a vehicle holds before they are written to it as
-    /// one block (default 1024, 120 kB; also the read-back block).
+    /// one block (default 1024, 232 kB; also the read-back block).
     pub spill_frames: usize,
     /// Aligned frames the final solves may hold at once, counted from a solve's start
     /// until its report is handed over (default 200 000). A vehicle with more is solved
@@ -564,9 +564,10 @@ fn solve(
                 Streamed::NeedsFullPass(FullPassReason::Misfit)
             }
             Ok(report)
-                if report
-                    .time_offsets
-                    .is_some_and(|o| o.track.significant() || o.gimbal.significant()) =>
+                if config.apply_time_offsets
+                    && report
+                        .time_offsets
+                        .is_some_and(|o| o.track.significant() || o.gimbal.significant()) =>
             {
                 Streamed::NeedsFullPass(FullPassReason::TimeOffset)
             }

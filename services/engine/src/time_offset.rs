@@ -73,6 +73,19 @@ impl OffsetEstimate {
     }
 }
 
+/// The lateness `[track, gimbal]`, ns, a user of a published calibration aligns with: each
+/// stream's offset beyond [`OFFSET_SIGNIFICANCE`] σ, the others 0 (the calibrator's own
+/// rule, without its memory of having applied one).
+pub fn applied_lateness_ns(offsets: &boresight_schemas::TimeOffsets) -> [i64; 2] {
+    [offsets.track, offsets.gimbal].map(|[late_s, sigma_s]| {
+        if late_s.is_finite() && late_s.abs() > OFFSET_SIGNIFICANCE * sigma_s {
+            (late_s.clamp(-1.0, 1.0) * 1e9).round() as i64
+        } else {
+            0
+        }
+    })
+}
+
 /// The tracker's and the gimbal's lateness against the flight controller's clock.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StreamOffsets {
@@ -80,7 +93,9 @@ pub struct StreamOffsets {
     pub track: OffsetEstimate,
     /// The gimbal encoders.
     pub gimbal: OffsetEstimate,
-    /// Whether the calibration reported was aligned with them (the significant ones).
+    /// Whether the calibration reported was aligned with a lateness other than as stamped:
+    /// these offsets' significant ones, or a tracker offset the misfit diagnosis applied
+    /// ([`crate::diagnose`]).
     pub applied: bool,
 }
 
@@ -129,6 +144,21 @@ impl Default for Normal {
 }
 
 impl Normal {
+    /// `h` with no negative eigenvalue: taking the rates' estimated noise out can leave
+    /// less than nothing where there is no signal (a stare: the corrected offsets' block
+    /// scatters about zero), and information below zero is none. `None` if not finite.
+    fn information(&self) -> Option<Matrix5> {
+        if !self.h.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let eigen = nalgebra::SymmetricEigen::new(self.h);
+        if eigen.eigenvalues.iter().all(|l| *l >= 0.0) {
+            return Some(self.h);
+        }
+        let floored = eigen.eigenvalues.map(|l| l.max(0.0));
+        Some(eigen.eigenvectors * Matrix5::from_diagonal(&floored) * eigen.eigenvectors.transpose())
+    }
+
     pub(crate) fn add(&mut self, obs: &Observation, rotation: &Rotation3<f64>) {
         let q = rotation * obs.l_body;
         let e0 = obs.p_pod - q;
@@ -188,7 +218,7 @@ impl Normal {
     /// The step and its covariance, the data's part scaled by the unit-weight variance
     /// `s2` (never below 1: the weights already say what the noise should be).
     fn solve(&self, s2: f64) -> Option<(Vector5, Matrix5)> {
-        let mut information = self.h / s2.max(1.0);
+        let mut information = self.information()? / s2.max(1.0);
         let prior = 1.0 / (OFFSET_PRIOR_SIGMA_S * OFFSET_PRIOR_SIGMA_S);
         information[(3, 3)] += prior;
         information[(4, 4)] += prior;
@@ -295,10 +325,11 @@ pub const ONLINE_REFERENCE_FRAMES: f64 = 200.0;
 const ONLINE_MAX_BLOCKS: usize = 20;
 /// Fewest time blocks of an online estimate.
 const ONLINE_MIN_BLOCKS: usize = 10;
-/// Fewest frames of an online estimate: 30 s at 60 Hz. Sooner, a jackknife of blocks a
-/// fraction of a second long sees no time-correlated error, and the swarm demo's uav-2
-/// (seed 1) had a gimbal offset applied 30 s in that put its yaw 7σ off.
-pub const ONLINE_MIN_FRAMES: u64 = 1800;
+/// Fewest frames of an online estimate: 10 s at 60 Hz. Sooner, a jackknife of blocks a
+/// fraction of a second long sees little time-correlated error; later, more of the frames
+/// are aligned far from the offsets (80 ms off for the first 30 s of the sweeping flight
+/// put its online tracker estimate 1.4 ms low at the end, against 0.1 ms from 10 s).
+pub const ONLINE_MIN_FRAMES: u64 = 600;
 
 /// The online offset fit of one estimate's frames, constant size: the normal equations in
 /// time blocks that merge pairwise as the mission grows, about a rotation fixed after the
@@ -367,7 +398,7 @@ impl OnlineOffsetFit {
 
     /// The offsets so far with σ (`None`: too few frames or blocks yet).
     pub fn estimate(&self) -> Option<StreamOffsets> {
-        if self.blocks.len() < ONLINE_MIN_BLOCKS || self.frames < (10 * ONLINE_MIN_BLOCKS) as u64 {
+        if self.blocks.len() < ONLINE_MIN_BLOCKS || self.frames < ONLINE_MIN_FRAMES {
             return None;
         }
         estimate_from_blocks(&self.blocks)
@@ -387,11 +418,19 @@ impl OnlineOffsetFit {
 
 /// Unit-weight variance of the residuals after the linear fit.
 fn all_unit_variance(n: &Normal) -> f64 {
-    // rss after the fit = rss₀ − gᵀ H⁻¹ g (the part the five parameters explain).
-    let explained =
-        n.h.try_inverse()
-            .map(|inv| (n.g.transpose() * inv * n.g)[(0, 0)])
-            .unwrap_or(0.0);
+    // rss after the fit = rss₀ − gᵀ H⁻¹ g (the part the five parameters explain), about
+    // the lateness each frame was aligned with (`g_step`: `g` itself carries `H·d`).
+    let prior = 1.0 / (OFFSET_PRIOR_SIGMA_S * OFFSET_PRIOR_SIGMA_S);
+    let explained = n
+        .information()
+        .map(|mut h| {
+            h[(3, 3)] += prior;
+            h[(4, 4)] += prior;
+            h
+        })
+        .and_then(|h| h.try_inverse())
+        .map(|inv| (n.g_step.transpose() * inv * n.g_step)[(0, 0)])
+        .unwrap_or(0.0);
     ((n.rss - explained).max(0.0) / (2.0 * n.n - 5.0).max(1.0)).max(f64::MIN_POSITIVE)
 }
 
@@ -482,6 +521,26 @@ mod tests {
         let got = fit.estimate().expect("enough frames");
         assert!((got.track.late_s - 0.08).abs() < 2e-3, "{got:?}");
         assert!((got.gimbal.late_s - 0.04).abs() < 2e-3, "{got:?}");
+    }
+
+    #[test]
+    fn a_user_applies_only_the_significant_offsets() {
+        let offsets =
+            |track: [f64; 2], gimbal: [f64; 2]| boresight_schemas::TimeOffsets { track, gimbal };
+        // 80 ms at 0.6 ms is applied; 10 ms at 5 ms (2σ) is not.
+        assert_eq!(
+            applied_lateness_ns(&offsets([0.08, 0.0006], [0.01, 0.005])),
+            [80_000_000, 0]
+        );
+        assert_eq!(
+            applied_lateness_ns(&offsets([-0.04, 0.001], [0.2, 0.01])),
+            [-40_000_000, 200_000_000]
+        );
+        // Not a number, or beyond a second: never more than a second, never NaN.
+        assert_eq!(
+            applied_lateness_ns(&offsets([f64::NAN, 0.001], [7.0, 0.1])),
+            [0, 1_000_000_000]
+        );
     }
 
     #[test]

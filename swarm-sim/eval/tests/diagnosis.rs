@@ -587,8 +587,8 @@ fn an_offset_a_steady_stare_cannot_show_has_a_large_sigma() {
 }
 
 /// The sweeping flight through the online calibrator, message by message in stamp order:
-/// its calibration and stream offsets at `at_s` after the start and at the end.
-fn online(out: &SimOutput, at_s: f64) -> (Option<Calibration>, Calibration) {
+/// its calibration at each of `at_s` after the start (if it has one by then) and at the end.
+fn online(out: &SimOutput, at_s: &[f64]) -> (Vec<Option<Calibration>>, Calibration) {
     let mut c = OnlineCalibrator::new(id("uav-1"), OnlineConfig::default(), Prior::default());
     let start_ns = out
         .messages
@@ -596,17 +596,24 @@ fn online(out: &SimOutput, at_s: f64) -> (Option<Calibration>, Calibration) {
         .map(Message::stamp_ns)
         .min()
         .unwrap_or(0);
-    let at_ns = start_ns + (at_s * 1e9) as u64;
-    let mut at = None;
+    let mut at: Vec<(u64, Option<Option<Calibration>>)> = at_s
+        .iter()
+        .map(|s| (start_ns + (s * 1e9) as u64, None))
+        .collect();
     for m in &out.messages {
-        if at.is_none() && m.stamp_ns() >= at_ns {
-            at = c.solve();
+        for (at_ns, got) in &mut at {
+            if got.is_none() && m.stamp_ns() >= *at_ns {
+                *got = Some(c.solve());
+            }
         }
         c.push(m);
         c.process();
     }
     c.flush();
-    (at, c.solve().expect("solves"))
+    (
+        at.into_iter().map(|(_, got)| got.flatten()).collect(),
+        c.solve().expect("solves"),
+    )
 }
 
 fn calibration_error_deg(out: &SimOutput, c: &Calibration) -> f64 {
@@ -622,7 +629,7 @@ fn calibration_error_deg(out: &SimOutput, c: &Calibration) -> f64 {
 #[test]
 fn online_the_offsets_are_estimated_within_the_first_minute_and_applied() {
     let clean = sweep(0.0, 0.0, false, 1);
-    let (_, c0) = online(&clean, 60.0);
+    let (_, c0) = online(&clean, &[]);
     let e0 = calibration_error_deg(&clean, &c0);
     let o0 = c0.time_offsets_s.expect("offsets");
     eprintln!("online clean: error {e0:.4}° offsets {o0:?}");
@@ -631,8 +638,12 @@ fn online_the_offsets_are_estimated_within_the_first_minute_and_applied() {
     }
 
     let late = sweep(0.08, 0.04, false, 1);
-    let (minute, end) = online(&late, 60.0);
-    let minute = minute.expect("a calibration after a minute");
+    let (at, end) = online(&late, &[8.0, 60.0]);
+    // Before 10 s of frames there is no estimate (a jackknife of blocks that short sees
+    // little time-correlated error).
+    let early = at[0].as_ref().expect("a calibration after 8 s");
+    assert_eq!(early.time_offsets_s, None);
+    let minute = at[1].clone().expect("a calibration after a minute");
     for (what, c) in [("after 60 s", &minute), ("at the end", &end)] {
         let o = c.time_offsets_s.expect("offsets");
         let e = calibration_error_deg(&late, c);
