@@ -399,6 +399,24 @@ fn lerp_geodetic(a: &Geodetic, b: &Geodetic, alpha: f64) -> Geodetic {
     }
 }
 
+/// The rotation vector of a small rotation, from its quaternion: `2·q_xyz` (sign of `w`
+/// positive), exact to the cube of the angle.
+fn small_angle_of_quaternion(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let v = q.as_ref().imag() * 2.0;
+    if q.w < 0.0 { -v } else { v }
+}
+
+/// The rotation vector of a small rotation, from its matrix: the skew part's vector
+/// (`sin θ` along the axis), exact to the cube of the angle.
+fn small_angle_of_matrix(r: &Rotation3<f64>) -> Vector3<f64> {
+    let m = r.matrix();
+    Vector3::new(
+        m[(2, 1)] - m[(1, 2)],
+        m[(0, 2)] - m[(2, 0)],
+        m[(1, 0)] - m[(0, 1)],
+    ) / 2.0
+}
+
 /// The velocity of a geo stream at `t` from the pair `w0`, `w1` that brackets it, `gap_s`
 /// apart: on a frame stamped exactly at a fix (`w0` = `w1`), the piece that ends there,
 /// which both the batch and the streaming pass have by then.
@@ -735,24 +753,26 @@ impl Aligner {
 
         let attitude_t = t.saturating_add_signed(self.attitude_late_ns);
         let attitude_gap_ns = seconds_to_ns(cfg.max_attitude_gap_s);
-        let attitude_at = |at: u64| {
-            self.attitude
-                .bracket(at, attitude_gap_ns, Stream::Attitude)
-                .map(|(q0, q1, a, _)| q0.slerp(q1, a))
-        };
-        let body_from_ned = attitude_at(attitude_t)?;
+        let attitude_bracket =
+            |at: u64| self.attitude.bracket(at, attitude_gap_ns, Stream::Attitude);
+        let body_from_ned = attitude_bracket(attitude_t).map(|(q0, q1, a, _)| q0.slerp(q1, a))?;
         let h = RATE_HALF_BASELINE_NS;
         let h_s = h as f64 * 1e-9;
         // R(t + h)·R(t)⁻¹ = exp([h·ω_after]×), R(t)·R(t − h)⁻¹ = exp([h·ω_before]×): the
         // rate on the left is their mean (R(t)'s own noise cancels from it to first
-        // order); their difference measures the rates' noise.
+        // order); their difference measures the rates' noise. The ends of the baseline
+        // only feed a rate: normalised linear interpolation and the rotation's small-angle
+        // vector (a part in 10⁵ at a few degrees), not slerp and its logarithm's trigonometry,
+        // a tenth of an offline pass's time.
         let (body_from_ned_rate_rad_s, body_from_ned_rate_split_rad_s) = match (
-            attitude_at(attitude_t.saturating_sub(h)),
-            attitude_at(attitude_t.saturating_add(h)),
+            attitude_bracket(attitude_t.saturating_sub(h)),
+            attitude_bracket(attitude_t.saturating_add(h)),
         ) {
-            (Ok(before), Ok(after)) => {
-                let b = (body_from_ned * before.inverse()).scaled_axis() / h_s;
-                let a = (after * body_from_ned.inverse()).scaled_axis() / h_s;
+            (Ok((b0, b1, ba, _)), Ok((a0, a1, aa, _))) => {
+                let before = b0.nlerp(b1, ba);
+                let after = a0.nlerp(a1, aa);
+                let b = small_angle_of_quaternion(&(body_from_ned * before.inverse())) / h_s;
+                let a = small_angle_of_quaternion(&(after * body_from_ned.inverse())) / h_s;
                 ((a + b) / 2.0, a - b)
             }
             _ => (Vector3::zeros(), Vector3::zeros()),
@@ -775,8 +795,8 @@ impl Aligner {
             gimbal_at(gimbal_t.saturating_add(h)),
         ) {
             (Ok(before), Ok(after)) => {
-                let b = (before.transpose() * cam_from_pod).scaled_axis() / h_s;
-                let a = (cam_from_pod.transpose() * after).scaled_axis() / h_s;
+                let b = small_angle_of_matrix(&(before.transpose() * cam_from_pod)) / h_s;
+                let a = small_angle_of_matrix(&(cam_from_pod.transpose() * after)) / h_s;
                 ((a + b) / 2.0, a - b)
             }
             _ => (Vector3::zeros(), Vector3::zeros()),
