@@ -9,20 +9,20 @@ use boresight_schemas::{Message, Track, VehicleId};
 
 use crate::align::{Aligner, RejectReason, SyncConfig};
 use crate::diagnose::{Diagnosis, Lateness};
-use crate::time_offset::{MAX_OFFSET_STEP_S, OffsetEstimate, OffsetFit, StreamOffsets};
-
-/// Most re-alignments of the time-offset estimate ([`Prepared::with_time_offsets`]).
-pub const MAX_OFFSET_ITERATIONS: usize = 6;
-/// The offsets have settled when a step moves neither by more than this, ns (a tenth of
-/// a millisecond: a tenth of the smallest offset the targets ask to resolve).
-pub const OFFSET_SETTLED_NS: i64 = 100_000;
 use crate::frames::Frames;
 use crate::geodesy::GeodesyModel;
 use crate::observation::{Observation, WeightConfig, build_observation};
 use crate::residual::{MaeAccumulator, ResidualMae, residual_angle_rad};
 use crate::statistical::{StatisticalAccumulator, StatisticalSolution};
 use crate::suspect::{SuspectTarget, find_suspects};
+use crate::time_offset::{MAX_OFFSET_STEP_S, OffsetEstimate, OffsetFit, StreamOffsets};
 use crate::wahba::{BiasSensitivity, Prior, Solution, SolveConfig, SolveError, WahbaAccumulator};
+
+/// Most re-alignments of the time-offset estimate ([`Prepared::with_time_offsets`]).
+pub const MAX_OFFSET_ITERATIONS: usize = 6;
+/// The offsets have settled when a step moves neither by more than this, ns (a tenth of
+/// a millisecond: a tenth of the smallest offset the targets ask to resolve).
+pub const OFFSET_SETTLED_NS: i64 = 100_000;
 
 /// Every setting of a calibration, with documented defaults (see `docs/CONFIG.md`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -434,8 +434,6 @@ impl<'a> Prepared<'a> {
         let Some(first) = report.time_offsets.filter(|_| config.apply_time_offsets) else {
             return (report, as_stamped);
         };
-        // Once applied, a stream's offset is kept (re-estimated each step) even if a step
-        // finds it less significant: the steps are relative to it.
         if !first.track.significant() && !first.gimbal.significant() {
             return (report, as_stamped);
         }
@@ -447,7 +445,9 @@ impl<'a> Prepared<'a> {
                 break;
             };
             // The next lateness: each significant stream moved by its step from the
-            // lateness in force (clamped to what the linearisation is trusted for).
+            // lateness in force (clamped to what the linearisation is trusted for); once
+            // applied, a stream's offset is kept and re-estimated even if a step finds it
+            // less significant.
             let step = |e: &OffsetEstimate, now_ns: i64| {
                 let step_s = e.late_s - now_ns as f64 * 1e-9;
                 if e.significant() || now_ns != 0 {

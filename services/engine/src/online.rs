@@ -20,10 +20,10 @@ use crate::residual::prediction_sigma_rad;
 use crate::statistical::StatisticalAccumulator;
 use crate::suspect::{SuspectWatch, inconsistent};
 use crate::time_offset::{OnlineOffsetFit, StreamOffsets};
+use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 
 /// Largest offset the online calibrator applies, s (the frames' wait covers it).
 pub const MAX_ONLINE_OFFSET_S: f64 = 0.5;
-use crate::wahba::{BiasSensitivity, Prior, Solution, WahbaAccumulator};
 
 /// Online settings, with documented defaults.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
