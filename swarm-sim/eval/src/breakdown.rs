@@ -38,7 +38,7 @@ pub const PERIOD_S: f64 = 10.0;
 /// Flight duration, s.
 pub const DURATION_S: f64 = 90.0;
 /// The decoy shares measured by default.
-pub const SHARES: [f64; 8] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
+pub const SHARES: [f64; 11] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.75, 0.8, 0.9];
 
 /// The scenario for one run: decoy `share` of each period, direction from `seed`.
 pub fn scenario(share: f64, seed: u64) -> Result<Scenario, ExperimentError> {

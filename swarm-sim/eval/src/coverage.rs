@@ -26,11 +26,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
 use crate::ExperimentError;
-use crate::common::{rounded, site_origin, surveyed_marker};
+use crate::common::{rounded, site_origin, surveyed_marker, validated};
 use crate::plot::{Series, Style, chart};
 use swarm_sim::scenario::{
-    AttitudeSpec, CameraSpec, GimbalSpec, GnssSpec, PodSpec, Scenario, ScheduleEntry, TrackerSpec,
-    TrajectorySpec, TurnDirection, VehicleKind, VehicleSpec,
+    AttitudeSpec, CameraSpec, GimbalSpec, GnssMode, GnssSpec, PodSpec, Scenario, ScheduleEntry,
+    TrackerSpec, TrajectorySpec, TurnDirection, VehicleKind, VehicleSpec,
 };
 use swarm_sim::simulate;
 
@@ -149,6 +149,9 @@ pub struct Coverage {
     pub median_time_to_converge_s: f64,
     /// RMS of the true yaw, pitch error at the last solve of flights converged there, rad.
     pub rms_final_error_rad: [f64; 2],
+    /// RMS of error / σ over the converged solves, yaw and pitch: 1 for an honest σ,
+    /// below it for a timid one.
+    pub rms_z: [f64; 2],
 }
 
 impl Coverage {
@@ -173,6 +176,7 @@ pub fn coverage<'a>(
     let mut c = Coverage::default();
     let mut times = Vec::new();
     let mut final_sq = [0.0; 2];
+    let mut z_sq = [0.0; 2];
     for f in flights {
         c.flights += 1;
         let solves = pick(f);
@@ -182,6 +186,9 @@ pub fn coverage<'a>(
             first.get_or_insert(s.t_s);
             c.converged += 1;
             let z = s.z();
+            for (sq, z) in z_sq.iter_mut().zip(z) {
+                *sq += z * z;
+            }
             for (k, limit) in [2.0, 3.0].into_iter().enumerate() {
                 c.yaw_within[k] += usize::from(z[0] <= limit);
                 c.pitch_within[k] += usize::from(z[1] <= limit);
@@ -205,6 +212,8 @@ pub fn coverage<'a>(
     c.median_time_to_converge_s = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
     let n = c.converged_at_end.max(1) as f64;
     c.rms_final_error_rad = final_sq.map(|s| (s / n).sqrt());
+    let n = c.converged.max(1) as f64;
+    c.rms_z = z_sq.map(|s| (s / n).sqrt());
     c
 }
 
@@ -793,15 +802,46 @@ pub fn judge_messages(
     Ok((online_points, offline_points))
 }
 
+/// The positioning a campaign's vehicles have.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Positioning {
+    /// The campaign's draws as they are: GNSS σ 0.1–1.5 m, markers surveyed to 0.02–0.5 m.
+    #[default]
+    Standard,
+    /// RTK-grade: every draw's correlated GNSS error scaled by 1/50 (0.2–3 cm per axis),
+    /// its white part and a marker's survey error by 1/20 (2.5–15 mm, 1–25 mm), the
+    /// vertical twice the horizontal (what an RTK fix gives and reports).
+    Rtk,
+}
+
+impl Positioning {
+    /// `scenario` with its vehicles' GNSS at this grade.
+    pub fn apply(self, mut scenario: Scenario) -> Scenario {
+        if self == Self::Rtk {
+            for gnss in scenario.vehicles.iter_mut().filter_map(|v| v.gnss.as_mut()) {
+                let moving = gnss.mode == GnssMode::Moving;
+                gnss.sigma_m = rounded(gnss.sigma_m / if moving { 50.0 } else { 20.0 }, 5);
+                gnss.white_sigma_m = rounded(gnss.white_sigma_m / 20.0, 5);
+                if moving {
+                    gnss.vertical_scale = 2.0;
+                }
+            }
+        }
+        scenario
+    }
+}
+
 /// Simulates and judges flight `index` of campaign `seed`.
 pub fn run_flight(
     seed: u64,
     index: u64,
+    positioning: Positioning,
     online_config: &OnlineConfig,
     offline_config: &CalibrationConfig,
     offline_step_s: f64,
 ) -> Result<FlightResult, ExperimentError> {
     let (kind, scenario) = flight_scenario(seed, index)?;
+    let scenario = validated(positioning.apply(scenario))?;
     let out = simulate(&scenario, seed.wrapping_add(index))
         .map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let truth = truth_yaw_pitch(&out, VEHICLE)?;
@@ -830,6 +870,7 @@ pub fn campaign(
     flights: u64,
     threads: usize,
     offline_step_s: f64,
+    positioning: Positioning,
     online_config: &OnlineConfig,
 ) -> Result<Vec<FlightResult>, ExperimentError> {
     let online_config = *online_config;
@@ -842,7 +883,7 @@ pub fn campaign(
                 scope.spawn(move || {
                     (t..flights)
                         .step_by(threads as usize)
-                        .map(|i| run_flight(seed, i, on, off, offline_step_s))
+                        .map(|i| run_flight(seed, i, positioning, on, off, offline_step_s))
                         .collect::<Vec<_>>()
                 })
             })
@@ -872,14 +913,14 @@ pub fn report(results: &[FlightResult], out: Option<&Path>) -> Result<String, Ex
     );
     let _ = writeln!(
         s,
-        "| path | flights | converging | converged at end | median s to converge | converged solves | yaw ≤2σ / ≤3σ | pitch ≤2σ / ≤3σ | both ≤2σ / ≤3σ | flights with a >3σ solve | RMS final error yaw/pitch |"
+        "| path | flights | converging | converged at end | median s to converge | converged solves | yaw ≤2σ / ≤3σ | pitch ≤2σ / ≤3σ | both ≤2σ / ≤3σ | flights with a >3σ solve | RMS final error yaw/pitch | RMS error/σ yaw/pitch |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let row = |s: &mut String, name: &str, c: &Coverage| {
         let n = c.converged.max(1) as f64;
         let _ = writeln!(
             s,
-            "| {name} | {} | {} ({:.0} %) | {} | {:.0} | {} | {:.1} % / {:.2} % | {:.1} % / {:.2} % | {:.1} % / {:.2} % | {} | {:.4}° / {:.4}° |",
+            "| {name} | {} | {} ({:.0} %) | {} | {:.0} | {} | {:.1} % / {:.2} % | {:.1} % / {:.2} % | {:.1} % / {:.2} % | {} | {:.4}° / {:.4}° | {:.2} / {:.2} |",
             c.flights,
             c.flights_converging,
             100.0 * c.flights_converging as f64 / c.flights.max(1) as f64,
@@ -895,6 +936,8 @@ pub fn report(results: &[FlightResult], out: Option<&Path>) -> Result<String, Ex
             c.flights_with_miss_3sigma,
             c.rms_final_error_rad[0].to_degrees(),
             c.rms_final_error_rad[1].to_degrees(),
+            c.rms_z[0],
+            c.rms_z[1],
         );
     };
     row(&mut s, "online", &coverage(results, |f| &f.online));
@@ -902,9 +945,9 @@ pub fn report(results: &[FlightResult], out: Option<&Path>) -> Result<String, Ex
     let _ = writeln!(s, "\nBy geometry (online):\n");
     let _ = writeln!(
         s,
-        "| geometry | flights | converging | converged at end | median s to converge | converged solves | yaw ≤2σ / ≤3σ | pitch ≤2σ / ≤3σ | both ≤2σ / ≤3σ | flights with a >3σ solve | RMS final error yaw/pitch |"
+        "| geometry | flights | converging | converged at end | median s to converge | converged solves | yaw ≤2σ / ≤3σ | pitch ≤2σ / ≤3σ | both ≤2σ / ≤3σ | flights with a >3σ solve | RMS final error yaw/pitch | RMS error/σ yaw/pitch |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for kind in FlightKind::ALL {
         let c = coverage(results.iter().filter(|f| f.kind == kind), |f| &f.online);
         row(&mut s, kind.name(), &c);

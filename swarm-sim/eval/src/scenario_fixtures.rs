@@ -18,6 +18,9 @@ const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scen
 const CAMPAIGNS: [(u64, u64); 3] = [(1, 28), (2, 21), (3, 21)];
 /// Breakdown seeds: as the breakdown test and the experiment's first runs fly them.
 const BREAKDOWN_SEEDS: std::ops::RangeInclusive<u64> = 1..=3;
+/// The decoy shares the fixtures were dumped for (the curve's shares when the builders
+/// became typed).
+const BREAKDOWN_SHARES: [f64; 8] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
 /// The decoy windows of tests/breakdown.rs's start-dominating decoy, and its seeds.
 const START_DECOY_S: [[f64; 2]; 3] = [[0.0, 8.0], [10.0, 18.0], [20.0, 26.0]];
 const START_DECOY_SEEDS: [u64; 2] = [1, 3];
@@ -34,7 +37,7 @@ fn built() -> Vec<(String, Scenario)> {
             ));
         }
     }
-    for share in breakdown::SHARES {
+    for share in BREAKDOWN_SHARES {
         for seed in BREAKDOWN_SEEDS {
             let s = breakdown::scenario(share, seed).expect("builds");
             out.push((format!("breakdown-scenario-share{share:.1}-seed{seed}"), s));

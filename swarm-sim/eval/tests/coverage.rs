@@ -11,7 +11,9 @@
 
 use boresight_engine::calibrate::GnssErrorPersistence;
 use boresight_engine::online::OnlineConfig;
-use boresight_eval::coverage::{Coverage, FlightResult, campaign, coverage, demo_campaign};
+use boresight_eval::coverage::{
+    Coverage, FlightResult, Positioning, campaign, coverage, demo_campaign,
+};
 
 /// Flights in the CI campaign: four of each of the seven geometries (debug build: ~1 min
 /// on 2 cores).
@@ -37,7 +39,15 @@ fn check(name: &str, c: &Coverage, least_solves: usize) {
 }
 
 fn run(config: &OnlineConfig, flights: u64, offline_step_s: f64) -> Vec<FlightResult> {
-    campaign(SEED, flights, 2, offline_step_s, config).expect("the campaign runs")
+    campaign(
+        SEED,
+        flights,
+        2,
+        offline_step_s,
+        Positioning::Standard,
+        config,
+    )
+    .expect("the campaign runs")
 }
 
 #[test]

@@ -30,6 +30,9 @@ pub struct Args {
     /// Ablation: GNSS consider term assuming a constant bias only.
     #[arg(long = "constant-gnss-bias")]
     constant_gnss_bias: bool,
+    /// RTK-grade positioning for every vehicle (GNSS errors scaled to centimetres).
+    #[arg(long)]
+    rtk: bool,
     /// Also judge the demo's live table (every UAV, solved once a second) for seeds 1..=N.
     #[arg(long = "demo-seeds", default_value_t = 0)]
     demo_seeds: u64,
@@ -51,6 +54,11 @@ pub fn execute(args: Args) -> anyhow::Result<()> {
         args.flights,
         args.threads,
         args.offline_step_s,
+        if args.rtk {
+            coverage::Positioning::Rtk
+        } else {
+            coverage::Positioning::Standard
+        },
         &config,
     )?;
     let mut report = coverage::report(&results, args.out.as_deref())?;
