@@ -32,7 +32,6 @@
 //! short timeout so that shutdown, queries and the periodic work are never held up.
 
 pub mod gcs;
-mod locate;
 pub mod pointer;
 mod query;
 mod service;
@@ -46,7 +45,7 @@ use std::error::Error as StdError;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use boresight_schemas::Calibration;
-use nalgebra::{Rotation3, UnitQuaternion};
+use nalgebra::Rotation3;
 
 /// What the bridge counted, logged every `stats_period`.
 #[derive(Default)]
@@ -98,6 +97,5 @@ fn chain(e: &dyn StdError) -> String {
 }
 
 fn rotation_of(c: &Calibration) -> Rotation3<f64> {
-    let [w, x, y, z] = c.pod_from_body_wxyz;
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)).to_rotation_matrix()
+    boresight_engine::locate::pod_from_body(c)
 }

@@ -1,12 +1,13 @@
 //! The bridge's loop: routes each bridged message (iceoryx2, zenoh), keeps the
 //! calibrations, serves point queries, runs the holds.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use boresight_engine::align::{Aligner, SyncConfig};
+use boresight_engine::locate::Locator;
 use boresight_engine::predict::PosePredictor;
 use boresight_mavlink::link::{self, LinkOpenError, LinkUrl};
 use boresight_mavlink::{Bridge, BridgeConfig, ConfigError};
@@ -19,7 +20,6 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 
 use crate::gcs::{GcsServer, ParamAnswer};
-use crate::locate::Locator;
 use crate::pointer::{
     GimbalAim, PointConfig, PointRefusal, Pointer, RequestRate, applicable, point_target,
 };
@@ -406,7 +406,7 @@ impl Service {
             Err(e) => tracing::warn!("iceoryx2 publish: {e}"),
         }
         if let Some(locator) = self.locator.as_mut()
-            && locator.aligner.vehicle() == vehicle
+            && locator.vehicle() == vehicle
             && !locator.push(message)
         {
             self.counters.geolocation_failed += 1;
@@ -426,7 +426,7 @@ impl Service {
         };
         let calibration = applicable(
             &self.pointer.calibrations,
-            locator.aligner.vehicle(),
+            locator.vehicle(),
             self.pointer.config.require_converged,
         )
         .ok();
@@ -691,12 +691,12 @@ pub fn run(
         .as_ref()
         .and_then(|t| Some((t.target.clone(), t.target_alt_m?)))
         .and_then(|(target, target_alt_m)| {
-            aims.first().map(|aim| Locator {
-                aligner: Aligner::new(aim.calibration_vehicle.clone(), settings.sync),
-                pending: VecDeque::new(),
-                last_prune: Instant::now(),
-                target,
-                target_alt_m,
+            aims.first().map(|aim| {
+                Locator::new(
+                    Aligner::new(aim.calibration_vehicle.clone(), settings.sync),
+                    target,
+                    target_alt_m,
+                )
             })
         });
     let mut service = Service {

@@ -17,7 +17,8 @@
 //! * [`clock_step`]: a step of a vehicle's own clock, seen against its GNSS.
 //! * [`calibrate`]: the offline pipeline ([`diagnose`]: why, when the model does not
 //!   fit); [`online`]: the same, one message at a time;
-//!   [`compensate`]: using a calibration; [`predict`]: the pose when a command acts.
+//!   [`compensate`]: using a calibration; [`locate`]: tracked targets located with it,
+//!   frame by frame; [`predict`]: the pose when a command acts.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod align;
@@ -28,6 +29,7 @@ pub mod compensate;
 pub mod diagnose;
 pub(crate) mod frames;
 pub mod geodesy;
+pub mod locate;
 pub mod observation;
 pub mod online;
 pub mod predict;

@@ -2,5 +2,6 @@
 
 pub mod breakdown;
 pub mod coverage;
+pub mod geolocation;
 pub mod paper;
 pub mod protocols;

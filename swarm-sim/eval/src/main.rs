@@ -1,6 +1,6 @@
 //! `boresight-eval`: the experiments that judge the engine on simulated flights: the
 //! paper's Section 5, the σ coverage campaign, the wrong-lock breakdown and the take-off
-//! protocols (docs/EXPERIMENTS.md).
+//! protocols, geolocation at 1 km (docs/EXPERIMENTS.md).
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +30,9 @@ enum Command {
     /// Rotary take-off, fixed-wing take-off roll and swarm protocols: time to σ <= 0.05°
     /// online, with standard and with RTK positioning.
     Protocols(cli::protocols::Args),
+    /// A target located at 1 km from the compensated line of sight (the bridge's fixes),
+    /// with the online calibration, the true mount and none, against the truth.
+    Geolocation(cli::geolocation::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -48,5 +51,6 @@ fn main() -> anyhow::Result<()> {
         Command::Coverage(args) => cli::coverage::execute(args),
         Command::Breakdown(args) => cli::breakdown::execute(args),
         Command::Protocols(args) => cli::protocols::execute(args),
+        Command::Geolocation(args) => cli::geolocation::execute(args),
     }
 }
