@@ -7,13 +7,19 @@
 //! per axis. The issue asks for ≥ 90 % and ≥ 99 %. Consecutive solves of one flight are
 //! strongly correlated (they share most of their data), so the campaign's effective sample
 //! is closer to its number of converging flights than to its number of solves; the bars
-//! are the issue's, not tightened to the Gaussian's.
+//! are the issue's, not tightened to the Gaussian's. Not timid either: the RMS of error/σ
+//! is 1 for an honest σ; the issue asks ≥ 0.6 per axis (σ at most ~1.7× the real spread).
 
 use boresight_engine::calibrate::GnssErrorPersistence;
 use boresight_engine::online::OnlineConfig;
 use boresight_eval::coverage::{
-    Coverage, FlightResult, Positioning, campaign, coverage, demo_campaign,
+    Coverage, FlightResult, Positioning, VEHICLE, campaign, coverage, demo_campaign,
+    flight_scenario, judge_messages, truth_yaw_pitch,
 };
+use boresight_schemas::Message;
+
+/// The least RMS of error/σ per axis (the issue's).
+const LEAST_RMS_Z: f64 = 0.6;
 
 /// Flights in the CI campaign: four of each of the seven geometries (debug build: ~1 min
 /// on 2 cores).
@@ -36,18 +42,25 @@ fn check(name: &str, c: &Coverage, least_solves: usize) {
         "{name}: only {:.2} % within 2σ on the worse axis ({c:?})",
         100.0 * c.share_within(0)
     );
+    for (axis, rms) in ["yaw", "pitch"].into_iter().zip(c.rms_z) {
+        assert!(
+            rms >= LEAST_RMS_Z,
+            "{name}: RMS error/σ of {axis} {rms:.2}: σ is timid ({c:?})"
+        );
+    }
 }
 
 fn run(config: &OnlineConfig, flights: u64, offline_step_s: f64) -> Vec<FlightResult> {
-    campaign(
-        SEED,
-        flights,
-        2,
-        offline_step_s,
-        Positioning::Standard,
-        config,
-    )
-    .expect("the campaign runs")
+    run_with(Positioning::Standard, config, flights, offline_step_s)
+}
+
+fn run_with(
+    positioning: Positioning,
+    config: &OnlineConfig,
+    flights: u64,
+    offline_step_s: f64,
+) -> Vec<FlightResult> {
+    campaign(SEED, flights, 2, offline_step_s, positioning, config).expect("the campaign runs")
 }
 
 #[test]
@@ -56,6 +69,57 @@ fn sigma_is_honest_at_every_converged_solve_online_and_offline() {
     // Online solves once a second, offline every 15 s of tracking.
     check("online", &coverage(&results, |f| &f.online), 300);
     check("offline", &coverage(&results, |f| &f.offline), 30);
+}
+
+/// The same flights with RTK-grade positioning: σ is then mostly the attitude's, pixel's
+/// and encoders' white noise and the jackknife's, centimetre GNSS adding little.
+#[test]
+fn sigma_is_honest_with_rtk_positioning() {
+    let results = run_with(Positioning::Rtk, &OnlineConfig::default(), FLIGHTS, 15.0);
+    check("online, RTK", &coverage(&results, |f| &f.online), 1000);
+    check("offline, RTK", &coverage(&results, |f| &f.offline), 100);
+}
+
+/// The RMS bar can fail: receivers that report their accuracy three times too large (a
+/// conservative `h_acc`/`v_acc`) make the GNSS consider term, and σ, timid.
+#[test]
+fn the_campaign_catches_a_timid_sigma() {
+    let mut results = Vec::new();
+    for index in 0..14 {
+        let (_, scenario) = flight_scenario(SEED, index).expect("builds");
+        let out = swarm_sim::simulate(&scenario, SEED + index).expect("simulates");
+        let messages: Vec<Message> = out
+            .messages
+            .iter()
+            .cloned()
+            .map(|mut m| {
+                if let Message::Geo(g) = &mut m {
+                    g.h_acc_m = g.h_acc_m.map(|a| 3.0 * a);
+                    g.v_acc_m = g.v_acc_m.map(|a| 3.0 * a);
+                }
+                m
+            })
+            .collect();
+        let truth = truth_yaw_pitch(&out, VEHICLE).expect("truth");
+        let config = OnlineConfig::default();
+        let (online, _) =
+            judge_messages(&messages, VEHICLE, truth, &config, &config.calibration, 0.0)
+                .expect("judges");
+        results.push(FlightResult {
+            index,
+            kind: flight_scenario(SEED, index).expect("builds").0,
+            online,
+            offline: Vec::new(),
+            wrong_lock_share: 0.0,
+        });
+    }
+    let online = coverage(&results, |f| &f.online);
+    eprintln!("accuracy reported 3x: {online:?}");
+    assert!(online.converged > 0, "{online:?}");
+    assert!(
+        online.rms_z.iter().any(|z| *z < LEAST_RMS_Z),
+        "a timid σ passes: {online:?}"
+    );
 }
 
 /// The campaign can fail: with a naive σ (5 s jackknife
