@@ -1099,7 +1099,7 @@ pub fn demo_report(results: &[(u64, String, FlightResult)]) -> String {
     let n = c.converged.max(1) as f64;
     let _ = writeln!(
         s,
-        "\n## The demo's live table ({} UAV-seeds)\n\nConverged rows: {}; yaw/pitch within 2σ {:.1} % / {:.1} %, within 3σ {:.2} % / {:.2} %; UAV-seeds with a converged row beyond 3σ: {}; converged at the end: {}/{}; median seconds to the first converged row: {:.0}.\n",
+        "\n## The demo's live table ({} UAV-seeds)\n\nConverged rows: {}; yaw/pitch within 2σ {:.1} % / {:.1} %, within 3σ {:.2} % / {:.2} %; UAV-seeds with a converged row beyond 3σ: {}; converged at the end: {}/{}; median seconds to the first converged row: {:.0}; RMS error/σ yaw / pitch {:.2} / {:.2}.\n",
         c.flights,
         c.converged,
         100.0 * c.yaw_within[0] as f64 / n,
@@ -1110,6 +1110,8 @@ pub fn demo_report(results: &[(u64, String, FlightResult)]) -> String {
         c.converged_at_end,
         c.flights,
         c.median_time_to_converge_s,
+        c.rms_z[0],
+        c.rms_z[1],
     );
     for (seed, vehicle, f) in results {
         let worst = f
