@@ -321,6 +321,18 @@ fn estimate_from_blocks(blocks: &[Normal]) -> Option<StreamOffsets> {
 /// Frames an online estimate takes before its linearisation rotation is fixed (the best
 /// fit of those frames): about 3 s at 60 Hz.
 pub const ONLINE_REFERENCE_FRAMES: f64 = 200.0;
+/// …and the spread of their lines of sight it needs (the smallest eigenvalue of `F/Σw`,
+/// the square of the spread; 2°, the engine's default observability threshold): before
+/// that, the best fit turns freely about the least-determined axis.
+const ONLINE_REFERENCE_SPREAD_RAD: f64 = 2.0 * std::f64::consts::PI / 180.0;
+/// The best fit is compared with the reference every this many frames (about a second)…
+const ONLINE_REFERENCE_CHECK_FRAMES: u32 = 64;
+/// …and when it has moved further than this, the fit starts again about it, radians
+/// (0.2°). The residual is linear in the rotation only near the reference: a reference 3°
+/// off leaves 1.4e-3 rad of second-order residual, which the fit puts into the offsets as
+/// tens of milliseconds (a straight approach with RTK applied a gimbal 24 ± 4 ms late,
+/// offline 5 ± 3.5 ms, truth 0); 0.2° leaves 6e-6 rad.
+const ONLINE_REFERENCE_TOLERANCE_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;
 /// Most time blocks of the online fit; beyond, neighbours merge pairwise.
 const ONLINE_MAX_BLOCKS: usize = 20;
 /// Fewest time blocks of an online estimate.
@@ -332,9 +344,9 @@ const ONLINE_MIN_BLOCKS: usize = 10;
 pub const ONLINE_MIN_FRAMES: u64 = 600;
 
 /// The online offset fit of one estimate's frames, constant size: the normal equations in
-/// time blocks that merge pairwise as the mission grows, about a rotation fixed after the
-/// first [`ONLINE_REFERENCE_FRAMES`] (any later change of the estimate is within the
-/// linearisation's small rotation), and the sums that move the Wahba `B` to other offsets
+/// time blocks that merge pairwise as the mission grows, about the best fit of the
+/// estimate once it has [`ONLINE_REFERENCE_FRAMES`] spread over 2° (taken again, the blocks
+/// emptied, if the best fit moves 0.2° away from it), and the sums that move the Wahba `B` to other offsets
 /// than the frames were aligned with ([`OnlineOffsetFit::b_shift`]): the frames taken in
 /// before the offsets were known count as if aligned with them.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -349,6 +361,9 @@ pub struct OnlineOffsetFit {
     b_rate_body: [f64; 9],
     b_rate_pod_aligned: [f64; 9],
     b_rate_body_aligned: [f64; 9],
+    /// Frames since the best fit was last compared with the reference.
+    #[serde(default)]
+    since_check: u32,
 }
 
 fn add9(sum: &mut [f64; 9], m: &Matrix3<f64>) {
@@ -373,9 +388,12 @@ impl OnlineOffsetFit {
         add9(&mut self.b_rate_body, &body);
         add9(&mut self.b_rate_pod_aligned, &(pod * (d_gimbal - d_track)));
         add9(&mut self.b_rate_body_aligned, &(body * d_track));
-        if self.reference_wxyz.is_none() && acc.n_eff() >= ONLINE_REFERENCE_FRAMES {
-            let q = UnitQuaternion::from_rotation_matrix(&acc.best_fit());
-            self.reference_wxyz = Some([q.w, q.i, q.j, q.k]);
+        self.since_check = self.since_check.saturating_add(1);
+        if (self.reference_wxyz.is_none() || self.since_check >= ONLINE_REFERENCE_CHECK_FRAMES)
+            && acc.n_eff() >= ONLINE_REFERENCE_FRAMES
+        {
+            self.since_check = 0;
+            self.check_reference(acc);
         }
         let Some([qw, qx, qy, qz]) = self.reference_wxyz else {
             return;
@@ -394,6 +412,35 @@ impl OnlineOffsetFit {
             block.add(obs, &rotation);
         }
         self.frames += 1;
+    }
+
+    /// Takes the estimate's best fit as the reference once the lines of sight spread over
+    /// [`ONLINE_REFERENCE_SPREAD_RAD`], and again, with the blocks emptied, once it has
+    /// moved [`ONLINE_REFERENCE_TOLERANCE_RAD`] from the reference.
+    fn check_reference(&mut self, acc: &WahbaAccumulator) {
+        let sum_w = acc.sum_w();
+        if sum_w <= 0.0 {
+            return;
+        }
+        let spread2 = (acc.information() / sum_w).symmetric_eigenvalues().min();
+        // NaN (a degenerate information matrix) is not spread either.
+        if spread2.is_nan() || spread2 < ONLINE_REFERENCE_SPREAD_RAD.powi(2) {
+            return;
+        }
+        let fit = UnitQuaternion::from_rotation_matrix(&acc.best_fit());
+        let moved = self.reference_wxyz.is_none_or(|[w, x, y, z]| {
+            let reference = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+            reference.angle_to(&fit) > ONLINE_REFERENCE_TOLERANCE_RAD
+        });
+        if moved {
+            if self.reference_wxyz.is_some() {
+                self.blocks.clear();
+                self.block_start_ns = 0;
+                self.block_span_ns = 0;
+                self.frames = 0;
+            }
+            self.reference_wxyz = Some([fit.w, fit.i, fit.j, fit.k]);
+        }
     }
 
     /// The offsets so far with σ (`None`: too few frames or blocks yet).

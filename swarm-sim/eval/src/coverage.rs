@@ -20,6 +20,7 @@ use std::path::Path;
 use boresight_engine::calibrate::{CalibrationConfig, calibrate_messages};
 use boresight_engine::online::{OnlineCalibrator, OnlineConfig};
 use boresight_engine::rotation::wrap_pi;
+use boresight_engine::time_offset::applied_lateness_ns;
 use boresight_engine::wahba::Prior;
 use boresight_schemas::{Message, VehicleId};
 use rand::{Rng, SeedableRng};
@@ -123,6 +124,9 @@ pub struct FlightResult {
     pub offline: Vec<SolvePoint>,
     /// Decoy share of the track messages (0 here; see the breakdown experiment).
     pub wrong_lock_share: f64,
+    /// Whether the last online and the last offline calibration apply a stream time
+    /// offset (beyond 5σ; none of these flights has one).
+    pub offsets_applied: [bool; 2],
 }
 
 /// The counts that make a coverage figure.
@@ -723,6 +727,37 @@ pub fn judge_messages(
     offline_config: &CalibrationConfig,
     offline_step_s: f64,
 ) -> Result<(Vec<SolvePoint>, Vec<SolvePoint>), ExperimentError> {
+    judge_flight(
+        messages,
+        vehicle,
+        truth,
+        online_config,
+        offline_config,
+        offline_step_s,
+    )
+    .map(|j| (j.online, j.offline))
+}
+
+/// What [`judge_flight`] finds.
+#[derive(Clone, Debug)]
+pub struct Judged {
+    /// Online solves.
+    pub online: Vec<SolvePoint>,
+    /// Offline solves.
+    pub offline: Vec<SolvePoint>,
+    /// Whether the last online and the last offline calibration apply a stream offset.
+    pub offsets_applied: [bool; 2],
+}
+
+/// [`judge_messages`], and whether the last calibrations apply a stream time offset.
+pub fn judge_flight(
+    messages: &[Message],
+    vehicle: &str,
+    truth: [f64; 2],
+    online_config: &OnlineConfig,
+    offline_config: &CalibrationConfig,
+    offline_step_s: f64,
+) -> Result<Judged, ExperimentError> {
     let id = VehicleId::new(vehicle).map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let first_ns = messages
         .iter()
@@ -754,7 +789,12 @@ pub fn judge_messages(
         }
     }
     online.flush();
+    let mut offsets_applied = [false; 2];
     if let Some(c) = online.solve() {
+        offsets_applied[0] = c
+            .time_offsets_s
+            .as_ref()
+            .is_some_and(|o| applied_lateness_ns(o) != [0, 0]);
         let last_ns = messages.last().map_or(first_ns, Message::stamp_ns);
         online_points.push(point(
             since(last_ns),
@@ -784,6 +824,7 @@ pub fn judge_messages(
                 _ => true,
             });
             if let Ok(r) = calibrate_messages(selected, &id, offline_config, &Prior::default()) {
+                offsets_applied[1] = r.time_offsets.is_some_and(|o| o.applied);
                 let s = &r.optimal;
                 offline_points.push(point(
                     t,
@@ -799,7 +840,11 @@ pub fn judge_messages(
             t = (t + offline_step_s).min(span_s);
         }
     }
-    Ok((online_points, offline_points))
+    Ok(Judged {
+        online: online_points,
+        offline: offline_points,
+        offsets_applied,
+    })
 }
 
 /// The positioning a campaign's vehicles have.
@@ -845,7 +890,7 @@ pub fn run_flight(
     let out = simulate(&scenario, seed.wrapping_add(index))
         .map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let truth = truth_yaw_pitch(&out, VEHICLE)?;
-    let (online, offline) = judge_messages(
+    let judged = judge_flight(
         &out.messages,
         VEHICLE,
         truth,
@@ -856,9 +901,10 @@ pub fn run_flight(
     Ok(FlightResult {
         index,
         kind,
-        online,
-        offline,
+        online: judged.online,
+        offline: judged.offline,
         wrong_lock_share: 0.0,
+        offsets_applied: judged.offsets_applied,
     })
 }
 
@@ -942,6 +988,15 @@ pub fn report(results: &[FlightResult], out: Option<&Path>) -> Result<String, Ex
     };
     row(&mut s, "online", &coverage(results, |f| &f.online));
     row(&mut s, "offline", &coverage(results, |f| &f.offline));
+    let applied = |k: usize| results.iter().filter(|f| f.offsets_applied[k]).count();
+    let _ = writeln!(
+        s,
+        "\nFlights whose last calibration applies a stream time offset (none has one): online {} of {}, offline {} of {}.",
+        applied(0),
+        results.len(),
+        applied(1),
+        results.len()
+    );
     let _ = writeln!(s, "\nBy geometry (online):\n");
     let _ = writeln!(
         s,
@@ -1068,7 +1123,7 @@ pub fn demo_campaign(
         let out = simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
         for vehicle in out.truth.vehicles.keys() {
             let truth = truth_yaw_pitch(&out, vehicle)?;
-            let (online, offline) = judge_messages(
+            let judged = judge_flight(
                 &out.messages,
                 vehicle,
                 truth,
@@ -1082,9 +1137,10 @@ pub fn demo_campaign(
                 FlightResult {
                     index: seed,
                     kind: FlightKind::TargetSwitch,
-                    online,
-                    offline,
+                    online: judged.online,
+                    offline: judged.offline,
                     wrong_lock_share: 0.0,
+                    offsets_applied: judged.offsets_applied,
                 },
             ));
         }
@@ -1099,7 +1155,7 @@ pub fn demo_report(results: &[(u64, String, FlightResult)]) -> String {
     let n = c.converged.max(1) as f64;
     let _ = writeln!(
         s,
-        "\n## The demo's live table ({} UAV-seeds)\n\nConverged rows: {}; yaw/pitch within 2σ {:.1} % / {:.1} %, within 3σ {:.2} % / {:.2} %; UAV-seeds with a converged row beyond 3σ: {}; converged at the end: {}/{}; median seconds to the first converged row: {:.0}; RMS error/σ yaw / pitch {:.2} / {:.2}.\n",
+        "\n## The demo's live table ({} UAV-seeds)\n\nConverged rows: {}; yaw/pitch within 2σ {:.1} % / {:.1} %, within 3σ {:.2} % / {:.2} %; UAV-seeds with a converged row beyond 3σ: {}; converged at the end: {}/{}; median seconds to the first converged row: {:.0}; RMS error/σ yaw / pitch {:.2} / {:.2}; UAV-seeds whose last calibration applies a stream offset: online {}, offline {}.\n",
         c.flights,
         c.converged,
         100.0 * c.yaw_within[0] as f64 / n,
@@ -1112,6 +1168,14 @@ pub fn demo_report(results: &[(u64, String, FlightResult)]) -> String {
         c.median_time_to_converge_s,
         c.rms_z[0],
         c.rms_z[1],
+        results
+            .iter()
+            .filter(|(_, _, f)| f.offsets_applied[0])
+            .count(),
+        results
+            .iter()
+            .filter(|(_, _, f)| f.offsets_applied[1])
+            .count(),
     );
     for (seed, vehicle, f) in results {
         let worst = f

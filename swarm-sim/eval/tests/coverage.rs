@@ -14,7 +14,7 @@ use boresight_engine::calibrate::GnssErrorPersistence;
 use boresight_engine::online::OnlineConfig;
 use boresight_eval::coverage::{
     Coverage, FlightResult, Positioning, VEHICLE, campaign, coverage, demo_campaign,
-    flight_scenario, judge_messages, truth_yaw_pitch,
+    flight_scenario, judge_messages, run_flight, truth_yaw_pitch,
 };
 use boresight_schemas::Message;
 
@@ -69,6 +69,42 @@ fn sigma_is_honest_at_every_converged_solve_online_and_offline() {
     // Online solves once a second, offline every 15 s of tracking.
     check("online", &coverage(&results, |f| &f.online), 300);
     check("offline", &coverage(&results, |f| &f.offline), 30);
+    no_offset_applied(&results);
+}
+
+/// None of these flights has a stream time offset: none may be applied (online, flight 2,
+/// a full orbit, applied a gimbal 89 ± 16 ms late when the estimate was linearised about a
+/// rotation free to turn about its unobservable axis).
+fn no_offset_applied(results: &[FlightResult]) {
+    for f in results {
+        assert_eq!(
+            f.offsets_applied, [false; 2],
+            "flight {} ({:?}) applies a stream offset it does not have",
+            f.index, f.kind
+        );
+    }
+}
+
+/// A straight approach with RTK (flight 112) whose online estimate applied a gimbal
+/// 24 ± 4 ms late (offline: 5 ± 3.5 ms; truth 0) and then said converged at 5.1σ: the
+/// offsets were fitted about a rotation taken before the approach's lines of sight spread.
+#[test]
+fn an_rtk_approach_applies_no_offset_and_stays_within_3_sigma() {
+    let config = OnlineConfig::default();
+    let f = run_flight(
+        SEED,
+        112,
+        Positioning::Rtk,
+        &config,
+        &config.calibration,
+        0.0,
+    )
+    .expect("the flight runs");
+    let c = coverage([&f], |f| &f.online);
+    eprintln!("flight 112, RTK: {c:?}");
+    assert!(c.converged > 0, "{c:?}");
+    assert_eq!(c.flights_with_miss_3sigma, 0, "{c:?}");
+    no_offset_applied(std::slice::from_ref(&f));
 }
 
 /// The same flights with RTK-grade positioning: σ is then mostly the attitude's, pixel's
@@ -78,6 +114,7 @@ fn sigma_is_honest_with_rtk_positioning() {
     let results = run_with(Positioning::Rtk, &OnlineConfig::default(), FLIGHTS, 15.0);
     check("online, RTK", &coverage(&results, |f| &f.online), 1000);
     check("offline, RTK", &coverage(&results, |f| &f.offline), 100);
+    no_offset_applied(&results);
 }
 
 /// The RMS bar can fail: receivers that report their accuracy three times too large (a
@@ -111,6 +148,7 @@ fn the_campaign_catches_a_timid_sigma() {
             online,
             offline: Vec::new(),
             wrong_lock_share: 0.0,
+            offsets_applied: [false; 2],
         });
     }
     let online = coverage(&results, |f| &f.online);
