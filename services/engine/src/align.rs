@@ -854,7 +854,12 @@ impl Aligner {
     /// static target, any fix), so that aligning it now gives the final answer. Online
     /// use: a frame waits until this holds, or until its wait limit.
     pub fn is_ready(&self, track: &Track) -> bool {
-        let t = track.stamp_ns;
+        self.is_ready_at(track, track.stamp_ns)
+    }
+
+    /// [`Aligner::is_ready`] for `track` describing the instant `t` (ns) rather than its
+    /// stamp: a tracker stamped late.
+    pub fn is_ready_at(&self, track: &Track, t: u64) -> bool {
         let target_ok = self
             .geo
             .get(&track.target)

@@ -648,10 +648,7 @@ impl OnlineCalibrator {
             // A tracker stamped late describes an earlier instant.
             let instant_ns = front.stamp_ns.saturating_add_signed(-self.late_ns[0]);
             let waited_out = newest_own.saturating_sub(instant_ns) > wait_ns;
-            let ready = self.aligner.is_ready(&Track {
-                stamp_ns: instant_ns,
-                ..front.clone()
-            });
+            let ready = self.aligner.is_ready_at(front, instant_ns);
             if !(ready || waited_out) {
                 break;
             }
