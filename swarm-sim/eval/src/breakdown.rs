@@ -153,65 +153,86 @@ fn max_abs_deg(p: &SolvePoint) -> f64 {
 
 /// Runs every share × seed.
 pub fn run(shares: &[f64], seeds: u64) -> Result<Vec<Run>, ExperimentError> {
-    let id = VehicleId::new("uav-1").map_err(|e| ExperimentError::Setup(e.to_string()))?;
     let mut runs = Vec::new();
     for &share in shares {
         for seed in 1..=seeds {
-            let scenario = scenario(share, seed)?;
-            let out =
-                simulate(&scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
-            let truth = truth_yaw_pitch(&out, "uav-1")?;
-            let stats = out.stats.get("uav-1").cloned().unwrap_or_default();
-            let measured_share = stats.wrong_lock as f64 / stats.tracked.max(1) as f64;
-            let config = OnlineConfig::default();
-            let (online, _) = judge_messages(
-                &out.messages,
-                "uav-1",
-                truth,
-                &config,
-                &config.calibration,
-                0.0,
-            )?;
-            let report = calibrate_messages(
-                &out.messages,
-                &id,
-                &CalibrationConfig::default(),
-                &Prior::default(),
-            );
-            let (offline, offline_rejected) = match report {
-                Ok(r) => {
-                    let s = &r.optimal;
-                    let limit = crate::coverage::CONVERGE_SIGMA_DEG.to_radians();
-                    (
-                        Some(SolvePoint {
-                            t_s: DURATION_S,
-                            converged: s.sigma_rad[0] <= limit && s.sigma_rad[1] <= limit,
-                            observable: s.observable,
-                            error_rad: [
-                                boresight_engine::rotation::wrap_pi(s.euler.yaw_rad - truth[0]),
-                                s.euler.pitch_rad - truth[1],
-                            ],
-                            sigma_rad: [s.sigma_rad[0], s.sigma_rad[1]],
-                        }),
-                        r.rejected
-                            .get(&boresight_schemas::fate::FrameReject::Outlier)
-                            .copied()
-                            .unwrap_or(0),
-                    )
-                }
-                Err(_) => (None, 0),
-            };
-            runs.push(Run {
-                share,
-                seed,
-                measured_share,
-                offline,
-                offline_rejected,
-                online,
-            });
+            runs.push(evaluate(&scenario(share, seed)?, share, seed, false)?);
         }
     }
     Ok(runs)
+}
+
+/// Flies `scenario` with `seed` and calibrates it offline and online (`share`: the decoy
+/// share it was built for, recorded). With `true_frames_only`, the track messages of the
+/// frames on the decoy are left out: what the target's frames alone determine.
+pub fn evaluate(
+    scenario: &Scenario,
+    share: f64,
+    seed: u64,
+    true_frames_only: bool,
+) -> Result<Run, ExperimentError> {
+    let id = VehicleId::new("uav-1").map_err(|e| ExperimentError::Setup(e.to_string()))?;
+    let mut out = simulate(scenario, seed).map_err(|e| ExperimentError::Setup(e.to_string()))?;
+    if true_frames_only {
+        let wrong: std::collections::BTreeSet<u64> = out
+            .frames
+            .iter()
+            .filter(|f| f.wrong_lock)
+            .map(|f| f.stamp_ns)
+            .collect();
+        out.messages.retain(
+            |m| !matches!(m, boresight_schemas::Message::Track(t) if wrong.contains(&t.stamp_ns)),
+        );
+    }
+    let truth = truth_yaw_pitch(&out, "uav-1")?;
+    let stats = out.stats.get("uav-1").cloned().unwrap_or_default();
+    let measured_share = stats.wrong_lock as f64 / stats.tracked.max(1) as f64;
+    let config = OnlineConfig::default();
+    let (online, _) = judge_messages(
+        &out.messages,
+        "uav-1",
+        truth,
+        &config,
+        &config.calibration,
+        0.0,
+    )?;
+    let report = calibrate_messages(
+        &out.messages,
+        &id,
+        &CalibrationConfig::default(),
+        &Prior::default(),
+    );
+    let (offline, offline_rejected) = match report {
+        Ok(r) => {
+            let s = &r.optimal;
+            let limit = crate::coverage::CONVERGE_SIGMA_DEG.to_radians();
+            (
+                Some(SolvePoint {
+                    t_s: DURATION_S,
+                    converged: s.sigma_rad[0] <= limit && s.sigma_rad[1] <= limit,
+                    observable: s.observable,
+                    error_rad: [
+                        boresight_engine::rotation::wrap_pi(s.euler.yaw_rad - truth[0]),
+                        s.euler.pitch_rad - truth[1],
+                    ],
+                    sigma_rad: [s.sigma_rad[0], s.sigma_rad[1]],
+                }),
+                r.rejected
+                    .get(&boresight_schemas::fate::FrameReject::Outlier)
+                    .copied()
+                    .unwrap_or(0),
+            )
+        }
+        Err(_) => (None, 0),
+    };
+    Ok(Run {
+        share,
+        seed,
+        measured_share,
+        offline,
+        offline_rejected,
+        online,
+    })
 }
 
 /// Per share: (median share measured, offline worst |error| °, offline converged runs,
