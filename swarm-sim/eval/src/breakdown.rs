@@ -1,6 +1,6 @@
 //! Breakdown under structured wrong locks: the tracker follows a decoy
 //! 47 m from the cooperative target for contiguous stretches of seconds, for a share of
-//! the frames from 0 to 70 %, and the true error of the offline and the online calibration
+//! the frames from 0 to 90 %, and the true error of the offline and the online calibration
 //! is measured against that share.
 //!
 //! The flight: a fixed-wing at 25 m/s and 400 m flies a four-leg route 1.2–2.2 km from a

@@ -74,7 +74,7 @@ fn online_calibration_survives_60_percent_and_never_says_converged_when_wrong() 
 }
 
 /// A decoy that dominates the start and then disappears. On 22 of the first 26 s (three
-/// stretches) the warm-up's consensus picks the target's frames at once; on 24.5 of them
+/// stretches) the warm-up's consensus picks the target's frames at once; on 25 of them
 /// (the target seen for half a second in every ten) the estimate starts on the decoy, and
 /// the frames its gate rejects, agreeing among themselves, outgrow it and take over
 /// (without that rival the estimate stayed 0.6–1.4° off).
