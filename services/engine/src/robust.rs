@@ -19,10 +19,11 @@
 //!
 //! The units are *pieces*: frames are grouped into at most [`MAX_BLOCKS`] contiguous time
 //! blocks, and each block is cut where the tracker changes lock (the angle between
-//! consecutive lines of sight of one target in the pod frame jumps away from the angle
-//! between them in the body frame: a rotation keeps angles, a switch of object does not),
-//! so that a piece holds one object's frames, summarised by their weighted mean measured
-//! and reference directions. The pieces of one *segment* (a run of one target's frames
+//! consecutive lines of sight of one target in the pod frame, or the distance of the newer
+//! from the great circle through the two before, jumps away from the same in the body
+//! frame: a rotation keeps both, a switch of object does not), so that a piece holds one
+//! object's frames, summarised by their weighted mean measured and reference directions.
+//! The pieces of one *segment* (a run of one target's frames
 //! between changes of lock) share a weight of 1: a lock held for long is one piece of
 //! evidence seen from the geometry it spans. Every pair of pieces whose directions are at
 //! least [`MIN_PAIR_SEPARATION_RAD`] apart fixes a rotation (and every single piece one,
@@ -94,6 +95,32 @@ struct Open {
     p: Vector3<f64>,
     l: Vector3<f64>,
     sigma2: f64,
+    /// The frame of the segment before the latest, if any: `p`, `l`.
+    before: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// Whether the tracker changed lock between `x`'s latest frame and (`p`, `l`) of variance
+/// `sigma2`: a rotation keeps the angle to the latest frame (a jump along the motion) and
+/// the signed distance from the great circle through the two latest frames (a jump across
+/// it, which barely changes that angle when the lines of sight move fast). NaN (a
+/// non-finite frame) is no evidence of a switch.
+fn switched(x: &Open, p: &Vector3<f64>, l: &Vector3<f64>, sigma2: f64) -> bool {
+    let sigma = (x.sigma2 + sigma2).sqrt();
+    let along = (angle(&x.p, p) - angle(&x.l, l)).abs();
+    if along > (SWITCH_SIGMA * sigma).max(SWITCH_FLOOR_RAD) {
+        return true;
+    }
+    let Some((p0, l0)) = &x.before else {
+        return false;
+    };
+    let (np, nl) = (p0.cross(&x.p), l0.cross(&x.l));
+    // Two frames closer than the noise fix no circle.
+    if !(np.norm() > SWITCH_SIGMA * sigma && nl.norm() > SWITCH_SIGMA * sigma) {
+        return false;
+    }
+    let across = (np.dot(p) / np.norm() - nl.dot(l) / nl.norm()).abs();
+    // The distance from a circle through two noisy frames, one step on: √6 of a frame's σ.
+    across > (SWITCH_SIGMA * 6f64.sqrt() * sigma).max(SWITCH_FLOOR_RAD)
 }
 
 /// Sums of a piece's frames.
@@ -144,13 +171,8 @@ fn pieces<F: Frames + ?Sized>(frames: &F, pool: &[bool], n: usize) -> Result<Pie
             let full = in_block >= MAX_PIECES_PER_BLOCK;
             // A change of lock starts a new segment (unless the block is full: its frames
             // then stay with the piece they would have joined).
-            let switched = !full
-                && slot.is_some_and(|s| {
-                    let x = &open[s];
-                    let jump = (angle(&x.p, &o.p_pod) - angle(&x.l, &o.l_body)).abs();
-                    // NaN (a non-finite frame) is no evidence of a switch.
-                    jump > (SWITCH_SIGMA * (x.sigma2 + sigma2).sqrt()).max(SWITCH_FLOOR_RAD)
-                });
+            let switched =
+                !full && slot.is_some_and(|s| switched(&open[s], &o.p_pod, &o.l_body, sigma2));
             let segment = match slot {
                 Some(s) if !switched => open[s].segment,
                 _ => {
@@ -171,6 +193,7 @@ fn pieces<F: Frames + ?Sized>(frames: &F, pool: &[bool], n: usize) -> Result<Pie
                     sums.len() - 1
                 }
             };
+            let before = slot.filter(|_| !switched).map(|s| (open[s].p, open[s].l));
             let latest = Open {
                 target: t,
                 segment,
@@ -178,6 +201,7 @@ fn pieces<F: Frames + ?Sized>(frames: &F, pool: &[bool], n: usize) -> Result<Pie
                 p: o.p_pod,
                 l: o.l_body,
                 sigma2,
+                before,
             };
             match slot {
                 Some(s) => open[s] = latest,
