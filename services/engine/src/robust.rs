@@ -212,7 +212,9 @@ fn pieces<F: Frames + ?Sized>(frames: &F, pool: &[bool], n: usize) -> Result<Pie
             s.l += o.l_body * o.weight;
             s.w += o.weight;
             s.frames += 1;
-            piece_of[i] = piece as u32;
+            if let Some(at) = piece_of.get_mut(i) {
+                *at = piece as u32;
+            }
             i += 1;
         })?;
     }
@@ -299,18 +301,14 @@ pub(crate) fn consensus_of<F: Frames + ?Sized>(
     prior: &Rotation3<f64>,
 ) -> Result<Option<Consensus>, F::Error> {
     let (all, piece_of) = pieces(frames, pool, n)?;
-    let units: Vec<(usize, &Piece)> = all
-        .iter()
-        .enumerate()
-        .filter_map(|(k, p)| p.as_ref().map(|p| (k, p)))
-        .collect();
+    let units: Vec<&Piece> = all.iter().flatten().collect();
     if units.len() < 2 {
         return Ok(None);
     }
     // Each segment weighs 1, shared among its pieces: a lock held for long is one piece of
     // evidence seen from the geometry it spans, not one per block.
     let mut per_segment: Vec<usize> = Vec::new();
-    for (_, b) in &units {
+    for b in &units {
         if per_segment.len() <= b.segment {
             per_segment.resize(b.segment + 1, 0);
         }
@@ -327,7 +325,7 @@ pub(crate) fn consensus_of<F: Frames + ?Sized>(
         let mut spread = Matrix3::zeros();
         let mut support = 0.0;
         let mut explained = 0usize;
-        for (u, (_, b)) in units.iter().enumerate() {
+        for (u, b) in units.iter().enumerate() {
             let residual = angle(&(r * b.l), &b.p);
             // NaN explains nothing.
             let inside = residual <= b.gate_rad;
@@ -355,11 +353,11 @@ pub(crate) fn consensus_of<F: Frames + ?Sized>(
             best = Some(h);
         }
     };
-    for (u, (_, b)) in units.iter().enumerate() {
+    for (u, b) in units.iter().enumerate() {
         consider(nearest_to_prior(&b.p, &b.l, prior), [u, u], 0.0);
     }
-    for (i, (_, a)) in units.iter().enumerate() {
-        for (j, (_, b)) in units.iter().enumerate().skip(i + 1) {
+    for (i, a) in units.iter().enumerate() {
+        for (j, b) in units.iter().enumerate().skip(i + 1) {
             let separation = angle(&a.l, &b.l);
             // A rotation keeps angles: a pair whose measured directions are not as far
             // apart as their reference ones has a wrong piece in it.
