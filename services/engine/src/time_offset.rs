@@ -443,12 +443,20 @@ impl OnlineOffsetFit {
         }
     }
 
-    /// The offsets so far with σ (`None`: too few frames or blocks yet).
+    /// The offsets so far with σ (`None`: too few frames or blocks yet, or a fit beyond
+    /// [`crate::online::MAX_ONLINE_OFFSET_S`]: that is not an offset but frames the linear
+    /// model does not fit — a decoy among them, a reference far from the truth — and
+    /// applied, clamped, it would misalign every frame after it: on a flight with a decoy
+    /// on 90 % of the frames the fit said 5 100 ± 970 s, 5σ).
     pub fn estimate(&self) -> Option<StreamOffsets> {
         if self.blocks.len() < ONLINE_MIN_BLOCKS || self.frames < ONLINE_MIN_FRAMES {
             return None;
         }
-        estimate_from_blocks(&self.blocks)
+        estimate_from_blocks(&self.blocks).filter(|o| {
+            [o.track, o.gimbal]
+                .iter()
+                .all(|e| e.late_s.abs() <= crate::online::MAX_ONLINE_OFFSET_S)
+        })
     }
 
     /// What to add to the estimate's `B = Σ w·p·lᵀ` to have every frame aligned with the
