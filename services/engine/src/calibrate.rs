@@ -824,8 +824,9 @@ pub(crate) fn solve_with_gating_held<'t>(
 /// candidates are the frames `pool` selects, and the frames kept are returned as a mask.
 ///
 /// The first solve is on the frames of the consensus ([`crate::robust`]: the pieces that
-/// the rotation explaining the widest geometry explains), not on all of them: wrong frames that agree with each other (a decoy followed for seconds)
-/// would otherwise drag it between the two and hide themselves in the residuals' scale.
+/// the rotation explaining the widest geometry explains), not on all of them: wrong frames
+/// that agree with each other (a decoy followed for seconds) would otherwise drag it
+/// between the two and hide themselves in the residuals' scale.
 /// Each round then re-judges every frame against the latest solution, so a good frame left
 /// out of the consensus (in a piece too small to take part, or one the tracker changed lock
 /// in more often than a block's pieces allow) comes back. A round

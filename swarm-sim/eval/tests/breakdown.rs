@@ -60,16 +60,7 @@ fn online_calibration_survives_60_percent_and_never_says_converged_when_wrong() 
             );
         }
         // Whatever the share: a wrong lock that survives shows in σ.
-        for p in r.online.iter().filter(|p| p.converged) {
-            assert!(
-                p.z()[0] <= 3.0 && p.z()[1] <= 3.0,
-                "share {} seed {} at {:.0} s: converged but {:?}σ off",
-                r.share,
-                r.seed,
-                p.t_s,
-                p.z()
-            );
-        }
+        assert_online_honest(&r);
     }
 }
 
